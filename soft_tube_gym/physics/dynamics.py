@@ -1,0 +1,88 @@
+"""Reference (NumPy) implementation of the tube's dynamics, SPEC section 2.
+
+State ``s = [lam_t, lam_z, dlam_t, dlam_z]`` (stretches, dimensionless; rates in 1/s), input
+``u`` the gauge pressure in Pa. Every function broadcasts over leading axes, so it works on one
+state ``(4,)`` and on a batch ``(N, 4)`` (``u`` a scalar or shape ``(N,)``); it also accepts
+complex input, so derivatives can be checked by complex step.
+
+    M lam'' + Fv(lam') + Fe(lam) = Fext(lam) u
+    Fe   = A * lam * dW/dlam,          A = [Z t, 2 pi Rm t]          (N)
+    Fv   = eta * A * lam'                                             (N)
+    M    = diag(rho pi (Ro^4 - Ri^4) Z / (2 Ri), rho pi/3 (Ro^2 - Ri^2) Z^2)   (kg m)
+    Fext = [2 pi Ri lam_t Z lam_z, pi Ri^2 lam_t^2]                   (m^2)
+
+These functions are the readable reference; :mod:`soft_tube_gym.physics.kernels` holds the
+compiled kernels used in hot loops, and the tests check that both agree.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from soft_tube_gym.physics.params import TubeParams
+
+
+def radial_stretch(lam_t: ArrayLike, lam_z: ArrayLike) -> NDArray:
+    """Radial stretch from incompressibility, ``lam_r = 1 / (lam_t lam_z)``."""
+    return 1.0 / (np.asarray(lam_t) * np.asarray(lam_z))
+
+
+def mass_matrix(params: TubeParams) -> NDArray:
+    """The constant, diagonal mass matrix ``M`` in kg*m, shape ``(2, 2)``."""
+    return np.diag(params.mass_diag_kg_m)
+
+
+def elastic_force(params: TubeParams, lam: ArrayLike) -> NDArray:
+    """Elastic restoring force ``Fe_i = A_i lam_i dW/dlam_i`` in N, shape ``(..., 2)``."""
+    lam = np.asarray(lam)
+    grad = params.material.gradient(lam[..., 0], lam[..., 1])
+    return np.asarray(params.geometry.projected_areas_m2) * lam * grad
+
+
+def damping_force(params: TubeParams, dlam: ArrayLike) -> NDArray:
+    """Viscous force ``Fv = eta [Z t dlam_t, 2 pi Rm t dlam_z]`` in N, shape ``(..., 2)``."""
+    return params.damping_pa_s * np.asarray(params.geometry.projected_areas_m2) * np.asarray(dlam)
+
+
+def pressure_force(params: TubeParams, lam: ArrayLike) -> NDArray:
+    """Force per unit pressure ``Fext = [2 pi Ri lam_t Z lam_z, pi Ri^2 lam_t^2]`` in m^2."""
+    lam = np.asarray(lam)
+    ri, z = params.geometry.inner_radius_m, params.geometry.length_m
+    lt, lz = lam[..., 0], lam[..., 1]
+    return np.stack([2.0 * math.pi * ri * z * lt * lz, math.pi * ri**2 * lt**2], axis=-1)
+
+
+def drift(params: TubeParams, s: ArrayLike) -> NDArray:
+    """Drift ``f(s) = [lam', -M^-1 (Fv + Fe)]`` in SI units, shape ``(..., 4)``."""
+    s = np.asarray(s)
+    lam, dlam = s[..., :2], s[..., 2:]
+    acc = -(damping_force(params, dlam) + elastic_force(params, lam)) / np.asarray(
+        params.mass_diag_kg_m
+    )
+    return np.concatenate([dlam, acc], axis=-1)
+
+
+def input_vector(params: TubeParams, s: ArrayLike) -> NDArray:
+    """Input vector ``g(s) = [0, 0, M^-1 Fext]`` in 1/(Pa s^2), shape ``(..., 4)``."""
+    s = np.asarray(s)
+    b = pressure_force(params, s[..., :2]) / np.asarray(params.mass_diag_kg_m)
+    return np.concatenate([np.zeros_like(b), b], axis=-1)
+
+
+def state_derivative(params: TubeParams, s: ArrayLike, u: ArrayLike) -> NDArray:
+    """``s' = f(s) + g(s) u`` with ``u`` in Pa (scalar or shape ``(...)``)."""
+    u = np.asarray(u)
+    return drift(params, s) + input_vector(params, s) * u[..., None]
+
+
+def rk4_step(params: TubeParams, s: ArrayLike, u: ArrayLike, dt: float) -> NDArray:
+    """One classical RK4 step of length ``dt`` (s) with the pressure ``u`` (Pa) held constant."""
+    s = np.asarray(s)
+    k1 = state_derivative(params, s, u)
+    k2 = state_derivative(params, s + 0.5 * dt * k1, u)
+    k3 = state_derivative(params, s + 0.5 * dt * k2, u)
+    k4 = state_derivative(params, s + dt * k3, u)
+    return s + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

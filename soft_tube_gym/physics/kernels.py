@@ -1,0 +1,179 @@
+"""Compiled (numba) kernels of the tube's dynamics: the inner loop of everything.
+
+The kernels work on plain floats and on the packed parameter vector of
+:meth:`soft_tube_gym.physics.params.TubeParams.packed`, whose indices are the ``P_*`` constants
+below. Scalar kernels (one state, returned as a tuple) are for the single environment and the
+shield; ``*_batch`` kernels loop over rows of an ``(N, 4)`` array, each row with its own
+parameter row (``P`` of shape ``(N, 10)``) or one shared row (``P`` of shape ``(1, 10)``).
+They implement exactly the arithmetic of :mod:`soft_tube_gym.physics.dynamics`; the tests check
+the two against each other.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from soft_tube_gym.physics.materials import KIND_GENT, KIND_MOONEY_RIVLIN
+
+P_KIND, P_C0, P_C1, P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z = range(10)
+P_SIZE = 10
+
+_jit = nb.njit(cache=True, fastmath=False, nogil=True)
+
+
+@_jit
+def energy_grad_hess(
+    kind: float, c0: float, c1: float, a: float, b: float
+) -> tuple[float, float, float, float, float, float]:
+    """``(W, dW/dlam_t, dW/dlam_z, H_tt, H_tz, H_zz)`` of the model ``kind`` at ``(a, b)``."""
+    ia2 = 1.0 / (a * a)
+    ib2 = 1.0 / (b * b)
+    iab2 = ia2 * ib2
+    i1 = a * a + b * b + iab2
+    # invariant I1 derivatives
+    d1t = 2.0 * a - 2.0 * iab2 / a
+    d1z = 2.0 * b - 2.0 * iab2 / b
+    h1tt = 2.0 + 6.0 * iab2 * ia2
+    h1tz = 4.0 * iab2 / (a * b)
+    h1zz = 2.0 + 6.0 * iab2 * ib2
+    if kind == KIND_MOONEY_RIVLIN:
+        ab = a * b
+        i2 = ia2 + ib2 + ab * ab
+        d2t = -2.0 * ia2 / a + 2.0 * a * b * b
+        d2z = -2.0 * ib2 / b + 2.0 * a * a * b
+        h2tt = 6.0 * ia2 * ia2 + 2.0 * b * b
+        h2tz = 4.0 * ab
+        h2zz = 6.0 * ib2 * ib2 + 2.0 * a * a
+        w = c0 * (i1 - 3.0) + c1 * (i2 - 3.0)
+        return (
+            w,
+            c0 * d1t + c1 * d2t,
+            c0 * d1z + c1 * d2z,
+            c0 * h1tt + c1 * h2tt,
+            c0 * h1tz + c1 * h2tz,
+            c0 * h1zz + c1 * h2zz,
+        )
+    if kind == KIND_GENT:
+        room = 1.0 - (i1 - 3.0) / c1
+        if room <= 0.0:
+            return (math.inf, math.nan, math.nan, math.nan, math.nan, math.nan)
+        w1 = 0.5 * c0 / room
+        w11 = w1 / (c1 * room)
+        return (
+            -0.5 * c0 * c1 * math.log1p(-(i1 - 3.0) / c1),
+            w1 * d1t,
+            w1 * d1z,
+            w1 * h1tt + w11 * d1t * d1t,
+            w1 * h1tz + w11 * d1t * d1z,
+            w1 * h1zz + w11 * d1z * d1z,
+        )
+    # Neo-Hookean
+    w1 = 0.5 * c0
+    return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z, w1 * h1tt, w1 * h1tz, w1 * h1zz)
+
+
+@_jit
+def energy_grad(
+    kind: float, c0: float, c1: float, a: float, b: float
+) -> tuple[float, float, float]:
+    """``(W, dW/dlam_t, dW/dlam_z)``: the part of :func:`energy_grad_hess` the dynamics need."""
+    iab2 = 1.0 / (a * a * b * b)
+    i1 = a * a + b * b + iab2
+    d1t = 2.0 * a - 2.0 * iab2 / a
+    d1z = 2.0 * b - 2.0 * iab2 / b
+    if kind == KIND_MOONEY_RIVLIN:
+        i2 = 1.0 / (a * a) + 1.0 / (b * b) + 1.0 / iab2
+        d2t = -2.0 / (a * a * a) + 2.0 * a * b * b
+        d2z = -2.0 / (b * b * b) + 2.0 * a * a * b
+        return (c0 * (i1 - 3.0) + c1 * (i2 - 3.0), c0 * d1t + c1 * d2t, c0 * d1z + c1 * d2z)
+    if kind == KIND_GENT:
+        room = 1.0 - (i1 - 3.0) / c1
+        if room <= 0.0:
+            return (math.inf, math.nan, math.nan)
+        w1 = 0.5 * c0 / room
+        return (-0.5 * c0 * c1 * math.log1p(-(i1 - 3.0) / c1), w1 * d1t, w1 * d1z)
+    w1 = 0.5 * c0
+    return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z)
+
+
+@_jit
+def strain_energy(p: np.ndarray, a: float, b: float) -> float:
+    """``W`` in J/m^3 at stretches ``(a, b)`` for the packed parameters ``p``."""
+    return energy_grad(p[P_KIND], p[P_C0], p[P_C1], a, b)[0]
+
+
+@_jit
+def acceleration(
+    p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float
+) -> tuple[float, float]:
+    """``lam'' = M^-1 (Fext u - Fv - Fe)`` in 1/s^2."""
+    _, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
+    at = p[P_AT]
+    az = p[P_AZ]
+    eta = p[P_ETA]
+    ri = p[P_RI]
+    fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz
+    fxz = math.pi * ri * ri * lt * lt
+    ddt = (fxt * u - eta * at * dlt - at * lt * gt) / p[P_MT]
+    ddz = (fxz * u - eta * az * dlz - az * lz * gz) / p[P_MZ]
+    return ddt, ddz
+
+
+@_jit
+def rk4(
+    p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float, dt: float
+) -> tuple[float, float, float, float]:
+    """One classical RK4 step with ``u`` (Pa) held over ``dt`` (s); returns the next state."""
+    a1t, a1z = acceleration(p, lt, lz, dlt, dlz, u)
+    h = 0.5 * dt
+    v2t = dlt + h * a1t
+    v2z = dlz + h * a1z
+    a2t, a2z = acceleration(p, lt + h * dlt, lz + h * dlz, v2t, v2z, u)
+    v3t = dlt + h * a2t
+    v3z = dlz + h * a2z
+    a3t, a3z = acceleration(p, lt + h * v2t, lz + h * v2z, v3t, v3z, u)
+    v4t = dlt + dt * a3t
+    v4z = dlz + dt * a3z
+    a4t, a4z = acceleration(p, lt + dt * v3t, lz + dt * v3z, v4t, v4z, u)
+    c = dt / 6.0
+    return (
+        lt + c * (dlt + 2.0 * v2t + 2.0 * v3t + v4t),
+        lz + c * (dlz + 2.0 * v2z + 2.0 * v3z + v4z),
+        dlt + c * (a1t + 2.0 * a2t + 2.0 * a3t + a4t),
+        dlz + c * (a1z + 2.0 * a2z + 2.0 * a3z + a4z),
+    )
+
+
+@_jit
+def rk4_step(p: np.ndarray, s: np.ndarray, u: float, dt: float) -> np.ndarray:
+    """:func:`rk4` on a state array ``(4,)``; returns a new array."""
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = rk4(p, s[0], s[1], s[2], s[3], u, dt)
+    return out
+
+
+@_jit
+def rk4_batch(P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, out: np.ndarray) -> None:
+    """One RK4 step of every row of ``S`` ``(N, 4)`` under ``U`` ``(N,)``, written to ``out``."""
+    shared = P.shape[0] == 1
+    for i in range(S.shape[0]):
+        p = P[0] if shared else P[i]
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = rk4(
+            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt
+        )
+
+
+@_jit
+def rollout(p: np.ndarray, s0: np.ndarray, u_seq: np.ndarray, dt: float) -> np.ndarray:
+    """States ``(len(u_seq) + 1, 4)`` from ``s0`` under the held inputs ``u_seq`` (Pa)."""
+    n = u_seq.shape[0]
+    traj = np.empty((n + 1, 4))
+    lt, lz, dlt, dlz = s0[0], s0[1], s0[2], s0[3]
+    traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = lt, lz, dlt, dlz
+    for k in range(n):
+        lt, lz, dlt, dlz = rk4(p, lt, lz, dlt, dlz, u_seq[k], dt)
+        traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = lt, lz, dlt, dlz
+    return traj

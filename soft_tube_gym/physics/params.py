@@ -1,0 +1,166 @@
+"""Parameters of the pressurised tube: geometry, density, damping and the packed kernel vector.
+
+Every default states its source:
+
+* **paper**: Pagliocca, Koohbor, Trkov, "Encoding Material Safety using Control Barrier
+  Functions for Soft Actuator Control" (arXiv 2509.23623), section "Kinematic and Dynamics
+  Model".
+* **datasheet**: Smooth-On Ecoflex 00-50 technical bulletin (specific gravity 1.07).
+* **calibration**: the paper does not state the shear modulus ``mu`` or the damping ``eta``;
+  they are fitted by ``python -m shields.calibrate`` to the features the paper reports for its
+  shielded run (see :mod:`shields.calibrate` and ``SPEC.md`` section 5). The residual of each
+  feature at the fitted values is recorded in :data:`CALIBRATION_RESIDUALS`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from soft_tube_gym.physics.materials import NeoHookean, StrainEnergy
+
+# --- calibration result (python -m shields.calibrate), see module docstring ---
+#: Shear modulus of Ecoflex 00-50 in Pa. Source: calibration (not stated in the paper).
+CALIBRATED_MU_PA: float = 14090.0
+#: Linear viscous damping coefficient in Pa*s. Source: calibration (not stated in the paper).
+CALIBRATED_ETA_PA_S: float = 8218.0
+#: Residual of each SPEC section-5 feature at the calibrated values (dimensionless).
+CALIBRATION_RESIDUALS: dict[str, float] = {
+    "peak": 0.0007,
+    "plateau": -0.005333,
+    "order_of_magnitude": 0.045318,
+}
+
+
+def _check_positive_finite(owner: str, name: str, value: Any) -> float:
+    """Return ``value`` as float, or raise ``ValueError`` naming ``owner.name`` and the value."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}.{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
+    if x <= 0.0:
+        raise ValueError(f"{owner}.{name} must be > 0, got {value!r}")
+    return x
+
+
+def _validate_positive_fields(obj: Any) -> None:
+    for f in fields(obj):
+        if f.metadata.get("positive", False):
+            object.__setattr__(
+                obj,
+                f.name,
+                _check_positive_finite(type(obj).__name__, f.name, getattr(obj, f.name)),
+            )
+
+
+@dataclass(frozen=True)
+class TubeGeometry:
+    """Undeformed geometry of the tube, SI units (m).
+
+    :param inner_radius_m: inner radius ``Ri`` in m (paper: 10.21 mm).
+    :param outer_radius_m: outer radius ``Ro`` in m (paper: 14.43 mm).
+    :param length_m: effective length ``Z`` in m, end caps removed (paper: 90 mm).
+    """
+
+    inner_radius_m: float = field(default=10.21e-3, metadata={"positive": True})
+    outer_radius_m: float = field(default=14.43e-3, metadata={"positive": True})
+    length_m: float = field(default=90.0e-3, metadata={"positive": True})
+
+    def __post_init__(self) -> None:
+        _validate_positive_fields(self)
+        if self.outer_radius_m <= self.inner_radius_m:
+            raise ValueError(
+                "TubeGeometry.outer_radius_m must be > inner_radius_m, got "
+                f"outer_radius_m={self.outer_radius_m!r} <= inner_radius_m={self.inner_radius_m!r}"
+            )
+
+    @property
+    def wall_thickness_m(self) -> float:
+        """Wall thickness ``t = Ro - Ri`` in m."""
+        return self.outer_radius_m - self.inner_radius_m
+
+    @property
+    def mean_radius_m(self) -> float:
+        """Mean radius ``Rm = (Ro + Ri) / 2`` in m."""
+        return 0.5 * (self.outer_radius_m + self.inner_radius_m)
+
+    @property
+    def projected_areas_m2(self) -> tuple[float, float]:
+        """The paper's projected areas ``A = [Z t, 2 pi Rm t]`` in m^2 (force = A * stress)."""
+        t = self.wall_thickness_m
+        return (self.length_m * t, 2.0 * math.pi * self.mean_radius_m * t)
+
+
+@dataclass(frozen=True)
+class TubeParams:
+    """Everything the tube's dynamics need.
+
+    :param geometry: undeformed geometry (paper).
+    :param material: strain-energy model; default Neo-Hookean with the calibrated ``mu`` (Pa).
+    :param damping_pa_s: viscous coefficient ``eta`` in Pa*s (calibration).
+    :param density_kg_m3: density ``rho`` in kg/m^3 (datasheet: specific gravity 1.07).
+    """
+
+    geometry: TubeGeometry = field(default_factory=TubeGeometry)
+    material: StrainEnergy = field(default_factory=lambda: NeoHookean(mu_pa=CALIBRATED_MU_PA))
+    damping_pa_s: float = field(default=CALIBRATED_ETA_PA_S, metadata={"positive": True})
+    density_kg_m3: float = field(default=1070.0, metadata={"positive": True})
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.geometry, TubeGeometry):
+            raise ValueError(f"TubeParams.geometry must be a TubeGeometry, got {self.geometry!r}")
+        if not isinstance(self.material, StrainEnergy):
+            raise ValueError(
+                f"TubeParams.material must be a StrainEnergy model, got {self.material!r}"
+            )
+        _validate_positive_fields(self)
+
+    @property
+    def mass_diag_kg_m(self) -> tuple[float, float]:
+        """Diagonal of the constant mass matrix in kg*m (stretch coordinates).
+
+        ``M = diag(rho pi (Ro^4 - Ri^4) Z / (2 Ri), rho pi / 3 (Ro^2 - Ri^2) Z^2)``.
+        """
+        g = self.geometry
+        ri, ro, z, rho = g.inner_radius_m, g.outer_radius_m, g.length_m, self.density_kg_m3
+        return (
+            rho * math.pi * (ro**4 - ri**4) * z / (2.0 * ri),
+            rho * math.pi / 3.0 * (ro**2 - ri**2) * z**2,
+        )
+
+    def replace(self, **changes: Any) -> TubeParams:
+        """Return a copy with some fields changed (validated again)."""
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+    def packed(self) -> np.ndarray:
+        """The parameters as the flat float64 vector the compiled kernels read.
+
+        Layout (see :data:`soft_tube_gym.physics.kernels.P_*` for the indices): material kind
+        code, two material coefficients, projected areas ``A_t, A_z`` (m^2), mass diagonal
+        ``m_t, m_z`` (kg*m), ``eta`` (Pa*s), ``Ri`` (m), ``Z`` (m).
+        """
+        a_t, a_z = self.geometry.projected_areas_m2
+        m_t, m_z = self.mass_diag_kg_m
+        c0, c1 = self.material.coefficients
+        return np.array(
+            [
+                float(self.material.kind),
+                c0,
+                c1,
+                a_t,
+                a_z,
+                m_t,
+                m_z,
+                self.damping_pa_s,
+                self.geometry.inner_radius_m,
+                self.geometry.length_m,
+            ],
+            dtype=np.float64,
+        )
