@@ -1,0 +1,134 @@
+"""Calibrate ``mu`` and ``eta``, which the paper does not state, to what its text reports.
+
+``python -m shields.calibrate [--write] [--json FILE]``
+
+Least squares (``scipy.optimize.least_squares``) in ``(log mu, log eta)`` over three
+quantitative features of the paper's shielded run (SPEC section 5), each a dimensionless
+residual:
+
+* ``peak``: (peak safe pressure - 6 kPa) / 6 kPa ("follows the nominal one up to about 6 kPa");
+* ``plateau``: (plateau pressure - 1.5 kPa) / 1.5 kPa ("the pressure drop from 6 kPa to
+  1.5 kPa", the pressure that holds the tube on the boundary);
+* ``order_of_magnitude``: log10(range of dlam_t / range of dlam_z) - 1 ("the circumferential
+  states change about an order of magnitude more than the axial ones"), weighted 0.5.
+
+The qualitative features (shield inactive before 0.5 s, axial stretch decreasing while active,
+still settling at 1 s, ``h >= 0``) are checked on the result and printed. ``rho`` is the
+datasheet density and is not fitted. A coarse grid seeds the solver, so the result does not
+depend on a hand-picked start. ``--write`` puts the result into
+``soft_tube_gym/physics/params.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from shields.scenario import run_paper_scenario, scenario_features
+from soft_tube_gym.physics.materials import NeoHookean
+from soft_tube_gym.physics.params import TubeParams
+
+TARGET_PEAK_PA = 6000.0
+TARGET_PLATEAU_PA = 1500.0
+WEIGHT_ORDER = 0.5
+
+
+def residuals(mu_pa: float, eta_pa_s: float) -> dict[str, float]:
+    """The feature residuals of the paper's scenario at ``(mu, eta)``."""
+    params = TubeParams(material=NeoHookean(mu_pa=mu_pa), damping_pa_s=eta_pa_s)
+    f = scenario_features(run_paper_scenario(params))
+    if not math.isfinite(f.plateau_pressure_pa):  # shield never active: far from the paper
+        return {"peak": 10.0, "plateau": 10.0, "order_of_magnitude": 10.0}
+    return {
+        "peak": (f.peak_safe_pressure_pa - TARGET_PEAK_PA) / TARGET_PEAK_PA,
+        "plateau": (f.plateau_pressure_pa - TARGET_PLATEAU_PA) / TARGET_PLATEAU_PA,
+        "order_of_magnitude": WEIGHT_ORDER
+        * (math.log10(f.circumferential_to_axial_rate_range) - 1.0),
+    }
+
+
+def _vector(x: np.ndarray) -> np.ndarray:
+    return np.array(list(residuals(math.exp(x[0]), math.exp(x[1])).values()))
+
+
+def calibrate() -> dict[str, object]:
+    """Grid seed, then least squares; returns the fit, its residuals and the checks."""
+    grid = [(mu, eta) for mu in np.geomspace(5e3, 4e4, 7) for eta in np.geomspace(3e2, 3e4, 9)]
+    costs = [float(np.sum(_vector(np.log([mu, eta])) ** 2)) for mu, eta in grid]
+    mu0, eta0 = grid[int(np.argmin(costs))]
+    fit = least_squares(_vector, np.log([mu0, eta0]), diff_step=1e-3, xtol=1e-10, ftol=1e-12)
+    mu, eta = (float(v) for v in np.exp(fit.x))
+    mu, eta = float(f"{mu:.4g}"), float(f"{eta:.4g}")  # the stored defaults, 4 digits
+    res = residuals(mu, eta)
+    feats = scenario_features(
+        run_paper_scenario(TubeParams(material=NeoHookean(mu_pa=mu), damping_pa_s=eta))
+    )
+    return {
+        "mu_pa": mu,
+        "eta_pa_s": eta,
+        "seed": {"mu_pa": mu0, "eta_pa_s": eta0},
+        "residuals": res,
+        "features": feats.as_dict(),
+        "checks": feats.checks,
+    }
+
+
+def write_params(result: dict, path: Path) -> None:
+    """Replace the calibration block of the parameters module with ``result``."""
+    text = path.read_text()
+    res = {k: round(v, 6) for k, v in result["residuals"].items()}
+    block = (
+        "# --- calibration result (python -m shields.calibrate), see module docstring ---\n"
+        "#: Shear modulus of Ecoflex 00-50 in Pa. Source: calibration (not stated in the paper).\n"
+        f"CALIBRATED_MU_PA: float = {result['mu_pa']!r}\n"
+        "#: Linear viscous damping coefficient in Pa*s. Source: calibration (not stated in the "
+        "paper).\n"
+        f"CALIBRATED_ETA_PA_S: float = {result['eta_pa_s']!r}\n"
+        "#: Residual of each SPEC section-5 feature at the calibrated values (dimensionless).\n"
+        f"CALIBRATION_RESIDUALS: dict[str, float] = {res!r}\n"
+    )
+    new, n = re.subn(
+        r"# --- calibration result.*?CALIBRATION_RESIDUALS: dict\[str, float\] = \{.*?\}\n",
+        block,
+        text,
+        flags=re.S,
+    )
+    if n != 1:
+        raise RuntimeError(f"calibration block not found in {path}")
+    path.write_text(new)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m shields.calibrate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--write", action="store_true", help="write the result into params.py")
+    ap.add_argument("--json", type=Path, help="also write the result as JSON to this file")
+    args = ap.parse_args(argv)
+    result = calibrate()
+    print(f"mu  = {result['mu_pa']:.6g} Pa")
+    print(f"eta = {result['eta_pa_s']:.6g} Pa*s")
+    for k, v in result["residuals"].items():
+        print(f"  residual {k:<20s} {v:+.4f}")
+    for k, v in result["checks"].items():
+        print(f"  feature  {k:<34s} {'ok' if v else 'NOT MET'}")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    if args.write:
+        target = Path(__file__).resolve().parent.parent / "soft_tube_gym" / "physics" / "params.py"
+        write_params(result, target)
+        print(f"wrote {target}")
+    return 0 if all(result["checks"].values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""How far ``h`` dips below zero with the input held for ``dt`` (paper's scenario).
+
+``python -m shields.dip [--dt 4e-4 2e-4 1e-4 5e-5]``
+
+For each ``dt`` prints the minimum ``h`` (J/m^3) of the correct HOCBF without and with the
+sampled-data check, and of the paper's printed constraint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from shields.barriers import MaterialBarrier
+from shields.scenario import ALPHA, T_END_S, W_SAFE_J_M3, nominal_pressure
+from shields.shield import HOCBFShield
+from soft_tube_gym.physics.params import TubeParams
+
+
+def min_h(dt: float, form: str, sampled: bool, params: TubeParams | None = None) -> float:
+    """Minimum ``h`` over the paper's scenario integrated at step ``dt`` (s)."""
+    barrier = MaterialBarrier(W_SAFE_J_M3, ALPHA, ALPHA, form=form)  # type: ignore[arg-type]
+    shield = HOCBFShield(params or TubeParams(), (barrier,), dt=dt, sampled_data=sampled)
+    t = np.arange(round(T_END_S / dt)) * dt
+    return float(shield.run([1.0, 1.0, 0.0, 0.0], nominal_pressure(t)).h.min())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m shields.dip",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--dt", type=float, nargs="+", default=[4e-4, 2e-4, 1e-4, 5e-5])
+    args = ap.parse_args(argv)
+    print(f"{'dt (s)':>10} {'correct, no check':>18} {'correct + check':>16} {'paper form':>12}")
+    for dt in args.dt:
+        print(
+            f"{dt:10.2e} {min_h(dt, 'correct', False):18.4g} {min_h(dt, 'correct', True):16.4g}"
+            f" {min_h(dt, 'paper', False):12.4g}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

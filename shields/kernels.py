@@ -1,0 +1,455 @@
+"""Compiled kernels of the HOCBF-QP shield (numba).
+
+A set of barriers is a float array ``B`` of shape ``(m, B_SIZE)``, one row per barrier:
+
+====  ==========================================================================
+col   meaning
+====  ==========================================================================
+0     type: ``BARRIER_MATERIAL`` (``h = W_safe - W``) or ``BARRIER_MAX_STRETCH``
+      (``h = lam_max - lam_i``)
+1     material: ``W_safe`` in J/m^3; max stretch: index ``i`` (0 = lam_t, 1 = lam_z)
+2     max stretch: ``lam_max`` (dimensionless); unused for material
+3     ``alpha1`` in 1/s
+4     ``alpha2`` in 1/s
+5     form: ``FORM_CORRECT`` or ``FORM_PAPER`` (the paper's printed constraint, missing the
+      ``alpha1 h'`` term of ``psi1'``)
+====  ==========================================================================
+
+Each barrier gives one linear row ``a u <= b`` on the pressure ``u`` (Pa), from
+``psi2 = h'' + (a1 + a2) h' + a1 a2 h >= 0`` (SPEC section 3).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from soft_tube_gym.physics.kernels import (
+    P_AT,
+    P_AZ,
+    P_C0,
+    P_C1,
+    P_ETA,
+    P_KIND,
+    P_MT,
+    P_MZ,
+    P_RI,
+    P_Z,
+    energy_grad,
+    energy_grad_hess,
+    rk4,
+)
+
+BARRIER_MATERIAL = 0
+BARRIER_MAX_STRETCH = 1
+FORM_CORRECT = 0
+FORM_PAPER = 1
+B_SIZE = 6
+
+#: Solver status codes (see :class:`shields.qp.Status`).
+STATUS_INACTIVE = 0
+STATUS_ACTIVE = 1
+STATUS_INFEASIBLE = 2
+STATUS_SAMPLED_CORRECTED = 3
+STATUS_SAMPLED_FAILED = 4
+
+_jit = nb.njit(cache=True, nogil=True)
+
+
+@_jit
+def barrier_terms(
+    p: np.ndarray, row: np.ndarray, lt: float, lz: float, dlt: float, dlz: float
+) -> tuple[float, float, float, float]:
+    """``(h, h', a, b)`` of one barrier at a state: its value, rate, and row ``a u <= b``."""
+    mt = p[P_MT]
+    mz = p[P_MZ]
+    at = p[P_AT]
+    az = p[P_AZ]
+    eta = p[P_ETA]
+    a1 = row[3]
+    a2 = row[4]
+    ri = p[P_RI]
+    fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz / mt  # M^-1 Fext
+    fxz = math.pi * ri * ri * lt * lt / mz
+    if row[0] == BARRIER_MAX_STRETCH:
+        i = int(row[1])
+        if i == 0:
+            lam, dlam, gx = lt, dlt, fxt
+        else:
+            lam, dlam, gx = lz, dlz, fxz
+        _, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
+        if i == 0:
+            drift_acc = -(eta * at * dlt + at * lt * gt) / mt
+        else:
+            drift_acc = -(eta * az * dlz + az * lz * gz) / mz
+        h = row[2] - lam
+        hd = -dlam
+        # h'' = -lam'' = -drift_acc - gx u
+        lf2 = -drift_acc
+        lglf = -gx
+    else:
+        w, gt, gz, htt, htz, hzz = energy_grad_hess(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
+        h = row[1] - w
+        hd = -(gt * dlt + gz * dlz)
+        # drift part of lam'': -M^-1 (Fv + Fe)
+        ft = -(eta * at * dlt + at * lt * gt) / mt
+        fz = -(eta * az * dlz + az * lz * gz) / mz
+        quad = dlt * (htt * dlt + htz * dlz) + dlz * (htz * dlt + hzz * dlz)
+        lf2 = -quad - (gt * ft + gz * fz)
+        lglf = -(gt * fxt + gz * fxz)
+    # psi2 = lf2 + lglf u + K >= 0   <=>   (-lglf) u <= lf2 + K
+    if row[5] == FORM_PAPER:
+        k = a2 * (hd + a1 * h)
+    else:
+        k = (a1 + a2) * hd + a1 * a2 * h
+    return h, hd, -lglf, lf2 + k
+
+
+@_jit
+def project(
+    a: np.ndarray, b: np.ndarray, m: int, u_nom: float, lo: float, hi: float
+) -> tuple[float, int, float]:
+    """Closed-form solution of ``min 1/2 (u - u_nom)^2`` s.t. ``a_i u <= b_i``, ``lo <= u <= hi``.
+
+    Returns ``(u, status, slack)``. When the rows and bounds conflict, or a row's coefficient
+    vanishes with a negative right-hand side, the returned ``u`` is the bounded input that
+    minimises the largest violation (measured in Pa along each row), the status is
+    ``STATUS_INFEASIBLE`` and ``slack`` is the largest remaining violation ``max(a_i u - b_i)``.
+    """
+    low = -math.inf
+    up = math.inf
+    dead = 0.0  # violation of rows whose coefficient vanished: u cannot change it
+    for i in range(m):
+        ai = a[i]
+        bi = b[i]
+        if not (math.isfinite(ai) and math.isfinite(bi)):
+            dead = math.inf  # a non-finite row (invalid state): never passes silently
+            continue
+        c = bi / ai if ai != 0.0 else math.nan
+        if not math.isfinite(c):  # the coefficient vanished: u cannot change this row
+            if bi < 0.0:
+                dead = max(dead, -bi)
+            continue
+        if ai > 0.0:
+            up = min(up, c)
+        else:
+            low = max(low, c)
+    feasible = dead == 0.0
+    if low > up:  # rows conflict with each other: split the difference
+        feasible = False
+        u = 0.5 * (low + up)
+    else:
+        u = min(max(u_nom, low), up)
+    if u < lo or u > hi:
+        # clipping to the bounds keeps every row only if the two intervals meet
+        if max(low, lo) > min(up, hi):
+            feasible = False
+        u = min(max(u, lo), hi)
+    slack = dead
+    for i in range(m):
+        if math.isfinite(a[i]) and math.isfinite(b[i]):
+            slack = max(slack, a[i] * u - b[i])
+    if not feasible:
+        return u, STATUS_INFEASIBLE, slack
+    if u != u_nom:
+        return u, STATUS_ACTIVE, 0.0
+    return u, STATUS_INACTIVE, 0.0
+
+
+@_jit
+def rows(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    a: np.ndarray,
+    b: np.ndarray,
+) -> float:
+    """Fill ``a``, ``b`` with every barrier's row at a state; return the smallest ``h``."""
+    hmin = math.inf
+    for i in range(B.shape[0]):
+        h, _, ai, bi = barrier_terms(p, B[i], lt, lz, dlt, dlz)
+        a[i] = ai
+        b[i] = bi
+        hmin = min(hmin, h)
+    return hmin
+
+
+@_jit
+def next_margin(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u: float,
+    dt: float,
+) -> float:
+    """Smallest of ``h`` and ``psi1 / alpha1`` (J/m^3) over all barriers at the next RK4 state."""
+    nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, u, dt)
+    worst = math.inf
+    for i in range(B.shape[0]):
+        h, hd, _, _ = barrier_terms(p, B[i], nt, nz, ndt, ndz)
+        psi1_scaled = h + hd / B[i, 3]
+        worst = min(worst, h, psi1_scaled)
+    if not math.isfinite(worst):
+        return -math.inf
+    return worst
+
+
+@_jit
+def sampled_correction(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u: float,
+    lo: float,
+    hi: float,
+    dt: float,
+) -> tuple[float, bool]:
+    """Move ``u`` (one-dimensional search) until the next RK4 state is in ``C1 ∩ C2``.
+
+    The QP enforces the continuous-time condition at the sample; with the input held over
+    ``dt`` the next state can still leave ``C1 ∩ C2`` by ``O(dt^3)``. The next state is
+    nearly affine in ``u``, so a secant iteration on ``margin(u)`` (see :func:`next_margin`),
+    safeguarded by bisection, finds the input nearest the QP's answer whose next state is
+    safe. The search goes towards the side on which the margin grows: lower pressure on the
+    stretched side of the safe set, higher pressure on the compressed side (``lam < 1``, where
+    ``W`` grows as the pressure falls). Returns ``(u, ok)``; ``ok`` is false when no admissible
+    input on that side keeps the next state safe (then the admissible input with the largest
+    margin found by the search is returned).
+    """
+    m0 = next_margin(p, B, lt, lz, dlt, dlz, u, dt)
+    if m0 >= 0.0:
+        return u, True
+    scale = max(abs(u), 1.0)
+    step = 1e-3 * max(abs(u), 1000.0)
+    # the side on which the margin grows (lower pressure unless raising it helps more)
+    m_dn = next_margin(p, B, lt, lz, dlt, dlz, max(u - step, lo), dt) if u > lo else -math.inf
+    m_up = next_margin(p, B, lt, lz, dlt, dlz, min(u + step, hi), dt) if u < hi else -math.inf
+    sign = -1.0 if m_dn >= m_up else 1.0
+    # expand a step towards that side until the next state is safe (or the bound is hit)
+    lower = u
+    m_low = m0
+    best_u, best_m = u, m0
+    for _ in range(40):
+        lower = min(max(u + sign * step, lo), hi)
+        m_low = next_margin(p, B, lt, lz, dlt, dlz, lower, dt)
+        if m_low > best_m:
+            best_u, best_m = lower, m_low
+        if m_low >= 0.0 or lower <= lo or lower >= hi:
+            break
+        step *= 4.0
+    if m_low < 0.0:
+        return best_u, False
+    # bracket [lower (safe), u (unsafe)]; secant from the safe end, bisection as safeguard
+    safe_u, safe_m = lower, m_low
+    bad_u, bad_m = u, m0
+    for _ in range(60):
+        cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
+        # aim slightly inside the safe side, never outside the bracket
+        cand = safe_u + 0.999999 * (cand - safe_u)
+        if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
+            cand = 0.5 * (safe_u + bad_u)
+        mc = next_margin(p, B, lt, lz, dlt, dlz, cand, dt)
+        if mc >= 0.0:
+            safe_u, safe_m = cand, mc
+            if mc <= 1e-9 * (abs(B[0, 1]) + 1.0):
+                break
+        else:
+            bad_u, bad_m = cand, mc
+        if abs(bad_u - safe_u) <= 1e-12 * scale:
+            break
+    return min(max(safe_u, lo), hi), True
+
+
+@_jit
+def shielded_rk4(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u_nom: float,
+    lo: float,
+    hi: float,
+    dt: float,
+    sampled: bool,
+    a: np.ndarray,
+    b: np.ndarray,
+) -> tuple[float, float, float, float, float, int, float, float]:
+    """Project ``u_nom`` at the state, optionally correct for the hold, then step RK4.
+
+    Returns ``(lt', lz', dlt', dlz', u, status, slack, h)`` with ``h`` the smallest barrier value
+    at the state before the step. ``a`` and ``b`` are work arrays of length ``len(B)``.
+    """
+    m = B.shape[0]
+    h = rows(p, B, lt, lz, dlt, dlz, a, b)
+    u, status, slack = project(a, b, m, u_nom, lo, hi)
+    if sampled:
+        uc, ok = sampled_correction(p, B, lt, lz, dlt, dlz, u, lo, hi, dt)
+        if not ok:
+            status = STATUS_SAMPLED_FAILED
+        elif uc != u:
+            status = STATUS_SAMPLED_CORRECTED
+        u = uc
+    nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, u, dt)
+    return nt, nz, ndt, ndz, u, status, slack, h
+
+
+@_jit
+def run_shielded(
+    p: np.ndarray,
+    B: np.ndarray,
+    s0: np.ndarray,
+    u_nom: np.ndarray,
+    lo: float,
+    hi: float,
+    dt: float,
+    sampled: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Shielded open-loop run: states ``(n+1, 4)``, applied ``u`` ``(n,)``, status, slack, ``h``.
+
+    ``h`` has ``n + 1`` entries (the smallest barrier value at each state).
+    """
+    n = u_nom.shape[0]
+    m = B.shape[0]
+    a = np.empty(m)
+    b = np.empty(m)
+    traj = np.empty((n + 1, 4))
+    us = np.empty(n)
+    st = np.empty(n, dtype=np.int64)
+    sl = np.empty(n)
+    hs = np.empty(n + 1)
+    lt, lz, dlt, dlz = s0[0], s0[1], s0[2], s0[3]
+    traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = lt, lz, dlt, dlz
+    for k in range(n):
+        lt, lz, dlt, dlz, u, status, slack, h = shielded_rk4(
+            p, B, lt, lz, dlt, dlz, u_nom[k], lo, hi, dt, sampled, a, b
+        )
+        traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = lt, lz, dlt, dlz
+        us[k] = u
+        st[k] = status
+        sl[k] = slack
+        hs[k] = h
+    hs[n] = rows(p, B, lt, lz, dlt, dlz, a, b)
+    return traj, us, st, sl, hs
+
+
+@_jit
+def shielded_hold(
+    p_plant: np.ndarray,
+    p_model: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u_nom: float,
+    lo: float,
+    hi: float,
+    dt: float,
+    n: int,
+    sampled: bool,
+    a: np.ndarray,
+    b: np.ndarray,
+    stats: np.ndarray,
+) -> tuple[float, float, float, float, float, bool]:
+    """``n`` physics steps of the plant, the pressure projected by the shield at every one.
+
+    The shield's rows use ``p_model`` (its model of the plant); the plant is integrated with
+    ``p_plant``. Returns ``(state..., max plant W over the new states, ok)`` like
+    :func:`soft_tube_gym.physics.kernels.hold`, and fills ``stats`` with: last applied ``u``,
+    mean applied ``u``, largest ``|u - u_nom|``, number of steps the shield changed ``u``,
+    worst status, largest slack, smallest barrier ``h`` seen at the steps' states.
+    """
+    m = B.shape[0]
+    w_max = -math.inf
+    u_sum = 0.0
+    dev = 0.0
+    n_act = 0
+    worst = 0
+    slack_max = 0.0
+    h_min = math.inf
+    u = u_nom
+    for k in range(n):
+        h = rows(p_model, B, lt, lz, dlt, dlz, a, b)
+        u, status, slack = project(a, b, m, u_nom, lo, hi)
+        if sampled:
+            uc, ok_c = sampled_correction(p_model, B, lt, lz, dlt, dlz, u, lo, hi, dt)
+            if not ok_c:
+                status = STATUS_SAMPLED_FAILED
+            elif uc != u:
+                status = max(status, STATUS_SAMPLED_CORRECTED)
+            u = uc
+        h_min = min(h_min, h)
+        if u != u_nom:
+            n_act += 1
+            dev = max(dev, abs(u - u_nom))
+        worst = max(worst, status)
+        slack_max = max(slack_max, slack)
+        u_sum += u
+        lt, lz, dlt, dlz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
+        valid = math.isfinite(lt) and math.isfinite(lz) and math.isfinite(dlt)
+        valid = valid and math.isfinite(dlz) and lt > 0.0 and lz > 0.0
+        if not valid:
+            stats[0], stats[1], stats[2], stats[3] = u, u_sum / (k + 1), dev, n_act
+            stats[4], stats[5], stats[6] = worst, slack_max, h_min
+            return lt, lz, dlt, dlz, math.inf, False
+        w_max = max(w_max, energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0])
+    stats[0], stats[1], stats[2], stats[3] = u, u_sum / n, dev, n_act
+    stats[4], stats[5], stats[6] = worst, slack_max, h_min
+    return lt, lz, dlt, dlz, w_max, True
+
+
+@_jit
+def shielded_hold_batch(
+    P_plant: np.ndarray,
+    p_model: np.ndarray,
+    B: np.ndarray,
+    S: np.ndarray,
+    U: np.ndarray,
+    lo: float,
+    hi: float,
+    dt: float,
+    n: int,
+    sampled: bool,
+    out: np.ndarray,
+    w_max: np.ndarray,
+    ok: np.ndarray,
+    stats: np.ndarray,
+) -> None:
+    """:func:`shielded_hold` for every row of ``S`` (N, 4); ``stats`` is (N, 7)."""
+    m = B.shape[0]
+    a = np.empty(m)
+    b = np.empty(m)
+    shared = P_plant.shape[0] == 1
+    for i in range(S.shape[0]):
+        pp = P_plant[0] if shared else P_plant[i]
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], ok[i] = shielded_hold(
+            pp,
+            p_model,
+            B,
+            S[i, 0],
+            S[i, 1],
+            S[i, 2],
+            S[i, 3],
+            U[i],
+            lo,
+            hi,
+            dt,
+            n,
+            sampled,
+            a,
+            b,
+            stats[i],
+        )

@@ -1,0 +1,140 @@
+"""Reproduce the paper's simulation study.
+
+``python -m shields.paper --out DIR [--form correct|paper] [--no-sampled-data] [--force]``
+
+Writes ``DIR/trajectory.csv`` (``t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h``, SI units, one
+row per ``dt``: the state before the step and the input applied over it), ``DIR/params.json``,
+``DIR/summary.json`` and the figures ``safe_set.png``, ``run.png``, ``trajectory.png`` (and
+``form_comparison.png`` with ``--form paper``), then prints a short summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from shields import plots
+from shields.qp import Status
+from shields.scenario import (
+    ALPHA,
+    DT_S,
+    W_SAFE_J_M3,
+    run_paper_scenario,
+    scenario_features,
+    time_grid,
+)
+from shields.shield import ShieldedRun
+from soft_tube_gym.physics.params import TubeParams
+
+CSV_HEADER = "t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h"
+OUTPUTS = (
+    "trajectory.csv",
+    "params.json",
+    "summary.json",
+    "safe_set.png",
+    "run.png",
+    "trajectory.png",
+)
+
+
+def write_trajectory_csv(path: Path, t: np.ndarray, run: ShieldedRun) -> None:
+    """One row per step: time, state before the step, nominal and applied input, ``h``."""
+    table = np.column_stack([t, run.states[:-1], run.u_nom, run.u_safe, run.h[:-1]])
+    np.savetxt(path, table, delimiter=",", header=CSV_HEADER, comments="", fmt="%.17g")
+
+
+def params_record(params: TubeParams, form: str, sampled_data: bool) -> dict[str, object]:
+    g = params.geometry
+    return {
+        "mu": params.material.shear_modulus_pa,
+        "eta": params.damping_pa_s,
+        "rho": params.density_kg_m3,
+        "W_safe": W_SAFE_J_M3,
+        "alpha1": ALPHA,
+        "alpha2": ALPHA,
+        "dt": DT_S,
+        "Ri": g.inner_radius_m,
+        "Ro": g.outer_radius_m,
+        "Z": g.length_m,
+        "form": form,
+        "sampled_data": sampled_data,
+        "material": type(params.material).__name__,
+        "units": "SI: Pa, Pa*s, kg/m^3, J/m^3, 1/s, s, m",
+    }
+
+
+def summarise(run: ShieldedRun) -> dict[str, object]:
+    f = scenario_features(run)
+    corrected = int(np.sum(run.status == Status.SAMPLED_CORRECTED))
+    return {**f.as_dict(), "checks": f.checks, "sampled_data_corrections": corrected}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m shields.paper",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument(
+        "--form",
+        choices=("correct", "paper"),
+        default="correct",
+        help="HOCBF constraint: the correct form (default) or the paper's literal one",
+    )
+    ap.add_argument(
+        "--no-sampled-data",
+        action="store_true",
+        help="plain continuous-time HOCBF-QP, without the check of the next state",
+    )
+    ap.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
+    args = ap.parse_args(argv)
+
+    out: Path = args.out
+    existing = [name for name in OUTPUTS if (out / name).exists()]
+    if existing and not args.force:
+        print(
+            f"error: {out} already holds {', '.join(existing)}; pass --force to overwrite",
+            file=sys.stderr,
+        )
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    sampled = not args.no_sampled_data and args.form == "correct"
+    params = TubeParams()
+    t = time_grid()
+    run = run_paper_scenario(params, form=args.form, sampled_data=sampled)
+
+    write_trajectory_csv(out / "trajectory.csv", t, run)
+    (out / "params.json").write_text(
+        json.dumps(params_record(params, args.form, sampled), indent=2)
+    )
+    summary = summarise(run)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plots.plot_safe_set(out / "safe_set.png", params.material, W_SAFE_J_M3)
+    label = {"correct": "correct HOCBF", "paper": "paper's printed constraint"}[args.form]
+    plots.plot_run(out / "run.png", t, run, f"Shielded run ({label})")
+    runs = {label: run}
+    if args.form == "paper":
+        runs["correct HOCBF"] = run_paper_scenario(params, form="correct", sampled_data=True)
+        plots.plot_form_comparison(out / "form_comparison.png", t, runs)
+    plots.plot_trajectory(out / "trajectory.png", params.material, W_SAFE_J_M3, runs)
+
+    print(f"paper scenario, form={args.form}, sampled-data check={'on' if sampled else 'off'}")
+    print(f"  mu = {params.material.shear_modulus_pa:g} Pa, eta = {params.damping_pa_s:g} Pa*s")
+    print(f"  peak safe pressure   {summary['peak_safe_pressure_pa']:9.1f} Pa")
+    print(f"  plateau pressure     {summary['plateau_pressure_pa']:9.1f} Pa")
+    print(
+        f"  shield active        {summary['first_active_s']:.4f} s .. "
+        f"{summary['last_active_s']:.4f} s"
+    )
+    print(f"  minimum h            {summary['h_min_j_m3']:+.6g} J/m^3")
+    print(f"  wrote {', '.join(sorted(p.name for p in out.iterdir()))} to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
