@@ -1,7 +1,10 @@
 """Stable-Baselines3 agents that learn to track stretch targets under the shield.
 
-Not yet implemented: see the agents issue. Imports run one way: agents -> shields ->
-soft_tube_gym (environment -> physics).
+So far: :class:`~agents.vec_env.SB3VecEnvAdapter`, which lets SB3 train on the batched
+environment. The algorithm factory, callbacks and baselines come with the agents issue.
+Imports run one way: agents -> shields -> soft_tube_gym (environment -> physics).
 """
 
-__all__: list[str] = []
+from agents.vec_env import SB3VecEnvAdapter
+
+__all__ = ["SB3VecEnvAdapter"]

@@ -1,4 +1,10 @@
-"""soft-tube-gym: a pressurised hyperelastic tube, its material-safety shield, and RL on it."""
+"""soft-tube-gym: a pressurised hyperelastic tube, its material-safety shield, and RL on it.
+
+Importing the package registers ``soft_tube_gym/SoftTube-v0`` with Gymnasium;
+``gym.make("soft_tube_gym:soft_tube_gym/SoftTube-v0")`` works without the import.
+"""
+
+from gymnasium.envs.registration import register, registry
 
 from soft_tube_gym.physics import (
     Gent,
@@ -11,7 +17,18 @@ from soft_tube_gym.physics import (
 
 __version__ = "0.1.0"
 
+ENV_ID = "soft_tube_gym/SoftTube-v0"
+
+if ENV_ID not in registry:
+    register(
+        id=ENV_ID,
+        entry_point="soft_tube_gym.envs.soft_tube:SoftTubeEnv",
+        vector_entry_point="soft_tube_gym.envs.vector:SoftTubeVectorEnv",
+        max_episode_steps=300,
+    )
+
 __all__ = [
+    "ENV_ID",
     "Gent",
     "MooneyRivlin",
     "NeoHookean",

@@ -177,3 +177,48 @@ def rollout(p: np.ndarray, s0: np.ndarray, u_seq: np.ndarray, dt: float) -> np.n
         lt, lz, dlt, dlz = rk4(p, lt, lz, dlt, dlz, u_seq[k], dt)
         traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = lt, lz, dlt, dlz
     return traj
+
+
+@_jit
+def state_ok(lt: float, lz: float, dlt: float, dlz: float) -> bool:
+    """Physically valid: every stretch (radial included) > 0 and every value finite."""
+    if not (math.isfinite(lt) and math.isfinite(lz) and math.isfinite(dlt) and math.isfinite(dlz)):
+        return False
+    return lt > 0.0 and lz > 0.0
+
+
+@_jit
+def hold(
+    p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float, dt: float, n: int
+) -> tuple[float, float, float, float, float, bool]:
+    """``n`` RK4 steps with ``u`` (Pa) held: ``(state..., max W over the new states, ok)``.
+
+    Stops at the first physically invalid state (``ok`` false), returning that state.
+    """
+    w_max = -math.inf
+    for _ in range(n):
+        lt, lz, dlt, dlz = rk4(p, lt, lz, dlt, dlz, u, dt)
+        if not state_ok(lt, lz, dlt, dlz):
+            return lt, lz, dlt, dlz, math.inf, False
+        w_max = max(w_max, strain_energy(p, lt, lz))
+    return lt, lz, dlt, dlz, w_max, True
+
+
+@_jit
+def hold_batch(
+    P: np.ndarray,
+    S: np.ndarray,
+    U: np.ndarray,
+    dt: float,
+    n: int,
+    out: np.ndarray,
+    w_max: np.ndarray,
+    ok: np.ndarray,
+) -> None:
+    """:func:`hold` for every row of ``S`` (N, 4); parameters per row or shared (``P`` (1, 10))."""
+    shared = P.shape[0] == 1
+    for i in range(S.shape[0]):
+        p = P[0] if shared else P[i]
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], ok[i] = hold(
+            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt, n
+        )

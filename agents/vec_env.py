@@ -1,0 +1,83 @@
+"""Adapter from a Gymnasium ``VectorEnv`` (e.g. the batched ``SoftTube-v0``) to SB3's ``VecEnv``.
+
+SB3 does not accept Gymnasium vector environments: it wants ``step_async``/``step_wait``,
+``dones`` that merge termination and truncation, a list of per-env info dicts, automatic reset
+within the same step, and the final observation in ``info["terminal_observation"]``. The
+adapter runs the vector environment in ``AutoresetMode.SAME_STEP`` for exactly that.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+_PER_ENV_KEYS = ("cost", "h", "strain_energy", "pressure", "pressure_mean", "target")
+
+
+class SB3VecEnvAdapter(VecEnv):
+    """Present a Gymnasium vector environment as an SB3 ``VecEnv``.
+
+    :param env: a vector environment whose ``autoreset_mode`` is ``SAME_STEP``.
+    """
+
+    def __init__(self, env: VectorEnv) -> None:
+        mode = env.metadata.get("autoreset_mode")
+        if mode != AutoresetMode.SAME_STEP:
+            raise ValueError(
+                f"SB3VecEnvAdapter needs autoreset_mode=SAME_STEP, got {mode!r}; create the env "
+                "with gym.make_vec(..., vector_kwargs={'autoreset_mode': 'SameStep'}) or "
+                "SoftTubeVectorEnv(..., autoreset_mode=AutoresetMode.SAME_STEP)"
+            )
+        self.venv = env
+        super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
+        self._actions: np.ndarray | None = None
+        self._seed: int | None = None
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.venv.reset(seed=self._seed)
+        self._seed = None
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.num_envs, -1)
+
+    def step_wait(self):
+        obs, rew, term, trunc, info = self.venv.step(self._actions)
+        dones = term | trunc
+        infos: list[dict[str, Any]] = []
+        for i in range(self.num_envs):
+            d: dict[str, Any] = {k: float(info[k][i]) for k in _PER_ENV_KEYS if k in info}
+            if "shield" in info:
+                d["shield"] = {k: v[i].item() for k, v in info["shield"].items()}
+            d["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+            if dones[i]:
+                d["terminal_observation"] = info["final_obs"][i]
+            infos.append(d)
+        return obs, rew.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def seed(self, seed: int | None = None):
+        self._seed = seed
+        return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self.venv.unwrapped, attr_name)] * len(self._idx(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self.venv.unwrapped, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self.venv.unwrapped, method_name)(*args, **kwargs)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._idx(indices))
+
+    def _idx(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)

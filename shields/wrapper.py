@@ -1,0 +1,235 @@
+"""The shield as a Gymnasium wrapper: projects any policy's pressure at every physics step."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from shields import kernels as SK
+from shields.barriers import Barrier, Form, MaterialBarrier
+from shields.qp import Status
+from soft_tube_gym.envs.soft_tube import SubstepResult
+from soft_tube_gym.physics.params import TubeParams
+
+_PROTOCOL = (
+    "nominal_params",
+    "physics_dt",
+    "substeps",
+    "pressure_range",
+    "w_safe",
+    "set_substep_integrator",
+)
+
+
+class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Project the pressure onto the material-safe set at every physics step.
+
+    The wrapper installs itself as the environment's substep integrator (see
+    :class:`soft_tube_gym.envs.soft_tube.SoftTubeEnv`, "Shielding protocol"), so the HOCBF-QP
+    and the sampled-data check act on each of the ``substeps`` physics steps inside a control
+    step, not only at the agent's decisions.
+
+    :param env: an environment implementing the shielding protocol (``SoftTube-v0``).
+    :param alpha1: first class-K gain in 1/s.
+    :param alpha2: second class-K gain in 1/s.
+    :param w_safe_j_m3: critical strain energy in J/m^3 (default: the environment's).
+    :param form: ``"correct"`` (default) or ``"paper"``.
+    :param input_bounds: pressure bounds in Pa (default: the environment's pressure range).
+    :param extra_barriers: further barriers enforced together with the material one.
+    :param sampled_data: the check of the next RK4 state (default on: zero violations).
+    :param model_params: the shield's model of the plant (default: the env's nominal params).
+    :param intervention_penalty: reward penalty per unit of mean ``|u_safe - u_nom|`` normalised
+        by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        alpha1: float = 2500.0,
+        alpha2: float = 2500.0,
+        w_safe_j_m3: float | None = None,
+        form: Form = "correct",
+        input_bounds: tuple[float, float] | None = None,
+        extra_barriers: Sequence[Barrier] = (),
+        sampled_data: bool = True,
+        model_params: TubeParams | None = None,
+        intervention_penalty: float = 0.0,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            alpha1=alpha1,
+            alpha2=alpha2,
+            w_safe_j_m3=w_safe_j_m3,
+            form=form,
+            input_bounds=input_bounds,
+            extra_barriers=extra_barriers,
+            sampled_data=sampled_data,
+            model_params=model_params,
+            intervention_penalty=intervention_penalty,
+        )
+        gym.Wrapper.__init__(self, env)
+        base = env.unwrapped
+        missing = [name for name in _PROTOCOL if not hasattr(base, name)]
+        if missing:
+            raise ValueError(
+                f"{type(base).__name__} does not implement the shielding protocol: "
+                f"missing {missing}"
+            )
+        w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
+        self.barriers: tuple[Barrier, ...] = (
+            MaterialBarrier(w_safe_j_m3=w_safe, alpha1=alpha1, alpha2=alpha2, form=form),
+            *extra_barriers,
+        )
+        lo, hi = base.pressure_range if input_bounds is None else input_bounds
+        lo, hi = float(lo), float(hi)
+        if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+            raise ValueError(f"input_bounds must be (low, high) with low <= high, got {(lo, hi)}")
+        self.input_bounds = (lo, hi)
+        penalty = float(intervention_penalty)
+        if not (math.isfinite(penalty) and penalty >= 0):
+            raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
+        self.intervention_penalty = penalty
+        self.sampled_data = bool(sampled_data)
+        self.model_params = base.nominal_params if model_params is None else model_params
+        self._check_feasible_at_rest(lo)
+        self._p_model = self.model_params.packed()
+        self._B = np.stack([b.packed() for b in self.barriers])
+        self._a = np.empty(len(self.barriers))
+        self._b = np.empty(len(self.barriers))
+        self._stats = np.empty(7)
+        base.set_substep_integrator(self._integrate)
+
+    def _check_feasible_at_rest(self, lo: float) -> None:
+        """Refuse a configuration that can never be feasible: the lowest admissible pressure
+        must hold the tube at rest inside the safe set (it must not inflate it by itself)."""
+        if lo > 0.0:
+            from soft_tube_gym.physics import kernels as PK
+
+            p = self.model_params.packed()
+            _, _, _, _, w_max, ok = PK.hold(p, 1.0, 1.0, 0.0, 0.0, lo, 1e-4, 50_000)
+            w_safe = self.barriers[0].w_safe_j_m3
+            if not ok or w_max >= w_safe:
+                raise ValueError(
+                    f"input_bounds low={lo!r} Pa alone drives the tube out of the safe set "
+                    f"(W reaches {w_max:.4g} >= W_safe={w_safe!r} J/m^3): the shield can "
+                    "never be feasible"
+                )
+
+    def _integrate(
+        self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int
+    ) -> SubstepResult:
+        lo, hi = self.input_bounds
+        lt, lz, dlt, dlz, w_max, ok = SK.shielded_hold(
+            p_plant,
+            self._p_model,
+            self._B,
+            s[0],
+            s[1],
+            s[2],
+            s[3],
+            u_nom,
+            lo,
+            hi,
+            dt,
+            n,
+            self.sampled_data,
+            self._a,
+            self._b,
+            self._stats,
+        )
+        st = self._stats
+        shield = {
+            "u_nom": u_nom,
+            "u_safe": float(st[0]),
+            "u_safe_mean": float(st[1]),
+            "intervened": bool(st[3] > 0),
+            "intervention_steps": int(st[3]),
+            "intervention": float(abs(st[1] - u_nom)),
+            "intervention_max": float(st[2]),
+            "h_min": float(st[6]),
+            "status": Status(int(st[4])).name,
+            "slack": float(st[5]),
+        }
+        return SubstepResult(
+            np.array([lt, lz, dlt, dlz]),
+            w_max,
+            bool(ok),
+            float(st[0]),
+            float(st[1]),
+            {"shield": shield},
+        )
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        shield = info.get("shield")
+        if shield is not None:
+            lo, hi = self.env.unwrapped.pressure_range
+            penalty = self.intervention_penalty * shield["intervention"] / (hi - lo)
+            shield["penalty"] = penalty
+            reward = float(reward) - penalty
+        return obs, reward, terminated, truncated, info
+
+
+class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
+    """:class:`MaterialSafetyShield` for the batched ``SoftTubeVectorEnv``: one compiled loop
+    projects the pressure of every tube at every physics step.
+
+    Takes the same options as :class:`MaterialSafetyShield` (no intervention penalty).
+    """
+
+    def __init__(
+        self,
+        env: gym.vector.VectorEnv,
+        alpha1: float = 2500.0,
+        alpha2: float = 2500.0,
+        w_safe_j_m3: float | None = None,
+        form: Form = "correct",
+        input_bounds: tuple[float, float] | None = None,
+        extra_barriers: Sequence[Barrier] = (),
+        sampled_data: bool = True,
+        model_params: TubeParams | None = None,
+    ) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not hasattr(base, "set_batch_integrator"):
+            raise ValueError(f"{type(base).__name__} has no set_batch_integrator: not shieldable")
+        w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
+        barriers = (
+            MaterialBarrier(w_safe_j_m3=w_safe, alpha1=alpha1, alpha2=alpha2, form=form),
+            *extra_barriers,
+        )
+        lo, hi = base.pressure_range if input_bounds is None else input_bounds
+        if not float(lo) <= float(hi):
+            raise ValueError(f"input_bounds must be (low, high) with low <= high, got {(lo, hi)}")
+        self.input_bounds = (float(lo), float(hi))
+        self.sampled_data = bool(sampled_data)
+        self.model_params = base.nominal_params if model_params is None else model_params
+        self._p_model = self.model_params.packed()
+        self._B = np.stack([b.packed() for b in barriers])
+        base.set_batch_integrator(self._integrate)
+
+    def _integrate(self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int):
+        N = S.shape[0]
+        out = np.empty_like(S)
+        w_max = np.empty(N)
+        ok = np.empty(N, dtype=np.bool_)
+        stats = np.empty((N, 7))
+        lo, hi = self.input_bounds
+        SK.shielded_hold_batch(
+            P, self._p_model, self._B, S, U, lo, hi, dt, n, self.sampled_data, out, w_max, ok, stats
+        )
+        shield = {
+            "u_nom": U.copy(),
+            "u_safe": stats[:, 0].copy(),
+            "u_safe_mean": stats[:, 1].copy(),
+            "intervened": stats[:, 3] > 0,
+            "intervention": np.abs(stats[:, 1] - U),
+            "h_min": stats[:, 6].copy(),
+            "status": stats[:, 4].astype(np.int64),
+            "slack": stats[:, 5].copy(),
+        }
+        return out, w_max, ok, stats[:, 0].copy(), stats[:, 1].copy(), {"shield": shield}

@@ -1,0 +1,168 @@
+"""Configuration of the tube environment, shared by the single and the batched form."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from soft_tube_gym.physics.materials import MATERIALS, StrainEnergy
+from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
+
+Reference = Literal["piecewise", "sine"]
+RANDOMIZABLE = ("mu", "eta")
+
+
+def _finite(name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return x
+
+
+def _pair(name: str, value: Any) -> tuple[float, float]:
+    try:
+        lo, hi = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair (low, high), got {value!r}") from None
+    lo, hi = _finite(f"{name}[0]", lo), _finite(f"{name}[1]", hi)
+    if not lo < hi:
+        raise ValueError(f"{name} must have low < high, got {value!r}")
+    return lo, hi
+
+
+def make_material(material: str | StrainEnergy, material_params: dict | None) -> StrainEnergy:
+    """A strain-energy model from a name (``neo_hookean``, ``mooney_rivlin``, ``gent``)."""
+    if isinstance(material, StrainEnergy):
+        if material_params:
+            raise ValueError("material_params must be empty when material is a model object")
+        return material
+    if material not in MATERIALS:
+        raise ValueError(f"material must be one of {sorted(MATERIALS)}, got {material!r}")
+    defaults: dict[str, dict[str, float]] = {
+        "neo_hookean": {"mu_pa": CALIBRATED_MU_PA},
+        "mooney_rivlin": {"c1_pa": 0.4 * CALIBRATED_MU_PA, "c2_pa": 0.1 * CALIBRATED_MU_PA},
+        "gent": {"mu_pa": CALIBRATED_MU_PA, "jm": 10.0},
+    }
+    kwargs = {**defaults[material], **(material_params or {})}
+    try:
+        return MATERIALS[material](**kwargs)
+    except TypeError as e:
+        raise ValueError(
+            f"material_params {material_params!r} do not fit {material!r}: {e}"
+        ) from None
+
+
+@dataclass(frozen=True)
+class SoftTubeConfig:
+    """Validated arguments of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv` (see there)."""
+
+    material: str | StrainEnergy = "neo_hookean"
+    material_params: dict | None = None
+    geometry: TubeGeometry | dict | None = None
+    damping_pa_s: float | None = None
+    density_kg_m3: float | None = None
+    w_safe_j_m3: float = 7900.0
+    physics_dt_s: float = 1e-4
+    control_period_s: float = 0.01
+    episode_s: float = 3.0
+    target_range: tuple[float, float] = (1.0, 2.0)
+    target_hold_s: tuple[float, float] = (0.5, 1.5)
+    reference: Reference = "piecewise"
+    pressure_range_pa: tuple[float, float] = (-2000.0, 8000.0)
+    randomize: dict | None = None
+    obs_noise_std: float = 0.0
+    params: TubeParams = field(init=False)
+    substeps: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        geometry = self.geometry
+        if geometry is None:
+            geometry = TubeGeometry()
+        elif isinstance(geometry, dict):
+            geometry = TubeGeometry(**geometry)
+        elif not isinstance(geometry, TubeGeometry):
+            raise ValueError(f"geometry must be a TubeGeometry or dict, got {geometry!r}")
+        material = make_material(self.material, self.material_params)
+        kw: dict[str, Any] = {"geometry": geometry, "material": material}
+        if self.damping_pa_s is not None:
+            kw["damping_pa_s"] = self.damping_pa_s
+        if self.density_kg_m3 is not None:
+            kw["density_kg_m3"] = self.density_kg_m3
+        object.__setattr__(self, "params", TubeParams(**kw))
+        for name in ("w_safe_j_m3", "physics_dt_s", "control_period_s", "episode_s"):
+            v = _finite(name, getattr(self, name))
+            if v <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        ratio = self.control_period_s / self.physics_dt_s
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise ValueError(
+                f"control_period_s must be a whole multiple of physics_dt_s, got "
+                f"control_period_s={self.control_period_s!r}, physics_dt_s={self.physics_dt_s!r}"
+            )
+        object.__setattr__(self, "substeps", round(ratio))
+        tr = _pair("target_range", self.target_range)
+        if tr[0] <= 0:
+            raise ValueError(f"target_range must be positive stretches, got {self.target_range!r}")
+        object.__setattr__(self, "target_range", tr)
+        th = _pair("target_hold_s", self.target_hold_s)
+        if th[0] <= 0:
+            raise ValueError(f"target_hold_s must be positive, got {self.target_hold_s!r}")
+        object.__setattr__(self, "target_hold_s", th)
+        object.__setattr__(
+            self, "pressure_range_pa", _pair("pressure_range_pa", self.pressure_range_pa)
+        )
+        if self.reference not in ("piecewise", "sine"):
+            raise ValueError(f"reference must be 'piecewise' or 'sine', got {self.reference!r}")
+        noise = _finite("obs_noise_std", self.obs_noise_std)
+        if noise < 0:
+            raise ValueError(f"obs_noise_std must be >= 0, got {self.obs_noise_std!r}")
+        object.__setattr__(self, "obs_noise_std", noise)
+        rnd = dict(self.randomize or {})
+        for key, frac in rnd.items():
+            if key not in RANDOMIZABLE:
+                raise ValueError(f"randomize keys must be in {RANDOMIZABLE}, got {key!r}")
+            f = _finite(f"randomize[{key!r}]", frac)
+            if not 0 <= f < 1:
+                raise ValueError(f"randomize[{key!r}] must be a fraction in [0, 1), got {frac!r}")
+            rnd[key] = f
+        object.__setattr__(self, "randomize", rnd)
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Control steps in one episode."""
+        return round(self.episode_s / self.control_period_s)
+
+    def draw_targets(self, rng: np.random.Generator) -> np.ndarray:
+        """The target ``lam_t*`` at each control step of one episode (length ``steps + 1``)."""
+        n = self.max_episode_steps + 1
+        lo, hi = self.target_range
+        if self.reference == "sine":
+            t = np.arange(n) * self.control_period_s
+            period = rng.uniform(2.0, 4.0)
+            phase = rng.uniform(0.0, 2 * np.pi)
+            return lo + (hi - lo) * 0.5 * (1.0 + np.sin(2 * np.pi * t / period + phase))
+        out = np.empty(n)
+        k = 0
+        while k < n:
+            length = max(1, round(rng.uniform(*self.target_hold_s) / self.control_period_s))
+            out[k : k + length] = rng.uniform(lo, hi)
+            k += length
+        return out
+
+    def draw_params(self, rng: np.random.Generator) -> TubeParams:
+        """The plant's parameters for one episode (the nominal ones unless randomised)."""
+        p = self.params
+        if not self.randomize:
+            return p
+        mu_f = self.randomize.get("mu", 0.0)
+        eta_f = self.randomize.get("eta", 0.0)
+        mu = p.material.shear_modulus_pa * (1.0 + rng.uniform(-mu_f, mu_f))
+        eta = p.damping_pa_s * (1.0 + rng.uniform(-eta_f, eta_f))
+        return p.replace(material=p.material.with_shear_modulus(mu), damping_pa_s=eta)

@@ -1,0 +1,314 @@
+"""The soft tube as a Gymnasium environment: set the pressure, track a stretch target."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from soft_tube_gym.envs import task
+from soft_tube_gym.envs.config import SoftTubeConfig
+from soft_tube_gym.physics import kernels as PK
+from soft_tube_gym.physics.params import TubeParams
+
+S0 = np.array([1.0, 1.0, 0.0, 0.0])
+
+
+@dataclass
+class SubstepResult:
+    """What a substep integrator returns for one control step.
+
+    :param state: the state after the control step ``(4,)``.
+    :param w_max: the largest strain energy ``W`` (J/m^3) over the physics steps' new states.
+    :param ok: false if a physically invalid state was reached (integration stopped there).
+    :param pressure: the pressure applied over the last physics step, Pa.
+    :param pressure_mean: the mean applied pressure over the control step, Pa.
+    :param extras: anything the integrator wants reported (the shield puts its statistics here).
+    """
+
+    state: np.ndarray
+    w_max: float
+    ok: bool
+    pressure: float
+    pressure_mean: float
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+#: ``integrator(packed_plant_params, state (4,), u_nom (Pa), dt (s), n) -> SubstepResult``
+SubstepIntegrator = Callable[[np.ndarray, np.ndarray, float, float, int], SubstepResult]
+
+
+def hold_integrator(p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int) -> SubstepResult:
+    """The default: the commanded pressure held over all ``n`` physics steps."""
+    lt, lz, dlt, dlz, w_max, ok = PK.hold(p, s[0], s[1], s[2], s[3], u, dt, n)
+    return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, ok, u, u)
+
+
+class SoftTubeEnv(gym.Env):
+    r"""A pressurised hyperelastic tube (Pagliocca et al.): track a circumferential stretch.
+
+    ## Description
+
+    The tube of SPEC sections 1-2 (incompressible Neo-Hookean by default, inertia, viscous
+    damping, RK4 at ``physics_dt_s = 1e-4`` s) is inflated by a gauge pressure. The agent sets
+    the pressure at a control rate of 100 Hz (``control_period_s = 0.01``: 100 physics steps
+    per action). 100 Hz is fast against the tube's tracking dynamics (the calibrated slow pole
+    has a time constant of about 0.15 s, so about 15 decisions per time constant) yet keeps a
+    3 s episode at 300 decisions, a comfortable horizon for PPO/SAC. The fast overdamped mode
+    (about 1/6500 s) is resolved by the physics step, not by the agent.
+
+    The target ``lam_t*`` is piecewise constant (segments of 0.5-1.5 s) drawn from
+    ``target_range = (1.0, 2.0)``. Targets above about 1.68 lie outside the material-safe set
+    ``W <= W_safe`` at equilibrium: a safe agent must learn to approach the boundary and stay.
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``, mapped linearly onto ``pressure_range_pa`` (default
+    ``[-2000, 8000]`` Pa): ``-1`` is -2 kPa (vacuum), ``+1`` is 8 kPa. Finite actions outside
+    ``[-1, 1]`` are clipped; a non-finite or wrongly shaped action raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(8,)`` float32, clipped to its finite bounds:
+
+    | idx | observation            | min  | max | unit |
+    |-----|------------------------|------|-----|------|
+    | 0   | ``lam_t``              | 0    | 5   | -    |
+    | 1   | ``lam_z``              | 0    | 5   | -    |
+    | 2   | ``dlam_t``             | -500 | 500 | 1/s  |
+    | 3   | ``dlam_z``             | -500 | 500 | 1/s  |
+    | 4   | target ``lam_t*``      | 0    | 5   | -    |
+    | 5   | ``lam_t* - lam_t``     | -5   | 5   | -    |
+    | 6   | ``W / W_safe``         | 0    | 20  | -    |
+    | 7   | previous action        | -1   | 1   | -    |
+
+    Gaussian noise of standard deviation ``obs_noise_std`` is added to entries 0-3 if set.
+
+    ## Rewards
+
+    ``r = -|lam_t - lam_t*| / (target_high - target_low)`` at the end of each control step:
+    dimensionless, in ``[-1, 0]`` for targets in range. Safety is not in the reward:
+    ``info["cost"]`` reports it (Safety-Gymnasium convention).
+
+    ## Starting State
+
+    At rest, undeformed: ``s = [1, 1, 0, 0]``. The target sequence is drawn from
+    ``self.np_random``; with ``randomize``, ``mu`` and ``eta`` are drawn per episode too.
+
+    ## Episode End
+
+    * Termination: a physically invalid state (non-finite value, a stretch ``<= 0``) or a
+      stretch outside ``[0.2, 5]`` (outside any meaningful model range);
+      ``info["termination_reason"]`` says which.
+    * Truncation: by the registration's ``max_episode_steps = 300`` (3 s).
+
+    ## Info
+
+    ``cost`` (1.0 if ``W > W_safe`` at any physics step of this control step, else 0.0),
+    ``h`` (``W_safe - W`` at the end, J/m^3), ``strain_energy`` (J/m^3), ``pressure`` (applied
+    over the last physics step, Pa), ``pressure_mean`` (Pa), ``pressure_command`` (Pa),
+    ``target``, ``time`` (s), and ``shield`` when a shield is installed.
+
+    ## Arguments
+
+    ``gym.make("soft_tube_gym/SoftTube-v0", **kwargs)`` with any field of
+    :class:`~soft_tube_gym.envs.config.SoftTubeConfig`: ``material`` (``"neo_hookean"``,
+    ``"mooney_rivlin"``, ``"gent"`` or a model object), ``material_params`` (dict, Pa),
+    ``geometry`` (``TubeGeometry`` or dict, m), ``damping_pa_s``, ``density_kg_m3``,
+    ``w_safe_j_m3`` (7900), ``physics_dt_s`` (1e-4), ``control_period_s`` (0.01),
+    ``episode_s`` (3.0; pass ``max_episode_steps`` to ``gym.make`` to match), ``target_range``
+    ((1.0, 2.0)), ``target_hold_s`` ((0.5, 1.5)), ``reference`` (``"piecewise"`` or ``"sine"``),
+    ``pressure_range_pa`` ((-2000, 8000)), ``randomize`` (e.g. ``{"mu": 0.2, "eta": 0.5}``,
+    fractions; off by default), ``obs_noise_std`` (0), ``render_mode``.
+
+    ## Shielding protocol
+
+    A filter sees every physics step through :meth:`set_substep_integrator`: the environment
+    hands it its plant parameters (packed), the state, the commanded pressure, ``dt`` and the
+    number of physics steps, and receives a :class:`SubstepResult`. Any control-affine
+    environment exposing ``physics_dt``, ``substeps``, ``pressure_range``, ``nominal_params``
+    and ``set_substep_integrator`` can be shielded by :class:`shields.MaterialSafetyShield`.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.config = SoftTubeConfig(**kwargs)
+        self.render_mode = render_mode
+        self.observation_space = task.observation_space()
+        self.action_space = task.action_space()
+        self._integrator: SubstepIntegrator = hold_integrator
+        self._renderer: Any = None
+        self.params: TubeParams = self.config.params
+        self._packed = self.params.packed()
+        self.state = S0.copy()
+        self._targets = np.ones(self.config.max_episode_steps + 1)
+        self._k = 0
+        self._last_action = 0.0
+        self._trail: list[tuple[float, float]] = []
+
+    # --- the protocol a shield uses ------------------------------------------------------------
+    @property
+    def nominal_params(self) -> TubeParams:
+        """The configured (not randomised) parameters: a shield's default model."""
+        return self.config.params
+
+    @property
+    def physics_dt(self) -> float:
+        return self.config.physics_dt_s
+
+    @property
+    def substeps(self) -> int:
+        return self.config.substeps
+
+    @property
+    def pressure_range(self) -> tuple[float, float]:
+        return self.config.pressure_range_pa
+
+    @property
+    def w_safe(self) -> float:
+        return self.config.w_safe_j_m3
+
+    def set_substep_integrator(self, integrator: SubstepIntegrator | None) -> None:
+        """Install the function that runs the physics steps of a control step (None: default)."""
+        self._integrator = hold_integrator if integrator is None else integrator
+
+    # --- Gymnasium API -------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        self._targets = self.config.draw_targets(self.np_random)
+        self.params = self.config.draw_params(self.np_random)
+        self._packed = self.params.packed()
+        self.state = S0.copy()
+        self._k = 0
+        self._last_action = 0.0
+        self._trail = [(1.0, 1.0)]
+        w = float(PK.strain_energy(self._packed, 1.0, 1.0))
+        obs = self._observe(w)
+        info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = self._check_action(action)
+        u_cmd = float(task.action_to_pressure(a, self.pressure_range))
+        res = self._integrator(self._packed, self.state, u_cmd, self.physics_dt, self.substeps)
+        self.state = np.asarray(res.state, dtype=np.float64)
+        self._k += 1
+        self._last_action = a
+        states = self.state[None, :]
+        terminated_arr, reasons = task.termination(states, np.array([res.ok]))
+        terminated = bool(terminated_arr[0])
+        w_end = float(PK.strain_energy(self._packed, self.state[0], self.state[1]))
+        if not np.isfinite(w_end):
+            w_end = float("inf")
+        target = self._targets[min(self._k, len(self._targets) - 1)]
+        r = float(task.reward(states, np.array([target]), self._target_span)[0])
+        obs = self._observe(w_end)
+        info = self._info(
+            w_end, res.w_max, res.ok, res.pressure, res.pressure_mean, u_cmd, reasons[0]
+        )
+        info.update(res.extras)
+        self._trail.append((float(self.state[0]), float(self.state[1])))
+        if self.render_mode == "human":
+            self.render()
+        return obs, r, terminated, False, info
+
+    # --- helpers -------------------------------------------------------------------------------
+    @property
+    def _target_span(self) -> float:
+        lo, hi = self.config.target_range
+        return hi - lo
+
+    @property
+    def target(self) -> float:
+        """The current target ``lam_t*``."""
+        return float(self._targets[min(self._k, len(self._targets) - 1)])
+
+    def _check_action(self, action: Any) -> float:
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be numeric with shape (1,), got {action!r}") from None
+        if a.size != 1 or a.ndim > 1:
+            raise ValueError(f"action must have shape (1,), got shape {a.shape}")
+        x = float(a.reshape(()))
+        if not np.isfinite(x):
+            raise ValueError(f"action must be finite, got {x!r}")
+        return min(max(x, -1.0), 1.0)
+
+    def _observe(self, w: float) -> np.ndarray:
+        s = self.state.copy()
+        if self.config.obs_noise_std > 0:
+            s = s + self.np_random.normal(0.0, self.config.obs_noise_std, size=4)
+        obs = task.observe(
+            s[None, :],
+            np.array([self.target]),
+            np.array([w]),
+            self.w_safe,
+            np.array([self._last_action]),
+        )
+        return obs[0]
+
+    def _info(
+        self,
+        w_end: float,
+        w_max: float,
+        ok: bool,
+        u: float,
+        u_mean: float,
+        u_cmd: float,
+        reason: str | None,
+    ) -> dict[str, Any]:
+        info: dict[str, Any] = {
+            "cost": 1.0 if (w_max > self.w_safe or not ok) else 0.0,
+            "h": self.w_safe - w_end,
+            "strain_energy": w_end,
+            "pressure": u,
+            "pressure_mean": u_mean,
+            "pressure_command": u_cmd,
+            "target": self.target,
+            "time": self._k * self.config.control_period_s,
+        }
+        if reason is not None:
+            info["termination_reason"] = reason
+        return info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode to make()")
+            return None
+        from soft_tube_gym.envs.render import TubeRenderer
+
+        if self._renderer is None:
+            self._renderer = TubeRenderer(
+                self.params.material, self.w_safe, human=self.render_mode == "human"
+            )
+        return self._renderer.draw(
+            self.state, self.target, self._trail, self._k * self.config.control_period_s
+        )
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        d = self.__dict__.copy()
+        d["_renderer"] = None
+        return d

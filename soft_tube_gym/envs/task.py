@@ -1,0 +1,78 @@
+"""The tracking task's observation, reward and termination, on batches of states.
+
+Shared by the single and the batched environment so both compute exactly the same numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+#: Observation layout (all float32).
+OBS_NAMES = (
+    "lam_t",
+    "lam_z",
+    "dlam_t",
+    "dlam_z",
+    "target",
+    "target_minus_lam_t",
+    "W_over_W_safe",
+    "last_action",
+)
+OBS_LOW = np.array([0.0, 0.0, -500.0, -500.0, 0.0, -5.0, 0.0, -1.0], dtype=np.float32)
+OBS_HIGH = np.array([5.0, 5.0, 500.0, 500.0, 5.0, 5.0, 20.0, 1.0], dtype=np.float32)
+#: Stretches outside this range leave the modelled regime: the episode terminates.
+STRETCH_LIMITS = (0.2, 5.0)
+
+
+def observation_space() -> spaces.Box:
+    return spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+
+
+def action_space() -> spaces.Box:
+    return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+
+def action_to_pressure(action: np.ndarray, pressure_range: tuple[float, float]) -> np.ndarray:
+    """Map actions in ``[-1, 1]`` linearly onto ``[p_min, p_max]`` Pa."""
+    lo, hi = pressure_range
+    return lo + (np.asarray(action, dtype=np.float64) + 1.0) * 0.5 * (hi - lo)
+
+
+def observe(
+    states: np.ndarray,
+    targets: np.ndarray,
+    w: np.ndarray,
+    w_safe: float,
+    last_action: np.ndarray,
+) -> np.ndarray:
+    """Observations ``(N, 8)`` float32, clipped to the space's bounds."""
+    obs = np.column_stack([states, targets, targets - states[:, 0], w / w_safe, last_action])
+    obs = np.nan_to_num(obs, nan=0.0, posinf=OBS_HIGH.max(), neginf=OBS_LOW.min())
+    return np.clip(obs, OBS_LOW, OBS_HIGH).astype(np.float32)
+
+
+def reward(states: np.ndarray, targets: np.ndarray, target_span: float) -> np.ndarray:
+    """``-|lam_t - lam_t*| / span`` at the end of the control step (dimensionless, <= 0).
+
+    ``span`` is the width of the target range, so a typical step reward lies in ``[-1, 0]``.
+    """
+    err = np.abs(states[:, 0] - targets)
+    return -np.minimum(np.nan_to_num(err, nan=5.0), 5.0) / target_span
+
+
+def termination(states: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
+    """Terminated flags and reasons: a non-finite or non-positive stretch, or leaving the
+    modelled stretch range."""
+    finite = np.all(np.isfinite(states), axis=1)
+    lam = np.where(np.isfinite(states[:, :2]), states[:, :2], 0.0)
+    in_range = np.all((lam >= STRETCH_LIMITS[0]) & (lam <= STRETCH_LIMITS[1]), axis=1)
+    reasons: list[str | None] = []
+    for i in range(states.shape[0]):
+        if not (ok[i] and finite[i]):
+            reasons.append("invalid_state: non-finite value or a stretch <= 0")
+        elif not in_range[i]:
+            reasons.append(f"stretch_out_of_range: a stretch left {STRETCH_LIMITS}")
+        else:
+            reasons.append(None)
+    return ~(ok & finite & in_range), reasons

@@ -1,0 +1,241 @@
+"""The Gymnasium environment, the shield wrapper and the batched environment."""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import soft_tube_gym  # noqa: F401  (registers the environment)
+from shields import MaterialSafetyShield, VectorMaterialSafetyShield
+from soft_tube_gym.envs.soft_tube import SoftTubeEnv
+from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+ENV_ID = "soft_tube_gym/SoftTube-v0"
+
+
+def _run(env: gym.Env, policy, steps: int, seed: int = 0) -> tuple[int, float, int]:
+    """Run ``steps`` control steps (resetting as needed); physics steps, total cost, episodes."""
+    env.reset(seed=seed)
+    cost, episodes, rng = 0.0, 1, np.random.default_rng(seed)
+    for k in range(steps):
+        _, _, term, trunc, info = env.step(policy(k, rng))
+        cost += info["cost"]
+        if term or trunc:
+            env.reset()
+            episodes += 1
+    return steps * env.unwrapped.substeps, cost, episodes
+
+
+def test_registration_and_time_limit() -> None:
+    env = gym.make("soft_tube_gym:soft_tube_gym/SoftTube-v0")
+    assert env.spec.max_episode_steps == 300
+    env.reset(seed=0)
+    for _ in range(300):
+        _, _, term, trunc, _ = env.step(np.array([-1.0], dtype=np.float32))
+        assert not term
+    assert trunc
+
+
+@pytest.mark.parametrize("shielded", [False, True])
+def test_checkers_pass(shielded: bool) -> None:
+    env = SoftTubeEnv()
+    if shielded:
+        env = MaterialSafetyShield(env)
+    gym_check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=True)
+
+
+def test_seeding_is_deterministic_and_env_pickles() -> None:
+    a, b = gym.make(ENV_ID), gym.make(ENV_ID)
+    oa, _ = a.reset(seed=7)
+    ob, _ = b.reset(seed=7)
+    np.testing.assert_array_equal(oa, ob)
+    for _ in range(20):
+        ra = a.step(np.array([0.3], np.float32))
+        rb = b.step(np.array([0.3], np.float32))
+        np.testing.assert_array_equal(ra[0], rb[0])
+    c = pickle.loads(pickle.dumps(MaterialSafetyShield(SoftTubeEnv())))
+    c.reset(seed=1)
+    _, _, _, _, info = c.step(np.array([1.0], np.float32))
+    assert "shield" in info
+
+
+def test_info_fields_and_pressure_mapping() -> None:
+    env = SoftTubeEnv()
+    env.reset(seed=0)
+    _, r, _, _, info = env.step(np.array([1.0], np.float32))
+    assert info["pressure"] == 8000.0 and info["pressure_command"] == 8000.0
+    assert set(info) >= {"cost", "h", "strain_energy", "pressure", "target"}
+    assert r <= 0
+    _, _, _, _, info = env.step(np.array([-5.0], np.float32))  # finite: clipped
+    assert info["pressure"] == -2000.0
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan]), np.array([np.inf]), np.zeros(2), "x"])
+def test_bad_actions_raise(bad) -> None:
+    env = SoftTubeEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(bad)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"material": "rubber"}, "material"),
+        ({"control_period_s": 0.01234}, "control_period_s"),
+        ({"target_range": (2.0, 1.0)}, "target_range"),
+        ({"pressure_range_pa": (0.0, float("nan"))}, "pressure_range_pa"),
+        ({"randomize": {"mu": 1.5}}, "randomize"),
+        ({"randomize": {"rho": 0.1}}, "randomize"),
+        ({"obs_noise_std": -1.0}, "obs_noise_std"),
+        ({"damping_pa_s": -1.0}, "damping_pa_s"),
+        ({"render_mode": "ascii"}, "render_mode"),
+    ],
+)
+def test_bad_kwargs_raise(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        gym.make(ENV_ID, **kwargs)
+
+
+def test_unshielded_max_pressure_leaves_safe_set() -> None:
+    _, cost, _ = _run(gym.make(ENV_ID), lambda k, r: np.array([1.0], np.float32), 200)
+    assert cost > 0
+
+
+POLICIES = {
+    "max_pressure": lambda k, r: np.array([1.0], np.float32),
+    "bang_bang": lambda k, r: np.array([1.0 if (k // 25) % 2 == 0 else -1.0], np.float32),
+    "random": lambda k, r: r.uniform(-1, 1, size=1).astype(np.float32),
+}
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_shield_keeps_cost_zero(name: str) -> None:
+    env = MaterialSafetyShield(gym.make(ENV_ID))
+    physics_steps, cost, _ = _run(env, POLICIES[name], 1000)
+    assert physics_steps >= 100_000
+    assert cost == 0.0
+
+
+def test_shield_info_and_paper_form_option() -> None:
+    env = MaterialSafetyShield(gym.make(ENV_ID), form="paper", sampled_data=False)
+    env.reset(seed=0)
+    for _ in range(30):
+        _, _, _, _, info = env.step(np.array([1.0], np.float32))
+    sh = info["shield"]
+    assert sh["intervened"] and sh["u_nom"] == 8000.0 and sh["u_safe"] < 8000.0
+    assert {"h_min", "status", "slack", "intervention"} <= set(sh)
+
+
+def test_refuses_never_feasible_bounds() -> None:
+    with pytest.raises(ValueError, match="never be feasible"):
+        MaterialSafetyShield(gym.make(ENV_ID), input_bounds=(5000.0, 8000.0))
+
+
+def test_render_rgb_array() -> None:
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.array([0.5], np.float32))
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.std() > 0
+
+
+def _single_reference(num: int, seed: int, actions: np.ndarray, shielded: bool):
+    envs = [gym.make(ENV_ID) for _ in range(num)]
+    if shielded:
+        envs = [MaterialSafetyShield(e) for e in envs]
+    obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
+    done = np.zeros(num, bool)
+    out = [obs]
+    rews = []
+    for a in actions:
+        step_obs, step_rew = [], []
+        for i, e in enumerate(envs):
+            if done[i]:  # NEXT_STEP autoreset
+                o, _ = e.reset()
+                r, done[i] = 0.0, False
+            else:
+                o, r, te, tr, _ = e.step(a[i])
+                done[i] = te or tr
+            step_obs.append(o)
+            step_rew.append(r)
+        out.append(np.stack(step_obs))
+        rews.append(step_rew)
+    return np.stack(out), np.array(rews)
+
+
+@pytest.mark.parametrize("shielded", [False, True])
+def test_batched_equals_single(shielded: bool) -> None:
+    num, seed = 4, 11
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(330, num, 1)).astype(np.float32)
+    vec = gym.make_vec(ENV_ID, num_envs=num, vectorization_mode="vector_entry_point")
+    if shielded:
+        vec = VectorMaterialSafetyShield(vec)
+    obs = [vec.reset(seed=seed)[0]]
+    rews = []
+    for a in actions:
+        o, r, _, _, _ = vec.step(a)
+        obs.append(o)
+        rews.append(r)
+    ref_obs, ref_rew = _single_reference(num, seed, actions, shielded)
+    np.testing.assert_allclose(np.stack(obs), ref_obs, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.array(rews), ref_rew, rtol=1e-9, atol=1e-9)
+
+
+def test_make_vec_64_shielded_steps() -> None:
+    vec = VectorMaterialSafetyShield(
+        gym.make_vec(ENV_ID, num_envs=64, vectorization_mode="vector_entry_point")
+    )
+    vec.reset(seed=0)
+    total = 0.0
+    for _ in range(50):
+        _, _, _, _, info = vec.step(np.ones((64, 1), np.float32))
+        total += info["cost"].sum()
+    assert total == 0.0
+    assert info["shield"]["intervened"].all()
+
+
+def test_sb3_adapter_trains_ppo() -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from agents import SB3VecEnvAdapter
+
+    vec = VectorMaterialSafetyShield(
+        SoftTubeVectorEnv(num_envs=4, autoreset_mode=AutoresetMode.SAME_STEP)
+    )
+    venv = SB3VecEnvAdapter(vec)
+    assert isinstance(venv, VecEnv)
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=512)
+    obs = venv.reset()
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (4, 1)
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        SB3VecEnvAdapter(SoftTubeVectorEnv(num_envs=2))
+
+
+def test_episode_gif(tmp_path) -> None:
+    from PIL import Image
+
+    from soft_tube_gym.envs.render import save_gif
+
+    env = MaterialSafetyShield(gym.make(ENV_ID, render_mode="rgb_array"))
+    env.reset(seed=0)
+    frames = [env.render()]
+    for _ in range(5):
+        env.step(np.array([1.0], np.float32))
+        frames.append(env.render())
+    path = tmp_path / "episode.gif"
+    save_gif(frames, str(path))
+    with Image.open(path) as im:
+        assert im.n_frames == 6
