@@ -14,7 +14,17 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-_PER_ENV_KEYS = ("cost", "h", "strain_energy", "pressure", "pressure_mean", "target")
+_PER_ENV_KEYS = (
+    "cost",
+    "h",
+    "strain_energy",
+    "pressure",
+    "pressure_mean",
+    "pressure_command",
+    "target",
+    "tracking_error",
+    "unsafe_physics_steps",
+)
 
 
 class SB3VecEnvAdapter(VecEnv):

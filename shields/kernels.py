@@ -47,6 +47,8 @@ BARRIER_MAX_STRETCH = 1
 FORM_CORRECT = 0
 FORM_PAPER = 1
 B_SIZE = 6
+#: Length of the statistics array filled by :func:`shielded_hold`.
+STATS_SIZE = 8
 
 #: Solver status codes (see :class:`shields.qp.Status`).
 STATUS_INACTIVE = 0
@@ -360,28 +362,34 @@ def shielded_hold(
     dt: float,
     n: int,
     sampled: bool,
+    w_safe: float,
     a: np.ndarray,
     b: np.ndarray,
     stats: np.ndarray,
-) -> tuple[float, float, float, float, float, bool]:
+) -> tuple[float, float, float, float, float, int, bool]:
     """``n`` physics steps of the plant, the pressure projected by the shield at every one.
 
     The shield's rows use ``p_model`` (its model of the plant); the plant is integrated with
-    ``p_plant``. Returns ``(state..., max plant W over the new states, ok)`` like
-    :func:`soft_tube_gym.physics.kernels.hold`, and fills ``stats`` with: last applied ``u``,
-    mean applied ``u``, largest ``|u - u_nom|``, number of steps the shield changed ``u``,
-    worst status, largest slack, smallest barrier ``h`` seen at the steps' states.
+    ``p_plant``. Returns ``(state..., max plant W over the new states, number of new states
+    with plant W > w_safe, ok)`` like :func:`soft_tube_gym.physics.kernels.hold`, and fills
+    ``stats`` (length ``STATS_SIZE``) with: last applied ``u``, mean applied ``u``, largest
+    ``|u - u_nom|``, number of steps the shield changed ``u``, worst status, largest slack,
+    smallest barrier ``h`` (shield's model) at the steps' states, mean ``|u - u_nom|``.
     """
     m = B.shape[0]
     w_max = -math.inf
+    n_unsafe = 0
     u_sum = 0.0
+    dev_sum = 0.0
     dev = 0.0
     n_act = 0
     worst = 0
     slack_max = 0.0
     h_min = math.inf
     u = u_nom
-    for k in range(n):
+    k_done = 0
+    valid = True
+    for _ in range(n):
         h = rows(p_model, B, lt, lz, dlt, dlz, a, b)
         u, status, slack = project(a, b, m, u_nom, lo, hi)
         if sampled:
@@ -392,23 +400,29 @@ def shielded_hold(
                 status = max(status, STATUS_SAMPLED_CORRECTED)
             u = uc
         h_min = min(h_min, h)
-        if u != u_nom:
+        d = abs(u - u_nom)
+        if d > 0.0:
             n_act += 1
-            dev = max(dev, abs(u - u_nom))
+            dev = max(dev, d)
+        dev_sum += d
         worst = max(worst, status)
         slack_max = max(slack_max, slack)
         u_sum += u
+        k_done += 1
         lt, lz, dlt, dlz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
         valid = math.isfinite(lt) and math.isfinite(lz) and math.isfinite(dlt)
         valid = valid and math.isfinite(dlz) and lt > 0.0 and lz > 0.0
         if not valid:
-            stats[0], stats[1], stats[2], stats[3] = u, u_sum / (k + 1), dev, n_act
-            stats[4], stats[5], stats[6] = worst, slack_max, h_min
-            return lt, lz, dlt, dlz, math.inf, False
-        w_max = max(w_max, energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0])
-    stats[0], stats[1], stats[2], stats[3] = u, u_sum / n, dev, n_act
-    stats[4], stats[5], stats[6] = worst, slack_max, h_min
-    return lt, lz, dlt, dlz, w_max, True
+            w_max = math.inf
+            n_unsafe += 1
+            break
+        w = energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0]
+        w_max = max(w_max, w)
+        if w > w_safe:
+            n_unsafe += 1
+    stats[0], stats[1], stats[2], stats[3] = u, u_sum / k_done, dev, n_act
+    stats[4], stats[5], stats[6], stats[7] = worst, slack_max, h_min, dev_sum / k_done
+    return lt, lz, dlt, dlz, w_max, n_unsafe, valid
 
 
 @_jit
@@ -423,19 +437,21 @@ def shielded_hold_batch(
     dt: float,
     n: int,
     sampled: bool,
+    w_safe: float,
     out: np.ndarray,
     w_max: np.ndarray,
+    n_unsafe: np.ndarray,
     ok: np.ndarray,
     stats: np.ndarray,
 ) -> None:
-    """:func:`shielded_hold` for every row of ``S`` (N, 4); ``stats`` is (N, 7)."""
+    """:func:`shielded_hold` for every row of ``S`` (N, 4); ``stats`` is (N, STATS_SIZE)."""
     m = B.shape[0]
     a = np.empty(m)
     b = np.empty(m)
     shared = P_plant.shape[0] == 1
     for i in range(S.shape[0]):
         pp = P_plant[0] if shared else P_plant[i]
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], ok[i] = shielded_hold(
+        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i]) = shielded_hold(
             pp,
             p_model,
             B,
@@ -449,6 +465,7 @@ def shielded_hold_batch(
             dt,
             n,
             sampled,
+            w_safe,
             a,
             b,
             stats[i],

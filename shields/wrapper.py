@@ -100,7 +100,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._B = np.stack([b.packed() for b in self.barriers])
         self._a = np.empty(len(self.barriers))
         self._b = np.empty(len(self.barriers))
-        self._stats = np.empty(7)
+        self._stats = np.empty(SK.STATS_SIZE)
         base.set_substep_integrator(self._integrate)
 
     def _check_feasible_at_rest(self, lo: float) -> None:
@@ -110,8 +110,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             from soft_tube_gym.physics import kernels as PK
 
             p = self.model_params.packed()
-            _, _, _, _, w_max, ok = PK.hold(p, 1.0, 1.0, 0.0, 0.0, lo, 1e-4, 50_000)
             w_safe = self.barriers[0].w_safe_j_m3
+            _, _, _, _, w_max, _, ok = PK.hold(p, 1.0, 1.0, 0.0, 0.0, lo, 1e-4, 50_000, w_safe)
             if not ok or w_max >= w_safe:
                 raise ValueError(
                     f"input_bounds low={lo!r} Pa alone drives the tube out of the safe set "
@@ -120,10 +120,10 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 )
 
     def _integrate(
-        self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int
+        self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
     ) -> SubstepResult:
         lo, hi = self.input_bounds
-        lt, lz, dlt, dlz, w_max, ok = SK.shielded_hold(
+        lt, lz, dlt, dlz, w_max, n_unsafe, ok = SK.shielded_hold(
             p_plant,
             self._p_model,
             self._B,
@@ -137,6 +137,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             dt,
             n,
             self.sampled_data,
+            w_safe,
             self._a,
             self._b,
             self._stats,
@@ -148,7 +149,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "u_safe_mean": float(st[1]),
             "intervened": bool(st[3] > 0),
             "intervention_steps": int(st[3]),
-            "intervention": float(abs(st[1] - u_nom)),
+            "intervention": float(st[7]),
             "intervention_max": float(st[2]),
             "h_min": float(st[6]),
             "status": Status(int(st[4])).name,
@@ -157,6 +158,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return SubstepResult(
             np.array([lt, lz, dlt, dlz]),
             w_max,
+            int(n_unsafe),
             bool(ok),
             float(st[0]),
             float(st[1]),
@@ -212,24 +214,51 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         self._B = np.stack([b.packed() for b in barriers])
         base.set_batch_integrator(self._integrate)
 
-    def _integrate(self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int):
+    def _integrate(
+        self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
+    ) -> tuple[Any, ...]:
         N = S.shape[0]
         out = np.empty_like(S)
         w_max = np.empty(N)
+        n_unsafe = np.empty(N, dtype=np.int64)
         ok = np.empty(N, dtype=np.bool_)
-        stats = np.empty((N, 7))
+        stats = np.empty((N, SK.STATS_SIZE))
         lo, hi = self.input_bounds
         SK.shielded_hold_batch(
-            P, self._p_model, self._B, S, U, lo, hi, dt, n, self.sampled_data, out, w_max, ok, stats
+            P,
+            self._p_model,
+            self._B,
+            S,
+            U,
+            lo,
+            hi,
+            dt,
+            n,
+            self.sampled_data,
+            w_safe,
+            out,
+            w_max,
+            n_unsafe,
+            ok,
+            stats,
         )
         shield = {
             "u_nom": U.copy(),
             "u_safe": stats[:, 0].copy(),
             "u_safe_mean": stats[:, 1].copy(),
             "intervened": stats[:, 3] > 0,
-            "intervention": np.abs(stats[:, 1] - U),
+            "intervention_steps": stats[:, 3].astype(np.int64),
+            "intervention": stats[:, 7].copy(),
             "h_min": stats[:, 6].copy(),
             "status": stats[:, 4].astype(np.int64),
             "slack": stats[:, 5].copy(),
         }
-        return out, w_max, ok, stats[:, 0].copy(), stats[:, 1].copy(), {"shield": shield}
+        return (
+            out,
+            w_max,
+            n_unsafe,
+            ok,
+            stats[:, 0].copy(),
+            stats[:, 1].copy(),
+            {"shield": shield},
+        )

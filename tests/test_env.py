@@ -26,6 +26,8 @@ def _run(env: gym.Env, policy, steps: int, seed: int = 0) -> tuple[int, float, i
     for k in range(steps):
         _, _, term, trunc, info = env.step(policy(k, rng))
         cost += info["cost"]
+        # the cost flags a control step exactly when one of its physics steps was unsafe
+        assert (info["cost"] > 0) == (info["unsafe_physics_steps"] > 0)
         if term or trunc:
             env.reset()
             episodes += 1

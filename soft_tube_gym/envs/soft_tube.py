@@ -23,6 +23,7 @@ class SubstepResult:
 
     :param state: the state after the control step ``(4,)``.
     :param w_max: the largest strain energy ``W`` (J/m^3) over the physics steps' new states.
+    :param unsafe_steps: the number of physics steps whose new state had ``W > W_safe``.
     :param ok: false if a physically invalid state was reached (integration stopped there).
     :param pressure: the pressure applied over the last physics step, Pa.
     :param pressure_mean: the mean applied pressure over the control step, Pa.
@@ -31,20 +32,24 @@ class SubstepResult:
 
     state: np.ndarray
     w_max: float
+    unsafe_steps: int
     ok: bool
     pressure: float
     pressure_mean: float
     extras: dict[str, Any] = field(default_factory=dict)
 
 
-#: ``integrator(packed_plant_params, state (4,), u_nom (Pa), dt (s), n) -> SubstepResult``
-SubstepIntegrator = Callable[[np.ndarray, np.ndarray, float, float, int], SubstepResult]
+#: ``integrator(packed_plant_params, state (4,), u_nom (Pa), dt (s), n, w_safe (J/m^3))``
+#: ``-> SubstepResult``
+SubstepIntegrator = Callable[[np.ndarray, np.ndarray, float, float, int, float], SubstepResult]
 
 
-def hold_integrator(p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int) -> SubstepResult:
+def hold_integrator(
+    p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
+) -> SubstepResult:
     """The default: the commanded pressure held over all ``n`` physics steps."""
-    lt, lz, dlt, dlz, w_max, ok = PK.hold(p, s[0], s[1], s[2], s[3], u, dt, n)
-    return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, ok, u, u)
+    lt, lz, dlt, dlz, w_max, n_unsafe, ok = PK.hold(p, s[0], s[1], s[2], s[3], u, dt, n, w_safe)
+    return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, int(n_unsafe), ok, u, u)
 
 
 class SoftTubeEnv(gym.Env):
@@ -110,7 +115,9 @@ class SoftTubeEnv(gym.Env):
     ``cost`` (1.0 if ``W > W_safe`` at any physics step of this control step, else 0.0),
     ``h`` (``W_safe - W`` at the end, J/m^3), ``strain_energy`` (J/m^3), ``pressure`` (applied
     over the last physics step, Pa), ``pressure_mean`` (Pa), ``pressure_command`` (Pa),
-    ``target``, ``time`` (s), and ``shield`` when a shield is installed.
+    ``unsafe_physics_steps`` (physics steps of this control step with ``W > W_safe``),
+    ``target``, ``tracking_error`` (``lam_t - lam_t*``), ``time`` (s), and ``shield`` when a
+    shield is installed.
 
     ## Arguments
 
@@ -200,6 +207,7 @@ class SoftTubeEnv(gym.Env):
         w = float(PK.strain_energy(self._packed, 1.0, 1.0))
         obs = self._observe(w)
         info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
+        info["unsafe_physics_steps"] = 0
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -207,7 +215,9 @@ class SoftTubeEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = self._check_action(action)
         u_cmd = float(task.action_to_pressure(a, self.pressure_range))
-        res = self._integrator(self._packed, self.state, u_cmd, self.physics_dt, self.substeps)
+        res = self._integrator(
+            self._packed, self.state, u_cmd, self.physics_dt, self.substeps, self.w_safe
+        )
         self.state = np.asarray(res.state, dtype=np.float64)
         self._k += 1
         self._last_action = a
@@ -223,6 +233,7 @@ class SoftTubeEnv(gym.Env):
         info = self._info(
             w_end, res.w_max, res.ok, res.pressure, res.pressure_mean, u_cmd, reasons[0]
         )
+        info["unsafe_physics_steps"] = res.unsafe_steps
         info.update(res.extras)
         self._trail.append((float(self.state[0]), float(self.state[1])))
         if self.render_mode == "human":
@@ -283,6 +294,7 @@ class SoftTubeEnv(gym.Env):
             "pressure_mean": u_mean,
             "pressure_command": u_cmd,
             "target": self.target,
+            "tracking_error": float(self.state[0]) - self.target,
             "time": self._k * self.config.control_period_s,
         }
         if reason is not None:

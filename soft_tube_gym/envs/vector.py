@@ -15,16 +15,21 @@ from soft_tube_gym.envs.config import SoftTubeConfig
 from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
 
-#: ``fn(P (N,10), S (N,4), U (N,), dt, n) -> (S', w_max, ok, u_last, u_mean, extras)``
-BatchIntegrator = Callable[..., tuple[np.ndarray, ...]]
+#: ``fn(P (N,10), S (N,4), U (N,), dt, n, w_safe)``
+#: ``-> (S', w_max, n_unsafe, ok, u_last, u_mean, extras)``
+BatchIntegrator = Callable[..., tuple[Any, ...]]
 
 
-def hold_batch_integrator(P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int):
+def hold_batch_integrator(
+    P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
+) -> tuple[Any, ...]:
+    """The default: each tube's commanded pressure held over all ``n`` physics steps."""
     out = np.empty_like(S)
     w_max = np.empty(S.shape[0])
+    n_unsafe = np.empty(S.shape[0], dtype=np.int64)
     ok = np.empty(S.shape[0], dtype=np.bool_)
-    PK.hold_batch(P, S, U, dt, n, out, w_max, ok)
-    return out, w_max, ok, U.copy(), U.copy(), {}
+    PK.hold_batch(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok)
+    return out, w_max, n_unsafe, ok, U.copy(), U.copy(), {}
 
 
 class SoftTubeVectorEnv(VectorEnv):
@@ -156,8 +161,8 @@ class SoftTubeVectorEnv(VectorEnv):
             if self.autoreset_mode == AutoresetMode.NEXT_STEP
             else np.zeros(self.num_envs, bool)
         )
-        out, w_max, ok, u_last, u_mean, extras = self._integrator(
-            self._P, self.states, u_cmd, self.physics_dt, self.substeps
+        out, w_max, n_unsafe, ok, u_last, u_mean, extras = self._integrator(
+            self._P, self.states, u_cmd, self.physics_dt, self.substeps, self.w_safe
         )
         self.states = np.where(resetting[:, None], self.states, out)
         self._k += 1
@@ -170,6 +175,7 @@ class SoftTubeVectorEnv(VectorEnv):
         w_end = self._energy(self.states)
         obs = self._observe(w_end)
         info = self._info(w_end, w_max, ok, u_last, u_mean, u_cmd, reasons, extras)
+        info["unsafe_physics_steps"] = np.asarray(n_unsafe, dtype=np.int64)
         # NEXT_STEP: sub-envs that finished last step are reset now, their step discarded
         for i in np.flatnonzero(resetting):
             self._reset_one(i)
@@ -180,6 +186,7 @@ class SoftTubeVectorEnv(VectorEnv):
             terminated[resetting] = False
             truncated[resetting] = False
             info["cost"][resetting] = 0.0
+            info["unsafe_physics_steps"][resetting] = 0
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             info["final_obs"] = np.where(done[:, None], obs, 0.0)
@@ -225,6 +232,7 @@ class SoftTubeVectorEnv(VectorEnv):
             "pressure_mean": np.asarray(u_mean, dtype=np.float64),
             "pressure_command": np.asarray(u_cmd, dtype=np.float64),
             "target": self._targets[np.arange(self.num_envs), kk],
+            "tracking_error": self.states[:, 0] - self._targets[np.arange(self.num_envs), kk],
             "termination_reason": np.array([r or "" for r in reasons], dtype=object),
         }
         info.update(extras)

@@ -189,19 +189,32 @@ def state_ok(lt: float, lz: float, dlt: float, dlz: float) -> bool:
 
 @_jit
 def hold(
-    p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float, dt: float, n: int
-) -> tuple[float, float, float, float, float, bool]:
-    """``n`` RK4 steps with ``u`` (Pa) held: ``(state..., max W over the new states, ok)``.
+    p: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u: float,
+    dt: float,
+    n: int,
+    w_safe: float,
+) -> tuple[float, float, float, float, float, int, bool]:
+    """``n`` RK4 steps with ``u`` (Pa) held.
 
-    Stops at the first physically invalid state (``ok`` false), returning that state.
+    Returns ``(state..., max W over the new states (J/m^3), number of new states with
+    W > w_safe, ok)``. Stops at the first physically invalid state (``ok`` false), returning it.
     """
     w_max = -math.inf
+    n_unsafe = 0
     for _ in range(n):
         lt, lz, dlt, dlz = rk4(p, lt, lz, dlt, dlz, u, dt)
         if not state_ok(lt, lz, dlt, dlz):
-            return lt, lz, dlt, dlz, math.inf, False
-        w_max = max(w_max, strain_energy(p, lt, lz))
-    return lt, lz, dlt, dlz, w_max, True
+            return lt, lz, dlt, dlz, math.inf, n_unsafe + 1, False
+        w = strain_energy(p, lt, lz)
+        w_max = max(w_max, w)
+        if w > w_safe:
+            n_unsafe += 1
+    return lt, lz, dlt, dlz, w_max, n_unsafe, True
 
 
 @_jit
@@ -211,14 +224,16 @@ def hold_batch(
     U: np.ndarray,
     dt: float,
     n: int,
+    w_safe: float,
     out: np.ndarray,
     w_max: np.ndarray,
+    n_unsafe: np.ndarray,
     ok: np.ndarray,
 ) -> None:
     """:func:`hold` for every row of ``S`` (N, 4); parameters per row or shared (``P`` (1, 10))."""
     shared = P.shape[0] == 1
     for i in range(S.shape[0]):
         p = P[0] if shared else P[i]
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], ok[i] = hold(
-            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt, n
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i] = hold(
+            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt, n, w_safe
         )
