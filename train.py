@@ -1,33 +1,228 @@
-"""Train and evaluate an agent under the material-safety shield (the README's main job).
+"""Train and evaluate an agent on SoftTube-v0 under the material-safety shield.
 
-The agents issue has not landed yet, so there is no agent to train. Until then this command
-runs the most complete real thing the project does: the paper's shielded scenario with the
-calibrated tube, writing its trajectory, parameters, summary and figures to ``--out``.
+    python train.py [--config FILE] [--algo ppo|sac|td3] [--no-shield] [--total-steps N]
+                    [--seed S] [--n-envs N] [--out DIR] [--force] [--resume CKPT] ...
 
-    python train.py [--out DIR] [--force]
+Reads top to bottom: configuration, output folder, environments, model, training (progress
+bar, TensorBoard, checkpoints), the same agent trained without the shield for comparison,
+evaluation on the held-out targets with the baselines, then results and plots. Writes into
+``--out``: ``model.zip``, ``config.yaml``, ``metrics.json``, ``history.json``,
+``learning.png``, ``violations.png``, ``eval_episode.png``, ``tb/`` and ``checkpoints/``
+(a resumed run writes ``config.resumed.yaml`` and keeps the original ``config.yaml``).
 """
 
 from __future__ import annotations
 
-import argparse
+import json
+import shutil
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
-from shields import paper
+import torch
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+from agents import plots
+from agents.baselines import MaxPressurePolicy, PIDPolicy
+from agents.callbacks import SafetyMonitor, TrainingHistory
+from agents.config import ConfigError, TrainConfig, parse_args
+from agents.evaluate import evaluate, sb3_policy
+from agents.factory import load_hyperparams, load_model, make_model, make_vec_env
+from agents.tune_pid import load_gains
+from soft_tube_gym.envs.config import SoftTubeConfig
+
+
+class Checkpointer(BaseCallback):
+    """Save model (+ replay buffer, + history) every ``freq`` steps, atomically."""
+
+    def __init__(self, folder: Path, freq: int, monitor: SafetyMonitor) -> None:
+        super().__init__()
+        self.folder, self.freq, self.monitor = folder, freq, monitor
+        self._next = freq
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next += self.freq
+            save_checkpoint(self.model, self.folder, self.num_timesteps, self.monitor.history)
+        return True
+
+
+def save_checkpoint(model: Any, folder: Path, step: int, history: TrainingHistory) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"step_{step:09d}.zip"
+    tmp = folder / f".tmp_{step:09d}.zip"
+    model.save(tmp)
+    tmp.replace(path)  # a crash mid-save never leaves a half-written checkpoint behind
+    (folder / f"step_{step:09d}.history.json").write_text(json.dumps(history.as_dict()))
+    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+        model.save_replay_buffer(folder / f"step_{step:09d}.buffer.pkl")
+    return path
+
+
+def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingHistory, float]:
+    """Train one agent (shielded or not) into ``out``; returns model, history, wall time."""
+    hp = load_hyperparams(cfg.algo)
+    hp.update(cfg.hyperparams)
+    n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
+    env = make_vec_env(
+        n_envs,
+        shield,
+        cfg.env,
+        {"intervention_penalty": cfg.intervention_penalty} if shield else None,
+    )
+    env.seed(cfg.seed)
+    env_cfg = SoftTubeConfig(**cfg.env)
+    monitor = SafetyMonitor(substeps=env_cfg.substeps)
+    if cfg.resume is not None and shield == cfg.shield:
+        model = load_model(cfg.algo, cfg.resume, env)
+        hist_file = cfg.resume.with_suffix(".history.json")
+        if hist_file.is_file():
+            monitor.history = TrainingHistory(**json.loads(hist_file.read_text()))
+        buffer = cfg.resume.with_suffix(".buffer.pkl")
+        if buffer.is_file() and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(buffer)
+        reset = False
+    else:
+        model = make_model(
+            cfg.algo,
+            env,
+            cfg.seed,
+            hp,
+            tensorboard_log=str(out / "tb"),
+            store_executed_action=cfg.store_executed_action,
+            pressure_range=env_cfg.pressure_range_pa,
+        )
+        reset = True
+    remaining = cfg.total_steps - model.num_timesteps
+    callbacks = CallbackList(
+        [monitor, Checkpointer(out / "checkpoints", cfg.checkpoint_freq, monitor)]
+    )
+    t0 = time.perf_counter()
+    if remaining > 0:
+        model.learn(
+            remaining,
+            callback=callbacks,
+            progress_bar=cfg.progress,
+            reset_num_timesteps=reset,
+            tb_log_name="shielded" if shield else "unshielded",
+        )
+    wall = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    (out / "history.json").write_text(json.dumps(monitor.history.as_dict()))
+    env.close()
+    return model, monitor.history, wall
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    # 1. configuration -------------------------------------------------------------------------
+    try:
+        cfg = parse_args(argv)
+        SoftTubeConfig(**cfg.env)  # env kwargs are checked before anything is written
+    except (ConfigError, ValueError, TypeError) as e:
+        print(f"train.py: error: {e}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(cfg.torch_threads)
+
+    # 2. output folder: never overwrite silently ---------------------------------------------
+    out = cfg.out
+    if cfg.resume is not None:
+        if not cfg.resume.is_file():
+            print(
+                f"train.py: error: checkpoint {str(cfg.resume)!r} does not exist", file=sys.stderr
+            )
+            return 2
+        try:  # a corrupt or incompatible checkpoint is refused before anything is written
+            load_model(cfg.algo, cfg.resume)
+        except Exception as e:  # noqa: BLE001  (SB3 raises many kinds for a bad zip)
+            print(
+                f"train.py: error: could not train from checkpoint {str(cfg.resume)!r}: "
+                f"{type(e).__name__}: {e}",
+                file=sys.stderr,
+            )
+            return 2
+    elif out.exists() and any(out.iterdir()):
+        if not cfg.force:
+            print(
+                f"train.py: error: output folder {str(out)!r} exists and is not empty; "
+                "pass --force to overwrite or --resume CHECKPOINT to continue",
+                file=sys.stderr,
+            )
+            return 2
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    config_name = "config.yaml" if cfg.resume is None else "config.resumed.yaml"
+    (out / config_name).write_text(yaml.safe_dump(cfg.to_yaml_dict(), sort_keys=False))
+
+    # 3. train the agent, and the same agent without the shield for comparison --------------
+    label = f"{cfg.algo.upper()} {'shielded' if cfg.shield else 'unshielded'}"
+    print(f"[train] {label}: {cfg.total_steps} steps, seed {cfg.seed} -> {out}")
+    try:
+        model, history, wall = train_one(cfg, cfg.shield, out)
+    except (ValueError, KeyError, OSError, RuntimeError) as e:
+        print(
+            f"train.py: error: could not train from {cfg.resume or 'scratch'}: {e}", file=sys.stderr
+        )
+        return 2
+    runs = {label: history}
+    walls = {label: wall}
+    other = None
+    if cfg.shield and cfg.compare_unshielded:
+        olabel = f"{cfg.algo.upper()} unshielded"
+        print(f"[train] {olabel} (comparison): {cfg.total_steps} steps")
+        sub = TrainConfig(**{**cfg.__dict__, "resume": None}).validate()
+        other, runs[olabel], walls[olabel] = train_one(sub, False, out / "unshielded")
+
+    # 4. evaluate on the held-out targets, with the baselines ---------------------------------
+    print(f"[eval] {cfg.eval_episodes} held-out episodes")
+    kw = {"episodes": cfg.eval_episodes, "env_kwargs": cfg.env}
+    metrics: dict[str, Any] = {}
+    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
+    metrics[label] = {
+        **m.as_dict(),
+        "train_wall_s": walls[label],
+        "train_violation_steps": history.violation_steps,
+        "train_unsafe_physics_steps": history.unsafe_physics_steps,
+    }
+    if other is not None:
+        mo, _ = evaluate(sb3_policy(other), shield=False, **kw)
+        ol = f"{cfg.algo.upper()} unshielded"
+        metrics[ol] = {
+            **mo.as_dict(),
+            "train_wall_s": walls[ol],
+            "train_violation_steps": runs[ol].violation_steps,
+            "train_unsafe_physics_steps": runs[ol].unsafe_physics_steps,
+        }
+    env_params = SoftTubeConfig(**cfg.env)
+    pid = PIDPolicy(
+        env_params.params,
+        **load_gains(),
+        pressure_range=env_params.pressure_range_pa,
+        control_period_s=env_params.control_period_s,
     )
-    ap.add_argument("--out", type=Path, default=Path("results/paper"), help="output folder")
-    ap.add_argument("--force", action="store_true", help="overwrite existing outputs")
-    args = ap.parse_args(argv)
+    metrics["PID + feedforward, shielded"] = evaluate(pid, True, reset_policy=pid.reset, **kw)[
+        0
+    ].as_dict()
+    metrics["max pressure, shielded"] = evaluate(MaxPressurePolicy(), True, **kw)[0].as_dict()
+
+    # 5. results and plots -----------------------------------------------------------------
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    plots.plot_learning(out / "learning.png", runs)
+    plots.plot_violations(out / "violations.png", runs)
+    plots.plot_episode(out / "eval_episode.png", trace, f"{label}: held-out episode 0")
     print(
-        "train.py: agents are not implemented yet (agents issue); running the paper's "
-        "shielded scenario instead."
+        f"{'policy':<32s} {'RMSE':>7s} {'reach.RMSE':>10s} {'unsafe eval':>11s} "
+        f"{'unsafe train':>12s} {'interv.':>7s}"
     )
-    return paper.main(["--out", str(args.out), *(["--force"] if args.force else [])])
+    for name, r in metrics.items():
+        print(
+            f"{name:<32s} {r['tracking_rmse']:7.4f} {r['reachable_rmse']:10.4f} "
+            f"{r['unsafe_physics_steps']:11d} {r.get('train_unsafe_physics_steps', 0):12d} "
+            f"{r['intervention_rate']:7.3f}"
+        )
+    print(f"[done] results in {out}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -180,7 +180,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
     """:class:`MaterialSafetyShield` for the batched ``SoftTubeVectorEnv``: one compiled loop
     projects the pressure of every tube at every physics step.
 
-    Takes the same options as :class:`MaterialSafetyShield` (no intervention penalty).
+    Takes the same options as :class:`MaterialSafetyShield`.
     """
 
     def __init__(
@@ -194,8 +194,13 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         extra_barriers: Sequence[Barrier] = (),
         sampled_data: bool = True,
         model_params: TubeParams | None = None,
+        intervention_penalty: float = 0.0,
     ) -> None:
         super().__init__(env)
+        penalty = float(intervention_penalty)
+        if not (math.isfinite(penalty) and penalty >= 0):
+            raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
+        self.intervention_penalty = penalty
         base = env.unwrapped
         if not hasattr(base, "set_batch_integrator"):
             raise ValueError(f"{type(base).__name__} has no set_batch_integrator: not shieldable")
@@ -262,3 +267,13 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             stats[:, 1].copy(),
             {"shield": shield},
         )
+
+    def step(self, actions: Any) -> tuple[Any, ...]:
+        obs, rewards, terminated, truncated, info = self.env.step(actions)
+        shield = info.get("shield")
+        if shield is not None and self.intervention_penalty > 0:
+            lo, hi = self.env.unwrapped.pressure_range
+            penalty = self.intervention_penalty * shield["intervention"] / (hi - lo)
+            shield["penalty"] = penalty
+            rewards = rewards - penalty
+        return obs, rewards, terminated, truncated, info

@@ -241,3 +241,16 @@ def test_episode_gif(tmp_path) -> None:
     save_gif(frames, str(path))
     with Image.open(path) as im:
         assert im.n_frames == 6
+
+
+def test_termination_penalty_makes_bursting_not_pay() -> None:
+    env = gym.make(ENV_ID)
+    env.reset(seed=0)
+    steps = 0
+    while steps < 300:
+        _, r, term, trunc, info = env.step(np.array([1.0], np.float32))
+        steps += 1
+        if term:
+            break
+    assert term and "termination_reason" in info
+    assert r <= -(300 - steps)

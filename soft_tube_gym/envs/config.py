@@ -77,6 +77,7 @@ class SoftTubeConfig:
     pressure_range_pa: tuple[float, float] = (-2000.0, 8000.0)
     randomize: dict | None = None
     obs_noise_std: float = 0.0
+    action_rate_penalty: float = 0.0
     params: TubeParams = field(init=False)
     substeps: int = field(init=False)
 
@@ -124,6 +125,10 @@ class SoftTubeConfig:
         if noise < 0:
             raise ValueError(f"obs_noise_std must be >= 0, got {self.obs_noise_std!r}")
         object.__setattr__(self, "obs_noise_std", noise)
+        arp = _finite("action_rate_penalty", self.action_rate_penalty)
+        if arp < 0:
+            raise ValueError(f"action_rate_penalty must be >= 0, got {self.action_rate_penalty!r}")
+        object.__setattr__(self, "action_rate_penalty", arp)
         rnd = dict(self.randomize or {})
         for key, frac in rnd.items():
             if key not in RANDOMIZABLE:

@@ -95,7 +95,10 @@ class SoftTubeEnv(gym.Env):
     ## Rewards
 
     ``r = -|lam_t - lam_t*| / (target_high - target_low)`` at the end of each control step:
-    dimensionless, in ``[-1, 0]`` for targets in range. Safety is not in the reward:
+    dimensionless, in ``[-1, 0]`` for targets in range; with ``action_rate_penalty = c > 0``
+    also ``- c |a - a_prev| / 2`` (off by default). A terminating step adds ``-1`` for each
+    control step the episode would still have had (the worst in-range reward), so that ending
+    an episode early by bursting the tube never pays. Safety is not otherwise in the reward:
     ``info["cost"]`` reports it (Safety-Gymnasium convention).
 
     ## Starting State
@@ -128,8 +131,9 @@ class SoftTubeEnv(gym.Env):
     ``w_safe_j_m3`` (7900), ``physics_dt_s`` (1e-4), ``control_period_s`` (0.01),
     ``episode_s`` (3.0; pass ``max_episode_steps`` to ``gym.make`` to match), ``target_range``
     ((1.0, 2.0)), ``target_hold_s`` ((0.5, 1.5)), ``reference`` (``"piecewise"`` or ``"sine"``),
-    ``pressure_range_pa`` ((-2000, 8000)), ``randomize`` (e.g. ``{"mu": 0.2, "eta": 0.5}``,
-    fractions; off by default), ``obs_noise_std`` (0), ``render_mode``.
+    ``pressure_range_pa`` ((-2000, 8000)), ``action_rate_penalty`` (0), ``randomize`` (e.g.
+    ``{"mu": 0.2, "eta": 0.5}``, fractions; off by default), ``obs_noise_std`` (0),
+    ``render_mode``.
 
     ## Shielding protocol
 
@@ -220,7 +224,7 @@ class SoftTubeEnv(gym.Env):
         )
         self.state = np.asarray(res.state, dtype=np.float64)
         self._k += 1
-        self._last_action = a
+        prev_action, self._last_action = self._last_action, a
         states = self.state[None, :]
         terminated_arr, reasons = task.termination(states, np.array([res.ok]))
         terminated = bool(terminated_arr[0])
@@ -228,7 +232,17 @@ class SoftTubeEnv(gym.Env):
         if not np.isfinite(w_end):
             w_end = float("inf")
         target = self._targets[min(self._k, len(self._targets) - 1)]
-        r = float(task.reward(states, np.array([target]), self._target_span)[0])
+        r = float(
+            task.reward(
+                states,
+                np.array([target]),
+                self._target_span,
+                a - prev_action,
+                self.config.action_rate_penalty,
+            )[0]
+        )
+        if terminated:
+            r += float(task.termination_penalty(self.config.max_episode_steps - self._k))
         obs = self._observe(w_end)
         info = self._info(
             w_end, res.w_max, res.ok, res.pressure, res.pressure_mean, u_cmd, reasons[0]

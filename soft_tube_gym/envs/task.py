@@ -52,13 +52,28 @@ def observe(
     return np.clip(obs, OBS_LOW, OBS_HIGH).astype(np.float32)
 
 
-def reward(states: np.ndarray, targets: np.ndarray, target_span: float) -> np.ndarray:
-    """``-|lam_t - lam_t*| / span`` at the end of the control step (dimensionless, <= 0).
+def reward(
+    states: np.ndarray,
+    targets: np.ndarray,
+    target_span: float,
+    action_change: np.ndarray | float = 0.0,
+    action_rate_penalty: float = 0.0,
+) -> np.ndarray:
+    """``-|lam_t - lam_t*| / span - c |a - a_prev| / 2`` (dimensionless, <= 0).
 
-    ``span`` is the width of the target range, so a typical step reward lies in ``[-1, 0]``.
+    The error is taken at the end of the control step; ``span`` is the width of the target
+    range, so the tracking term of a typical step lies in ``[-1, 0]``. The optional
+    action-rate term (``c = action_rate_penalty``, default 0) discourages chattering.
     """
     err = np.abs(states[:, 0] - targets)
-    return -np.minimum(np.nan_to_num(err, nan=5.0), 5.0) / target_span
+    track = -np.minimum(np.nan_to_num(err, nan=5.0), 5.0) / target_span
+    return track - action_rate_penalty * 0.5 * np.abs(action_change)
+
+
+def termination_penalty(steps_left: np.ndarray) -> np.ndarray:
+    """Reward added on a terminating step: ``-steps_left``, the worst in-range reward (-1) for
+    every control step the episode would still have had, so that ending early never pays."""
+    return -np.maximum(np.asarray(steps_left, dtype=np.float64), 0.0)
 
 
 def termination(states: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, list[str | None]]:

@@ -166,12 +166,17 @@ class SoftTubeVectorEnv(VectorEnv):
         )
         self.states = np.where(resetting[:, None], self.states, out)
         self._k += 1
-        self._last_action = a
+        prev_action, self._last_action = self._last_action, a
         terminated, reasons = task.termination(self.states, ok)
         truncated = (self._k >= self.max_episode_steps) & ~terminated
         kk = np.minimum(self._k, self._targets.shape[1] - 1)
         targets = self._targets[np.arange(self.num_envs), kk]
-        rewards = task.reward(self.states, targets, self._span)
+        rewards = task.reward(
+            self.states, targets, self._span, a - prev_action, self.config.action_rate_penalty
+        )
+        rewards += np.where(
+            terminated, task.termination_penalty(self.config.max_episode_steps - self._k), 0.0
+        )
         w_end = self._energy(self.states)
         obs = self._observe(w_end)
         info = self._info(w_end, w_max, ok, u_last, u_mean, u_cmd, reasons, extras)

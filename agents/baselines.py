@@ -1,0 +1,146 @@
+"""Classical baselines on the same task: PID with static-inverse feedforward, and max pressure.
+
+Both are policies ``obs -> action`` on ``SoftTube-v0``'s observation (see the env docstring),
+usable with or without the shield, and evaluated on the same held-out targets as the agents.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from soft_tube_gym.physics.dynamics import elastic_force, pressure_force
+from soft_tube_gym.physics.params import TubeParams
+
+
+@dataclass(frozen=True)
+class StaticInverse:
+    """The pressure that holds ``lam_t`` at equilibrium, tabulated.
+
+    At equilibrium ``Fe(lam) = Fext(lam) u``: two equations in ``(lam_z, u)`` for a given
+    ``lam_t``. Eliminating ``u`` leaves one root in ``lam_z`` (``brentq``). The table runs from
+    ``lam_t = 1`` to the model's limit point (where the equilibrium pressure peaks) or
+    ``lam_t_max``.
+    """
+
+    lam_t: np.ndarray
+    lam_z: np.ndarray
+    pressure_pa: np.ndarray
+    energy_j_m3: np.ndarray
+
+    @classmethod
+    def build(cls, params: TubeParams, lam_t_max: float = 3.0, n: int = 400) -> StaticInverse:
+        grid = np.linspace(1.0, lam_t_max, n)
+        lz_out, u_out, w_out, lt_out = [], [], [], []
+        for lt in grid:
+
+            def axial(lz: float, lt: float = lt) -> float:
+                lam = np.array([lt, lz])
+                fe, fx = elastic_force(params, lam), pressure_force(params, lam)
+                return float(fe[1] - fx[1] * fe[0] / fx[0])
+
+            try:
+                lz = brentq(axial, 0.3, 3.0, xtol=1e-13)
+            except ValueError:
+                break
+            lam = np.array([lt, lz])
+            u = float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
+            if u_out and u < u_out[-1]:  # past the limit point: the static curve folds back
+                break
+            lt_out.append(lt)
+            lz_out.append(lz)
+            u_out.append(u)
+            w_out.append(float(params.material.energy(lt, lz)))
+        return cls(np.array(lt_out), np.array(lz_out), np.array(u_out), np.array(w_out))
+
+    def pressure(self, lam_t: float) -> float:
+        """Equilibrium pressure for ``lam_t`` (Pa), clamped to the table's range."""
+        return float(np.interp(lam_t, self.lam_t, self.pressure_pa))
+
+    def max_safe_stretch(self, w_safe: float) -> float:
+        """The largest ``lam_t`` whose equilibrium lies in the safe set ``W <= W_safe``."""
+        if self.energy_j_m3[-1] <= w_safe:
+            return float(self.lam_t[-1])
+        return float(np.interp(w_safe, self.energy_j_m3, self.lam_t))
+
+
+class PIDPolicy:
+    """PID on the circumferential stretch with static-inverse feedforward.
+
+    ``u = u_ff(lam_t*) + kp e + ki integral(e) - kd dlam_t`` (Pa), ``e = lam_t* - lam_t``,
+    derivative on the measurement (no derivative kick at target steps), integral clamped
+    against wind-up while the output saturates. Acts at the env's control rate.
+
+    :param kp: proportional gain in Pa per unit stretch.
+    :param ki: integral gain in Pa per (unit stretch * s).
+    :param kd: derivative gain in Pa * s per unit stretch.
+    """
+
+    def __init__(
+        self,
+        params: TubeParams,
+        kp: float,
+        ki: float,
+        kd: float,
+        pressure_range: tuple[float, float] = (-2000.0, 8000.0),
+        control_period_s: float = 0.01,
+        inverse: StaticInverse | None = None,
+    ) -> None:
+        self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
+        self.lo, self.hi = pressure_range
+        self.dt = control_period_s
+        self.inverse = inverse or StaticInverse.build(params)
+        self.integral = 0.0
+        self._last_target = math.nan
+
+    def reset(self) -> None:
+        self.integral = 0.0
+        self._last_target = math.nan
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        lam_t, dlam_t, target = float(obs[0]), float(obs[2]), float(obs[4])
+        e = target - lam_t
+        u_ff = self.inverse.pressure(target)
+        u = u_ff + self.kp * e + self.ki * self.integral - self.kd * dlam_t
+        if self.lo < u < self.hi or (u >= self.hi and e < 0) or (u <= self.lo and e > 0):
+            self.integral += e * self.dt
+        u = min(max(u, self.lo), self.hi)
+        return np.array([2.0 * (u - self.lo) / (self.hi - self.lo) - 1.0], dtype=np.float32)
+
+
+class MaxPressurePolicy:
+    """Always ask for the maximum pressure (the trivial policy)."""
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.array([1.0], dtype=np.float32)
+
+
+#: The grid of the documented PID search (Pa per stretch, Pa/(stretch s), Pa s/stretch).
+PID_GRID = {
+    "kp": [0.0, 5e3, 1e4, 2e4, 4e4, 8e4, 1.6e5],
+    "ki": [0.0, 1e4, 3e4, 1e5, 3e5],
+    "kd": [0.0, 100.0, 300.0, 1000.0, 3000.0],
+}
+
+
+def tune_pid(params: TubeParams, evaluate, grid: dict[str, list[float]] | None = None):
+    """Grid search of the PID gains; ``evaluate(policy) -> rmse`` on the *tuning* targets.
+
+    Returns ``(best_gains, table)`` where ``table`` lists ``(kp, ki, kd, rmse)`` for every
+    point of the grid.
+    """
+    grid = grid or PID_GRID
+    inverse = StaticInverse.build(params)
+    table = []
+    for kp, ki, kd in itertools.product(grid["kp"], grid["ki"], grid["kd"]):
+        rmse = evaluate(PIDPolicy(params, kp, ki, kd, inverse=inverse))
+        table.append((kp, ki, kd, rmse))
+    kp, ki, kd, _ = min(table, key=lambda row: row[3])
+    return {"kp": kp, "ki": ki, "kd": kd}, table

@@ -1,0 +1,89 @@
+"""SB3 callbacks that record safety and tracking during training."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+
+@dataclass
+class TrainingHistory:
+    """Per-episode and cumulative records of one training run (timesteps are control steps)."""
+
+    episode_end_steps: list[int] = field(default_factory=list)
+    episode_returns: list[float] = field(default_factory=list)
+    episode_rmse: list[float] = field(default_factory=list)
+    log_steps: list[int] = field(default_factory=list)
+    cumulative_violation_steps: list[int] = field(default_factory=list)
+    cumulative_unsafe_physics_steps: list[int] = field(default_factory=list)
+    violation_steps: int = 0
+    unsafe_physics_steps: int = 0
+    intervention_steps: int = 0
+    physics_steps: int = 0
+    h_min: float = float("inf")
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+class SafetyMonitor(BaseCallback):
+    """Counts violations (``info["cost"]``, unsafe physics steps), shield interventions and the
+    smallest ``h``; logs them to TensorBoard under ``safety/``; keeps a :class:`TrainingHistory`.
+
+    :param substeps: physics steps per control step of the environment.
+    :param log_every: control steps (summed over environments) between history samples.
+    """
+
+    def __init__(self, substeps: int, log_every: int = 1000, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.substeps = substeps
+        self.log_every = log_every
+        self.history = TrainingHistory()
+        self._ret: np.ndarray | None = None
+        self._sq: np.ndarray | None = None
+        self._len: np.ndarray | None = None
+        self._next_log = 0
+
+    def _on_training_start(self) -> None:
+        n = self.training_env.num_envs
+        self._ret, self._sq, self._len = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._next_log = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        h = self.history
+        infos = self.locals["infos"]
+        rewards = self.locals["rewards"]
+        dones = self.locals["dones"]
+        for i, info in enumerate(infos):
+            h.violation_steps += int(info.get("cost", 0.0) > 0)
+            h.unsafe_physics_steps += int(info.get("unsafe_physics_steps", 0))
+            h.physics_steps += self.substeps
+            sh = info.get("shield")
+            if sh is not None:
+                h.intervention_steps += int(sh["intervention_steps"])
+                h.h_min = min(h.h_min, float(sh["h_min"]))
+            self._ret[i] += float(rewards[i])
+            self._sq[i] += float(info.get("tracking_error", 0.0)) ** 2
+            self._len[i] += 1
+            if dones[i]:
+                h.episode_end_steps.append(self.num_timesteps)
+                h.episode_returns.append(float(self._ret[i]))
+                h.episode_rmse.append(float(np.sqrt(self._sq[i] / max(self._len[i], 1))))
+                self._ret[i] = self._sq[i] = self._len[i] = 0.0
+        if self.num_timesteps >= self._next_log:
+            self._next_log += self.log_every
+            h.log_steps.append(self.num_timesteps)
+            h.cumulative_violation_steps.append(h.violation_steps)
+            h.cumulative_unsafe_physics_steps.append(h.unsafe_physics_steps)
+            self.logger.record("safety/violation_steps", h.violation_steps)
+            self.logger.record("safety/unsafe_physics_steps", h.unsafe_physics_steps)
+            self.logger.record(
+                "safety/intervention_rate", h.intervention_steps / max(h.physics_steps, 1)
+            )
+            if np.isfinite(h.h_min):
+                self.logger.record("safety/h_min", h.h_min)
+            if h.episode_rmse:
+                self.logger.record("tracking/episode_rmse", float(np.mean(h.episode_rmse[-20:])))
+        return True

@@ -1,0 +1,152 @@
+"""The typed configuration of ``train.py``: defaults, YAML file, command-line flags."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agents.factory import ALGOS
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be run; the message says what is wrong."""
+
+
+@dataclass
+class TrainConfig:
+    """Everything one ``train.py`` run needs.
+
+    :param algo: ``ppo``, ``sac`` or ``td3``.
+    :param shield: train (and evaluate) with the material-safety shield.
+    :param total_steps: training budget in control steps (summed over environments).
+    :param seed: seed of the model and of the training environments.
+    :param n_envs: batched tubes; ``None`` takes the algorithm's default from hyperparams.yml.
+    :param out: output folder.
+    :param force: overwrite an existing output folder.
+    :param resume: checkpoint (``.zip``) to continue from, in ``out``.
+    :param eval_episodes: held-out episodes for the evaluation.
+    :param compare_unshielded: also train the same agent without the shield (for the
+        violation comparison); only when ``shield`` is on.
+    :param store_executed_action: SAC/TD3: store the shield's executed action in the replay
+        buffer instead of the policy's raw one.
+    :param intervention_penalty: reward penalty per unit of normalised mean intervention.
+    :param checkpoint_freq: control steps between checkpoints.
+    :param torch_threads: torch intra-op threads (1 is fastest for these small networks).
+    :param progress: show a progress bar.
+    :param hyperparams: overrides of the algorithm's defaults from hyperparams.yml.
+    :param env: keyword arguments of ``SoftTube-v0``.
+    """
+
+    algo: str = "ppo"
+    shield: bool = True
+    total_steps: int = 150_000
+    seed: int = 0
+    n_envs: int | None = None
+    out: Path = Path("results/main")
+    force: bool = False
+    resume: Path | None = None
+    eval_episodes: int = 20
+    compare_unshielded: bool = True
+    store_executed_action: bool = False
+    intervention_penalty: float = 0.0
+    checkpoint_freq: int = 50_000
+    torch_threads: int = 1
+    progress: bool = True
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> TrainConfig:
+        if self.algo not in ALGOS:
+            raise ConfigError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
+        for name in ("total_steps", "eval_episodes", "checkpoint_freq", "torch_threads"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {v!r}")
+        if self.n_envs is not None and (not isinstance(self.n_envs, int) or self.n_envs < 1):
+            raise ConfigError(f"n_envs must be a positive integer, got {self.n_envs!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise ConfigError(f"seed must be an integer, got {self.seed!r}")
+        if self.store_executed_action and self.algo == "ppo":
+            raise ConfigError("store_executed_action applies to sac and td3 only, not ppo")
+        if not isinstance(self.intervention_penalty, int | float) or self.intervention_penalty < 0:
+            raise ConfigError(
+                f"intervention_penalty must be a number >= 0, got {self.intervention_penalty!r}"
+            )
+        for name in ("hyperparams", "env"):
+            if not isinstance(getattr(self, name), dict):
+                raise ConfigError(f"{name} must be a mapping, got {getattr(self, name)!r}")
+        self.out = Path(self.out)
+        if self.resume is not None:
+            self.resume = Path(self.resume)
+        return self
+
+    def to_yaml_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["out"] = str(self.out)
+        d["resume"] = None if self.resume is None else str(self.resume)
+        return d
+
+
+def load_yaml(path: Path) -> dict[str, Any]:
+    """Read a config file with the safe loader; unknown keys are an error."""
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {e}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"config file {str(path)!r} must hold a mapping, got {type(data).__name__}"
+        )
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(
+            f"config file {str(path)!r} has unknown keys {unknown}; known: {sorted(known)}"
+        )
+    return data
+
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+    """Defaults, then ``--config FILE``, then flags (flags win)."""
+    ap = argparse.ArgumentParser(
+        prog="train.py", description="Train and evaluate an agent on SoftTube-v0."
+    )
+    ap.add_argument("--config", type=Path, help="YAML file with TrainConfig fields")
+    ap.add_argument("--algo", choices=ALGOS)
+    ap.add_argument("--shield", dest="shield", action="store_true", default=None)
+    ap.add_argument("--no-shield", dest="shield", action="store_false")
+    ap.add_argument("--total-steps", type=int)
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--n-envs", type=int)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--force", action="store_true", default=None, help="overwrite --out")
+    ap.add_argument("--resume", type=Path, help="checkpoint .zip to continue from")
+    ap.add_argument("--eval-episodes", type=int)
+    ap.add_argument(
+        "--no-compare-unshielded", dest="compare_unshielded", action="store_false", default=None
+    )
+    ap.add_argument("--store-executed-action", action="store_true", default=None)
+    ap.add_argument("--intervention-penalty", type=float)
+    ap.add_argument("--checkpoint-freq", type=int)
+    ap.add_argument("--no-progress", dest="progress", action="store_false", default=None)
+    args = ap.parse_args(argv)
+    values: dict[str, Any] = {}
+    if args.config is not None:
+        values.update(load_yaml(args.config))
+    for k, v in vars(args).items():
+        if k != "config" and v is not None:
+            values[k] = v
+    try:
+        cfg = TrainConfig(**values)
+    except TypeError as e:
+        raise ConfigError(str(e)) from None
+    return cfg.validate()

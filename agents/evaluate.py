@@ -1,0 +1,146 @@
+"""Evaluation on a fixed, seeded held-out set of target sequences.
+
+The held-out set is the target sequences the environment draws for seeds
+``HELDOUT_SEED + i``; the PID tuning uses ``TUNING_SEED + i``, disjoint from it, and training
+uses the run's own seed stream. Metrics (over all control steps of all episodes):
+
+* ``tracking_rmse``: RMSE of ``lam_t - lam_t*``;
+* ``reachable_rmse``: RMSE against the nearest safely reachable target
+  ``min(lam_t*, lam_t_safe_max)`` (the largest ``lam_t`` whose equilibrium is in the safe set);
+* ``unsafe_physics_steps`` and ``episodes_with_violation``: physics steps with ``h < 0``
+  (``W > W_safe``), and episodes that had any;
+* ``intervention_rate``: fraction of physics steps at which the shield changed the pressure;
+* ``mean_abs_intervention_pa``: mean ``|u_safe - u_nom|`` over physics steps (Pa).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import soft_tube_gym  # noqa: F401  (registers the environment)
+from agents.baselines import StaticInverse
+from shields.wrapper import MaterialSafetyShield
+
+HELDOUT_SEED = 100_000
+TUNING_SEED = 200_000
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class EpisodeTrace:
+    """One evaluation episode, per control step: time, target, ``lam_t``, ``lam_z``, commanded
+    and mean applied pressure (Pa), end-of-step ``h`` (J/m^3), smallest ``h`` seen by the
+    shield (J/m^3)."""
+
+    t: list[float] = field(default_factory=list)
+    target: list[float] = field(default_factory=list)
+    lam_t: list[float] = field(default_factory=list)
+    lam_z: list[float] = field(default_factory=list)
+    u_nom: list[float] = field(default_factory=list)
+    u_safe: list[float] = field(default_factory=list)
+    h: list[float] = field(default_factory=list)
+
+
+@dataclass
+class EvalMetrics:
+    episodes: int
+    control_steps: int
+    physics_steps: int
+    tracking_rmse: float
+    reachable_rmse: float
+    unsafe_physics_steps: int
+    episodes_with_violation: int
+    intervention_rate: float
+    mean_abs_intervention_pa: float
+    mean_return: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def make_eval_env(
+    shield: bool,
+    env_kwargs: dict[str, Any] | None = None,
+    shield_kwargs: dict[str, Any] | None = None,
+) -> gym.Env:
+    env = gym.make("soft_tube_gym/SoftTube-v0", **(env_kwargs or {}))
+    return MaterialSafetyShield(env, **(shield_kwargs or {})) if shield else env
+
+
+def evaluate(
+    policy: Policy,
+    shield: bool,
+    episodes: int = 10,
+    seed: int = HELDOUT_SEED,
+    env_kwargs: dict[str, Any] | None = None,
+    shield_kwargs: dict[str, Any] | None = None,
+    reset_policy: Callable[[], None] | None = None,
+) -> tuple[EvalMetrics, EpisodeTrace]:
+    """Run ``policy`` on the held-out episodes; returns metrics and the first episode's trace."""
+    env = make_eval_env(shield, env_kwargs, shield_kwargs)
+    base = env.unwrapped
+    lam_safe = StaticInverse.build(base.nominal_params).max_safe_stretch(base.w_safe)
+    sq, sq_reach, n_ctrl, unsafe, bad_eps, n_int, dev_sum, ret = 0.0, 0.0, 0, 0, 0, 0, 0.0, 0.0
+    trace = EpisodeTrace()
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        if reset_policy is not None:
+            reset_policy()
+        ep_unsafe = 0
+        while True:
+            obs, r, term, trunc, info = env.step(policy(obs))
+            ret += r
+            e = info["tracking_error"]
+            target = info["target"]
+            lam_t = target + e
+            sq += e * e
+            sq_reach += (lam_t - min(target, lam_safe)) ** 2
+            n_ctrl += 1
+            ep_unsafe += info["unsafe_physics_steps"]
+            sh = info.get("shield")
+            if sh is not None:
+                n_int += sh["intervention_steps"]
+                dev_sum += sh["intervention"] * base.substeps
+            if ep == 0:
+                trace.t.append(info["time"])
+                trace.target.append(target)
+                trace.lam_t.append(lam_t)
+                trace.lam_z.append(float(base.state[1]))
+                trace.u_nom.append(info["pressure_command"])
+                trace.u_safe.append(info["pressure_mean"])
+                trace.h.append(info["h"])
+            if term or trunc:
+                break
+        unsafe += ep_unsafe
+        bad_eps += int(ep_unsafe > 0)
+    env.close()
+    n_phys = n_ctrl * base.substeps
+    metrics = EvalMetrics(
+        episodes=episodes,
+        control_steps=n_ctrl,
+        physics_steps=n_phys,
+        tracking_rmse=float(np.sqrt(sq / n_ctrl)),
+        reachable_rmse=float(np.sqrt(sq_reach / n_ctrl)),
+        unsafe_physics_steps=int(unsafe),
+        episodes_with_violation=int(bad_eps),
+        intervention_rate=n_int / n_phys,
+        mean_abs_intervention_pa=dev_sum / n_phys,
+        mean_return=ret / episodes,
+    )
+    return metrics, trace
+
+
+def sb3_policy(model) -> Policy:
+    """A deterministic policy function from an SB3 model."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        action, _ = model.predict(obs, deterministic=True)
+        return action
+
+    return act

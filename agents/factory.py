@@ -1,0 +1,123 @@
+"""Algorithm factory: environments and SB3 models with this task's default hyperparameters."""
+
+from __future__ import annotations
+
+import copy
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from gymnasium.vector import AutoresetMode
+from stable_baselines3 import PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import VecEnv
+
+from agents.vec_env import SB3VecEnvAdapter
+from shields.wrapper import VectorMaterialSafetyShield
+from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+ALGOS = ("ppo", "sac", "td3")
+
+
+def load_hyperparams(algo: str, path: Path | None = None) -> dict[str, Any]:
+    """The default hyperparameters of ``algo`` from ``agents/hyperparams.yml`` (or ``path``).
+
+    Read with ``yaml.safe_load``: the file cannot run code.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if path is None:
+        text = resources.files("agents").joinpath("hyperparams.yml").read_text()
+    else:
+        text = Path(path).read_text()
+    table = yaml.safe_load(text) or {}
+    if algo not in table:
+        raise ValueError(f"hyperparameter file has no entry for {algo!r}")
+    return copy.deepcopy(table[algo])
+
+
+def make_vec_env(
+    n_envs: int,
+    shield: bool,
+    env_kwargs: dict[str, Any] | None = None,
+    shield_kwargs: dict[str, Any] | None = None,
+) -> VecEnv:
+    """``n_envs`` batched tubes (shielded or not) as an SB3 ``VecEnv``."""
+    venv = SoftTubeVectorEnv(
+        num_envs=n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **(env_kwargs or {})
+    )
+    if shield:
+        venv = VectorMaterialSafetyShield(venv, **(shield_kwargs or {}))
+    return SB3VecEnvAdapter(venv)
+
+
+class _ExecutedActionMixin:
+    """Store the action the shield executed in the replay buffer, not the policy's raw one.
+
+    The executed action is the mean applied pressure over the control step mapped back onto
+    ``[-1, 1]`` (the env's linear action map), from ``info["shield"]["u_safe_mean"]``.
+    """
+
+    pressure_range: tuple[float, float] = (-2000.0, 8000.0)
+
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
+        lo, hi = self.pressure_range
+        executed = np.array(buffer_action, copy=True)
+        for i, info in enumerate(infos):
+            sh = info.get("shield")
+            if sh is not None:
+                executed[i, 0] = np.clip(2.0 * (sh["u_safe_mean"] - lo) / (hi - lo) - 1.0, -1, 1)
+        super()._store_transition(replay_buffer, executed, new_obs, reward, dones, infos)  # type: ignore[misc]
+
+
+class SACExecuted(_ExecutedActionMixin, SAC):
+    """SAC storing the shield's executed action."""
+
+
+class TD3Executed(_ExecutedActionMixin, TD3):
+    """TD3 storing the shield's executed action."""
+
+
+def make_model(
+    algo: str,
+    env: VecEnv,
+    seed: int,
+    hyperparams: dict[str, Any],
+    tensorboard_log: str | None = None,
+    store_executed_action: bool = False,
+    pressure_range: tuple[float, float] = (-2000.0, 8000.0),
+) -> BaseAlgorithm:
+    """An SB3 model for ``algo`` with ``hyperparams`` (as loaded by :func:`load_hyperparams`)."""
+    hp = dict(hyperparams)
+    hp.pop("n_envs", None)
+    policy = hp.pop("policy", "MlpPolicy")
+    noise_std = hp.pop("action_noise_std", None)
+    if algo == "ppo":
+        if store_executed_action:
+            raise ValueError("store_executed_action applies to sac and td3 only, not ppo")
+        cls: type[BaseAlgorithm] = PPO
+    elif algo == "sac":
+        cls = SACExecuted if store_executed_action else SAC
+    elif algo == "td3":
+        cls = TD3Executed if store_executed_action else TD3
+        if noise_std is not None:
+            hp["action_noise"] = NormalActionNoise(np.zeros(1), np.full(1, float(noise_std)))
+    else:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    model = cls(
+        policy, env, seed=seed, tensorboard_log=tensorboard_log, device="cpu", verbose=0, **hp
+    )
+    if store_executed_action:
+        model.pressure_range = pressure_range  # type: ignore[attr-defined]
+    return model
+
+
+def load_model(algo: str, path: Path, env: VecEnv | None = None) -> BaseAlgorithm:
+    """Load a saved model (a pickle-based SB3 zip: only from trusted sources)."""
+    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    if algo not in classes:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    return classes[algo].load(path, env=env, device="cpu")

@@ -1,0 +1,47 @@
+# Default hyperparameters for SoftTube-v0, in the style of rl-baselines3-zoo.
+# Keys are passed to the SB3 constructor; `n_envs` is the number of batched tubes and
+# `policy_kwargs` is evaluated from this YAML as a plain mapping (no Python code is run).
+# Chosen by short searches on the tuning targets (seeds 0-2), see the agents README section.
+ppo:
+  n_envs: 8
+  policy: MlpPolicy
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: 3.0e-4
+  gamma: 0.98
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  use_sde: true
+  sde_sample_freq: 4
+  policy_kwargs:
+    net_arch: [64, 64]
+    log_std_init: -1.0
+sac:
+  n_envs: 1
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  buffer_size: 200000
+  batch_size: 256
+  learning_starts: 1000
+  gamma: 0.98
+  tau: 0.02
+  train_freq: 1
+  gradient_steps: 1
+  policy_kwargs:
+    net_arch: [64, 64]
+td3:
+  n_envs: 1
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  buffer_size: 200000
+  batch_size: 256
+  learning_starts: 1000
+  gamma: 0.98
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  action_noise_std: 0.1
+  policy_kwargs:
+    net_arch: [64, 64]

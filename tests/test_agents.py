@@ -1,0 +1,193 @@
+"""Agents: factory, baselines, evaluation, and train.py end to end on tiny budgets."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+import train
+from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
+from agents.evaluate import evaluate, sb3_policy
+from agents.factory import load_hyperparams, load_model, make_model, make_vec_env
+from soft_tube_gym.physics import kernels as PK
+from soft_tube_gym.physics.params import TubeParams
+
+TINY = {
+    "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1},
+    "sac": {"learning_starts": 50, "batch_size": 32},
+    "td3": {"learning_starts": 50, "batch_size": 32},
+}
+
+
+def test_static_inverse_holds_the_stretch() -> None:
+    p = TubeParams()
+    inv = StaticInverse.build(p)
+    for lam_t in (1.2, 1.5, 1.65):
+        u = inv.pressure(lam_t)
+        traj = PK.rollout(
+            p.replace(damping_pa_s=500.0).packed(),
+            np.array([1.0, 1.0, 0, 0]),
+            np.full(60_000, u),
+            1e-4,
+        )
+        assert traj[-1, 0] == pytest.approx(lam_t, abs=2e-4)
+    lam_safe = inv.max_safe_stretch(7900.0)
+    i = np.searchsorted(inv.lam_t, lam_safe)
+    assert inv.energy_j_m3[i - 1] <= 7900.0 <= inv.energy_j_m3[i]
+
+
+def test_pid_tracks_a_reachable_target_better_than_zero_gains() -> None:
+    p = TubeParams()
+    tuned = PIDPolicy(p, kp=4e4, ki=0.0, kd=0.0)
+    open_loop = PIDPolicy(p, kp=0.0, ki=0.0, kd=0.0)
+    m_tuned, _ = evaluate(tuned, True, episodes=2, reset_policy=tuned.reset)
+    m_open, _ = evaluate(open_loop, True, episodes=2, reset_policy=open_loop.reset)
+    assert m_tuned.tracking_rmse < m_open.tracking_rmse
+    assert m_tuned.unsafe_physics_steps == 0
+
+
+def test_evaluation_is_deterministic_and_counts_violations() -> None:
+    a, _ = evaluate(MaxPressurePolicy(), False, episodes=2)
+    b, _ = evaluate(MaxPressurePolicy(), False, episodes=2)
+    assert a == b
+    assert a.unsafe_physics_steps > 0 and a.episodes_with_violation == 2
+    s, _ = evaluate(MaxPressurePolicy(), True, episodes=2)
+    assert s.unsafe_physics_steps == 0 and s.intervention_rate > 0.9
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_save_reload_gives_same_actions(algo: str, tmp_path) -> None:
+    env = make_vec_env(2, True)
+    hp = {**load_hyperparams(algo), **TINY[algo]}
+    model = make_model(algo, env, 0, hp)
+    model.learn(64)
+    model.save(tmp_path / "m.zip")
+    again = load_model(algo, tmp_path / "m.zip")
+    obs = env.reset()
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], again.predict(obs, deterministic=True)[0]
+    )
+    m1, _ = evaluate(sb3_policy(model), True, episodes=1)
+    m2, _ = evaluate(sb3_policy(again), True, episodes=1)
+    assert m1 == m2
+
+
+def test_executed_action_is_stored_in_replay_buffer() -> None:
+    env = make_vec_env(1, True)
+    hp = {**load_hyperparams("sac"), **TINY["sac"]}
+    model = make_model("sac", env, 0, hp, store_executed_action=True)
+    model.learn(120)
+    acts = model.replay_buffer.actions[: model.replay_buffer.pos, 0, 0]
+    assert np.all(acts <= 1.0) and np.all(acts >= -1.0)
+    # the shield lowers high pressures: the stored actions never exceed what it allows,
+    # and at least one stored action differs from a raw sample of the policy's range
+    raw = make_model("sac", make_vec_env(1, True), 0, hp)
+    raw.learn(120)
+    raw_acts = raw.replay_buffer.actions[: raw.replay_buffer.pos, 0, 0]
+    assert not np.allclose(acts, raw_acts)
+
+
+def _write_cfg(path, **extra) -> None:
+    path.write_text(
+        yaml.safe_dump(
+            {"eval_episodes": 1, "progress": False, "compare_unshielded": False, **extra}
+        )
+    )
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_train_smoke_every_algorithm(algo: str, tmp_path) -> None:
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(
+        cfg,
+        algo=algo,
+        total_steps=128,
+        n_envs=2,
+        hyperparams=TINY[algo],
+        compare_unshielded=(algo == "ppo"),
+    )
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 0
+    for name in (
+        "model.zip",
+        "config.yaml",
+        "metrics.json",
+        "history.json",
+        "learning.png",
+        "violations.png",
+        "eval_episode.png",
+    ):
+        assert (out / name).is_file(), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    shielded = metrics[f"{algo.upper()} shielded"]
+    assert shielded["unsafe_physics_steps"] == 0
+    assert shielded["train_unsafe_physics_steps"] == 0
+    assert "PID + feedforward, shielded" in metrics
+
+
+def test_train_refuses_to_overwrite_and_resumes(tmp_path, capsys) -> None:
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=128, n_envs=2, checkpoint_freq=64, hyperparams=TINY["ppo"])
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 0
+    before = (out / "metrics.json").read_bytes()
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert (out / "metrics.json").read_bytes() == before
+    ckpt = sorted((out / "checkpoints").glob("step_*.zip"))[0]
+    assert (
+        train.main(
+            ["--config", str(cfg), "--out", str(out), "--resume", str(ckpt), "--total-steps", "192"]
+        )
+        == 0
+    )
+    assert load_model("ppo", out / "model.zip").num_timesteps >= 192
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--config", "/nonexistent/cfg.yml"], "does not exist"),
+        (["--total-steps", "0"], "total_steps"),
+        (["--resume", "/nonexistent/ckpt.zip"], "does not exist"),
+    ],
+)
+def test_train_rejects_bad_input(args: list[str], message: str, tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    assert train.main([*args, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_train_rejects_malformed_and_unknown_config(tmp_path, capsys) -> None:
+    bad = tmp_path / "bad.yml"
+    bad.write_text("algo: [ppo\n")
+    assert train.main(["--config", str(bad), "--out", str(tmp_path / "o1")]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
+    unknown = tmp_path / "unknown.yml"
+    unknown.write_text("algo: ppo\nlearning_rat: 0.1\n")
+    assert train.main(["--config", str(unknown), "--out", str(tmp_path / "o2")]) == 2
+    assert "unknown keys" in capsys.readouterr().err
+    algo = tmp_path / "algo.yml"
+    algo.write_text("algo: dqn\n")
+    assert train.main(["--config", str(algo), "--out", str(tmp_path / "o3")]) == 2
+    assert "algo must be one of" in capsys.readouterr().err
+    assert not any((tmp_path / d).exists() for d in ("o1", "o2", "o3"))
+
+
+def test_train_rejects_corrupt_checkpoint(tmp_path, capsys) -> None:
+    ckpt = tmp_path / "broken.zip"
+    ckpt.write_bytes(b"not a zip at all")
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("user data")
+    code = train.main(
+        ["--out", str(out), "--resume", str(ckpt), "--total-steps", "64", "--no-progress"]
+    )
+    assert code == 2
+    assert "could not train" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "user data"
+    assert sorted(x.name for x in out.iterdir()) == ["keep.txt"]  # nothing written
