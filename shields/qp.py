@@ -111,6 +111,12 @@ class OSQPProjector:
         a, b = _as_rows(a, b)
         if a.shape[0] != self.m:
             raise ValueError(f"expected {self.m} rows, got {a.shape[0]}")
+        if not lo <= hi:
+            raise ValueError(f"input bounds must satisfy lo <= hi, got lo={lo!r}, hi={hi!r}")
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            # an invalid row is infeasible (see project_closed_form); OSQP would reject the data,
+            # keep the previous problem and solve that one instead
+            return project_closed_form(a, b, u_nom, lo, hi)
         ax = np.concatenate([a, [1.0]])
         self._u[: self.m] = b
         self._l[self.m] = lo

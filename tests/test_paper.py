@@ -1,0 +1,198 @@
+"""``python -m shields.paper`` and ``shields.calibrate``: the files, the dynamics they record, the
+features of SPEC section 5, and the calibration residuals."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shields import calibrate, paper
+from shields.scenario import run_paper_scenario, scenario_features
+from soft_tube_gym.physics import NeoHookean, TubeGeometry, TubeParams, rk4_step
+from soft_tube_gym.physics.params import (
+    CALIBRATED_ETA_PA_S,
+    CALIBRATED_MU_PA,
+    CALIBRATION_RESIDUALS,
+)
+
+HEADER = "t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+FIGURES = ("safe_set.png", "run.png", "trajectory.png")
+
+
+def _run(out: Path, *extra: str) -> Path:
+    assert paper.main(["--out", str(out), *extra]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def correct_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _run(tmp_path_factory.mktemp("paper") / "x")
+
+
+@pytest.fixture(scope="module")
+def paper_form_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _run(tmp_path_factory.mktemp("paper") / "p", "--form", "paper")
+
+
+def _table(folder: Path) -> np.ndarray:
+    return np.loadtxt(folder / "trajectory.csv", delimiter=",", skiprows=1)
+
+
+def _params_from_json(folder: Path) -> tuple[TubeParams, dict]:
+    rec = json.loads((folder / "params.json").read_text())
+    params = TubeParams(
+        geometry=TubeGeometry(rec["Ri"], rec["Ro"], rec["Z"]),
+        material=NeoHookean(mu_pa=rec["mu"]),
+        damping_pa_s=rec["eta"],
+        density_kg_m3=rec["rho"],
+    )
+    return params, rec
+
+
+def test_outputs_exist(correct_dir: Path) -> None:
+    for name in ("trajectory.csv", "params.json", *FIGURES):
+        assert (correct_dir / name).is_file(), name
+    for name in FIGURES:
+        data = (correct_dir / name).read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 10_000, name
+    assert not (correct_dir / "form_comparison.png").exists()
+
+
+def test_params_json_holds_the_papers_values(correct_dir: Path) -> None:
+    _, rec = _params_from_json(correct_dir)
+    for key in ("mu", "eta", "rho", "W_safe", "alpha1", "alpha2", "dt", "Ri", "Ro", "Z", "form"):
+        assert key in rec, key
+    assert rec["form"] == "correct"
+    assert (rec["mu"], rec["eta"]) == (CALIBRATED_MU_PA, CALIBRATED_ETA_PA_S)
+    # paper (SPEC sections 1, 4) and datasheet (section 5)
+    expect = {"rho": 1070.0, "W_safe": 7900.0, "alpha1": 2500.0, "alpha2": 2500.0, "dt": 1e-4}
+    for key, value in expect.items():
+        assert rec[key] == value, key
+    assert rec["Ri"] == pytest.approx(10.21e-3)
+    assert rec["Ro"] == pytest.approx(14.43e-3)
+    assert rec["Z"] == pytest.approx(90e-3)
+
+
+def test_csv_header_rows_and_time(correct_dir: Path) -> None:
+    with open(correct_dir / "trajectory.csv") as fh:
+        assert fh.readline().rstrip("\n") == HEADER
+    table = _table(correct_dir)
+    assert table.shape == (10_000, 8)
+    np.testing.assert_allclose(table[:, 0], np.arange(10_000) * 1e-4, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(table[0, 1:5], [1.0, 1.0, 0.0, 0.0])
+    # the paper's nominal pressure, SPEC section 4
+    t = table[:, 0]
+    u_nom = np.where(t < 0.5, 10_000.0 * np.sin(2 * math.pi * t), 0.0)
+    np.testing.assert_allclose(table[:, 5], u_nom, rtol=1e-12, atol=1e-9)
+
+
+def test_csv_obeys_the_reference_dynamics(correct_dir: Path) -> None:
+    """Each row stepped with the NumPy RK4 under its recorded u_safe gives the next row."""
+    params, rec = _params_from_json(correct_dir)
+    table = _table(correct_dir)
+    states, u_safe = table[:, 1:5], table[:, 6]
+    nxt = rk4_step(params, states[:-1], u_safe[:-1], rec["dt"])
+    np.testing.assert_allclose(nxt, states[1:], rtol=1e-12, atol=1e-12)
+
+
+def test_csv_h_is_w_safe_minus_w_and_nonnegative(correct_dir: Path) -> None:
+    params, rec = _params_from_json(correct_dir)
+    table = _table(correct_dir)
+    h = rec["W_safe"] - params.material.energy(table[:, 1], table[:, 2])
+    np.testing.assert_allclose(table[:, 7], h, rtol=1e-12, atol=1e-9)
+    assert table[:, 7].min() >= 0.0
+    assert h.min() >= -1e-9
+
+
+def test_csv_shows_what_the_paper_reports(correct_dir: Path) -> None:
+    """SPEC section 5, measured on the CSV alone (not through scenario_features)."""
+    table = _table(correct_dir)
+    t, lam, dlam, u_nom, u_safe = (
+        table[:, 0],
+        table[:, 1:3],
+        table[:, 3:5],
+        table[:, 5],
+        table[:, 6],
+    )
+    active = u_safe != u_nom
+    first, last = t[active][0], t[active][-1]
+    # 1. follows the nominal pressure up to about 6 kPa, then drops sharply
+    assert 5000.0 < u_safe.max() < 7000.0
+    assert np.all(u_safe[t < first] == u_nom[t < first])
+    k = int(np.argmax(active))
+    assert u_safe[k + 20] < 0.5 * u_safe[k - 1]
+    # 2. settles near 1.5 kPa while active
+    late = u_safe[active][active.sum() // 2 :]
+    assert abs(np.median(late) - 1500.0) < 300.0
+    # 3. inactive again before 0.5 s
+    assert 0.25 < last < 0.5
+    # 4. lam_z decreases while active; circumferential states change ~10x more than axial
+    assert lam[active][-1, 1] < lam[active][0, 1]
+    assert np.ptp(lam[:, 0]) > 3 * np.ptp(lam[:, 1])
+    assert np.ptp(dlam[:, 0]) > 5 * np.ptp(dlam[:, 1])
+    # 5. returning to rest, still settling at the end
+    dist = np.linalg.norm(lam - 1.0, axis=1)
+    assert 1e-3 < dist[-1] < dist[t.searchsorted(0.5)]
+    assert np.all(np.diff(dist[t > 0.7]) < 0)
+
+
+def test_scenario_features_all_hold_for_the_defaults() -> None:
+    feats = scenario_features(run_paper_scenario())
+    assert all(feats.checks.values()), feats.checks
+    assert len(feats.checks) == 6
+
+
+def test_paper_form_leaves_the_safe_set(paper_form_dir: Path) -> None:
+    table = _table(paper_form_dir)
+    assert table.shape == (10_000, 8)
+    assert table[:, 7].min() < 0.0
+    params, rec = _params_from_json(paper_form_dir)
+    assert rec["form"] == "paper"
+    h = rec["W_safe"] - params.material.energy(table[:, 1], table[:, 2])
+    np.testing.assert_allclose(table[:, 7], h, rtol=1e-12, atol=1e-9)
+    nxt = rk4_step(params, table[:-1, 1:5], table[:-1, 6], rec["dt"])
+    np.testing.assert_allclose(nxt, table[1:, 1:5], rtol=1e-12, atol=1e-12)
+    for name in (*FIGURES, "form_comparison.png"):
+        assert (paper_form_dir / name).read_bytes()[:8] == PNG_MAGIC, name
+
+
+def _snapshot(folder: Path) -> dict[str, tuple[int, str]]:
+    return {
+        p.name: (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+        for p in sorted(folder.iterdir())
+    }
+
+
+def test_second_run_without_force_refuses_and_keeps_files(
+    correct_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = _snapshot(correct_dir)
+    assert paper.main(["--out", str(correct_dir)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert paper.main(["--out", str(correct_dir), "--form", "paper"]) == 2
+    assert _snapshot(correct_dir) == before
+
+
+def test_existing_single_output_is_enough_to_refuse(tmp_path: Path) -> None:
+    (tmp_path / "run.png").write_bytes(b"mine")
+    assert paper.main(["--out", str(tmp_path)]) == 2
+    assert (tmp_path / "run.png").read_bytes() == b"mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.png"]
+
+
+def test_calibration_residuals_are_the_recorded_ones() -> None:
+    res = calibrate.residuals(CALIBRATED_MU_PA, CALIBRATED_ETA_PA_S)
+    assert set(res) == set(CALIBRATION_RESIDUALS)
+    for key, value in res.items():
+        assert value == pytest.approx(CALIBRATION_RESIDUALS[key], abs=1e-6), key
+        assert abs(value) < 0.1, key
+    # and they are the stated features of the run
+    f = scenario_features(run_paper_scenario())
+    assert res["peak"] == pytest.approx((f.peak_safe_pressure_pa - 6000.0) / 6000.0)
+    assert res["plateau"] == pytest.approx((f.plateau_pressure_pa - 1500.0) / 1500.0)
