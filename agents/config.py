@@ -44,7 +44,7 @@ class TrainConfig:
 
     algo: str = "ppo"
     shield: bool = True
-    total_steps: int = 150_000
+    total_steps: int = 300_000
     seed: int = 0
     n_envs: int | None = None
     out: Path = Path("results/main")

@@ -13,11 +13,10 @@ ppo:
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-  use_sde: true
-  sde_sample_freq: 4
+  use_sde: false
   policy_kwargs:
     net_arch: [64, 64]
-    log_std_init: -1.0
+    log_std_init: -0.5
 sac:
   n_envs: 1
   policy: MlpPolicy

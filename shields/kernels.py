@@ -119,7 +119,12 @@ def project(
     vanishes with a negative right-hand side, the returned ``u`` is the bounded input that
     minimises the largest violation (measured in Pa along each row), the status is
     ``STATUS_INFEASIBLE`` and ``slack`` is the largest remaining violation ``max(a_i u - b_i)``.
+    A NaN ``u_nom`` never reaches the plant: it is replaced by zero pressure (clipped to the
+    bounds), projected as usual, and reported ``STATUS_INFEASIBLE`` with infinite slack.
     """
+    if math.isnan(u_nom):
+        u0, _, _ = project(a, b, m, min(max(0.0, lo), hi), lo, hi)
+        return u0, STATUS_INFEASIBLE, math.inf
     low = -math.inf
     up = math.inf
     dead = 0.0  # violation of rows whose coefficient vanished: u cannot change it
@@ -274,6 +279,84 @@ def sampled_correction(
 
 
 @_jit
+def margin_rows(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    a: np.ndarray,
+    b: np.ndarray,
+) -> tuple[float, float]:
+    """Fill every barrier's row at a state; return ``(min h, min(h, psi1 / alpha1))``.
+
+    One evaluation serves twice: as the sampled-data margin of a candidate next state and, once
+    that state is taken, as the QP rows of the following physics step.
+    """
+    h_min = math.inf
+    worst = math.inf
+    for i in range(B.shape[0]):
+        h, hd, ai, bi = barrier_terms(p, B[i], lt, lz, dlt, dlz)
+        a[i] = ai
+        b[i] = bi
+        h_min = min(h_min, h)
+        worst = min(worst, h, h + hd / B[i, 3])
+    if not math.isfinite(worst):
+        worst = -math.inf
+    return h_min, worst
+
+
+@_jit
+def step_once(
+    p_plant: np.ndarray,
+    p_model: np.ndarray,
+    same_model: bool,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u_nom: float,
+    lo: float,
+    hi: float,
+    dt: float,
+    sampled: bool,
+    a: np.ndarray,
+    b: np.ndarray,
+    a_next: np.ndarray,
+    b_next: np.ndarray,
+) -> tuple[float, float, float, float, float, int, float, float]:
+    """One shielded physics step, given the rows ``a``, ``b`` at the current state.
+
+    Projects ``u_nom``, integrates the shield's model one RK4 step, evaluates the barriers at
+    that next state (filling ``a_next``, ``b_next``), and only if the sampled-data margin there
+    is negative runs :func:`sampled_correction`. When the plant is the model
+    (``same_model``), the model's next state is the plant's, so each physics step costs one RK4
+    step and one barrier evaluation. Returns
+    ``(next state..., u, status, slack, min h at the next state)``.
+    """
+    m = B.shape[0]
+    u, status, slack = project(a, b, m, u_nom, lo, hi)
+    nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
+    h_next, marg = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    if sampled and marg < 0.0:
+        uc, ok = sampled_correction(p_model, B, lt, lz, dlt, dlz, u, lo, hi, dt)
+        if not ok:
+            status = STATUS_SAMPLED_FAILED
+        elif uc != u:
+            status = max(status, STATUS_SAMPLED_CORRECTED)
+        if uc != u:
+            u = uc
+            nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
+            h_next, marg = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    if not same_model:
+        nt, nz, ndt, ndz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
+        h_next, marg = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    return nt, nz, ndt, ndz, u, status, slack, h_next
+
+
+@_jit
 def shielded_rk4(
     p: np.ndarray,
     B: np.ndarray,
@@ -294,17 +377,12 @@ def shielded_rk4(
     Returns ``(lt', lz', dlt', dlz', u, status, slack, h)`` with ``h`` the smallest barrier value
     at the state before the step. ``a`` and ``b`` are work arrays of length ``len(B)``.
     """
-    m = B.shape[0]
     h = rows(p, B, lt, lz, dlt, dlz, a, b)
-    u, status, slack = project(a, b, m, u_nom, lo, hi)
-    if sampled:
-        uc, ok = sampled_correction(p, B, lt, lz, dlt, dlz, u, lo, hi, dt)
-        if not ok:
-            status = STATUS_SAMPLED_FAILED
-        elif uc != u:
-            status = STATUS_SAMPLED_CORRECTED
-        u = uc
-    nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, u, dt)
+    a2 = np.empty_like(a)
+    b2 = np.empty_like(b)
+    nt, nz, ndt, ndz, u, status, slack, _ = step_once(
+        p, p, True, B, lt, lz, dlt, dlz, u_nom, lo, hi, dt, sampled, a, b, a2, b2
+    )
     return nt, nz, ndt, ndz, u, status, slack, h
 
 
@@ -327,6 +405,8 @@ def run_shielded(
     m = B.shape[0]
     a = np.empty(m)
     b = np.empty(m)
+    a2 = np.empty(m)
+    b2 = np.empty(m)
     traj = np.empty((n + 1, 4))
     us = np.empty(n)
     st = np.empty(n, dtype=np.int64)
@@ -334,16 +414,18 @@ def run_shielded(
     hs = np.empty(n + 1)
     lt, lz, dlt, dlz = s0[0], s0[1], s0[2], s0[3]
     traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = lt, lz, dlt, dlz
+    hs[0] = margin_rows(p, B, lt, lz, dlt, dlz, a, b)[0]
     for k in range(n):
-        lt, lz, dlt, dlz, u, status, slack, h = shielded_rk4(
-            p, B, lt, lz, dlt, dlz, u_nom[k], lo, hi, dt, sampled, a, b
+        lt, lz, dlt, dlz, u, status, slack, h = step_once(
+            p, p, True, B, lt, lz, dlt, dlz, u_nom[k], lo, hi, dt, sampled, a, b, a2, b2
         )
+        a, a2 = a2, a
+        b, b2 = b2, b
         traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = lt, lz, dlt, dlz
         us[k] = u
         st[k] = status
         sl[k] = slack
-        hs[k] = h
-    hs[n] = rows(p, B, lt, lz, dlt, dlz, a, b)
+        hs[k + 1] = h
     return traj, us, st, sl, hs
 
 
@@ -375,8 +457,17 @@ def shielded_hold(
     ``stats`` (length ``STATS_SIZE``) with: last applied ``u``, mean applied ``u``, largest
     ``|u - u_nom|``, number of steps the shield changed ``u``, worst status, largest slack,
     smallest barrier ``h`` (shield's model) at the steps' states, mean ``|u - u_nom|``.
+    ``a``, ``b`` are work arrays of length ``2 * len(B)``.
     """
     m = B.shape[0]
+    same = True
+    for i in range(p_plant.shape[0]):
+        if p_plant[i] != p_model[i]:
+            same = False
+    ra = a[:m]
+    rb = b[:m]
+    na = a[m:]
+    nb = b[m:]
     w_max = -math.inf
     n_unsafe = 0
     u_sum = 0.0
@@ -385,21 +476,32 @@ def shielded_hold(
     n_act = 0
     worst = 0
     slack_max = 0.0
-    h_min = math.inf
+    h_min, _ = margin_rows(p_model, B, lt, lz, dlt, dlz, ra, rb)
     u = u_nom
     k_done = 0
     valid = True
     for _ in range(n):
-        h = rows(p_model, B, lt, lz, dlt, dlz, a, b)
-        u, status, slack = project(a, b, m, u_nom, lo, hi)
-        if sampled:
-            uc, ok_c = sampled_correction(p_model, B, lt, lz, dlt, dlz, u, lo, hi, dt)
-            if not ok_c:
-                status = STATUS_SAMPLED_FAILED
-            elif uc != u:
-                status = max(status, STATUS_SAMPLED_CORRECTED)
-            u = uc
-        h_min = min(h_min, h)
+        lt, lz, dlt, dlz, u, status, slack, h = step_once(
+            p_plant,
+            p_model,
+            same,
+            B,
+            lt,
+            lz,
+            dlt,
+            dlz,
+            u_nom,
+            lo,
+            hi,
+            dt,
+            sampled,
+            ra,
+            rb,
+            na,
+            nb,
+        )
+        ra, na = na, ra
+        rb, nb = nb, rb
         d = abs(u - u_nom)
         if d > 0.0:
             n_act += 1
@@ -409,13 +511,13 @@ def shielded_hold(
         slack_max = max(slack_max, slack)
         u_sum += u
         k_done += 1
-        lt, lz, dlt, dlz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
         valid = math.isfinite(lt) and math.isfinite(lz) and math.isfinite(dlt)
         valid = valid and math.isfinite(dlz) and lt > 0.0 and lz > 0.0
         if not valid:
             w_max = math.inf
             n_unsafe += 1
             break
+        h_min = min(h_min, h)
         w = energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0]
         w_max = max(w_max, w)
         if w > w_safe:
@@ -446,8 +548,8 @@ def shielded_hold_batch(
 ) -> None:
     """:func:`shielded_hold` for every row of ``S`` (N, 4); ``stats`` is (N, STATS_SIZE)."""
     m = B.shape[0]
-    a = np.empty(m)
-    b = np.empty(m)
+    a = np.empty(2 * m)
+    b = np.empty(2 * m)
     shared = P_plant.shape[0] == 1
     for i in range(S.shape[0]):
         pp = P_plant[0] if shared else P_plant[i]

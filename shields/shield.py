@@ -114,6 +114,8 @@ class HOCBFShield:
     def project(self, s: ArrayLike, u_nom: float) -> Projection:
         """The safe input for state ``s`` (4,) and nominal pressure ``u_nom`` (Pa)."""
         s = np.asarray(s, dtype=np.float64).reshape(4)
+        if not np.isfinite(u_nom):
+            raise ValueError(f"u_nom must be a finite pressure in Pa, got {u_nom!r}")
         st = self.evaluate(s)
         if self._osqp is not None:
             res = self._osqp.solve(st.a, st.b, u_nom, self.u_min, self.u_max)
@@ -139,6 +141,8 @@ class HOCBFShield:
         Uses the closed-form projection (the OSQP solver gives the same inputs; see the tests).
         """
         u_nom = np.ascontiguousarray(u_nom, dtype=np.float64)
+        if u_nom.ndim != 1 or not np.all(np.isfinite(u_nom)):
+            raise ValueError("u_nom must be a 1-D sequence of finite pressures in Pa")
         s0 = np.ascontiguousarray(s0, dtype=np.float64).reshape(4)
         traj, us, st, sl, hs = SK.run_shielded(
             self._p, self._B, s0, u_nom, self.u_min, self.u_max, self.dt, self.sampled_data

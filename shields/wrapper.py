@@ -98,8 +98,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._check_feasible_at_rest(lo)
         self._p_model = self.model_params.packed()
         self._B = np.stack([b.packed() for b in self.barriers])
-        self._a = np.empty(len(self.barriers))
-        self._b = np.empty(len(self.barriers))
+        self._a = np.empty(2 * len(self.barriers))
+        self._b = np.empty(2 * len(self.barriers))
         self._stats = np.empty(SK.STATS_SIZE)
         base.set_substep_integrator(self._integrate)
 

@@ -197,3 +197,20 @@ def test_bad_bounds_and_shapes_raise() -> None:
         OSQPProjector(2).solve([1.0], [1.0], 0.0)
     with pytest.raises(ValueError, match="m="):
         OSQPProjector(0)
+
+
+def test_nan_nominal_never_reaches_the_plant() -> None:
+    from shields import HOCBFShield
+    from shields.kernels import project as kernel_project
+    from soft_tube_gym.physics import TubeParams
+
+    a, b = np.array([2.0]), np.array([10.0])
+    u, status, slack = kernel_project(a, b, 1, float("nan"), -5.0, 20.0)
+    assert u == 0.0 and status == Status.INFEASIBLE and slack == float("inf")
+    u, status, _ = kernel_project(a, b, 1, float("nan"), 8.0, 20.0)
+    assert u == 8.0 and status == Status.INFEASIBLE  # bounded even though the row says <= 5
+    shield = HOCBFShield(TubeParams())
+    with pytest.raises(ValueError, match="u_nom"):
+        shield.project([1.0, 1.0, 0.0, 0.0], float("nan"))
+    with pytest.raises(ValueError, match="u_nom"):
+        shield.run([1.0, 1.0, 0.0, 0.0], [0.0, float("inf")])

@@ -77,7 +77,7 @@ class SoftTubeEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box(8,)`` float32, clipped to its finite bounds:
+    ``Box(9,)`` float32, clipped to its finite bounds:
 
     | idx | observation            | min  | max | unit |
     |-----|------------------------|------|-----|------|
@@ -89,6 +89,9 @@ class SoftTubeEnv(gym.Env):
     | 5   | ``lam_t* - lam_t``     | -5   | 5   | -    |
     | 6   | ``W / W_safe``         | 0    | 20  | -    |
     | 7   | previous action        | -1   | 1   | -    |
+    | 8   | error integral         | -1   | 1   | s    |
+
+    The error integral is ``int (lam_t* - lam_t) dt`` since the target last changed.
 
     Gaussian noise of standard deviation ``obs_noise_std`` is added to entries 0-3 if set.
 
@@ -168,6 +171,7 @@ class SoftTubeEnv(gym.Env):
         self._targets = np.ones(self.config.max_episode_steps + 1)
         self._k = 0
         self._last_action = 0.0
+        self._err_int = 0.0
         self._trail: list[tuple[float, float]] = []
 
     # --- the protocol a shield uses ------------------------------------------------------------
@@ -207,6 +211,7 @@ class SoftTubeEnv(gym.Env):
         self.state = S0.copy()
         self._k = 0
         self._last_action = 0.0
+        self._err_int = 0.0
         self._trail = [(1.0, 1.0)]
         w = float(PK.strain_energy(self._packed, 1.0, 1.0))
         obs = self._observe(w)
@@ -232,6 +237,10 @@ class SoftTubeEnv(gym.Env):
         if not np.isfinite(w_end):
             w_end = float("inf")
         target = self._targets[min(self._k, len(self._targets) - 1)]
+        previous = self._targets[min(self._k - 1, len(self._targets) - 1)]
+        self._err_int = float(task.update_error_integral(
+            np.array([self._err_int]), self.state[:1], np.array([target]),
+            np.array([previous]), self.config.control_period_s)[0])
         r = float(
             task.reward(
                 states,
@@ -287,6 +296,7 @@ class SoftTubeEnv(gym.Env):
             np.array([w]),
             self.w_safe,
             np.array([self._last_action]),
+            np.array([self._err_int]),
         )
         return obs[0]
 

@@ -18,9 +18,12 @@ OBS_NAMES = (
     "target_minus_lam_t",
     "W_over_W_safe",
     "last_action",
+    "error_integral",
 )
-OBS_LOW = np.array([0.0, 0.0, -500.0, -500.0, 0.0, -5.0, 0.0, -1.0], dtype=np.float32)
-OBS_HIGH = np.array([5.0, 5.0, 500.0, 500.0, 5.0, 5.0, 20.0, 1.0], dtype=np.float32)
+OBS_LOW = np.array([0.0, 0.0, -500.0, -500.0, 0.0, -5.0, 0.0, -1.0, -1.0], dtype=np.float32)
+OBS_HIGH = np.array([5.0, 5.0, 500.0, 500.0, 5.0, 5.0, 20.0, 1.0, 1.0], dtype=np.float32)
+#: Bound of the error integral (stretch * s); it restarts at 0 when the target changes.
+ERROR_INTEGRAL_LIMIT = 1.0
 #: Stretches outside this range leave the modelled regime: the episode terminates.
 STRETCH_LIMITS = (0.2, 5.0)
 
@@ -45,11 +48,24 @@ def observe(
     w: np.ndarray,
     w_safe: float,
     last_action: np.ndarray,
+    error_integral: np.ndarray,
 ) -> np.ndarray:
-    """Observations ``(N, 8)`` float32, clipped to the space's bounds."""
-    obs = np.column_stack([states, targets, targets - states[:, 0], w / w_safe, last_action])
+    """Observations ``(N, 9)`` float32, clipped to the space's bounds."""
+    obs = np.column_stack(
+        [states, targets, targets - states[:, 0], w / w_safe, last_action, error_integral]
+    )
     obs = np.nan_to_num(obs, nan=0.0, posinf=OBS_HIGH.max(), neginf=OBS_LOW.min())
     return np.clip(obs, OBS_LOW, OBS_HIGH).astype(np.float32)
+
+
+def update_error_integral(
+    integral: np.ndarray, lam_t: np.ndarray, target: np.ndarray, previous_target: np.ndarray,
+    period_s: float,
+) -> np.ndarray:
+    """``int (lam_t* - lam_t) dt`` over the current target segment, clipped to the limit."""
+    lam = np.nan_to_num(lam_t, nan=0.0, posinf=0.0, neginf=0.0)
+    acc = np.where(target == previous_target, integral + (target - lam) * period_s, 0.0)
+    return np.clip(acc, -ERROR_INTEGRAL_LIMIT, ERROR_INTEGRAL_LIMIT)
 
 
 def reward(

@@ -77,6 +77,7 @@ class SoftTubeVectorEnv(VectorEnv):
         self._targets = np.ones((n, self.max_episode_steps + 1))
         self._k = np.zeros(n, dtype=np.int64)
         self._last_action = np.zeros(n)
+        self._err_int = np.zeros(n)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         self._rngs = [np.random.default_rng() for _ in range(n)]
         self._integrator: BatchIntegrator = hold_batch_integrator
@@ -118,6 +119,7 @@ class SoftTubeVectorEnv(VectorEnv):
         self.states[i] = S0
         self._k[i] = 0
         self._last_action[i] = 0.0
+        self._err_int[i] = 0.0
         self._needs_reset[i] = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
@@ -170,7 +172,12 @@ class SoftTubeVectorEnv(VectorEnv):
         terminated, reasons = task.termination(self.states, ok)
         truncated = (self._k >= self.max_episode_steps) & ~terminated
         kk = np.minimum(self._k, self._targets.shape[1] - 1)
-        targets = self._targets[np.arange(self.num_envs), kk]
+        rows = np.arange(self.num_envs)
+        targets = self._targets[rows, kk]
+        previous = self._targets[rows, np.minimum(self._k - 1, self._targets.shape[1] - 1)]
+        self._err_int = task.update_error_integral(
+            self._err_int, self.states[:, 0], targets, previous, self.config.control_period_s
+        )
         rewards = task.reward(
             self.states, targets, self._span, a - prev_action, self.config.action_rate_penalty
         )
@@ -225,7 +232,7 @@ class SoftTubeVectorEnv(VectorEnv):
             s = s + np.stack([r.normal(0.0, self.config.obs_noise_std, size=4) for r in self._rngs])
         kk = np.minimum(self._k, self._targets.shape[1] - 1)
         targets = self._targets[np.arange(self.num_envs), kk]
-        return task.observe(s, targets, w, self.w_safe, self._last_action)
+        return task.observe(s, targets, w, self.w_safe, self._last_action, self._err_int)
 
     def _info(self, w_end, w_max, ok, u_last, u_mean, u_cmd, reasons, extras) -> dict[str, Any]:
         kk = np.minimum(self._k, self._targets.shape[1] - 1)
