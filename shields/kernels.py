@@ -57,12 +57,13 @@ STATUS_INFEASIBLE = 2
 STATUS_SAMPLED_CORRECTED = 3
 STATUS_SAMPLED_FAILED = 4
 
-_jit = nb.njit(cache=True, nogil=True)
+_jit = nb.njit(cache=True, nogil=True, error_model="numpy")
+_jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
-@_jit
+@_jit_inline
 def barrier_terms(
-    p: np.ndarray, row: np.ndarray, lt: float, lz: float, dlt: float, dlz: float
+    p: np.ndarray, B: np.ndarray, j: int, lt: float, lz: float, dlt: float, dlz: float
 ) -> tuple[float, float, float, float]:
     """``(h, h', a, b)`` of one barrier at a state: its value, rate, and row ``a u <= b``."""
     mt = p[P_MT]
@@ -70,13 +71,13 @@ def barrier_terms(
     at = p[P_AT]
     az = p[P_AZ]
     eta = p[P_ETA]
-    a1 = row[3]
-    a2 = row[4]
+    a1 = B[j, 3]
+    a2 = B[j, 4]
     ri = p[P_RI]
     fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz / mt  # M^-1 Fext
     fxz = math.pi * ri * ri * lt * lt / mz
-    if row[0] == BARRIER_MAX_STRETCH:
-        i = int(row[1])
+    if B[j, 0] == BARRIER_MAX_STRETCH:
+        i = int(B[j, 1])
         if i == 0:
             lam, dlam, gx = lt, dlt, fxt
         else:
@@ -86,14 +87,14 @@ def barrier_terms(
             drift_acc = -(eta * at * dlt + at * lt * gt) / mt
         else:
             drift_acc = -(eta * az * dlz + az * lz * gz) / mz
-        h = row[2] - lam
+        h = B[j, 2] - lam
         hd = -dlam
         # h'' = -lam'' = -drift_acc - gx u
         lf2 = -drift_acc
         lglf = -gx
     else:
         w, gt, gz, htt, htz, hzz = energy_grad_hess(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
-        h = row[1] - w
+        h = B[j, 1] - w
         hd = -(gt * dlt + gz * dlz)
         # drift part of lam'': -M^-1 (Fv + Fe)
         ft = -(eta * at * dlt + at * lt * gt) / mt
@@ -102,14 +103,14 @@ def barrier_terms(
         lf2 = -quad - (gt * ft + gz * fz)
         lglf = -(gt * fxt + gz * fxz)
     # psi2 = lf2 + lglf u + K >= 0   <=>   (-lglf) u <= lf2 + K
-    if row[5] == FORM_PAPER:
+    if B[j, 5] == FORM_PAPER:
         k = a2 * (hd + a1 * h)
     else:
         k = (a1 + a2) * hd + a1 * a2 * h
     return h, hd, -lglf, lf2 + k
 
 
-@_jit
+@_jit_inline
 def project(
     a: np.ndarray, b: np.ndarray, m: int, u_nom: float, lo: float, hi: float
 ) -> tuple[float, int, float]:
@@ -122,9 +123,9 @@ def project(
     A NaN ``u_nom`` never reaches the plant: it is replaced by zero pressure (clipped to the
     bounds), projected as usual, and reported ``STATUS_INFEASIBLE`` with infinite slack.
     """
-    if math.isnan(u_nom):
-        u0, _, _ = project(a, b, m, min(max(0.0, lo), hi), lo, hi)
-        return u0, STATUS_INFEASIBLE, math.inf
+    nan_input = math.isnan(u_nom)
+    if nan_input:
+        u_nom = min(max(0.0, lo), hi)
     low = -math.inf
     up = math.inf
     dead = 0.0  # violation of rows whose coefficient vanished: u cannot change it
@@ -154,6 +155,9 @@ def project(
         if max(low, lo) > min(up, hi):
             feasible = False
         u = min(max(u, lo), hi)
+    if nan_input:
+        feasible = False
+        dead = math.inf
     slack = dead
     for i in range(m):
         if math.isfinite(a[i]) and math.isfinite(b[i]):
@@ -179,7 +183,7 @@ def rows(
     """Fill ``a``, ``b`` with every barrier's row at a state; return the smallest ``h``."""
     hmin = math.inf
     for i in range(B.shape[0]):
-        h, _, ai, bi = barrier_terms(p, B[i], lt, lz, dlt, dlz)
+        h, _, ai, bi = barrier_terms(p, B, i, lt, lz, dlt, dlz)
         a[i] = ai
         b[i] = bi
         hmin = min(hmin, h)
@@ -201,7 +205,7 @@ def next_margin(
     nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, u, dt)
     worst = math.inf
     for i in range(B.shape[0]):
-        h, hd, _, _ = barrier_terms(p, B[i], nt, nz, ndt, ndz)
+        h, hd, _, _ = barrier_terms(p, B, i, nt, nz, ndt, ndz)
         psi1_scaled = h + hd / B[i, 3]
         worst = min(worst, h, psi1_scaled)
     if not math.isfinite(worst):
@@ -278,7 +282,7 @@ def sampled_correction(
     return min(max(safe_u, lo), hi), True
 
 
-@_jit
+@_jit_inline
 def margin_rows(
     p: np.ndarray,
     B: np.ndarray,
@@ -297,7 +301,7 @@ def margin_rows(
     h_min = math.inf
     worst = math.inf
     for i in range(B.shape[0]):
-        h, hd, ai, bi = barrier_terms(p, B[i], lt, lz, dlt, dlz)
+        h, hd, ai, bi = barrier_terms(p, B, i, lt, lz, dlt, dlz)
         a[i] = ai
         b[i] = bi
         h_min = min(h_min, h)

@@ -238,9 +238,15 @@ class SoftTubeEnv(gym.Env):
             w_end = float("inf")
         target = self._targets[min(self._k, len(self._targets) - 1)]
         previous = self._targets[min(self._k - 1, len(self._targets) - 1)]
-        self._err_int = float(task.update_error_integral(
-            np.array([self._err_int]), self.state[:1], np.array([target]),
-            np.array([previous]), self.config.control_period_s)[0])
+        self._err_int = float(
+            task.update_error_integral(
+                np.array([self._err_int]),
+                self.state[:1],
+                np.array([target]),
+                np.array([previous]),
+                self.config.control_period_s,
+            )[0]
+        )
         r = float(
             task.reward(
                 states,

@@ -59,7 +59,10 @@ def observe(
 
 
 def update_error_integral(
-    integral: np.ndarray, lam_t: np.ndarray, target: np.ndarray, previous_target: np.ndarray,
+    integral: np.ndarray,
+    lam_t: np.ndarray,
+    target: np.ndarray,
+    previous_target: np.ndarray,
     period_s: float,
 ) -> np.ndarray:
     """``int (lam_t* - lam_t) dt`` over the current target segment, clipped to the limit."""

@@ -21,10 +21,14 @@ from soft_tube_gym.physics.materials import KIND_GENT, KIND_MOONEY_RIVLIN
 P_KIND, P_C0, P_C1, P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z = range(10)
 P_SIZE = 10
 
-_jit = nb.njit(cache=True, fastmath=False, nogil=True)
+# error_model="numpy": IEEE division (inf/nan, detected downstream) without a zero check per
+# division, which the default "python" model adds to every one.
+_jit = nb.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+#: Small scalar kernels are inlined into their callers (no call or array refcount overhead).
+_jit_inline = nb.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
 
 
-@_jit
+@_jit_inline
 def energy_grad_hess(
     kind: float, c0: float, c1: float, a: float, b: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -75,7 +79,7 @@ def energy_grad_hess(
     return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z, w1 * h1tt, w1 * h1tz, w1 * h1zz)
 
 
-@_jit
+@_jit_inline
 def energy_grad(
     kind: float, c0: float, c1: float, a: float, b: float
 ) -> tuple[float, float, float]:
@@ -105,7 +109,7 @@ def strain_energy(p: np.ndarray, a: float, b: float) -> float:
     return energy_grad(p[P_KIND], p[P_C0], p[P_C1], a, b)[0]
 
 
-@_jit
+@_jit_inline
 def acceleration(
     p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float
 ) -> tuple[float, float]:
@@ -122,7 +126,7 @@ def acceleration(
     return ddt, ddz
 
 
-@_jit
+@_jit_inline
 def rk4(
     p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float, dt: float
 ) -> tuple[float, float, float, float]:
@@ -179,7 +183,7 @@ def rollout(p: np.ndarray, s0: np.ndarray, u_seq: np.ndarray, dt: float) -> np.n
     return traj
 
 
-@_jit
+@_jit_inline
 def state_ok(lt: float, lz: float, dlt: float, dlz: float) -> bool:
     """Physically valid: every stretch (radial included) > 0 and every value finite."""
     if not (math.isfinite(lt) and math.isfinite(lz) and math.isfinite(dlt) and math.isfinite(dlz)):
