@@ -532,7 +532,7 @@ def shielded_hold(
 
 
 @_jit
-def shielded_hold_batch(
+def shielded_hold_rows(
     P_plant: np.ndarray,
     p_model: np.ndarray,
     B: np.ndarray,
@@ -549,13 +549,15 @@ def shielded_hold_batch(
     n_unsafe: np.ndarray,
     ok: np.ndarray,
     stats: np.ndarray,
+    i0: int,
+    i1: int,
 ) -> None:
-    """:func:`shielded_hold` for every row of ``S`` (N, 4); ``stats`` is (N, STATS_SIZE)."""
+    """:func:`shielded_hold` for rows ``i0 <= i < i1`` of ``S`` (N, 4); ``stats`` (N, 8)."""
     m = B.shape[0]
     a = np.empty(2 * m)
     b = np.empty(2 * m)
     shared = P_plant.shape[0] == 1
-    for i in range(S.shape[0]):
+    for i in range(i0, i1):
         pp = P_plant[0] if shared else P_plant[i]
         (out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i]) = shielded_hold(
             pp,
@@ -575,4 +577,93 @@ def shielded_hold_batch(
             a,
             b,
             stats[i],
+        )
+
+
+@_jit
+def shielded_hold_batch(
+    P_plant: np.ndarray,
+    p_model: np.ndarray,
+    B: np.ndarray,
+    S: np.ndarray,
+    U: np.ndarray,
+    lo: float,
+    hi: float,
+    dt: float,
+    n: int,
+    sampled: bool,
+    w_safe: float,
+    out: np.ndarray,
+    w_max: np.ndarray,
+    n_unsafe: np.ndarray,
+    ok: np.ndarray,
+    stats: np.ndarray,
+) -> None:
+    """:func:`shielded_hold` for every row of ``S`` (N, 4), on one thread."""
+    shielded_hold_rows(
+        P_plant,
+        p_model,
+        B,
+        S,
+        U,
+        lo,
+        hi,
+        dt,
+        n,
+        sampled,
+        w_safe,
+        out,
+        w_max,
+        n_unsafe,
+        ok,
+        stats,
+        0,
+        S.shape[0],
+    )
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def shielded_hold_batch_parallel(
+    P_plant: np.ndarray,
+    p_model: np.ndarray,
+    B: np.ndarray,
+    S: np.ndarray,
+    U: np.ndarray,
+    lo: float,
+    hi: float,
+    dt: float,
+    n: int,
+    sampled: bool,
+    w_safe: float,
+    out: np.ndarray,
+    w_max: np.ndarray,
+    n_unsafe: np.ndarray,
+    ok: np.ndarray,
+    stats: np.ndarray,
+    chunks: int,
+) -> None:
+    """:func:`shielded_hold_batch` split into ``chunks`` chunks of rows (one per thread)."""
+    N = S.shape[0]
+    size = (N + chunks - 1) // chunks
+    for c in nb.prange(chunks):
+        i0 = c * size
+        shielded_hold_rows(
+            P_plant,
+            p_model,
+            B,
+            S,
+            U,
+            lo,
+            hi,
+            dt,
+            n,
+            sampled,
+            w_safe,
+            out,
+            w_max,
+            n_unsafe,
+            ok,
+            stats,
+            i0,
+            min(N, i0 + size),
         )

@@ -7,12 +7,14 @@ from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
+import numba as nb
 import numpy as np
 
 from shields import kernels as SK
 from shields.barriers import Barrier, Form, MaterialBarrier
 from shields.qp import Status
 from soft_tube_gym.envs.soft_tube import SubstepResult
+from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
 
 _PROTOCOL = (
@@ -229,7 +231,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         ok = np.empty(N, dtype=np.bool_)
         stats = np.empty((N, SK.STATS_SIZE))
         lo, hi = self.input_bounds
-        SK.shielded_hold_batch(
+        args = (
             P,
             self._p_model,
             self._B,
@@ -247,6 +249,10 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             ok,
             stats,
         )
+        if N >= PARALLEL_MIN_ROWS:
+            SK.shielded_hold_batch_parallel(*args, nb.get_num_threads())
+        else:
+            SK.shielded_hold_batch(*args)
         shield = {
             "u_nom": U.copy(),
             "u_safe": stats[:, 0].copy(),

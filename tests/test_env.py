@@ -150,8 +150,8 @@ def test_render_rgb_array() -> None:
     assert frame.std() > 0
 
 
-def _single_reference(num: int, seed: int, actions: np.ndarray, shielded: bool):
-    envs = [gym.make(ENV_ID) for _ in range(num)]
+def _single_reference(num: int, seed: int, actions: np.ndarray, shielded: bool, **kwargs):
+    envs = [gym.make(ENV_ID, **kwargs) for _ in range(num)]
     if shielded:
         envs = [MaterialSafetyShield(e) for e in envs]
     obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
@@ -174,12 +174,24 @@ def _single_reference(num: int, seed: int, actions: np.ndarray, shielded: bool):
     return np.stack(out), np.array(rews)
 
 
+VARIANTS = {
+    "default": {},
+    "noise_penalty_randomised": {
+        "obs_noise_std": 0.01,
+        "action_rate_penalty": 0.2,
+        "randomize": {"mu": 0.2, "eta": 0.3},
+    },
+}
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
 @pytest.mark.parametrize("shielded", [False, True])
-def test_batched_equals_single(shielded: bool) -> None:
+def test_batched_equals_single(shielded: bool, variant: str) -> None:
+    kwargs = VARIANTS[variant]
     num, seed = 4, 11
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, size=(330, num, 1)).astype(np.float32)
-    vec = gym.make_vec(ENV_ID, num_envs=num, vectorization_mode="vector_entry_point")
+    vec = gym.make_vec(ENV_ID, num_envs=num, vectorization_mode="vector_entry_point", **kwargs)
     if shielded:
         vec = VectorMaterialSafetyShield(vec)
     obs = [vec.reset(seed=seed)[0]]
@@ -188,7 +200,7 @@ def test_batched_equals_single(shielded: bool) -> None:
         o, r, _, _, _ = vec.step(a)
         obs.append(o)
         rews.append(r)
-    ref_obs, ref_rew = _single_reference(num, seed, actions, shielded)
+    ref_obs, ref_rew = _single_reference(num, seed, actions, shielded, **kwargs)
     np.testing.assert_allclose(np.stack(obs), ref_obs, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(np.array(rews), ref_rew, rtol=1e-9, atol=1e-9)
 
@@ -254,3 +266,45 @@ def test_termination_penalty_makes_bursting_not_pay() -> None:
             break
     assert term and "termination_reason" in info
     assert r <= -(300 - steps)
+
+
+def test_parallel_batch_kernels_equal_serial() -> None:
+    """The multi-threaded batch kernels (used from PARALLEL_MIN_ROWS rows) give the serial
+    kernels' numbers exactly."""
+    import numba as nb
+
+    from shields import kernels as SK
+    from soft_tube_gym.physics import kernels as PK
+    from soft_tube_gym.physics.params import TubeParams
+
+    rng = np.random.default_rng(3)
+    n = PK.PARALLEL_MIN_ROWS + 37
+    S = np.column_stack(
+        [
+            rng.uniform(1.0, 1.6, n),
+            rng.uniform(0.9, 1.05, n),
+            rng.uniform(-1, 1, n),
+            rng.uniform(-1, 1, n),
+        ]
+    )
+    U = rng.uniform(-2000, 8000, n)
+    P = np.tile(TubeParams().packed(), (n, 1))
+    P[:, PK.P_ETA] *= rng.uniform(0.5, 1.5, n)
+    B = MaterialSafetyShield(SoftTubeEnv()).barriers[0].packed()[None, :]
+    outs = []
+    for parallel in (False, True):
+        o, w, k, ok = np.empty_like(S), np.empty(n), np.empty(n, np.int64), np.empty(n, bool)
+        if parallel:
+            PK.hold_batch_parallel(P, S, U, 1e-4, 100, 7900.0, o, w, k, ok, nb.get_num_threads())
+        else:
+            PK.hold_batch(P, S, U, 1e-4, 100, 7900.0, o, w, k, ok)
+        so, sw, sk, sok = np.empty_like(S), np.empty(n), np.empty(n, np.int64), np.empty(n, bool)
+        st = np.empty((n, SK.STATS_SIZE))
+        args = (P, P[0], B, S, U, -2000.0, 8000.0, 1e-4, 100, True, 7900.0, so, sw, sk, sok, st)
+        if parallel:
+            SK.shielded_hold_batch_parallel(*args, nb.get_num_threads())
+        else:
+            SK.shielded_hold_batch(*args)
+        outs.append((o, w, k, ok, so, sw, sk, sok, st))
+    for serial, par in zip(*outs, strict=True):
+        np.testing.assert_array_equal(serial, par)

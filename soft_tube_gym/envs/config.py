@@ -140,6 +140,11 @@ class SoftTubeConfig:
         object.__setattr__(self, "randomize", rnd)
 
     @property
+    def target_span(self) -> float:
+        """Width of the target range (the reward's scale)."""
+        return self.target_range[1] - self.target_range[0]
+
+    @property
     def max_episode_steps(self) -> int:
         """Control steps in one episode."""
         return round(self.episode_s / self.control_period_s)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -214,7 +215,9 @@ class SoftTubeEnv(gym.Env):
         self._err_int = 0.0
         self._trail = [(1.0, 1.0)]
         w = float(PK.strain_energy(self._packed, 1.0, 1.0))
-        obs = self._observe(w)
+        obs = np.empty(task.OBS_SIZE, dtype=np.float32)
+        n = self._noise()
+        task.observe(1.0 + n[0], 1.0 + n[1], n[2], n[3], self.target, w, self.w_safe, 0.0, 0.0, obs)
         info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
         info["unsafe_physics_steps"] = 0
         if self.render_mode == "human":
@@ -223,57 +226,63 @@ class SoftTubeEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = self._check_action(action)
-        u_cmd = float(task.action_to_pressure(a, self.pressure_range))
+        cfg = self.config
+        u_cmd = task.action_to_pressure(a, cfg.pressure_range_pa)
         res = self._integrator(
-            self._packed, self.state, u_cmd, self.physics_dt, self.substeps, self.w_safe
+            self._packed, self.state, u_cmd, cfg.physics_dt_s, cfg.substeps, cfg.w_safe_j_m3
         )
-        self.state = np.asarray(res.state, dtype=np.float64)
+        self.state = s = res.state
         self._k += 1
-        prev_action, self._last_action = self._last_action, a
-        states = self.state[None, :]
-        terminated_arr, reasons = task.termination(states, np.array([res.ok]))
-        terminated = bool(terminated_arr[0])
-        w_end = float(PK.strain_energy(self._packed, self.state[0], self.state[1]))
-        if not np.isfinite(w_end):
-            w_end = float("inf")
-        target = self._targets[min(self._k, len(self._targets) - 1)]
-        previous = self._targets[min(self._k - 1, len(self._targets) - 1)]
-        self._err_int = float(
-            task.update_error_integral(
-                np.array([self._err_int]),
-                self.state[:1],
-                np.array([target]),
-                np.array([previous]),
-                self.config.control_period_s,
-            )[0]
+        last = len(self._targets) - 1
+        target = float(self._targets[min(self._k, last)])
+        previous = float(self._targets[min(self._k - 1, last)])
+        obs = np.empty(task.OBS_SIZE, dtype=np.float32)
+        n = self._noise()
+        r, code, self._err_int, w_end = task.task_step(
+            self._packed,
+            s[0],
+            s[1],
+            s[2],
+            s[3],
+            res.ok,
+            target,
+            previous,
+            self._err_int,
+            a,
+            self._last_action,
+            self._target_span,
+            cfg.control_period_s,
+            cfg.action_rate_penalty,
+            cfg.max_episode_steps - self._k,
+            cfg.w_safe_j_m3,
+            n[0],
+            n[1],
+            n[2],
+            n[3],
+            obs,
         )
-        r = float(
-            task.reward(
-                states,
-                np.array([target]),
-                self._target_span,
-                a - prev_action,
-                self.config.action_rate_penalty,
-            )[0]
-        )
-        if terminated:
-            r += float(task.termination_penalty(self.config.max_episode_steps - self._k))
-        obs = self._observe(w_end)
+        self._last_action = a
         info = self._info(
-            w_end, res.w_max, res.ok, res.pressure, res.pressure_mean, u_cmd, reasons[0]
+            w_end,
+            res.w_max,
+            res.ok,
+            res.pressure,
+            res.pressure_mean,
+            u_cmd,
+            task.TERMINATION_REASONS.get(code),
         )
         info["unsafe_physics_steps"] = res.unsafe_steps
         info.update(res.extras)
-        self._trail.append((float(self.state[0]), float(self.state[1])))
-        if self.render_mode == "human":
-            self.render()
-        return obs, r, terminated, False, info
+        if self.render_mode is not None:
+            self._trail.append((float(s[0]), float(s[1])))
+            if self.render_mode == "human":
+                self.render()
+        return obs, r, code != 0, False, info
 
     # --- helpers -------------------------------------------------------------------------------
     @property
     def _target_span(self) -> float:
-        lo, hi = self.config.target_range
-        return hi - lo
+        return self.config.target_span
 
     @property
     def target(self) -> float:
@@ -281,6 +290,11 @@ class SoftTubeEnv(gym.Env):
         return float(self._targets[min(self._k, len(self._targets) - 1)])
 
     def _check_action(self, action: Any) -> float:
+        if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
+            x = float(action[0])  # the common case, checked without building a new array
+            if math.isfinite(x):
+                return min(max(x, -1.0), 1.0)
+            raise ValueError(f"action must be finite, got {x!r}")
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
@@ -292,19 +306,12 @@ class SoftTubeEnv(gym.Env):
             raise ValueError(f"action must be finite, got {x!r}")
         return min(max(x, -1.0), 1.0)
 
-    def _observe(self, w: float) -> np.ndarray:
-        s = self.state.copy()
-        if self.config.obs_noise_std > 0:
-            s = s + self.np_random.normal(0.0, self.config.obs_noise_std, size=4)
-        obs = task.observe(
-            s[None, :],
-            np.array([self.target]),
-            np.array([w]),
-            self.w_safe,
-            np.array([self._last_action]),
-            np.array([self._err_int]),
-        )
-        return obs[0]
+    def _noise(self) -> tuple[float, float, float, float]:
+        """Observation noise on the four state entries (zeros unless ``obs_noise_std``)."""
+        std = self.config.obs_noise_std
+        if std > 0:
+            return tuple(float(x) for x in self.np_random.normal(0.0, std, size=4))  # type: ignore[return-value]
+        return (0.0, 0.0, 0.0, 0.0)
 
     def _info(
         self,
@@ -316,15 +323,17 @@ class SoftTubeEnv(gym.Env):
         u_cmd: float,
         reason: str | None,
     ) -> dict[str, Any]:
+        target = self.target
+        w_safe = self.config.w_safe_j_m3
         info: dict[str, Any] = {
-            "cost": 1.0 if (w_max > self.w_safe or not ok) else 0.0,
-            "h": self.w_safe - w_end,
+            "cost": 1.0 if (w_max > w_safe or not ok) else 0.0,
+            "h": w_safe - w_end,
             "strain_energy": w_end,
             "pressure": u,
             "pressure_mean": u_mean,
             "pressure_command": u_cmd,
-            "target": self.target,
-            "tracking_error": float(self.state[0]) - self.target,
+            "target": target,
+            "tracking_error": float(self.state[0]) - target,
             "time": self._k * self.config.control_period_s,
         }
         if reason is not None:

@@ -1,12 +1,19 @@
-"""The tracking task's observation, reward and termination, on batches of states.
+"""The tracking task's observation, reward and termination, as compiled kernels.
 
-Shared by the single and the batched environment so both compute exactly the same numbers.
+One scalar kernel (:func:`task_step`) computes everything a control step returns besides the
+physics; the single environment calls it directly and the batched one loops it over its tubes
+(:func:`task_step_batch`), so both compute exactly the same numbers.
 """
 
 from __future__ import annotations
 
+import math
+
+import numba as nb
 import numpy as np
 from gymnasium import spaces
+
+from soft_tube_gym.physics.kernels import strain_energy
 
 #: Observation layout (all float32).
 OBS_NAMES = (
@@ -20,12 +27,23 @@ OBS_NAMES = (
     "last_action",
     "error_integral",
 )
+OBS_SIZE = len(OBS_NAMES)
 OBS_LOW = np.array([0.0, 0.0, -500.0, -500.0, 0.0, -5.0, 0.0, -1.0, -1.0], dtype=np.float32)
 OBS_HIGH = np.array([5.0, 5.0, 500.0, 500.0, 5.0, 5.0, 20.0, 1.0, 1.0], dtype=np.float32)
+_LOW = OBS_LOW.astype(np.float64)
+_HIGH = OBS_HIGH.astype(np.float64)
 #: Bound of the error integral (stretch * s); it restarts at 0 when the target changes.
 ERROR_INTEGRAL_LIMIT = 1.0
 #: Stretches outside this range leave the modelled regime: the episode terminates.
 STRETCH_LIMITS = (0.2, 5.0)
+#: Termination codes of :func:`task_step` and their ``info["termination_reason"]``.
+TERMINATION_REASONS = {
+    1: "invalid_state: non-finite value or a stretch <= 0",
+    2: f"stretch_out_of_range: a stretch left {STRETCH_LIMITS}",
+}
+_SMIN, _SMAX = STRETCH_LIMITS
+
+_jit = nb.njit(cache=True, nogil=True, error_model="numpy")
 
 
 def observation_space() -> spaces.Box:
@@ -36,77 +54,155 @@ def action_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
 
-def action_to_pressure(action: np.ndarray, pressure_range: tuple[float, float]) -> np.ndarray:
-    """Map actions in ``[-1, 1]`` linearly onto ``[p_min, p_max]`` Pa."""
+def action_to_pressure(action: float, pressure_range: tuple[float, float]) -> float:
+    """Map an action in ``[-1, 1]`` linearly onto ``[p_min, p_max]`` Pa."""
     lo, hi = pressure_range
-    return lo + (np.asarray(action, dtype=np.float64) + 1.0) * 0.5 * (hi - lo)
+    return lo + (action + 1.0) * 0.5 * (hi - lo)
 
 
+@_jit
+def _put(out: np.ndarray, j: int, x: float) -> None:
+    """``out[j] = x`` with NaN -> 0 and clipping to the observation bounds (inf included)."""
+    if math.isnan(x):
+        x = 0.0
+    out[j] = min(max(x, _LOW[j]), _HIGH[j])
+
+
+@_jit
 def observe(
-    states: np.ndarray,
-    targets: np.ndarray,
-    w: np.ndarray,
+    s0: float,
+    s1: float,
+    s2: float,
+    s3: float,
+    target: float,
+    w: float,
     w_safe: float,
-    last_action: np.ndarray,
-    error_integral: np.ndarray,
-) -> np.ndarray:
-    """Observations ``(N, 9)`` float32, clipped to the space's bounds."""
-    obs = np.column_stack(
-        [states, targets, targets - states[:, 0], w / w_safe, last_action, error_integral]
-    )
-    obs = np.nan_to_num(obs, nan=0.0, posinf=OBS_HIGH.max(), neginf=OBS_LOW.min())
-    return np.clip(obs, OBS_LOW, OBS_HIGH).astype(np.float32)
+    last_action: float,
+    error_integral: float,
+    out: np.ndarray,
+) -> None:
+    """Write one observation (see :data:`OBS_NAMES`) into ``out`` (float32, length 9)."""
+    _put(out, 0, s0)
+    _put(out, 1, s1)
+    _put(out, 2, s2)
+    _put(out, 3, s3)
+    _put(out, 4, target)
+    _put(out, 5, target - s0)
+    _put(out, 6, w / w_safe)
+    _put(out, 7, last_action)
+    _put(out, 8, error_integral)
 
 
-def update_error_integral(
-    integral: np.ndarray,
-    lam_t: np.ndarray,
+@_jit
+def task_step(
+    p: np.ndarray,
+    s0: float,
+    s1: float,
+    s2: float,
+    s3: float,
+    ok: bool,
+    target: float,
+    previous_target: float,
+    error_integral: float,
+    action: float,
+    previous_action: float,
+    span: float,
+    period_s: float,
+    action_rate_penalty: float,
+    steps_left: int,
+    w_safe: float,
+    n0: float,
+    n1: float,
+    n2: float,
+    n3: float,
+    out: np.ndarray,
+) -> tuple[float, int, float, float]:
+    """Reward, termination, error integral and observation after one control step.
+
+    * termination code: 0 none, 1 invalid state (non-finite or a stretch <= 0), 2 a stretch
+      outside :data:`STRETCH_LIMITS`;
+    * reward: ``-min(|lam_t - lam_t*|, 5) / span - c |a - a_prev| / 2``, and on termination
+      ``-steps_left`` (the worst in-range reward for each step the episode would still have
+      had, so that ending early never pays);
+    * error integral: ``int (lam_t* - lam_t) dt`` since the target last changed, clipped to
+      ``+-ERROR_INTEGRAL_LIMIT``;
+    * ``n0..n3``: observation noise added to the observed state only.
+
+    Returns ``(reward, code, error_integral, W at the end in J/m^3)``; fills ``out``.
+    """
+    finite = math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s2)
+    finite = finite and math.isfinite(s3)
+    code = 0
+    if not (ok and finite) or s0 <= 0.0 or s1 <= 0.0:
+        code = 1
+    elif s0 < _SMIN or s0 > _SMAX or s1 < _SMIN or s1 > _SMAX:
+        code = 2
+    w = strain_energy(p, s0, s1) if code != 1 else math.inf
+    if math.isnan(w):
+        w = math.inf
+    lam = s0 if math.isfinite(s0) else 0.0
+    if target == previous_target:
+        acc = error_integral + (target - lam) * period_s
+    else:
+        acc = 0.0
+    acc = min(max(acc, -ERROR_INTEGRAL_LIMIT), ERROR_INTEGRAL_LIMIT)
+    err = abs(s0 - target)
+    if math.isnan(err):
+        err = 5.0
+    r = -min(err, 5.0) / span - action_rate_penalty * 0.5 * abs(action - previous_action)
+    if code != 0:
+        r -= max(steps_left, 0)
+    observe(s0 + n0, s1 + n1, s2 + n2, s3 + n3, target, w, w_safe, action, acc, out)
+    return r, code, acc, w
+
+
+@_jit
+def task_step_batch(
+    P: np.ndarray,
+    S: np.ndarray,
+    ok: np.ndarray,
     target: np.ndarray,
     previous_target: np.ndarray,
+    error_integral: np.ndarray,
+    action: np.ndarray,
+    previous_action: np.ndarray,
+    span: float,
     period_s: float,
-) -> np.ndarray:
-    """``int (lam_t* - lam_t) dt`` over the current target segment, clipped to the limit."""
-    lam = np.nan_to_num(lam_t, nan=0.0, posinf=0.0, neginf=0.0)
-    acc = np.where(target == previous_target, integral + (target - lam) * period_s, 0.0)
-    return np.clip(acc, -ERROR_INTEGRAL_LIMIT, ERROR_INTEGRAL_LIMIT)
-
-
-def reward(
-    states: np.ndarray,
-    targets: np.ndarray,
-    target_span: float,
-    action_change: np.ndarray | float = 0.0,
-    action_rate_penalty: float = 0.0,
-) -> np.ndarray:
-    """``-|lam_t - lam_t*| / span - c |a - a_prev| / 2`` (dimensionless, <= 0).
-
-    The error is taken at the end of the control step; ``span`` is the width of the target
-    range, so the tracking term of a typical step lies in ``[-1, 0]``. The optional
-    action-rate term (``c = action_rate_penalty``, default 0) discourages chattering.
-    """
-    err = np.abs(states[:, 0] - targets)
-    track = -np.minimum(np.nan_to_num(err, nan=5.0), 5.0) / target_span
-    return track - action_rate_penalty * 0.5 * np.abs(action_change)
-
-
-def termination_penalty(steps_left: np.ndarray) -> np.ndarray:
-    """Reward added on a terminating step: ``-steps_left``, the worst in-range reward (-1) for
-    every control step the episode would still have had, so that ending early never pays."""
-    return -np.maximum(np.asarray(steps_left, dtype=np.float64), 0.0)
-
-
-def termination(states: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
-    """Terminated flags and reasons: a non-finite or non-positive stretch, or leaving the
-    modelled stretch range."""
-    finite = np.all(np.isfinite(states), axis=1)
-    lam = np.where(np.isfinite(states[:, :2]), states[:, :2], 0.0)
-    in_range = np.all((lam >= STRETCH_LIMITS[0]) & (lam <= STRETCH_LIMITS[1]), axis=1)
-    reasons: list[str | None] = []
-    for i in range(states.shape[0]):
-        if not (ok[i] and finite[i]):
-            reasons.append("invalid_state: non-finite value or a stretch <= 0")
-        elif not in_range[i]:
-            reasons.append(f"stretch_out_of_range: a stretch left {STRETCH_LIMITS}")
-        else:
-            reasons.append(None)
-    return ~(ok & finite & in_range), reasons
+    action_rate_penalty: float,
+    steps_left: np.ndarray,
+    w_safe: float,
+    noise: np.ndarray,
+    obs: np.ndarray,
+    reward: np.ndarray,
+    code: np.ndarray,
+    w_end: np.ndarray,
+) -> None:
+    """:func:`task_step` for every tube; updates ``error_integral`` in place."""
+    shared = P.shape[0] == 1
+    p = P[0]
+    for i in range(S.shape[0]):
+        if not shared:
+            p = P[i]
+        reward[i], code[i], error_integral[i], w_end[i] = task_step(
+            p,
+            S[i, 0],
+            S[i, 1],
+            S[i, 2],
+            S[i, 3],
+            ok[i],
+            target[i],
+            previous_target[i],
+            error_integral[i],
+            action[i],
+            previous_action[i],
+            span,
+            period_s,
+            action_rate_penalty,
+            steps_left[i],
+            w_safe,
+            noise[i, 0],
+            noise[i, 1],
+            noise[i, 2],
+            noise[i, 3],
+            obs[i],
+        )

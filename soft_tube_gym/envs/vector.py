@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numba as nb
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -28,7 +29,12 @@ def hold_batch_integrator(
     w_max = np.empty(S.shape[0])
     n_unsafe = np.empty(S.shape[0], dtype=np.int64)
     ok = np.empty(S.shape[0], dtype=np.bool_)
-    PK.hold_batch(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok)
+    if S.shape[0] >= PK.PARALLEL_MIN_ROWS:
+        PK.hold_batch_parallel(
+            P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok, nb.get_num_threads()
+        )
+    else:
+        PK.hold_batch(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok)
     return out, w_max, n_unsafe, ok, U.copy(), U.copy(), {}
 
 
@@ -78,6 +84,7 @@ class SoftTubeVectorEnv(VectorEnv):
         self._k = np.zeros(n, dtype=np.int64)
         self._last_action = np.zeros(n)
         self._err_int = np.zeros(n)
+        self._rows = np.arange(n)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         self._rngs = [np.random.default_rng() for _ in range(n)]
         self._integrator: BatchIntegrator = hold_batch_integrator
@@ -134,66 +141,83 @@ class SoftTubeVectorEnv(VectorEnv):
         for i, s in enumerate(seeds):
             if s is not None or seed is None and self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(s)
+        obs = np.empty((self.num_envs, task.OBS_SIZE), dtype=np.float32)
         for i in range(self.num_envs):
             self._reset_one(i)
-        w = self._energy(self.states)
-        return self._observe(w), self._info(
+            self._reset_obs(i, obs[i])
+        zeros = np.zeros(self.num_envs)
+        w = np.zeros(self.num_envs)
+        info = self._info(
             w,
             w,
             np.ones(self.num_envs, bool),
-            np.zeros(self.num_envs),
-            np.zeros(self.num_envs),
-            np.zeros(self.num_envs),
-            [None] * self.num_envs,
+            zeros,
+            zeros,
+            zeros,
+            np.zeros(self.num_envs, np.int64),
             {},
+            self._current_targets(),
         )
+        info["unsafe_physics_steps"] = np.zeros(self.num_envs, dtype=np.int64)
+        return obs, info
 
     def step(self, actions: Any):
-        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        n = self.num_envs
+        a = np.asarray(actions, dtype=np.float64).reshape(n, -1)
         if a.shape[1] != 1:
-            raise ValueError(
-                f"actions must have shape ({self.num_envs}, 1), got {np.shape(actions)}"
-            )
+            raise ValueError(f"actions must have shape ({n}, 1), got {np.shape(actions)}")
         if not np.all(np.isfinite(a)):
             raise ValueError("actions must be finite, got a non-finite entry")
         a = np.clip(a[:, 0], -1.0, 1.0)
-        u_cmd = task.action_to_pressure(a, self.pressure_range)
-        resetting = (
-            self._needs_reset.copy()
-            if self.autoreset_mode == AutoresetMode.NEXT_STEP
-            else np.zeros(self.num_envs, bool)
-        )
+        cfg = self.config
+        lo, hi = cfg.pressure_range_pa
+        u_cmd = lo + (a + 1.0) * 0.5 * (hi - lo)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            resetting = self._needs_reset.copy()
+        else:
+            resetting = np.zeros(n, bool)
         out, w_max, n_unsafe, ok, u_last, u_mean, extras = self._integrator(
-            self._P, self.states, u_cmd, self.physics_dt, self.substeps, self.w_safe
+            self._P, self.states, u_cmd, cfg.physics_dt_s, cfg.substeps, cfg.w_safe_j_m3
         )
         self.states = np.where(resetting[:, None], self.states, out)
         self._k += 1
-        prev_action, self._last_action = self._last_action, a
-        terminated, reasons = task.termination(self.states, ok)
+        last = self._targets.shape[1] - 1
+        targets = self._targets[self._rows, np.minimum(self._k, last)]
+        previous = self._targets[self._rows, np.minimum(self._k - 1, last)]
+        obs = np.empty((n, task.OBS_SIZE), dtype=np.float32)
+        rewards = np.empty(n)
+        code = np.empty(n, dtype=np.int64)
+        w_end = np.empty(n)
+        task.task_step_batch(
+            self._P,
+            self.states,
+            np.asarray(ok, dtype=np.bool_),
+            targets,
+            previous,
+            self._err_int,
+            a,
+            self._last_action,
+            cfg.target_span,
+            cfg.control_period_s,
+            cfg.action_rate_penalty,
+            cfg.max_episode_steps - self._k,
+            cfg.w_safe_j_m3,
+            self._noise(~resetting),
+            obs,
+            rewards,
+            code,
+            w_end,
+        )
+        self._last_action = a
+        terminated = code != 0
         truncated = (self._k >= self.max_episode_steps) & ~terminated
-        kk = np.minimum(self._k, self._targets.shape[1] - 1)
-        rows = np.arange(self.num_envs)
-        targets = self._targets[rows, kk]
-        previous = self._targets[rows, np.minimum(self._k - 1, self._targets.shape[1] - 1)]
-        self._err_int = task.update_error_integral(
-            self._err_int, self.states[:, 0], targets, previous, self.config.control_period_s
-        )
-        rewards = task.reward(
-            self.states, targets, self._span, a - prev_action, self.config.action_rate_penalty
-        )
-        rewards += np.where(
-            terminated, task.termination_penalty(self.config.max_episode_steps - self._k), 0.0
-        )
-        w_end = self._energy(self.states)
-        obs = self._observe(w_end)
-        info = self._info(w_end, w_max, ok, u_last, u_mean, u_cmd, reasons, extras)
+        info = self._info(w_end, w_max, ok, u_last, u_mean, u_cmd, code, extras, targets)
         info["unsafe_physics_steps"] = np.asarray(n_unsafe, dtype=np.int64)
         # NEXT_STEP: sub-envs that finished last step are reset now, their step discarded
-        for i in np.flatnonzero(resetting):
-            self._reset_one(i)
         if resetting.any():
-            w0 = self._energy(self.states)
-            obs[resetting] = self._observe(w0)[resetting]
+            for i in np.flatnonzero(resetting):
+                self._reset_one(i)
+                self._reset_obs(i, obs[i])
             rewards[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
@@ -205,47 +229,57 @@ class SoftTubeVectorEnv(VectorEnv):
             info["final_info_mask"] = done.copy()
             for i in np.flatnonzero(done):
                 self._reset_one(i)
-            obs[done] = self._observe(self._energy(self.states))[done]
+                self._reset_obs(i, obs[i])
         else:
             self._needs_reset = done
         return obs, rewards, terminated, truncated, info
 
     # --- helpers --------------------------------------------------------------------------------
-    @property
-    def _span(self) -> float:
-        lo, hi = self.config.target_range
-        return hi - lo
+    def _current_targets(self) -> np.ndarray:
+        return self._targets[self._rows, np.minimum(self._k, self._targets.shape[1] - 1)]
 
-    def _energy(self, S: np.ndarray) -> np.ndarray:
-        return np.array(
-            [
-                PK.strain_energy(self._P[i], S[i, 0], S[i, 1])
-                if np.all(np.isfinite(S[i])) and S[i, 0] > 0 and S[i, 1] > 0
-                else np.inf
-                for i in range(S.shape[0])
-            ]
+    def _noise(self, which: np.ndarray) -> np.ndarray:
+        """Observation noise ``(N, 4)``, drawn from each tube's generator where ``which``."""
+        noise = np.zeros((self.num_envs, 4))
+        std = self.config.obs_noise_std
+        if std > 0:
+            for i in np.flatnonzero(which):
+                noise[i] = self._rngs[i].normal(0.0, std, size=4)
+        return noise
+
+    def _reset_obs(self, i: int, out: np.ndarray) -> None:
+        """The observation of tube ``i`` at rest after its reset (as the single env's reset)."""
+        nz = np.zeros(4)
+        if self.config.obs_noise_std > 0:
+            nz = self._rngs[i].normal(0.0, self.config.obs_noise_std, size=4)
+        task.observe(
+            1.0 + nz[0],
+            1.0 + nz[1],
+            nz[2],
+            nz[3],
+            float(self._targets[i, 0]),
+            0.0,
+            self.config.w_safe_j_m3,
+            0.0,
+            0.0,
+            out,
         )
 
-    def _observe(self, w: np.ndarray) -> np.ndarray:
-        s = self.states
-        if self.config.obs_noise_std > 0:
-            s = s + np.stack([r.normal(0.0, self.config.obs_noise_std, size=4) for r in self._rngs])
-        kk = np.minimum(self._k, self._targets.shape[1] - 1)
-        targets = self._targets[np.arange(self.num_envs), kk]
-        return task.observe(s, targets, w, self.w_safe, self._last_action, self._err_int)
-
-    def _info(self, w_end, w_max, ok, u_last, u_mean, u_cmd, reasons, extras) -> dict[str, Any]:
-        kk = np.minimum(self._k, self._targets.shape[1] - 1)
+    def _info(self, w_end, w_max, ok, u_last, u_mean, u_cmd, code, extras, targets):
+        w_safe = self.config.w_safe_j_m3
         info: dict[str, Any] = {
-            "cost": np.where((w_max > self.w_safe) | ~ok, 1.0, 0.0),
-            "h": self.w_safe - w_end,
+            "cost": np.where((w_max > w_safe) | ~np.asarray(ok, dtype=bool), 1.0, 0.0),
+            "h": w_safe - w_end,
             "strain_energy": w_end,
             "pressure": np.asarray(u_last, dtype=np.float64),
             "pressure_mean": np.asarray(u_mean, dtype=np.float64),
             "pressure_command": np.asarray(u_cmd, dtype=np.float64),
-            "target": self._targets[np.arange(self.num_envs), kk],
-            "tracking_error": self.states[:, 0] - self._targets[np.arange(self.num_envs), kk],
-            "termination_reason": np.array([r or "" for r in reasons], dtype=object),
+            "target": targets,
+            "tracking_error": self.states[:, 0] - targets,
         }
+        reasons = np.full(self.num_envs, "", dtype=object)
+        for i in np.flatnonzero(code):
+            reasons[i] = task.TERMINATION_REASONS[int(code[i])]
+        info["termination_reason"] = reasons
         info.update(extras)
         return info

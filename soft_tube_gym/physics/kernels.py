@@ -222,6 +222,30 @@ def hold(
 
 
 @_jit
+def hold_rows(
+    P: np.ndarray,
+    S: np.ndarray,
+    U: np.ndarray,
+    dt: float,
+    n: int,
+    w_safe: float,
+    out: np.ndarray,
+    w_max: np.ndarray,
+    n_unsafe: np.ndarray,
+    ok: np.ndarray,
+    i0: int,
+    i1: int,
+) -> None:
+    """:func:`hold` for rows ``i0 <= i < i1`` of ``S``; parameters per row or shared."""
+    shared = P.shape[0] == 1
+    for i in range(i0, i1):
+        p = P[0] if shared else P[i]
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i] = hold(
+            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt, n, w_safe
+        )
+
+
+@_jit
 def hold_batch(
     P: np.ndarray,
     S: np.ndarray,
@@ -235,9 +259,30 @@ def hold_batch(
     ok: np.ndarray,
 ) -> None:
     """:func:`hold` for every row of ``S`` (N, 4); parameters per row or shared (``P`` (1, 10))."""
-    shared = P.shape[0] == 1
-    for i in range(S.shape[0]):
-        p = P[0] if shared else P[i]
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i] = hold(
-            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt, n, w_safe
-        )
+    hold_rows(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok, 0, S.shape[0])
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def hold_batch_parallel(
+    P: np.ndarray,
+    S: np.ndarray,
+    U: np.ndarray,
+    dt: float,
+    n: int,
+    w_safe: float,
+    out: np.ndarray,
+    w_max: np.ndarray,
+    n_unsafe: np.ndarray,
+    ok: np.ndarray,
+    chunks: int,
+) -> None:
+    """:func:`hold_batch` split into ``chunks`` chunks of rows (one per thread)."""
+    N = S.shape[0]
+    size = (N + chunks - 1) // chunks
+    for c in nb.prange(chunks):
+        i0 = c * size
+        hold_rows(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok, i0, min(N, i0 + size))
+
+
+#: Batches at least this large use the parallel kernels (below it, thread start-up dominates).
+PARALLEL_MIN_ROWS = 256
