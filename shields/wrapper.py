@@ -17,6 +17,7 @@ from soft_tube_gym.envs.soft_tube import SubstepResult
 from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
 
+_STATUS_NAMES = tuple(s.name for s in sorted(Status))
 _PROTOCOL = (
     "nominal_params",
     "physics_dt",
@@ -125,14 +126,15 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
     ) -> SubstepResult:
         lo, hi = self.input_bounds
+        s0, s1, s2, s3 = s.tolist()  # Python floats: cheaper to pass to the compiled kernel
         lt, lz, dlt, dlz, w_max, n_unsafe, ok = SK.shielded_hold(
             p_plant,
             self._p_model,
             self._B,
-            s[0],
-            s[1],
-            s[2],
-            s[3],
+            s0,
+            s1,
+            s2,
+            s3,
             u_nom,
             lo,
             hi,
@@ -144,27 +146,21 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._b,
             self._stats,
         )
-        st = self._stats
+        u_last, u_mean, dev_max, n_act, status, slack, h_min, dev_mean = self._stats.tolist()
         shield = {
             "u_nom": u_nom,
-            "u_safe": float(st[0]),
-            "u_safe_mean": float(st[1]),
-            "intervened": bool(st[3] > 0),
-            "intervention_steps": int(st[3]),
-            "intervention": float(st[7]),
-            "intervention_max": float(st[2]),
-            "h_min": float(st[6]),
-            "status": Status(int(st[4])).name,
-            "slack": float(st[5]),
+            "u_safe": u_last,
+            "u_safe_mean": u_mean,
+            "intervened": n_act > 0,
+            "intervention_steps": int(n_act),
+            "intervention": dev_mean,
+            "intervention_max": dev_max,
+            "h_min": h_min,
+            "status": _STATUS_NAMES[int(status)],
+            "slack": slack,
         }
         return SubstepResult(
-            np.array([lt, lz, dlt, dlz]),
-            w_max,
-            int(n_unsafe),
-            bool(ok),
-            float(st[0]),
-            float(st[1]),
-            {"shield": shield},
+            np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_last, u_mean, {"shield": shield}
         )
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:

@@ -49,7 +49,8 @@ def hold_integrator(
     p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
 ) -> SubstepResult:
     """The default: the commanded pressure held over all ``n`` physics steps."""
-    lt, lz, dlt, dlz, w_max, n_unsafe, ok = PK.hold(p, s[0], s[1], s[2], s[3], u, dt, n, w_safe)
+    s0, s1, s2, s3 = s.tolist()
+    lt, lz, dlt, dlz, w_max, n_unsafe, ok = PK.hold(p, s0, s1, s2, s3, u, dt, n, w_safe)
     return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, int(n_unsafe), ok, u, u)
 
 
@@ -238,12 +239,13 @@ class SoftTubeEnv(gym.Env):
         previous = float(self._targets[min(self._k - 1, last)])
         obs = np.empty(task.OBS_SIZE, dtype=np.float32)
         n = self._noise()
+        s0, s1, s2, s3 = s.tolist()
         r, code, self._err_int, w_end = task.task_step(
             self._packed,
-            s[0],
-            s[1],
-            s[2],
-            s[3],
+            s0,
+            s1,
+            s2,
+            s3,
             res.ok,
             target,
             previous,

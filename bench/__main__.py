@@ -1,0 +1,257 @@
+"""Benchmarks side by side, in one process: ``python -m bench --json FILE [--quick]``.
+
+Prints a table and writes one JSON object (medians over repeats, after warm-up):
+
+* ``paper_scenario_s``: the paper's 1 s scenario (10,000 shielded RK4 steps) with the project's
+  shield; ``paper_scenario_native_s``: the same arithmetic as a plain C loop (``-O2``);
+  ``paper_scenario_cvxpy_s``: each step's QP solved by CVXPY as in the paper (``--quick``:
+  extrapolated from 1,000 steps); ``paper_substep_ns``; ratios.
+* ``env_step_us``: one control step of shielded ``SoftTube-v0`` through ``gym.make``;
+  ``pendulum_step_us``: ``Pendulum-v1`` through ``gym.make``; ``env_substeps_per_step``.
+* ``vector_substeps_per_s``: shielded physics steps per second of the batched environment
+  for N in 1, 64, 1024, 8192; ``vector_rss_mb``: resident memory added at N = 8192.
+* ``ppo_steps_per_s_tube`` / ``ppo_steps_per_s_pendulum``: SB3 PPO training throughput on
+  the shielded batched tube and on ``Pendulum-v1`` (SB3 ``DummyVecEnv``), same settings and
+  number of environments.
+
+Benchmarks are not tests: nothing here asserts a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _median_time(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        gc.collect()
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        pages = int(fh.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def bench_paper(quick: bool) -> dict[str, float]:
+    from bench import native
+    from shields.scenario import (
+        ALPHA,
+        DT_S,
+        S0,
+        W_SAFE_J_M3,
+        nominal_pressure,
+        paper_shield,
+        time_grid,
+    )
+    from soft_tube_gym.physics.params import TubeParams
+
+    params = TubeParams()
+    shield = paper_shield(params)
+    u_nom = nominal_pressure(time_grid())
+    ours = _median_time(lambda: shield.run(S0, u_nom), repeats=30, warmup=3)
+    out: dict[str, float] = {"paper_scenario_s": ours, "paper_substep_ns": ours / u_nom.size * 1e9}
+    if native.available():
+        p = params.packed()
+        nat = _median_time(
+            lambda: native.shielded_run(p, W_SAFE_J_M3, ALPHA, ALPHA, S0, u_nom, DT_S), 30, 3
+        )
+        out["paper_scenario_native_s"] = nat
+        out["paper_vs_native_ratio"] = ours / nat
+    out.update(bench_cvxpy(params, u_nom, 1000 if quick else u_nom.size))
+    out["cvxpy_vs_paper_speedup"] = out["paper_scenario_cvxpy_s"] / ours
+    return out
+
+
+def bench_cvxpy(params, u_nom: np.ndarray, steps: int) -> dict[str, float]:
+    """The paper's method: one CVXPY QP per step (parameterised, so it is compiled once)."""
+    import cvxpy as cp
+
+    from shields.scenario import DT_S, S0, paper_shield
+    from soft_tube_gym.physics.dynamics import rk4_step
+
+    shield = paper_shield(params, sampled_data=False)
+    u = cp.Variable()
+    a, b, un = cp.Parameter(), cp.Parameter(), cp.Parameter()
+    problem = cp.Problem(cp.Minimize(0.5 * cp.square(u - un)), [a * u <= b])
+    s = S0.copy()
+    t0 = time.perf_counter()
+    for k in range(steps):
+        st = shield.evaluate(s)
+        a.value, b.value, un.value = float(st.a[0]), float(st.b[0]), float(u_nom[k])
+        problem.solve()
+        s = rk4_step(params, s, float(u.value), DT_S)
+    elapsed = time.perf_counter() - t0
+    return {
+        "paper_scenario_cvxpy_s": elapsed * u_nom.size / steps,
+        "cvxpy_steps_timed": steps,
+        "cvxpy_solver": problem.solver_stats.solver_name,
+    }
+
+
+def bench_env(quick: bool) -> dict[str, float]:
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+    from shields import MaterialSafetyShield
+
+    n = 2000 if quick else 10000
+    rng = np.random.default_rng(0)
+
+    def per_step(env: gym.Env, actions: np.ndarray) -> float:
+        env.reset(seed=0)
+
+        def run() -> None:
+            for a in actions:
+                _, _, term, trunc, _ = env.step(a)
+                if term or trunc:
+                    env.reset()
+
+        return _median_time(run, repeats=5, warmup=1) / len(actions) * 1e6
+
+    tube = MaterialSafetyShield(gym.make("soft_tube_gym/SoftTube-v0"))
+    tube_actions = rng.uniform(-1, 1, size=(n, 1)).astype(np.float32)
+    pend = gym.make("Pendulum-v1")
+    pend_actions = rng.uniform(-2, 2, size=(n, 1)).astype(np.float32)
+    out = {
+        "env_step_us": per_step(tube, tube_actions),
+        "pendulum_step_us": per_step(pend, pend_actions),
+        "env_substeps_per_step": tube.unwrapped.substeps,
+    }
+    out["env_vs_pendulum_ratio"] = out["env_step_us"] / out["pendulum_step_us"]
+    return out
+
+
+def bench_vector(quick: bool) -> dict[str, Any]:
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+    from shields import VectorMaterialSafetyShield
+
+    rates: dict[str, float] = {}
+    rss_added = float("nan")
+    for n in (1, 64, 1024, 8192):
+        gc.collect()
+        before = _rss_mb()
+        vec = VectorMaterialSafetyShield(
+            gym.make_vec(
+                "soft_tube_gym/SoftTube-v0", num_envs=n, vectorization_mode="vector_entry_point"
+            )
+        )
+        vec.reset(seed=0)
+        steps = max(5, min(200, 200_000 // n)) if not quick else max(3, min(50, 50_000 // n))
+        actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, n, 1)).astype(np.float32)
+
+        def run(vec=vec, actions=actions) -> None:
+            for a in actions:
+                vec.step(a)
+
+        t = _median_time(run, repeats=3, warmup=1)
+        rates[str(n)] = n * vec.unwrapped.substeps * steps / t
+        if n == 8192:
+            rss_added = _rss_mb() - before
+        vec.close()
+        del vec
+    return {"vector_substeps_per_s": rates, "vector_rss_mb": rss_added}
+
+
+def bench_ppo(quick: bool) -> dict[str, float]:
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+
+    from agents.factory import make_vec_env
+
+    torch.set_num_threads(1)
+    n_envs = 8
+    steps = 8192 if quick else 32768
+    kwargs = dict(n_steps=256, batch_size=256, n_epochs=10, device="cpu", seed=0, verbose=0)
+
+    def throughput(env) -> float:
+        model = PPO("MlpPolicy", env, **kwargs)
+        model.learn(2048)  # warm-up (compilation, first rollouts)
+        t0 = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False)
+        return steps / (time.perf_counter() - t0)
+
+    tube = throughput(make_vec_env(n_envs, shield=True))
+    pend = throughput(sb3_make_vec_env(lambda: gym.make("Pendulum-v1"), n_envs=n_envs, seed=0))
+    return {
+        "ppo_steps_per_s_tube": tube,
+        "ppo_steps_per_s_pendulum": pend,
+        "ppo_tube_vs_pendulum": tube / pend,
+        "ppo_n_envs": n_envs,
+    }
+
+
+def machine() -> dict[str, Any]:
+    import numba
+
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "numba_threads": numba.get_num_threads(),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--json", type=Path, required=True, help="where to write the results")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats and steps")
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        choices=("paper", "env", "vector", "ppo"),
+        default=["paper", "env", "vector", "ppo"],
+    )
+    args = ap.parse_args(argv)
+    results: dict[str, Any] = {"machine": machine(), "quick": args.quick}
+    benches = {"paper": bench_paper, "env": bench_env, "vector": bench_vector, "ppo": bench_ppo}
+    for name in args.only:
+        print(f"[bench] {name} ...", flush=True)
+        results.update(benches[name](args.quick))
+    args.json.write_text(json.dumps(results, indent=2))
+    print(f"\n{'benchmark':<36s} {'value':>14s}")
+    for key, value in results.items():
+        if key == "machine":
+            continue
+        if isinstance(value, dict):
+            for k, v in value.items():
+                print(f"{key + '[' + k + ']':<36s} {v:14.4g}")
+        elif isinstance(value, float):
+            print(f"{key:<36s} {value:14.4g}")
+        else:
+            print(f"{key:<36s} {value!s:>14s}")
+    print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
