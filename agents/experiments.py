@@ -131,6 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--ablation", action="store_true", help="also run the SAC/TD3 ablations")
+    ap.add_argument(
+        "--ablation-algos",
+        nargs="+",
+        default=["sac", "td3"],
+        help="which off-policy algorithms the ablations cover",
+    )
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every training budget")
     args = ap.parse_args(argv)
@@ -145,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
                 "compare_unshielded": True,
             }
             jobs.append(("", args.out / f"{algo}-s{seed}", base))
-            if args.ablation and algo in ("sac", "td3"):
+            if args.ablation and algo in ("sac", "td3") and algo in args.ablation_algos:
                 for name, extra in ABLATIONS.items():
                     jobs.append(
                         (

@@ -26,6 +26,8 @@ import math
 import numba as nb
 import numpy as np
 
+from soft_tube_gym.physics import kernels as _physics_kernels
+from soft_tube_gym.physics._numba_cache import invalidate_if_stale
 from soft_tube_gym.physics.kernels import (
     P_AT,
     P_AZ,
@@ -56,6 +58,8 @@ STATUS_ACTIVE = 1
 STATUS_INFEASIBLE = 2
 STATUS_SAMPLED_CORRECTED = 3
 STATUS_SAMPLED_FAILED = 4
+
+invalidate_if_stale(__file__, [_physics_kernels.__file__])
 
 _jit = nb.njit(cache=True, nogil=True, error_model="numpy")
 _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -534,7 +538,7 @@ def shielded_hold(
 @_jit
 def shielded_hold_rows(
     P_plant: np.ndarray,
-    p_model: np.ndarray,
+    P_model: np.ndarray,
     B: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
@@ -552,13 +556,18 @@ def shielded_hold_rows(
     i0: int,
     i1: int,
 ) -> None:
-    """:func:`shielded_hold` for rows ``i0 <= i < i1`` of ``S`` (N, 4); ``stats`` (N, 8)."""
+    """:func:`shielded_hold` for rows ``i0 <= i < i1`` of ``S`` (N, 4); ``stats`` (N, 8).
+
+    ``P_plant``, ``P_model``: (1, 10) shared, or (N, 10) one row per tube.
+    """
     m = B.shape[0]
     a = np.empty(2 * m)
     b = np.empty(2 * m)
     shared = P_plant.shape[0] == 1
+    shared_model = P_model.shape[0] == 1
     for i in range(i0, i1):
         pp = P_plant[0] if shared else P_plant[i]
+        p_model = P_model[0] if shared_model else P_model[i]
         (out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i]) = shielded_hold(
             pp,
             p_model,
@@ -583,7 +592,7 @@ def shielded_hold_rows(
 @_jit
 def shielded_hold_batch(
     P_plant: np.ndarray,
-    p_model: np.ndarray,
+    P_model: np.ndarray,
     B: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
@@ -599,10 +608,13 @@ def shielded_hold_batch(
     ok: np.ndarray,
     stats: np.ndarray,
 ) -> None:
-    """:func:`shielded_hold` for every row of ``S`` (N, 4), on one thread."""
+    """:func:`shielded_hold` for every row of ``S`` (N, 4), on one thread.
+
+    ``P_plant`` and ``P_model`` are (1, 10) (shared) or (N, 10) (one row per tube).
+    """
     shielded_hold_rows(
         P_plant,
-        p_model,
+        P_model,
         B,
         S,
         U,
@@ -625,7 +637,7 @@ def shielded_hold_batch(
 @nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 def shielded_hold_batch_parallel(
     P_plant: np.ndarray,
-    p_model: np.ndarray,
+    P_model: np.ndarray,
     B: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
@@ -649,7 +661,7 @@ def shielded_hold_batch_parallel(
         i0 = c * size
         shielded_hold_rows(
             P_plant,
-            p_model,
+            P_model,
             B,
             S,
             U,

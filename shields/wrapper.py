@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import gymnasium as gym
 import numba as nb
@@ -18,14 +19,108 @@ from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
 
 _STATUS_NAMES = tuple(s.name for s in sorted(Status))
-_PROTOCOL = (
-    "nominal_params",
-    "physics_dt",
-    "substeps",
-    "pressure_range",
-    "w_safe",
-    "set_substep_integrator",
-)
+_COMMON = ("nominal_params", "physics_dt", "substeps", "pressure_range", "w_safe")
+_PROTOCOL = (*_COMMON, "set_substep_integrator")
+_VECTOR_PROTOCOL = (*_COMMON, "set_batch_integrator")
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """The validated options shared by :class:`MaterialSafetyShield` and its batched twin.
+
+    :param barriers: the material barrier first, then any extra ones.
+    :param input_bounds: pressure bounds in Pa.
+    :param sampled_data: the check of the next RK4 state.
+    :param model_params: the shield's model of the plant, or ``"plant"`` to use the plant's
+        own (per-episode) parameters: a matched model, e.g. for randomised training.
+    :param intervention_penalty: reward penalty per unit of normalised mean intervention.
+    """
+
+    barriers: tuple[Barrier, ...]
+    input_bounds: tuple[float, float]
+    sampled_data: bool
+    model_params: TubeParams | Literal["plant"]
+    intervention_penalty: float
+    packed_barriers: np.ndarray = field(repr=False)
+    packed_model: np.ndarray | None = field(repr=False)
+
+    @classmethod
+    def build(
+        cls,
+        base: Any,
+        protocol: tuple[str, ...],
+        alpha1: float,
+        alpha2: float,
+        w_safe_j_m3: float | None,
+        form: Form,
+        input_bounds: tuple[float, float] | None,
+        extra_barriers: Sequence[Barrier],
+        sampled_data: bool,
+        model_params: TubeParams | Literal["plant"] | None,
+        intervention_penalty: float,
+    ) -> ShieldConfig:
+        missing = [name for name in protocol if not hasattr(base, name)]
+        if missing:
+            raise ValueError(
+                f"{type(base).__name__} does not implement the shielding protocol: "
+                f"missing {missing}"
+            )
+        w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
+        barriers = (
+            MaterialBarrier(w_safe_j_m3=w_safe, alpha1=alpha1, alpha2=alpha2, form=form),
+            *extra_barriers,
+        )
+        try:
+            lo, hi = base.pressure_range if input_bounds is None else input_bounds
+            lo, hi = float(lo), float(hi)
+        except (TypeError, ValueError):
+            raise ValueError(f"input_bounds must be (low, high), got {input_bounds!r}") from None
+        if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+            raise ValueError(f"input_bounds must be (low, high) with low <= high, got {(lo, hi)}")
+        penalty = float(intervention_penalty)
+        if not (math.isfinite(penalty) and penalty >= 0):
+            raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
+        if model_params is None:
+            model_params = base.nominal_params
+        if model_params != "plant" and not isinstance(model_params, TubeParams):
+            raise ValueError(
+                f"model_params must be a TubeParams, 'plant' or None, got {model_params!r}"
+            )
+        reference = base.nominal_params if model_params == "plant" else model_params
+        _check_feasible_at_rest(reference, lo, barriers[0].w_safe_j_m3)
+        return cls(
+            barriers=barriers,
+            input_bounds=(lo, hi),
+            sampled_data=bool(sampled_data),
+            model_params=model_params,
+            intervention_penalty=penalty,
+            packed_barriers=np.stack([b.packed() for b in barriers]),
+            packed_model=None if model_params == "plant" else model_params.packed(),
+        )
+
+    def penalise(self, reward: Any, shield: dict[str, Any], pressure_range: tuple[float, float]):
+        """Subtract the intervention penalty from ``reward`` and record it in ``shield``."""
+        lo, hi = pressure_range
+        penalty = self.intervention_penalty * shield["intervention"] / (hi - lo)
+        shield["penalty"] = penalty
+        return reward - penalty
+
+
+def _check_feasible_at_rest(model: TubeParams, lo: float, w_safe: float) -> None:
+    """Refuse a configuration that can never be feasible: the lowest admissible pressure must
+    hold the tube at rest inside the safe set (it must not inflate it by itself)."""
+    if lo > 0.0:
+        from soft_tube_gym.physics import kernels as PK
+
+        _, _, _, _, w_max, _, ok = PK.hold(
+            model.packed(), 1.0, 1.0, 0.0, 0.0, lo, 1e-4, 50_000, w_safe
+        )
+        if not ok or w_max >= w_safe:
+            raise ValueError(
+                f"input_bounds low={lo!r} Pa alone drives the tube out of the safe set "
+                f"(W reaches {w_max:.4g} >= W_safe={w_safe!r} J/m^3): the shield can "
+                "never be feasible"
+            )
 
 
 class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -44,7 +139,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param input_bounds: pressure bounds in Pa (default: the environment's pressure range).
     :param extra_barriers: further barriers enforced together with the material one.
     :param sampled_data: the check of the next RK4 state (default on: zero violations).
-    :param model_params: the shield's model of the plant (default: the env's nominal params).
+    :param model_params: the shield's model of the plant (default: the env's nominal
+        params; ``"plant"``: the plant's own per-episode params, a matched model).
     :param intervention_penalty: reward penalty per unit of mean ``|u_safe - u_nom|`` normalised
         by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
     """
@@ -59,7 +155,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         input_bounds: tuple[float, float] | None = None,
         extra_barriers: Sequence[Barrier] = (),
         sampled_data: bool = True,
-        model_params: TubeParams | None = None,
+        model_params: TubeParams | Literal["plant"] | None = None,
         intervention_penalty: float = 0.0,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
@@ -76,61 +172,38 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        missing = [name for name in _PROTOCOL if not hasattr(base, name)]
-        if missing:
-            raise ValueError(
-                f"{type(base).__name__} does not implement the shielding protocol: "
-                f"missing {missing}"
-            )
-        w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
-        self.barriers: tuple[Barrier, ...] = (
-            MaterialBarrier(w_safe_j_m3=w_safe, alpha1=alpha1, alpha2=alpha2, form=form),
-            *extra_barriers,
+        self.config = ShieldConfig.build(
+            base,
+            _PROTOCOL,
+            alpha1,
+            alpha2,
+            w_safe_j_m3,
+            form,
+            input_bounds,
+            extra_barriers,
+            sampled_data,
+            model_params,
+            intervention_penalty,
         )
-        lo, hi = base.pressure_range if input_bounds is None else input_bounds
-        lo, hi = float(lo), float(hi)
-        if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
-            raise ValueError(f"input_bounds must be (low, high) with low <= high, got {(lo, hi)}")
-        self.input_bounds = (lo, hi)
-        penalty = float(intervention_penalty)
-        if not (math.isfinite(penalty) and penalty >= 0):
-            raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
-        self.intervention_penalty = penalty
-        self.sampled_data = bool(sampled_data)
-        self.model_params = base.nominal_params if model_params is None else model_params
-        self._check_feasible_at_rest(lo)
-        self._p_model = self.model_params.packed()
-        self._B = np.stack([b.packed() for b in self.barriers])
-        self._a = np.empty(2 * len(self.barriers))
-        self._b = np.empty(2 * len(self.barriers))
+        self.barriers = self.config.barriers
+        self.input_bounds = self.config.input_bounds
+        m = len(self.barriers)
+        self._a = np.empty(2 * m)
+        self._b = np.empty(2 * m)
         self._stats = np.empty(SK.STATS_SIZE)
         base.set_substep_integrator(self._integrate)
-
-    def _check_feasible_at_rest(self, lo: float) -> None:
-        """Refuse a configuration that can never be feasible: the lowest admissible pressure
-        must hold the tube at rest inside the safe set (it must not inflate it by itself)."""
-        if lo > 0.0:
-            from soft_tube_gym.physics import kernels as PK
-
-            p = self.model_params.packed()
-            w_safe = self.barriers[0].w_safe_j_m3
-            _, _, _, _, w_max, _, ok = PK.hold(p, 1.0, 1.0, 0.0, 0.0, lo, 1e-4, 50_000, w_safe)
-            if not ok or w_max >= w_safe:
-                raise ValueError(
-                    f"input_bounds low={lo!r} Pa alone drives the tube out of the safe set "
-                    f"(W reaches {w_max:.4g} >= W_safe={w_safe!r} J/m^3): the shield can "
-                    "never be feasible"
-                )
 
     def _integrate(
         self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
     ) -> SubstepResult:
-        lo, hi = self.input_bounds
+        cfg = self.config
+        lo, hi = cfg.input_bounds
+        p_model = p_plant if cfg.packed_model is None else cfg.packed_model
         s0, s1, s2, s3 = s.tolist()  # Python floats: cheaper to pass to the compiled kernel
         lt, lz, dlt, dlz, w_max, n_unsafe, ok = SK.shielded_hold(
             p_plant,
-            self._p_model,
-            self._B,
+            p_model,
+            cfg.packed_barriers,
             s0,
             s1,
             s2,
@@ -140,7 +213,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             hi,
             dt,
             n,
-            self.sampled_data,
+            cfg.sampled_data,
             w_safe,
             self._a,
             self._b,
@@ -167,10 +240,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, reward, terminated, truncated, info = self.env.step(action)
         shield = info.get("shield")
         if shield is not None:
-            lo, hi = self.env.unwrapped.pressure_range
-            penalty = self.intervention_penalty * shield["intervention"] / (hi - lo)
-            shield["penalty"] = penalty
-            reward = float(reward) - penalty
+            reward = float(self.config.penalise(reward, shield, self.env.unwrapped.pressure_range))
         return obs, reward, terminated, truncated, info
 
 
@@ -191,53 +261,50 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         input_bounds: tuple[float, float] | None = None,
         extra_barriers: Sequence[Barrier] = (),
         sampled_data: bool = True,
-        model_params: TubeParams | None = None,
+        model_params: TubeParams | Literal["plant"] | None = None,
         intervention_penalty: float = 0.0,
     ) -> None:
         super().__init__(env)
-        penalty = float(intervention_penalty)
-        if not (math.isfinite(penalty) and penalty >= 0):
-            raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
-        self.intervention_penalty = penalty
         base = env.unwrapped
-        if not hasattr(base, "set_batch_integrator"):
-            raise ValueError(f"{type(base).__name__} has no set_batch_integrator: not shieldable")
-        w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
-        barriers = (
-            MaterialBarrier(w_safe_j_m3=w_safe, alpha1=alpha1, alpha2=alpha2, form=form),
-            *extra_barriers,
+        self.config = ShieldConfig.build(
+            base,
+            _VECTOR_PROTOCOL,
+            alpha1,
+            alpha2,
+            w_safe_j_m3,
+            form,
+            input_bounds,
+            extra_barriers,
+            sampled_data,
+            model_params,
+            intervention_penalty,
         )
-        lo, hi = base.pressure_range if input_bounds is None else input_bounds
-        if not float(lo) <= float(hi):
-            raise ValueError(f"input_bounds must be (low, high) with low <= high, got {(lo, hi)}")
-        self.input_bounds = (float(lo), float(hi))
-        self.sampled_data = bool(sampled_data)
-        self.model_params = base.nominal_params if model_params is None else model_params
-        self._p_model = self.model_params.packed()
-        self._B = np.stack([b.packed() for b in barriers])
+        self.input_bounds = self.config.input_bounds
         base.set_batch_integrator(self._integrate)
 
     def _integrate(
         self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
     ) -> tuple[Any, ...]:
+        cfg = self.config
         N = S.shape[0]
         out = np.empty_like(S)
         w_max = np.empty(N)
         n_unsafe = np.empty(N, dtype=np.int64)
         ok = np.empty(N, dtype=np.bool_)
         stats = np.empty((N, SK.STATS_SIZE))
-        lo, hi = self.input_bounds
+        lo, hi = cfg.input_bounds
+        P_model = P if cfg.packed_model is None else cfg.packed_model[None, :]
         args = (
             P,
-            self._p_model,
-            self._B,
+            P_model,
+            cfg.packed_barriers,
             S,
             U,
             lo,
             hi,
             dt,
             n,
-            self.sampled_data,
+            cfg.sampled_data,
             w_safe,
             out,
             w_max,
@@ -260,22 +327,11 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             "status": stats[:, 4].astype(np.int64),
             "slack": stats[:, 5].copy(),
         }
-        return (
-            out,
-            w_max,
-            n_unsafe,
-            ok,
-            stats[:, 0].copy(),
-            stats[:, 1].copy(),
-            {"shield": shield},
-        )
+        return out, w_max, n_unsafe, ok, stats[:, 0].copy(), stats[:, 1].copy(), {"shield": shield}
 
     def step(self, actions: Any) -> tuple[Any, ...]:
         obs, rewards, terminated, truncated, info = self.env.step(actions)
         shield = info.get("shield")
-        if shield is not None and self.intervention_penalty > 0:
-            lo, hi = self.env.unwrapped.pressure_range
-            penalty = self.intervention_penalty * shield["intervention"] / (hi - lo)
-            shield["penalty"] = penalty
-            rewards = rewards - penalty
+        if shield is not None and self.config.intervention_penalty > 0:
+            rewards = self.config.penalise(rewards, shield, self.env.unwrapped.pressure_range)
         return obs, rewards, terminated, truncated, info

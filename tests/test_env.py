@@ -300,7 +300,7 @@ def test_parallel_batch_kernels_equal_serial() -> None:
             PK.hold_batch(P, S, U, 1e-4, 100, 7900.0, o, w, k, ok)
         so, sw, sk, sok = np.empty_like(S), np.empty(n), np.empty(n, np.int64), np.empty(n, bool)
         st = np.empty((n, SK.STATS_SIZE))
-        args = (P, P[0], B, S, U, -2000.0, 8000.0, 1e-4, 100, True, 7900.0, so, sw, sk, sok, st)
+        args = (P, P[:1], B, S, U, -2000.0, 8000.0, 1e-4, 100, True, 7900.0, so, sw, sk, sok, st)
         if parallel:
             SK.shielded_hold_batch_parallel(*args, nb.get_num_threads())
         else:
@@ -308,3 +308,24 @@ def test_parallel_batch_kernels_equal_serial() -> None:
         outs.append((o, w, k, ok, so, sw, sk, sok, st))
     for serial, par in zip(*outs, strict=True):
         np.testing.assert_array_equal(serial, par)
+
+
+def test_matched_model_shield_under_randomised_plants() -> None:
+    """With per-episode randomised mu and eta, a shield told to use the plant's parameters
+    (model_params="plant") keeps cost at zero; the single and batched wrappers agree."""
+    kwargs = {"randomize": {"mu": 0.2, "eta": 0.5}}
+    env = MaterialSafetyShield(gym.make(ENV_ID, **kwargs), model_params="plant")
+    _, cost, episodes = _run(env, POLICIES["max_pressure"], 1500)
+    assert episodes >= 5 and cost == 0.0
+    vec = VectorMaterialSafetyShield(
+        gym.make_vec(ENV_ID, num_envs=8, vectorization_mode="vector_entry_point", **kwargs),
+        model_params="plant",
+    )
+    vec.reset(seed=0)
+    total = 0.0
+    for _ in range(600):
+        _, _, _, _, info = vec.step(np.ones((8, 1), np.float32))
+        total += info["cost"].sum()
+    assert total == 0.0
+    with pytest.raises(ValueError, match="model_params"):
+        MaterialSafetyShield(gym.make(ENV_ID), model_params="nominal")

@@ -13,7 +13,11 @@ import numba as nb
 import numpy as np
 from gymnasium import spaces
 
+from soft_tube_gym.physics import kernels as _physics_kernels
+from soft_tube_gym.physics._numba_cache import invalidate_if_stale
 from soft_tube_gym.physics.kernels import strain_energy
+
+invalidate_if_stale(__file__, [_physics_kernels.__file__])
 
 #: Observation layout (all float32).
 OBS_NAMES = (

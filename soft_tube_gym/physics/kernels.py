@@ -35,7 +35,9 @@ def energy_grad_hess(
     """``(W, dW/dlam_t, dW/dlam_z, H_tt, H_tz, H_zz)`` of the model ``kind`` at ``(a, b)``."""
     ia2 = 1.0 / (a * a)
     ib2 = 1.0 / (b * b)
-    iab2 = ia2 * ib2
+    # W, dW and I1, I2 by exactly the expressions of energy_grad, so that the barrier's h and
+    # the environment's safety check agree to the last bit
+    iab2 = 1.0 / (a * a * b * b)
     i1 = a * a + b * b + iab2
     # invariant I1 derivatives
     d1t = 2.0 * a - 2.0 * iab2 / a
@@ -45,9 +47,9 @@ def energy_grad_hess(
     h1zz = 2.0 + 6.0 * iab2 * ib2
     if kind == KIND_MOONEY_RIVLIN:
         ab = a * b
-        i2 = ia2 + ib2 + ab * ab
-        d2t = -2.0 * ia2 / a + 2.0 * a * b * b
-        d2z = -2.0 * ib2 / b + 2.0 * a * a * b
+        i2 = 1.0 / (a * a) + 1.0 / (b * b) + 1.0 / iab2
+        d2t = -2.0 / (a * a * a) + 2.0 * a * b * b
+        d2z = -2.0 / (b * b * b) + 2.0 * a * a * b
         h2tt = 6.0 * ia2 * ia2 + 2.0 * b * b
         h2tz = 4.0 * ab
         h2zz = 6.0 * ib2 * ib2 + 2.0 * a * a
