@@ -329,3 +329,17 @@ def test_matched_model_shield_under_randomised_plants() -> None:
     assert total == 0.0
     with pytest.raises(ValueError, match="model_params"):
         MaterialSafetyShield(gym.make(ENV_ID), model_params="nominal")
+
+
+def test_make_without_importing_the_package_first() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium as gym, sys\n"
+        "assert 'soft_tube_gym' not in sys.modules\n"
+        "env = gym.make('soft_tube_gym:soft_tube_gym/SoftTube-v0')\n"
+        "print(env.spec.id, env.spec.max_episode_steps)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["soft_tube_gym/SoftTube-v0", "300"]
