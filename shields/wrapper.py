@@ -58,6 +58,7 @@ class ShieldConfig:
         sampled_data: bool,
         model_params: TubeParams | Literal["plant"] | None,
         intervention_penalty: float,
+        modulus_uncertainty: float = 0.0,
     ) -> ShieldConfig:
         missing = [name for name in protocol if not hasattr(base, name)]
         if missing:
@@ -66,8 +67,16 @@ class ShieldConfig:
                 f"missing {missing}"
             )
         w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
+        u = float(modulus_uncertainty)
+        if not (math.isfinite(u) and 0.0 <= u < 1.0):
+            raise ValueError(f"modulus_uncertainty must be a fraction in [0, 1), got {u!r}")
+        # Robust margin: the strain energies here are linear in the modulus, so a plant whose
+        # modulus is at most (1 + u) times the model's has W_plant <= (1 + u) W_model at the
+        # same stretches; keeping W_model <= W_safe / (1 + u) keeps W_plant <= W_safe.
         barriers = (
-            MaterialBarrier(w_safe_j_m3=w_safe, alpha1=alpha1, alpha2=alpha2, form=form),
+            MaterialBarrier(
+                w_safe_j_m3=float(w_safe) / (1.0 + u), alpha1=alpha1, alpha2=alpha2, form=form
+            ),
             *extra_barriers,
         )
         try:
@@ -143,6 +152,9 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         params; ``"plant"``: the plant's own per-episode params, a matched model).
     :param intervention_penalty: reward penalty per unit of mean ``|u_safe - u_nom|`` normalised
         by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
+    :param modulus_uncertainty: robust option: the plant's modulus may exceed the model's by
+        this fraction; the barrier then uses ``W_safe / (1 + modulus_uncertainty)``, which keeps
+        the plant's (modulus-linear) strain energy below ``W_safe`` (default 0).
     """
 
     def __init__(
@@ -157,6 +169,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         sampled_data: bool = True,
         model_params: TubeParams | Literal["plant"] | None = None,
         intervention_penalty: float = 0.0,
+        modulus_uncertainty: float = 0.0,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -169,6 +182,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             sampled_data=sampled_data,
             model_params=model_params,
             intervention_penalty=intervention_penalty,
+            modulus_uncertainty=modulus_uncertainty,
         )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -184,6 +198,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             sampled_data,
             model_params,
             intervention_penalty,
+            modulus_uncertainty,
         )
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
@@ -263,6 +278,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         sampled_data: bool = True,
         model_params: TubeParams | Literal["plant"] | None = None,
         intervention_penalty: float = 0.0,
+        modulus_uncertainty: float = 0.0,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -278,6 +294,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             sampled_data,
             model_params,
             intervention_penalty,
+            modulus_uncertainty,
         )
         self.input_bounds = self.config.input_bounds
         base.set_batch_integrator(self._integrate)

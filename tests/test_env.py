@@ -343,3 +343,20 @@ def test_make_without_importing_the_package_first() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["soft_tube_gym/SoftTube-v0", "300"]
+
+
+def test_robust_modulus_margin_keeps_a_stiffer_plant_safe() -> None:
+    """A plant 20 % stiffer than the shield's model leaves the safe set under the nominal
+    shield; the robust option (modulus_uncertainty=0.2) keeps it inside."""
+    from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeParams
+
+    stiff = {"material_params": {"mu_pa": 1.2 * CALIBRATED_MU_PA}}
+    nominal = MaterialSafetyShield(gym.make(ENV_ID, **stiff), model_params=TubeParams())
+    _, cost_nominal, _ = _run(nominal, POLICIES["max_pressure"], 300)
+    robust = MaterialSafetyShield(
+        gym.make(ENV_ID, **stiff), model_params=TubeParams(), modulus_uncertainty=0.2
+    )
+    _, cost_robust, _ = _run(robust, POLICIES["max_pressure"], 300)
+    assert cost_nominal > 0 and cost_robust == 0.0
+    with pytest.raises(ValueError, match="modulus_uncertainty"):
+        MaterialSafetyShield(gym.make(ENV_ID), modulus_uncertainty=1.5)
