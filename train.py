@@ -61,6 +61,14 @@ def save_checkpoint(model: Any, folder: Path, step: int, history: TrainingHistor
     return path
 
 
+class Interrupted(Exception):
+    """Training was interrupted; ``checkpoint`` holds the state at the interruption."""
+
+    def __init__(self, checkpoint: Path) -> None:
+        super().__init__(str(checkpoint))
+        self.checkpoint = checkpoint
+
+
 def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingHistory, float]:
     """Train one agent (shielded or not) into ``out``; returns model, history, wall time."""
     hp = load_hyperparams(cfg.algo)
@@ -101,13 +109,17 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
     )
     t0 = time.perf_counter()
     if remaining > 0:
-        model.learn(
-            remaining,
-            callback=callbacks,
-            progress_bar=cfg.progress,
-            reset_num_timesteps=reset,
-            tb_log_name="shielded" if shield else "unshielded",
-        )
+        try:
+            model.learn(
+                remaining,
+                callback=callbacks,
+                progress_bar=cfg.progress,
+                reset_num_timesteps=reset,
+                tb_log_name="shielded" if shield else "unshielded",
+            )
+        except KeyboardInterrupt:
+            path = save_checkpoint(model, out / "checkpoints", model.num_timesteps, monitor.history)
+            raise Interrupted(path) from None
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
     (out / "history.json").write_text(json.dumps(monitor.history.as_dict()))
@@ -160,6 +172,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[train] {label}: {cfg.total_steps} steps, seed {cfg.seed} -> {out}")
     try:
         model, history, wall = train_one(cfg, cfg.shield, out)
+    except Interrupted as e:
+        print(
+            f"train.py: interrupted; saved {e.checkpoint}. Continue with: "
+            f"python train.py --out {out} --resume {e.checkpoint} [same options]",
+            file=sys.stderr,
+        )
+        return 130
     except (ValueError, KeyError, OSError, RuntimeError) as e:
         print(
             f"train.py: error: could not train from {cfg.resume or 'scratch'}: {e}", file=sys.stderr

@@ -191,3 +191,27 @@ def test_train_rejects_corrupt_checkpoint(tmp_path, capsys) -> None:
     assert "could not train" in capsys.readouterr().err
     assert (out / "keep.txt").read_text() == "user data"
     assert sorted(x.name for x in out.iterdir()) == ["keep.txt"]  # nothing written
+
+
+def test_interrupted_training_keeps_a_checkpoint_and_resumes(tmp_path, monkeypatch, capsys):
+    from agents.callbacks import SafetyMonitor
+
+    original = SafetyMonitor._on_step
+
+    def interrupt_after_100(self):
+        if self.num_timesteps >= 100:
+            raise KeyboardInterrupt
+        return original(self)
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=256, n_envs=2, checkpoint_freq=1000, hyperparams=TINY["ppo"])
+    out = tmp_path / "run"
+    monkeypatch.setattr(SafetyMonitor, "_on_step", interrupt_after_100)
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 130
+    assert "--resume" in capsys.readouterr().err
+    ckpts = sorted((out / "checkpoints").glob("step_*.zip"))
+    assert len(ckpts) == 1 and not (out / "model.zip").exists()
+    monkeypatch.setattr(SafetyMonitor, "_on_step", original)
+    assert train.main(["--config", str(cfg), "--out", str(out), "--resume", str(ckpts[0])]) == 0
+    assert load_model("ppo", out / "model.zip").num_timesteps >= 256
+    assert (out / "config.yaml").is_file() and (out / "config.resumed.yaml").is_file()
