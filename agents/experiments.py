@@ -66,7 +66,10 @@ def summarise(runs: dict[str, list[Path]], out: Path) -> None:
         for path in paths:
             metrics = json.loads((path / "metrics.json").read_text())
             for policy, m in metrics.items():
-                name = policy if policy.startswith(("PID", "max")) else f"{policy}{group}"
+                baseline = policy.startswith(("PID", "max"))
+                name = policy if baseline else f"{policy}{group}"
+                if baseline and name in rows:
+                    continue  # deterministic: every run evaluates the same baseline
                 d = rows.setdefault(name, {})
                 for key in (
                     "tracking_rmse",
