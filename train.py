@@ -78,7 +78,7 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
         n_envs,
         shield,
         cfg.env,
-        {"intervention_penalty": cfg.intervention_penalty} if shield else None,
+        {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty} if shield else None,
     )
     env.seed(cfg.seed)
     env_cfg = SoftTubeConfig(**cfg.env)
@@ -131,7 +131,11 @@ def main(argv: list[str] | None = None) -> int:
     # 1. configuration -------------------------------------------------------------------------
     try:
         cfg = parse_args(argv)
-        SoftTubeConfig(**cfg.env)  # env kwargs are checked before anything is written
+        # env and shield kwargs are checked before anything is written
+        from shields import MaterialSafetyShield
+        from soft_tube_gym.envs.soft_tube import SoftTubeEnv
+
+        MaterialSafetyShield(SoftTubeEnv(**cfg.env), **cfg.shield_kwargs)
     except (ConfigError, ValueError, TypeError) as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2
@@ -195,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # 4. evaluate on the held-out targets, with the baselines ---------------------------------
     print(f"[eval] {cfg.eval_episodes} held-out episodes")
-    kw = {"episodes": cfg.eval_episodes, "env_kwargs": cfg.env}
+    kw = {"episodes": cfg.eval_episodes, "env_kwargs": cfg.env, "shield_kwargs": cfg.shield_kwargs}
     metrics: dict[str, Any] = {}
     m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
     metrics[label] = {

@@ -40,6 +40,8 @@ class TrainConfig:
     :param progress: show a progress bar.
     :param hyperparams: overrides of the algorithm's defaults from hyperparams.yml.
     :param env: keyword arguments of ``SoftTube-v0``.
+    :param shield_kwargs: keyword arguments of the shield wrappers (``alpha1``, ``alpha2``,
+        ``w_safe_j_m3``, ``form``, ``modulus_uncertainty``, ...).
     """
 
     algo: str = "ppo"
@@ -59,6 +61,7 @@ class TrainConfig:
     progress: bool = True
     hyperparams: dict[str, Any] = field(default_factory=dict)
     env: dict[str, Any] = field(default_factory=dict)
+    shield_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> TrainConfig:
         if self.algo not in ALGOS:
@@ -77,7 +80,7 @@ class TrainConfig:
             raise ConfigError(
                 f"intervention_penalty must be a number >= 0, got {self.intervention_penalty!r}"
             )
-        for name in ("hyperparams", "env"):
+        for name in ("hyperparams", "env", "shield_kwargs"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"{name} must be a mapping, got {getattr(self, name)!r}")
         self.out = Path(self.out)
