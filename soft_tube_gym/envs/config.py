@@ -176,3 +176,35 @@ class SoftTubeConfig:
         mu = p.material.shear_modulus_pa * (1.0 + rng.uniform(-mu_f, mu_f))
         eta = p.damping_pa_s * (1.0 + rng.uniform(-eta_f, eta_f))
         return p.replace(material=p.material.with_shear_modulus(mu), damping_pa_s=eta)
+
+
+class ShieldingProtocolMixin:
+    """The read-only part of the shielding protocol, from a ``config: SoftTubeConfig``.
+
+    Both environments (single and batched) expose these, so a shield can read its defaults:
+    the model (``nominal_params``), the physics step (``physics_dt``, s), the physics steps per
+    control step (``substeps``), the pressure range (Pa) and ``w_safe`` (J/m^3).
+    """
+
+    config: SoftTubeConfig
+
+    @property
+    def nominal_params(self) -> TubeParams:
+        """The configured (not randomised) parameters: a shield's default model."""
+        return self.config.params
+
+    @property
+    def physics_dt(self) -> float:
+        return self.config.physics_dt_s
+
+    @property
+    def substeps(self) -> int:
+        return self.config.substeps
+
+    @property
+    def pressure_range(self) -> tuple[float, float]:
+        return self.config.pressure_range_pa
+
+    @property
+    def w_safe(self) -> float:
+        return self.config.w_safe_j_m3

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from soft_tube_gym.envs import task
-from soft_tube_gym.envs.config import SoftTubeConfig
+from soft_tube_gym.envs.config import ShieldingProtocolMixin, SoftTubeConfig
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics.params import TubeParams
 
@@ -54,7 +54,7 @@ def hold_integrator(
     return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, int(n_unsafe), ok, u, u)
 
 
-class SoftTubeEnv(gym.Env):
+class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     r"""A pressurised hyperelastic tube (Pagliocca et al.): track a circumferential stretch.
 
     ## Description
@@ -177,27 +177,6 @@ class SoftTubeEnv(gym.Env):
         self._trail: list[tuple[float, float]] = []
 
     # --- the protocol a shield uses ------------------------------------------------------------
-    @property
-    def nominal_params(self) -> TubeParams:
-        """The configured (not randomised) parameters: a shield's default model."""
-        return self.config.params
-
-    @property
-    def physics_dt(self) -> float:
-        return self.config.physics_dt_s
-
-    @property
-    def substeps(self) -> int:
-        return self.config.substeps
-
-    @property
-    def pressure_range(self) -> tuple[float, float]:
-        return self.config.pressure_range_pa
-
-    @property
-    def w_safe(self) -> float:
-        return self.config.w_safe_j_m3
-
     def set_substep_integrator(self, integrator: SubstepIntegrator | None) -> None:
         """Install the function that runs the physics steps of a control step (None: default)."""
         self._integrator = hold_integrator if integrator is None else integrator

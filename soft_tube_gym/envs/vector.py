@@ -12,7 +12,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from soft_tube_gym.envs import task
-from soft_tube_gym.envs.config import SoftTubeConfig
+from soft_tube_gym.envs.config import ShieldingProtocolMixin, SoftTubeConfig
 from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
 
@@ -38,7 +38,7 @@ def hold_batch_integrator(
     return out, w_max, n_unsafe, ok, U.copy(), U.copy(), {}
 
 
-class SoftTubeVectorEnv(VectorEnv):
+class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     """``num_envs`` tubes of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv`, batched.
 
     Equals ``num_envs`` single environments seeded ``seed + i``, step for step. The time limit
@@ -90,26 +90,6 @@ class SoftTubeVectorEnv(VectorEnv):
         self._integrator: BatchIntegrator = hold_batch_integrator
 
     # --- the shielding protocol, batched ------------------------------------------------------
-    @property
-    def nominal_params(self):
-        return self.config.params
-
-    @property
-    def physics_dt(self) -> float:
-        return self.config.physics_dt_s
-
-    @property
-    def substeps(self) -> int:
-        return self.config.substeps
-
-    @property
-    def pressure_range(self) -> tuple[float, float]:
-        return self.config.pressure_range_pa
-
-    @property
-    def w_safe(self) -> float:
-        return self.config.w_safe_j_m3
-
     def set_batch_integrator(self, integrator: BatchIntegrator | None) -> None:
         self._integrator = hold_batch_integrator if integrator is None else integrator
 
