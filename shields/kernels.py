@@ -251,7 +251,11 @@ def sampled_correction(
     m_dn = next_margin(p, B, lt, lz, dlt, dlz, max(u - step, lo), dt) if u > lo else -math.inf
     m_up = next_margin(p, B, lt, lz, dlt, dlz, min(u + step, hi), dt) if u < hi else -math.inf
     sign = -1.0 if m_dn >= m_up else 1.0
-    # expand a step towards that side until the next state is safe (or the bound is hit)
+    # the margin is nearly affine in u: jump to 1.5x the linear estimate of its root first
+    gain = ((m_dn if sign < 0.0 else m_up) - m0) / step
+    if gain > 0.0 and math.isfinite(gain):
+        step = max(step, 1.5 * (-m0) / gain)
+    # then expand towards that side until the next state is safe (or the bound is hit)
     lower = u
     m_low = m0
     best_u, best_m = u, m0
@@ -277,7 +281,7 @@ def sampled_correction(
         mc = next_margin(p, B, lt, lz, dlt, dlz, cand, dt)
         if mc >= 0.0:
             safe_u, safe_m = cand, mc
-            if mc <= 1e-9 * (abs(B[0, 1]) + 1.0):
+            if mc <= 1e-7 * (abs(B[0, 1]) + 1.0):  # within ~1e-3 J/m^3 of the boundary
                 break
         else:
             bad_u, bad_m = cand, mc
