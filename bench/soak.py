@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     substeps = vec.unwrapped.substeps
     pols = policies(args.envs, np.random.default_rng(args.seed), model)
     per_policy = args.steps // len(pols)
-    control_steps = max(1, per_policy // (args.envs * substeps))
+    control_steps = max(1, -(-per_policy // (args.envs * substeps)))  # ceil: at least --steps
     vec.reset(seed=args.seed)
     for pol in pols.values():  # warm-up: compile every kernel before the memory baseline
         vec.step(pol(np.zeros((args.envs, 9), np.float32), 0))
