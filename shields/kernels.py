@@ -34,9 +34,9 @@ from soft_tube_gym.physics.kernels import (
     P_C0,
     P_C1,
     P_ETA,
+    P_IMT,
+    P_IMZ,
     P_KIND,
-    P_MT,
-    P_MZ,
     P_RI,
     P_Z,
     energy_grad,
@@ -68,29 +68,30 @@ _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="alway
 @_jit_inline
 def barrier_terms(
     p: np.ndarray, B: np.ndarray, j: int, lt: float, lz: float, dlt: float, dlz: float
-) -> tuple[float, float, float, float]:
-    """``(h, h', a, b)`` of one barrier at a state: its value, rate, and row ``a u <= b``."""
-    mt = p[P_MT]
-    mz = p[P_MZ]
+) -> tuple[float, float, float, float, float]:
+    """``(h, h', a, b, W)`` of one barrier at a state: its value, rate, row ``a u <= b``, and
+    the strain energy ``W`` (J/m^3) at the state (the same for every barrier)."""
+    imt = p[P_IMT]  # inverse masses: multiplications instead of divisions
+    imz = p[P_IMZ]
     at = p[P_AT]
     az = p[P_AZ]
     eta = p[P_ETA]
     a1 = B[j, 3]
     a2 = B[j, 4]
     ri = p[P_RI]
-    fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz / mt  # M^-1 Fext
-    fxz = math.pi * ri * ri * lt * lt / mz
+    fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz * imt  # M^-1 Fext
+    fxz = math.pi * ri * ri * lt * lt * imz
     if B[j, 0] == BARRIER_MAX_STRETCH:
         i = int(B[j, 1])
         if i == 0:
             lam, dlam, gx = lt, dlt, fxt
         else:
             lam, dlam, gx = lz, dlz, fxz
-        _, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
+        w, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
         if i == 0:
-            drift_acc = -(eta * at * dlt + at * lt * gt) / mt
+            drift_acc = -(eta * at * dlt + at * lt * gt) * imt
         else:
-            drift_acc = -(eta * az * dlz + az * lz * gz) / mz
+            drift_acc = -(eta * az * dlz + az * lz * gz) * imz
         h = B[j, 2] - lam
         hd = -dlam
         # h'' = -lam'' = -drift_acc - gx u
@@ -101,8 +102,8 @@ def barrier_terms(
         h = B[j, 1] - w
         hd = -(gt * dlt + gz * dlz)
         # drift part of lam'': -M^-1 (Fv + Fe)
-        ft = -(eta * at * dlt + at * lt * gt) / mt
-        fz = -(eta * az * dlz + az * lz * gz) / mz
+        ft = -(eta * at * dlt + at * lt * gt) * imt
+        fz = -(eta * az * dlz + az * lz * gz) * imz
         quad = dlt * (htt * dlt + htz * dlz) + dlz * (htz * dlt + hzz * dlz)
         lf2 = -quad - (gt * ft + gz * fz)
         lglf = -(gt * fxt + gz * fxz)
@@ -111,7 +112,7 @@ def barrier_terms(
         k = a2 * (hd + a1 * h)
     else:
         k = (a1 + a2) * hd + a1 * a2 * h
-    return h, hd, -lglf, lf2 + k
+    return h, hd, -lglf, lf2 + k, w
 
 
 @_jit_inline
@@ -187,7 +188,7 @@ def rows(
     """Fill ``a``, ``b`` with every barrier's row at a state; return the smallest ``h``."""
     hmin = math.inf
     for i in range(B.shape[0]):
-        h, _, ai, bi = barrier_terms(p, B, i, lt, lz, dlt, dlz)
+        h, _, ai, bi, _ = barrier_terms(p, B, i, lt, lz, dlt, dlz)
         a[i] = ai
         b[i] = bi
         hmin = min(hmin, h)
@@ -209,7 +210,7 @@ def next_margin(
     nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, u, dt)
     worst = math.inf
     for i in range(B.shape[0]):
-        h, hd, _, _ = barrier_terms(p, B, i, nt, nz, ndt, ndz)
+        h, hd, _, _, _ = barrier_terms(p, B, i, nt, nz, ndt, ndz)
         psi1_scaled = h + hd / B[i, 3]
         worst = min(worst, h, psi1_scaled)
     if not math.isfinite(worst):
@@ -300,26 +301,27 @@ def margin_rows(
     dlz: float,
     a: np.ndarray,
     b: np.ndarray,
-) -> tuple[float, float]:
-    """Fill every barrier's row at a state; return ``(min h, min(h, psi1 / alpha1))``.
+) -> tuple[float, float, float]:
+    """Fill every barrier's row at a state; return ``(min h, min(h, psi1 / alpha1), W)``.
 
     One evaluation serves twice: as the sampled-data margin of a candidate next state and, once
     that state is taken, as the QP rows of the following physics step.
     """
     h_min = math.inf
     worst = math.inf
+    w = math.nan
     for i in range(B.shape[0]):
-        h, hd, ai, bi = barrier_terms(p, B, i, lt, lz, dlt, dlz)
+        h, hd, ai, bi, w = barrier_terms(p, B, i, lt, lz, dlt, dlz)
         a[i] = ai
         b[i] = bi
         h_min = min(h_min, h)
         worst = min(worst, h, h + hd / B[i, 3])
     if not math.isfinite(worst):
         worst = -math.inf
-    return h_min, worst
+    return h_min, worst, w
 
 
-@_jit
+@_jit_inline
 def step_once(
     p_plant: np.ndarray,
     p_model: np.ndarray,
@@ -338,7 +340,7 @@ def step_once(
     b: np.ndarray,
     a_next: np.ndarray,
     b_next: np.ndarray,
-) -> tuple[float, float, float, float, float, int, float, float]:
+) -> tuple[float, float, float, float, float, int, float, float, float]:
     """One shielded physics step, given the rows ``a``, ``b`` at the current state.
 
     Projects ``u_nom``, integrates the shield's model one RK4 step, evaluates the barriers at
@@ -346,12 +348,12 @@ def step_once(
     is negative runs :func:`sampled_correction`. When the plant is the model
     (``same_model``), the model's next state is the plant's, so each physics step costs one RK4
     step and one barrier evaluation. Returns
-    ``(next state..., u, status, slack, min h at the next state)``.
+    ``(next state..., u, status, slack, min h at the next state, model W there)``.
     """
     m = B.shape[0]
     u, status, slack = project(a, b, m, u_nom, lo, hi)
     nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
-    h_next, marg = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
     if sampled and marg < 0.0:
         uc, ok = sampled_correction(p_model, B, lt, lz, dlt, dlz, u, lo, hi, dt)
         if not ok:
@@ -361,11 +363,11 @@ def step_once(
         if uc != u:
             u = uc
             nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
-            h_next, marg = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+            h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
     if not same_model:
         nt, nz, ndt, ndz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
-        h_next, marg = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
-    return nt, nz, ndt, ndz, u, status, slack, h_next
+        h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    return nt, nz, ndt, ndz, u, status, slack, h_next, w_next
 
 
 @_jit
@@ -392,7 +394,7 @@ def shielded_rk4(
     h = rows(p, B, lt, lz, dlt, dlz, a, b)
     a2 = np.empty_like(a)
     b2 = np.empty_like(b)
-    nt, nz, ndt, ndz, u, status, slack, _ = step_once(
+    nt, nz, ndt, ndz, u, status, slack, _, _ = step_once(
         p, p, True, B, lt, lz, dlt, dlz, u_nom, lo, hi, dt, sampled, a, b, a2, b2
     )
     return nt, nz, ndt, ndz, u, status, slack, h
@@ -428,7 +430,7 @@ def run_shielded(
     traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = lt, lz, dlt, dlz
     hs[0] = margin_rows(p, B, lt, lz, dlt, dlz, a, b)[0]
     for k in range(n):
-        lt, lz, dlt, dlz, u, status, slack, h = step_once(
+        lt, lz, dlt, dlz, u, status, slack, h, _ = step_once(
             p, p, True, B, lt, lz, dlt, dlz, u_nom[k], lo, hi, dt, sampled, a, b, a2, b2
         )
         a, a2 = a2, a
@@ -488,12 +490,12 @@ def shielded_hold(
     n_act = 0
     worst = 0
     slack_max = 0.0
-    h_min, _ = margin_rows(p_model, B, lt, lz, dlt, dlz, ra, rb)
+    h_min, _, _ = margin_rows(p_model, B, lt, lz, dlt, dlz, ra, rb)
     u = u_nom
     k_done = 0
     valid = True
     for _ in range(n):
-        lt, lz, dlt, dlz, u, status, slack, h = step_once(
+        lt, lz, dlt, dlz, u, status, slack, h, w = step_once(
             p_plant,
             p_model,
             same,
@@ -530,7 +532,8 @@ def shielded_hold(
             n_unsafe += 1
             break
         h_min = min(h_min, h)
-        w = energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0]
+        if not same:  # with a matched model, the barrier evaluation already gave the plant's W
+            w = energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0]
         w_max = max(w_max, w)
         if w > w_safe:
             n_unsafe += 1

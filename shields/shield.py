@@ -103,7 +103,7 @@ class HOCBFShield:
         """Barrier values, rates, ``psi1`` and QP rows at the state ``s`` ``(4,)``."""
         lt, lz, dlt, dlz = (float(x) for x in np.asarray(s, dtype=np.float64).reshape(4))
         out = [SK.barrier_terms(self._p, self._B, j, lt, lz, dlt, dlz) for j in range(len(self._B))]
-        h, hd, a, b = (np.array(col) for col in zip(*out, strict=True))
+        h, hd, a, b, _ = (np.array(col) for col in zip(*out, strict=True))
         return BarrierState(h=h, h_dot=hd, psi1=hd + self._B[:, 3] * h, a=a, b=b)
 
     def psi2(self, s: ArrayLike, u: float) -> NDArray:

@@ -18,8 +18,8 @@ import numpy as np
 
 from soft_tube_gym.physics.materials import KIND_GENT, KIND_MOONEY_RIVLIN
 
-P_KIND, P_C0, P_C1, P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z = range(10)
-P_SIZE = 10
+P_KIND, P_C0, P_C1, P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z, P_IMT, P_IMZ = range(12)
+P_SIZE = 12
 
 # error_model="numpy": IEEE division (inf/nan, detected downstream) without a zero check per
 # division, which the default "python" model adds to every one.
@@ -29,29 +29,45 @@ _jit_inline = nb.njit(cache=True, fastmath=False, nogil=True, error_model="numpy
 
 
 @_jit_inline
+def _i1_terms(a: float, b: float) -> tuple[float, float, float, float, float, float]:
+    """``(1/a, 1/b, 1/(a b)^2, I1, dI1/da, dI1/db)`` with two divisions.
+
+    Shared by :func:`energy_grad` and :func:`energy_grad_hess`, so that both give the same
+    ``W`` to the last bit (the shield's ``h`` and the environment's safety check agree).
+    """
+    ia = 1.0 / a
+    ib = 1.0 / b
+    iab = ia * ib
+    iab2 = iab * iab
+    return ia, ib, iab2, a * a + b * b + iab2, 2.0 * a - 2.0 * iab2 * ia, 2.0 * b - 2.0 * iab2 * ib
+
+
+@_jit_inline
+def _i2_terms(a: float, b: float, ia: float, ib: float) -> tuple[float, float, float]:
+    """``(I2, dI2/da, dI2/db)`` given ``1/a`` and ``1/b``."""
+    ab = a * b
+    return (
+        ia * ia + ib * ib + ab * ab,
+        -2.0 * ia * ia * ia + 2.0 * a * b * b,
+        -2.0 * ib * ib * ib + 2.0 * a * a * b,
+    )
+
+
+@_jit_inline
 def energy_grad_hess(
     kind: float, c0: float, c1: float, a: float, b: float
 ) -> tuple[float, float, float, float, float, float]:
     """``(W, dW/dlam_t, dW/dlam_z, H_tt, H_tz, H_zz)`` of the model ``kind`` at ``(a, b)``."""
-    ia2 = 1.0 / (a * a)
-    ib2 = 1.0 / (b * b)
-    # W, dW and I1, I2 by exactly the expressions of energy_grad, so that the barrier's h and
-    # the environment's safety check agree to the last bit
-    iab2 = 1.0 / (a * a * b * b)
-    i1 = a * a + b * b + iab2
-    # invariant I1 derivatives
-    d1t = 2.0 * a - 2.0 * iab2 / a
-    d1z = 2.0 * b - 2.0 * iab2 / b
+    ia, ib, iab2, i1, d1t, d1z = _i1_terms(a, b)
+    ia2 = ia * ia
+    ib2 = ib * ib
     h1tt = 2.0 + 6.0 * iab2 * ia2
-    h1tz = 4.0 * iab2 / (a * b)
+    h1tz = 4.0 * iab2 * ia * ib
     h1zz = 2.0 + 6.0 * iab2 * ib2
     if kind == KIND_MOONEY_RIVLIN:
-        ab = a * b
-        i2 = 1.0 / (a * a) + 1.0 / (b * b) + 1.0 / iab2
-        d2t = -2.0 / (a * a * a) + 2.0 * a * b * b
-        d2z = -2.0 / (b * b * b) + 2.0 * a * a * b
+        i2, d2t, d2z = _i2_terms(a, b, ia, ib)
         h2tt = 6.0 * ia2 * ia2 + 2.0 * b * b
-        h2tz = 4.0 * ab
+        h2tz = 4.0 * a * b
         h2zz = 6.0 * ib2 * ib2 + 2.0 * a * a
         w = c0 * (i1 - 3.0) + c1 * (i2 - 3.0)
         return (
@@ -86,14 +102,9 @@ def energy_grad(
     kind: float, c0: float, c1: float, a: float, b: float
 ) -> tuple[float, float, float]:
     """``(W, dW/dlam_t, dW/dlam_z)``: the part of :func:`energy_grad_hess` the dynamics need."""
-    iab2 = 1.0 / (a * a * b * b)
-    i1 = a * a + b * b + iab2
-    d1t = 2.0 * a - 2.0 * iab2 / a
-    d1z = 2.0 * b - 2.0 * iab2 / b
+    ia, ib, iab2, i1, d1t, d1z = _i1_terms(a, b)
     if kind == KIND_MOONEY_RIVLIN:
-        i2 = 1.0 / (a * a) + 1.0 / (b * b) + 1.0 / iab2
-        d2t = -2.0 / (a * a * a) + 2.0 * a * b * b
-        d2z = -2.0 / (b * b * b) + 2.0 * a * a * b
+        i2, d2t, d2z = _i2_terms(a, b, ia, ib)
         return (c0 * (i1 - 3.0) + c1 * (i2 - 3.0), c0 * d1t + c1 * d2t, c0 * d1z + c1 * d2z)
     if kind == KIND_GENT:
         room = 1.0 - (i1 - 3.0) / c1
@@ -123,8 +134,8 @@ def acceleration(
     ri = p[P_RI]
     fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz
     fxz = math.pi * ri * ri * lt * lt
-    ddt = (fxt * u - eta * at * dlt - at * lt * gt) / p[P_MT]
-    ddz = (fxz * u - eta * az * dlz - az * lz * gz) / p[P_MZ]
+    ddt = (fxt * u - eta * at * dlt - at * lt * gt) * p[P_IMT]
+    ddz = (fxz * u - eta * az * dlz - az * lz * gz) * p[P_IMZ]
     return ddt, ddz
 
 

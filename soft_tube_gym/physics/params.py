@@ -144,7 +144,8 @@ class TubeParams:
 
         Layout (see :data:`soft_tube_gym.physics.kernels.P_*` for the indices): material kind
         code, two material coefficients, projected areas ``A_t, A_z`` (m^2), mass diagonal
-        ``m_t, m_z`` (kg*m), ``eta`` (Pa*s), ``Ri`` (m), ``Z`` (m).
+        ``m_t, m_z`` (kg*m), ``eta`` (Pa*s), ``Ri`` (m), ``Z`` (m), inverse masses
+        ``1/m_t, 1/m_z`` (1/(kg*m)).
         """
         a_t, a_z = self.geometry.projected_areas_m2
         m_t, m_z = self.mass_diag_kg_m
@@ -161,6 +162,8 @@ class TubeParams:
                 self.damping_pa_s,
                 self.geometry.inner_radius_m,
                 self.geometry.length_m,
+                1.0 / m_t,
+                1.0 / m_z,
             ],
             dtype=np.float64,
         )
