@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -18,8 +17,7 @@ from soft_tube_gym.physics.params import TubeParams
 S0 = np.array([1.0, 1.0, 0.0, 0.0])
 
 
-@dataclass
-class SubstepResult:
+class SubstepResult(NamedTuple):
     """What a substep integrator returns for one control step.
 
     :param state: the state after the control step ``(4,)``.
@@ -37,7 +35,7 @@ class SubstepResult:
     ok: bool
     pressure: float
     pressure_mean: float
-    extras: dict[str, Any] = field(default_factory=dict)
+    extras: dict[str, Any] | None = None
 
 
 #: ``integrator(packed_plant_params, state (4,), u_nom (Pa), dt (s), n, w_safe (J/m^3))``
@@ -170,7 +168,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self.params: TubeParams = self.config.params
         self._packed = self.params.packed()
         self.state = S0.copy()
-        self._targets = np.ones(self.config.max_episode_steps + 1)
+        self._targets: list[float] = [1.0] * (self.config.max_episode_steps + 1)
+        self._max_steps = self.config.max_episode_steps
+        self._lam_t = 1.0
+        self._span = self.config.target_span
         self._k = 0
         self._last_action = 0.0
         self._err_int = 0.0
@@ -186,10 +187,11 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        self._targets = self.config.draw_targets(self.np_random)
+        self._targets = self.config.draw_targets(self.np_random).tolist()
         self.params = self.config.draw_params(self.np_random)
         self._packed = self.params.packed()
         self.state = S0.copy()
+        self._lam_t = 1.0
         self._k = 0
         self._last_action = 0.0
         self._err_int = 0.0
@@ -214,11 +216,12 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self.state = s = res.state
         self._k += 1
         last = len(self._targets) - 1
-        target = float(self._targets[min(self._k, last)])
-        previous = float(self._targets[min(self._k - 1, last)])
+        target = self._targets[min(self._k, last)]
+        previous = self._targets[min(self._k - 1, last)]
         obs = np.empty(task.OBS_SIZE, dtype=np.float32)
         n = self._noise()
         s0, s1, s2, s3 = s.tolist()
+        self._lam_t = s0
         r, code, self._err_int, w_end = task.task_step(
             self._packed,
             s0,
@@ -231,10 +234,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             self._err_int,
             a,
             self._last_action,
-            self._target_span,
+            self._span,
             cfg.control_period_s,
             cfg.action_rate_penalty,
-            cfg.max_episode_steps - self._k,
+            self._max_steps - self._k,
             cfg.w_safe_j_m3,
             n[0],
             n[1],
@@ -253,7 +256,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             task.TERMINATION_REASONS.get(code),
         )
         info["unsafe_physics_steps"] = res.unsafe_steps
-        info.update(res.extras)
+        if res.extras:
+            info.update(res.extras)
         if self.render_mode is not None:
             self._trail.append((float(s[0]), float(s[1])))
             if self.render_mode == "human":
@@ -262,13 +266,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     # --- helpers -------------------------------------------------------------------------------
     @property
-    def _target_span(self) -> float:
-        return self.config.target_span
-
-    @property
     def target(self) -> float:
         """The current target ``lam_t*``."""
-        return float(self._targets[min(self._k, len(self._targets) - 1)])
+        return self._targets[min(self._k, len(self._targets) - 1)]
 
     def _check_action(self, action: Any) -> float:
         if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
@@ -304,7 +304,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         u_cmd: float,
         reason: str | None,
     ) -> dict[str, Any]:
-        target = self.target
+        target = self._targets[min(self._k, len(self._targets) - 1)]
         w_safe = self.config.w_safe_j_m3
         info: dict[str, Any] = {
             "cost": 1.0 if (w_max > w_safe or not ok) else 0.0,
@@ -314,7 +314,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             "pressure_mean": u_mean,
             "pressure_command": u_cmd,
             "target": target,
-            "tracking_error": float(self.state[0]) - target,
+            "tracking_error": self._lam_t - target,
             "time": self._k * self.config.control_period_s,
         }
         if reason is not None:
