@@ -175,27 +175,6 @@ def project(
 
 
 @_jit
-def rows(
-    p: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    a: np.ndarray,
-    b: np.ndarray,
-) -> float:
-    """Fill ``a``, ``b`` with every barrier's row at a state; return the smallest ``h``."""
-    hmin = math.inf
-    for i in range(B.shape[0]):
-        h, _, ai, bi, _ = barrier_terms(p, B, i, lt, lz, dlt, dlz)
-        a[i] = ai
-        b[i] = bi
-        hmin = min(hmin, h)
-    return hmin
-
-
-@_jit
 def next_margin(
     p: np.ndarray,
     B: np.ndarray,
@@ -368,36 +347,6 @@ def step_once(
         nt, nz, ndt, ndz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
         h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
     return nt, nz, ndt, ndz, u, status, slack, h_next, w_next
-
-
-@_jit
-def shielded_rk4(
-    p: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u_nom: float,
-    lo: float,
-    hi: float,
-    dt: float,
-    sampled: bool,
-    a: np.ndarray,
-    b: np.ndarray,
-) -> tuple[float, float, float, float, float, int, float, float]:
-    """Project ``u_nom`` at the state, optionally correct for the hold, then step RK4.
-
-    Returns ``(lt', lz', dlt', dlz', u, status, slack, h)`` with ``h`` the smallest barrier value
-    at the state before the step. ``a`` and ``b`` are work arrays of length ``len(B)``.
-    """
-    h = rows(p, B, lt, lz, dlt, dlz, a, b)
-    a2 = np.empty_like(a)
-    b2 = np.empty_like(b)
-    nt, nz, ndt, ndz, u, status, slack, _, _ = step_once(
-        p, p, True, B, lt, lz, dlt, dlz, u_nom, lo, hi, dt, sampled, a, b, a2, b2
-    )
-    return nt, nz, ndt, ndz, u, status, slack, h
 
 
 @_jit
