@@ -14,15 +14,18 @@ evaluation on the held-out targets with the baselines, then results and plots. W
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from agents import plots
 from agents.baselines import MaxPressurePolicy, PIDPolicy
@@ -35,30 +38,72 @@ from soft_tube_gym.envs.config import SoftTubeConfig
 
 
 class Checkpointer(BaseCallback):
-    """Save model (+ replay buffer, + history) every ``freq`` steps, atomically."""
+    """Save a checkpoint every ``freq`` steps, atomically.
+
+    PPO checkpoints are taken at the start of a rollout (after the previous update), with the
+    environment's state, the random generators and the last observations, so a resumed run
+    continues exactly as the uninterrupted one would. SAC/TD3 checkpoints (taken between
+    steps) also save the replay buffer.
+    """
 
     def __init__(self, folder: Path, freq: int, monitor: SafetyMonitor) -> None:
         super().__init__()
         self.folder, self.freq, self.monitor = folder, freq, monitor
         self._next = freq
 
-    def _on_step(self) -> bool:
+    def _save_if_due(self) -> None:
         if self.num_timesteps >= self._next:
-            self._next += self.freq
-            save_checkpoint(self.model, self.folder, self.num_timesteps, self.monitor.history)
+            self._next = (self.num_timesteps // self.freq + 1) * self.freq
+            save_checkpoint(self.model, self.folder, self.num_timesteps, self.monitor)
+
+    def _on_rollout_start(self) -> None:
+        if isinstance(self.model, OnPolicyAlgorithm):
+            self._save_if_due()
+
+    def _on_step(self) -> bool:
+        if not isinstance(self.model, OnPolicyAlgorithm):
+            self._save_if_due()
         return True
 
 
-def save_checkpoint(model: Any, folder: Path, step: int, history: TrainingHistory) -> Path:
+def save_checkpoint(model: Any, folder: Path, step: int, monitor: SafetyMonitor) -> Path:
+    """``step_N.zip`` (model), ``.history.json``, ``.state.pkl`` (env and generator state)
+    and, off-policy, ``.buffer.pkl``."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"step_{step:09d}.zip"
     tmp = folder / f".tmp_{step:09d}.zip"
     model.save(tmp)
     tmp.replace(path)  # a crash mid-save never leaves a half-written checkpoint behind
-    (folder / f"step_{step:09d}.history.json").write_text(json.dumps(history.as_dict()))
+    (folder / f"step_{step:09d}.history.json").write_text(json.dumps(monitor.history.as_dict()))
+    state = {
+        "env": model.get_env().get_state(),
+        "last_obs": model._last_obs,
+        "last_episode_starts": model._last_episode_starts,
+        "torch_rng": torch.get_rng_state(),
+        "numpy_rng": np.random.get_state(),  # noqa: NPY002  (SB3 shuffles with the global one)
+        "monitor": monitor.get_state(),
+    }
+    with open(folder / f"step_{step:09d}.state.pkl", "wb") as fh:
+        pickle.dump(state, fh)
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
         model.save_replay_buffer(folder / f"step_{step:09d}.buffer.pkl")
     return path
+
+
+def restore_state(model: Any, checkpoint: Path, monitor: SafetyMonitor) -> bool:
+    """Restore what :func:`save_checkpoint` saved beside ``checkpoint``; False if absent."""
+    file = checkpoint.with_suffix(".state.pkl")
+    if not file.is_file():
+        return False
+    with open(file, "rb") as fh:
+        state = pickle.load(fh)  # written by this program next to a checkpoint you chose
+    model.get_env().set_state(state["env"])
+    model._last_obs = state["last_obs"]
+    model._last_episode_starts = state["last_episode_starts"]
+    torch.set_rng_state(state["torch_rng"])
+    np.random.set_state(state["numpy_rng"])  # noqa: NPY002
+    monitor.set_state(state["monitor"])
+    return True
 
 
 class Interrupted(Exception):
@@ -91,6 +136,7 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
         buffer = cfg.resume.with_suffix(".buffer.pkl")
         if buffer.is_file() and hasattr(model, "load_replay_buffer"):
             model.load_replay_buffer(buffer)
+        restore_state(model, cfg.resume, monitor)
         reset = False
     else:
         model = make_model(
@@ -118,7 +164,7 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
                 tb_log_name="shielded" if shield else "unshielded",
             )
         except KeyboardInterrupt:
-            path = save_checkpoint(model, out / "checkpoints", model.num_timesteps, monitor.history)
+            path = save_checkpoint(model, out / "checkpoints", model.num_timesteps, monitor)
             raise Interrupted(path) from None
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")

@@ -47,9 +47,25 @@ class SafetyMonitor(BaseCallback):
         self._next_log = 0
 
     def _on_training_start(self) -> None:
-        n = self.training_env.num_envs
-        self._ret, self._sq, self._len = np.zeros(n), np.zeros(n), np.zeros(n)
-        self._next_log = self.num_timesteps
+        if self._ret is None:  # not restored from a checkpoint
+            n = self.training_env.num_envs
+            self._ret, self._sq, self._len = np.zeros(n), np.zeros(n), np.zeros(n)
+            self._next_log = self.num_timesteps
+
+    def get_state(self) -> dict:
+        """The per-episode accumulators and history (for exact resumption)."""
+        return {
+            "history": self.history.as_dict(),
+            "ret": self._ret,
+            "sq": self._sq,
+            "len": self._len,
+            "next_log": self._next_log,
+        }
+
+    def set_state(self, state: dict) -> None:
+        self.history = TrainingHistory(**state["history"])
+        self._ret, self._sq, self._len = state["ret"], state["sq"], state["len"]
+        self._next_log = state["next_log"]
 
     def _on_step(self) -> bool:
         h = self.history

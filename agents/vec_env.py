@@ -71,6 +71,14 @@ class SB3VecEnvAdapter(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
+    def get_state(self) -> dict[str, Any]:
+        """The batched environment's full state (for exact resumption from a checkpoint)."""
+        return self.venv.unwrapped.get_state()
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.venv.unwrapped.set_state(state)
+        self._seed = None  # a restored env must not be reseeded by the next reset
+
     def seed(self, seed: int | None = None):
         self._seed = seed
         return [None if seed is None else seed + i for i in range(self.num_envs)]

@@ -215,3 +215,24 @@ def test_interrupted_training_keeps_a_checkpoint_and_resumes(tmp_path, monkeypat
     assert train.main(["--config", str(cfg), "--out", str(out), "--resume", str(ckpts[0])]) == 0
     assert load_model("ppo", out / "model.zip").num_timesteps >= 256
     assert (out / "config.yaml").is_file() and (out / "config.resumed.yaml").is_file()
+
+
+def test_resumed_ppo_run_equals_an_uninterrupted_one(tmp_path) -> None:
+    """A PPO run resumed from a checkpoint ends with exactly the parameters of the same run
+    trained without interruption (checkpoints at rollout starts carry env and RNG state)."""
+    import torch
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=256, n_envs=2, checkpoint_freq=128, hyperparams=TINY["ppo"])
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert train.main(["--config", str(cfg), "--out", str(full)]) == 0
+    assert train.main(["--config", str(cfg), "--out", str(part)]) == 0
+    ckpt = part / "checkpoints" / "step_000000128.zip"
+    assert ckpt.is_file() and ckpt.with_suffix(".state.pkl").is_file()
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    assert train.main(["--config", str(cfg), "--out", str(resumed), "--resume", str(ckpt)]) == 0
+    a = load_model("ppo", full / "model.zip").policy.state_dict()
+    b = load_model("ppo", resumed / "model.zip").policy.state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)

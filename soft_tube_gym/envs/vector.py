@@ -214,6 +214,26 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             self._needs_reset = done
         return obs, rewards, terminated, truncated, info
 
+    # --- checkpointing ----------------------------------------------------------------------------
+    _STATE_FIELDS = ("states", "_P", "_targets", "_k", "_last_action", "_err_int", "_needs_reset")
+
+    def get_state(self) -> dict[str, Any]:
+        """Everything that determines the next steps: tubes, targets, counters, generators."""
+        state = {name: np.copy(getattr(self, name)) for name in self._STATE_FIELDS}
+        state["rngs"] = [rng.bit_generator.state for rng in self._rngs]
+        return state
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state`'s result (same ``num_envs``)."""
+        if len(state["rngs"]) != self.num_envs:
+            raise ValueError(
+                f"state is for {len(state['rngs'])} tubes, this env has {self.num_envs}"
+            )
+        for name in self._STATE_FIELDS:
+            setattr(self, name, np.copy(state[name]))
+        for rng, rs in zip(self._rngs, state["rngs"], strict=True):
+            rng.bit_generator.state = rs
+
     # --- helpers --------------------------------------------------------------------------------
     def _current_targets(self) -> np.ndarray:
         return self._targets[self._rows, np.minimum(self._k, self._targets.shape[1] - 1)]
