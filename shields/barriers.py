@@ -22,7 +22,6 @@ from typing import Literal
 import numpy as np
 
 from shields import kernels as SK
-from soft_tube_gym.physics.materials import MATERIALS  # noqa: F401  (documented models)
 
 Form = Literal["correct", "paper"]
 _FORMS: dict[str, int] = {"correct": SK.FORM_CORRECT, "paper": SK.FORM_PAPER}

@@ -8,6 +8,7 @@ physics; the single environment calls it directly and the batched one loops it o
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -58,8 +59,8 @@ def action_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
 
-def action_to_pressure(action: float, pressure_range: tuple[float, float]) -> float:
-    """Map an action in ``[-1, 1]`` linearly onto ``[p_min, p_max]`` Pa."""
+def action_to_pressure(action: Any, pressure_range: tuple[float, float]) -> Any:
+    """Map actions in ``[-1, 1]`` (a float or an array) linearly onto ``[p_min, p_max]`` Pa."""
     lo, hi = pressure_range
     return lo + (action + 1.0) * 0.5 * (hi - lo)
 

@@ -150,8 +150,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             raise ValueError("actions must be finite, got a non-finite entry")
         a = np.clip(a[:, 0], -1.0, 1.0)
         cfg = self.config
-        lo, hi = cfg.pressure_range_pa
-        u_cmd = lo + (a + 1.0) * 0.5 * (hi - lo)
+        u_cmd = task.action_to_pressure(a, cfg.pressure_range_pa)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             resetting = self._needs_reset.copy()
         else:
