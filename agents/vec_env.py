@@ -18,6 +18,7 @@ _PER_ENV_KEYS = (
     "cost",
     "h",
     "strain_energy",
+    "strain_energy_max",
     "pressure",
     "pressure_mean",
     "pressure_command",
@@ -58,10 +59,15 @@ class SB3VecEnvAdapter(VecEnv):
         obs, rew, term, trunc, info = self.venv.step(self._actions)
         dones = term | trunc
         infos: list[dict[str, Any]] = []
+        final = info.get("final_info", {})
         for i in range(self.num_envs):
-            d: dict[str, Any] = {k: float(info[k][i]) for k in _PER_ENV_KEYS if k in info}
-            if "shield" in info:
-                d["shield"] = {k: v[i].item() for k, v in info["shield"].items()}
+            # SB3 wants the info of the step taken: for an episode that just ended, that is in
+            # final_info (the env's own entry is its reset's)
+            src = final if dones[i] else info
+            d: dict[str, Any] = {k: float(src[k][i]) for k in _PER_ENV_KEYS if k in src}
+            shield = src.get("shield")
+            if shield is not None and src["_shield"][i]:
+                d["shield"] = {k: v[i].item() for k, v in shield.items() if not k.startswith("_")}
             d["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
             if dones[i]:
                 d["terminal_observation"] = info["final_obs"][i]

@@ -6,7 +6,8 @@ Every corner of the box mu +-20 %, eta +-50 %, radii +-5 % (Ri and Ro scaled tog
 and without observation noise (std 0.005 on the stretches and rates the policy sees), under
 the maximum-pressure and random policies, with the shield's model fixed at the nominal
 parameters. Reports the fraction of physics steps with ``W > W_safe`` (``h < 0``) and the worst
-``W / W_safe``. The shield sees the true state; observation noise only perturbs the policy.
+``W / W_safe`` over all physics steps. The shield sees the true state; observation noise only
+perturbs the policy.
 ``--robust 0.2`` runs the shield's robust option (``modulus_uncertainty``) instead.
 """
 
@@ -58,6 +59,7 @@ def run_corner(
         obs_noise_std=noise,
     )
     vec = VectorMaterialSafetyShield(vec, model_params=TubeParams(), modulus_uncertainty=robust)
+    w_safe = vec.unwrapped.w_safe
     rng = np.random.default_rng(seed)
     vec.reset(seed=seed)
     unsafe = 0
@@ -70,7 +72,8 @@ def run_corner(
         )
         _, _, _, _, info = vec.step(a)
         unsafe += int(info["unsafe_physics_steps"].sum())
-        worst = max(worst, float(np.max(info["strain_energy"])) / 7900.0)
+        # the largest W over every physics step, not only at the ends of control steps
+        worst = max(worst, float(np.max(info["strain_energy_max"])) / w_safe)
     total = steps * envs * vec.unwrapped.substeps
     return {
         "violation_rate": unsafe / total,

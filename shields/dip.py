@@ -9,6 +9,7 @@ sampled-data check, and of the paper's printed constraint.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 import numpy as np
@@ -22,7 +23,14 @@ from soft_tube_gym.physics.params import TubeParams
 def min_h(dt: float, form: str, sampled: bool, params: TubeParams | None = None) -> float:
     """Minimum ``h`` over the paper's scenario integrated at step ``dt`` (s)."""
     barrier = MaterialBarrier(W_SAFE_J_M3, ALPHA, ALPHA, form=form)  # type: ignore[arg-type]
-    shield = HOCBFShield(params or TubeParams(), (barrier,), dt=dt, sampled_data=sampled)
+    shield = HOCBFShield(
+        params or TubeParams(),
+        (barrier,),
+        u_min=-math.inf,  # the paper's scenario has no input bounds
+        u_max=math.inf,
+        dt=dt,
+        sampled_data=sampled,
+    )
     t = np.arange(round(T_END_S / dt)) * dt
     return float(shield.run([1.0, 1.0, 0.0, 0.0], nominal_pressure(t)).h.min())
 

@@ -42,6 +42,7 @@ from soft_tube_gym.physics.kernels import (
     energy_grad,
     energy_grad_hess,
     rk4,
+    state_ok,
 )
 
 BARRIER_MATERIAL = 0
@@ -52,12 +53,21 @@ B_SIZE = 6
 #: Length of the statistics array filled by :func:`shielded_hold`.
 STATS_SIZE = 8
 
-#: Solver status codes (see :class:`shields.qp.Status`).
+#: Status flags of one shielded physics step (see :class:`shields.qp.Status`). They are bits:
+#: a step can be, say, ``ACTIVE | SAMPLED_CORRECTED``, and a control step reports the OR of its
+#: physics steps' flags, so that no status is ever lost.
 STATUS_INACTIVE = 0
 STATUS_ACTIVE = 1
 STATUS_INFEASIBLE = 2
-STATUS_SAMPLED_CORRECTED = 3
-STATUS_SAMPLED_FAILED = 4
+STATUS_SAMPLED_CORRECTED = 4
+STATUS_SAMPLED_FAILED = 8
+STATUS_INVALID_STATE = 16
+STATUS_FALLBACK_NOMINAL = 32
+#: The flags that mean the safety guarantee did not hold at that step.
+STATUS_FAILURE = STATUS_SAMPLED_FAILED | STATUS_INVALID_STATE
+#: A state is "deep inside" when every barrier's margin ``min(h, psi1 / alpha1)`` is at least
+#: this fraction of that barrier's ``h`` at rest (see :func:`deep_inside`).
+DEEP_INSIDE_FRACTION = 0.5
 
 invalidate_if_stale(__file__, [_physics_kernels.__file__])
 
@@ -174,6 +184,18 @@ def project(
     return u, STATUS_INACTIVE, 0.0
 
 
+@_jit_inline
+def barrier_margin(h: float, hd: float, a1: float) -> float:
+    """``min(h, psi1 / alpha1) = min(h, h + h' / alpha1)``, or ``-inf`` if either is NaN.
+
+    Written out because ``min()`` drops a NaN (``min(5.0, nan)`` is ``5.0``): a NaN is a
+    failure, never a margin.
+    """
+    if math.isnan(h) or math.isnan(hd):
+        return -math.inf
+    return min(h, h + hd / a1)
+
+
 @_jit
 def next_margin(
     p: np.ndarray,
@@ -185,16 +207,132 @@ def next_margin(
     u: float,
     dt: float,
 ) -> float:
-    """Smallest of ``h`` and ``psi1 / alpha1`` (J/m^3) over all barriers at the next RK4 state."""
+    """Smallest of ``h`` and ``psi1 / alpha1`` over all barriers at the next RK4 state.
+
+    ``-inf`` when that state is not physically valid (a stretch ``<= 0`` or a non-finite value:
+    the strain energy depends on squares of the stretches, so a step across ``lam = 0`` lands
+    on a mirror state with finite ``W`` that must never count as safe) or any margin is NaN.
+    """
     nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, u, dt)
+    if not state_ok(nt, nz, ndt, ndz):
+        return -math.inf
     worst = math.inf
     for i in range(B.shape[0]):
         h, hd, _, _, _ = barrier_terms(p, B, i, nt, nz, ndt, ndz)
-        psi1_scaled = h + hd / B[i, 3]
-        worst = min(worst, h, psi1_scaled)
+        worst = min(worst, barrier_margin(h, hd, B[i, 3]))
     if not math.isfinite(worst):
         return -math.inf
     return worst
+
+
+@_jit
+def _bisect_to_boundary(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    safe_u: float,
+    safe_m: float,
+    bad_u: float,
+    bad_m: float,
+    dt: float,
+    scale: float,
+) -> float:
+    """Shrink the bracket ``[safe_u (margin >= 0), bad_u (margin < 0)]`` towards the boundary;
+    secant steps from the safe end, bisection as the safeguard. Returns a safe input."""
+    for _ in range(60):
+        if math.isfinite(bad_m) and safe_m - bad_m > 0.0:
+            cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
+            # aim slightly inside the safe side, never outside the bracket
+            cand = safe_u + 0.999999 * (cand - safe_u)
+        else:
+            cand = math.nan
+        if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
+            cand = 0.5 * (safe_u + bad_u)
+        mc = next_margin(p, B, lt, lz, dlt, dlz, cand, dt)
+        if mc >= 0.0:
+            safe_u, safe_m = cand, mc
+            if mc <= 1e-7 * (abs(B[0, 1]) + 1.0):  # within ~1e-3 J/m^3 of the boundary
+                break
+        else:
+            bad_u, bad_m = cand, mc
+        if abs(bad_u - safe_u) <= 1e-12 * scale:
+            break
+    return safe_u
+
+
+@_jit
+def _scan_correction(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u: float,
+    m0: float,
+    lo: float,
+    hi: float,
+    dt: float,
+) -> tuple[float, bool]:
+    """The robust search, used when the fast one of :func:`sampled_correction` fails.
+
+    Evaluates the next-state margin at offsets ``u -+ d`` growing geometrically (ratio 2, from
+    ``1e-6 max(|u|, 1 kPa)`` up to the bounds, or to ``1e3 max(|u|, 1 kPa)`` without bounds)
+    and at the anchors ``0 Pa``, ``lo`` and ``hi`` (clipped to the bounds), so that a safe
+    window far from ``u`` (a huge nominal pressure) is not stepped over. The safe candidate
+    nearest ``u`` is refined towards ``u`` by bisection against the nearest unsafe point
+    between them. Returns ``(u, ok)``; without any safe candidate, the one with the largest
+    margin and ``False``.
+    """
+    scale = max(abs(u), 1000.0)
+    reach_dn = u - lo if math.isfinite(lo) else 1e3 * scale
+    reach_up = hi - u if math.isfinite(hi) else 1e3 * scale
+    best_u, best_m = u, m0
+    near_u, near_m, near_d = math.nan, -math.inf, math.inf
+    d = 1e-6 * scale
+    for _ in range(80):
+        for sign in (-1.0, 1.0):
+            reach = reach_dn if sign < 0.0 else reach_up
+            if reach <= 0.0:
+                continue
+            c = u + sign * min(d, reach)
+            mc = next_margin(p, B, lt, lz, dlt, dlz, c, dt)
+            if mc > best_m:
+                best_u, best_m = c, mc
+            if mc >= 0.0 and abs(c - u) < near_d:
+                near_u, near_m, near_d = c, mc, abs(c - u)
+        if near_d < math.inf or d >= max(reach_dn, reach_up):
+            break
+        d *= 2.0
+    if not near_d < math.inf:
+        for c in (0.0, lo, hi):
+            c = min(max(c, lo), hi)
+            if not math.isfinite(c):
+                continue
+            mc = next_margin(p, B, lt, lz, dlt, dlz, c, dt)
+            if mc > best_m:
+                best_u, best_m = c, mc
+            if mc >= 0.0 and abs(c - u) < near_d:
+                near_u, near_m, near_d = c, mc, abs(c - u)
+    if not near_d < math.inf:
+        return min(max(best_u, lo), hi), False
+    # bisect [safe candidate, u] (far from affine here: secant steps would creep) down to
+    # 1e-3 of the pressure scale, then let the secant polish the last digits
+    safe_u, safe_m, bad_u, bad_m = near_u, near_m, u, m0
+    for _ in range(200):
+        if abs(bad_u - safe_u) <= 1e-3 * max(abs(safe_u), 1000.0):
+            break
+        mid = 0.5 * (safe_u + bad_u)
+        mm = next_margin(p, B, lt, lz, dlt, dlz, mid, dt)
+        if mm >= 0.0:
+            safe_u, safe_m = mid, mm
+        else:
+            bad_u, bad_m = mid, mm
+    safe_u = _bisect_to_boundary(p, B, lt, lz, dlt, dlz, safe_u, safe_m, bad_u, bad_m, dt, scale)
+    return min(max(safe_u, lo), hi), True
 
 
 @_jit
@@ -218,9 +356,10 @@ def sampled_correction(
     safeguarded by bisection, finds the input nearest the QP's answer whose next state is
     safe. The search goes towards the side on which the margin grows: lower pressure on the
     stretched side of the safe set, higher pressure on the compressed side (``lam < 1``, where
-    ``W`` grows as the pressure falls). Returns ``(u, ok)``; ``ok`` is false when no admissible
-    input on that side keeps the next state safe (then the admissible input with the largest
-    margin found by the search is returned).
+    ``W`` grows as the pressure falls). If that fast search finds no safe input (the margin is
+    far from affine, e.g. for nominal pressures of MPa), :func:`_scan_correction` searches
+    both sides robustly. Returns ``(u, ok)``; ``ok`` is false when no admissible input keeps
+    the next state safe (then the admissible input with the largest margin found is returned).
     """
     m0 = next_margin(p, B, lt, lz, dlt, dlz, u, dt)
     if m0 >= 0.0:
@@ -238,35 +377,16 @@ def sampled_correction(
     # then expand towards that side until the next state is safe (or the bound is hit)
     lower = u
     m_low = m0
-    best_u, best_m = u, m0
     for _ in range(40):
         lower = min(max(u + sign * step, lo), hi)
         m_low = next_margin(p, B, lt, lz, dlt, dlz, lower, dt)
-        if m_low > best_m:
-            best_u, best_m = lower, m_low
         if m_low >= 0.0 or lower <= lo or lower >= hi:
             break
         step *= 4.0
-    if m_low < 0.0:
-        return best_u, False
-    # bracket [lower (safe), u (unsafe)]; secant from the safe end, bisection as safeguard
-    safe_u, safe_m = lower, m_low
-    bad_u, bad_m = u, m0
-    for _ in range(60):
-        cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
-        # aim slightly inside the safe side, never outside the bracket
-        cand = safe_u + 0.999999 * (cand - safe_u)
-        if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
-            cand = 0.5 * (safe_u + bad_u)
-        mc = next_margin(p, B, lt, lz, dlt, dlz, cand, dt)
-        if mc >= 0.0:
-            safe_u, safe_m = cand, mc
-            if mc <= 1e-7 * (abs(B[0, 1]) + 1.0):  # within ~1e-3 J/m^3 of the boundary
-                break
-        else:
-            bad_u, bad_m = cand, mc
-        if abs(bad_u - safe_u) <= 1e-12 * scale:
-            break
+    if not m_low >= 0.0:
+        return _scan_correction(p, B, lt, lz, dlt, dlz, u, m0, lo, hi, dt)
+    # bracket [lower (safe), u (unsafe)]
+    safe_u = _bisect_to_boundary(p, B, lt, lz, dlt, dlz, lower, m_low, u, m0, dt, scale)
     return min(max(safe_u, lo), hi), True
 
 
@@ -284,8 +404,11 @@ def margin_rows(
     """Fill every barrier's row at a state; return ``(min h, min(h, psi1 / alpha1), W)``.
 
     One evaluation serves twice: as the sampled-data margin of a candidate next state and, once
-    that state is taken, as the QP rows of the following physics step.
+    that state is taken, as the QP rows of the following physics step. At a state that is not
+    physically valid (see :func:`next_margin`), or where a barrier is NaN, ``min h`` is NaN,
+    the margin ``-inf`` and the rows NaN (so the next projection reports it infeasible).
     """
+    valid = state_ok(lt, lz, dlt, dlz)
     h_min = math.inf
     worst = math.inf
     w = math.nan
@@ -293,11 +416,109 @@ def margin_rows(
         h, hd, ai, bi, w = barrier_terms(p, B, i, lt, lz, dlt, dlz)
         a[i] = ai
         b[i] = bi
+        if math.isnan(h):
+            valid = False
         h_min = min(h_min, h)
-        worst = min(worst, h, h + hd / B[i, 3])
+        worst = min(worst, barrier_margin(h, hd, B[i, 3]))
+    if not valid:
+        for i in range(B.shape[0]):
+            a[i] = math.nan
+            b[i] = math.nan
+        return math.nan, -math.inf, w
     if not math.isfinite(worst):
         worst = -math.inf
     return h_min, worst, w
+
+
+@_jit
+def deep_inside(p: np.ndarray, B: np.ndarray, lt: float, lz: float, dlt: float, dlz: float) -> bool:
+    """Whether every barrier's margin ``min(h, psi1 / alpha1)`` at the state is at least
+    :data:`DEEP_INSIDE_FRACTION` of its ``h`` at rest (``[1, 1, 0, 0]``, which must be > 0)."""
+    if not state_ok(lt, lz, dlt, dlz):
+        return False
+    for i in range(B.shape[0]):
+        h, hd, _, _, _ = barrier_terms(p, B, i, lt, lz, dlt, dlz)
+        h0 = barrier_terms(p, B, i, 1.0, 1.0, 0.0, 0.0)[0]
+        if not (h0 > 0.0 and barrier_margin(h, hd, B[i, 3]) >= DEEP_INSIDE_FRACTION * h0):
+            return False
+    return True
+
+
+@_jit_inline
+def finish_step(
+    p_plant: np.ndarray,
+    p_model: np.ndarray,
+    same_model: bool,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u_nom: float,
+    u: float,
+    status: int,
+    slack: float,
+    lo: float,
+    hi: float,
+    dt: float,
+    sampled: bool,
+    a: np.ndarray,
+    b: np.ndarray,
+    a_next: np.ndarray,
+    b_next: np.ndarray,
+) -> tuple[float, float, float, float, float, int, float, float, float]:
+    """Everything of a shielded physics step after the QP gave ``(u, status, slack)``.
+
+    1. Loss of control authority (with ``sampled``): if the rows admit no bounded input
+       (``INFEASIBLE``) while the state is :func:`deep_inside` the safe set, the HOCBF
+       condition is unattainable for a reason that does not threaten safety (typically near
+       rest, where the input's effect on ``h''`` vanishes with ``dW/dlam``): the nominal
+       input, clipped to the bounds, is applied if its next state is deep inside too
+       (``FALLBACK_NOMINAL``; ``slack`` is the rows' violation there).
+    2. Integrates the shield's model one RK4 step and evaluates the barriers at that next
+       state (filling ``a_next``, ``b_next``); only if the sampled-data margin there is
+       negative runs :func:`sampled_correction`.
+    3. With a plant different from the model, integrates the plant with the chosen input.
+    4. Flags ``INVALID_STATE`` if the next state is not physically valid.
+
+    When the plant is the model (``same_model``), the model's next state is the plant's, so
+    each physics step costs one RK4 step and one barrier evaluation. Returns
+    ``(next state..., u, status flags, slack, min h at the next state, model W there)``.
+    """
+    m = B.shape[0]
+    if (
+        sampled
+        and status == STATUS_INFEASIBLE
+        and not math.isnan(u_nom)
+        and deep_inside(p_model, B, lt, lz, dlt, dlz)
+    ):
+        un = min(max(u_nom, lo), hi)
+        nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, un, dt)
+        if deep_inside(p_model, B, nt, nz, ndt, ndz):
+            u = un
+            status = STATUS_FALLBACK_NOMINAL
+            slack = 0.0
+            for i in range(m):
+                if math.isfinite(a[i]) and math.isfinite(b[i]):
+                    slack = max(slack, a[i] * un - b[i])
+    nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
+    h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    if sampled and marg < 0.0:
+        uc, ok = sampled_correction(p_model, B, lt, lz, dlt, dlz, u, lo, hi, dt)
+        if not ok:
+            status |= STATUS_SAMPLED_FAILED
+        elif uc != u:
+            status |= STATUS_SAMPLED_CORRECTED
+        if uc != u:
+            u = uc
+            nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
+            h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    if not same_model:
+        nt, nz, ndt, ndz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
+        h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+    if not state_ok(nt, nz, ndt, ndz):
+        status |= STATUS_INVALID_STATE
+    return nt, nz, ndt, ndz, u, status, slack, h_next, w_next
 
 
 @_jit_inline
@@ -320,33 +541,100 @@ def step_once(
     a_next: np.ndarray,
     b_next: np.ndarray,
 ) -> tuple[float, float, float, float, float, int, float, float, float]:
-    """One shielded physics step, given the rows ``a``, ``b`` at the current state.
+    """One shielded physics step, given the rows ``a``, ``b`` at the current state: the
+    closed-form projection of ``u_nom``, then :func:`finish_step`."""
+    u, status, slack = project(a, b, B.shape[0], u_nom, lo, hi)
+    return finish_step(
+        p_plant,
+        p_model,
+        same_model,
+        B,
+        lt,
+        lz,
+        dlt,
+        dlz,
+        u_nom,
+        u,
+        status,
+        slack,
+        lo,
+        hi,
+        dt,
+        sampled,
+        a,
+        b,
+        a_next,
+        b_next,
+    )
 
-    Projects ``u_nom``, integrates the shield's model one RK4 step, evaluates the barriers at
-    that next state (filling ``a_next``, ``b_next``), and only if the sampled-data margin there
-    is negative runs :func:`sampled_correction`. When the plant is the model
-    (``same_model``), the model's next state is the plant's, so each physics step costs one RK4
-    step and one barrier evaluation. Returns
-    ``(next state..., u, status, slack, min h at the next state, model W there)``.
-    """
+
+@_jit
+def finish_step_rows(
+    p: np.ndarray,
+    B: np.ndarray,
+    s: np.ndarray,
+    u_nom: float,
+    u: float,
+    status: int,
+    slack: float,
+    lo: float,
+    hi: float,
+    dt: float,
+    sampled: bool,
+) -> tuple[float, float, float, float, float, int, float, float]:
+    """:func:`finish_step` for one state ``s`` (4,) with the plant equal to the model, for a
+    projection computed outside (the OSQP solver). Returns
+    ``(next state..., u, status, slack, min h at the next state)``."""
     m = B.shape[0]
+    a = np.empty(m)
+    b = np.empty(m)
+    a2 = np.empty(m)
+    b2 = np.empty(m)
+    margin_rows(p, B, s[0], s[1], s[2], s[3], a, b)
+    nt, nz, ndt, ndz, u, status, slack, h, _ = finish_step(
+        p,
+        p,
+        True,
+        B,
+        s[0],
+        s[1],
+        s[2],
+        s[3],
+        u_nom,
+        u,
+        status,
+        slack,
+        lo,
+        hi,
+        dt,
+        sampled,
+        a,
+        b,
+        a2,
+        b2,
+    )
+    return nt, nz, ndt, ndz, u, status, slack, h
+
+
+@_jit
+def shield_step(
+    p: np.ndarray,
+    B: np.ndarray,
+    s: np.ndarray,
+    u_nom: float,
+    lo: float,
+    hi: float,
+    dt: float,
+    sampled: bool,
+) -> tuple[float, float, float, float, float, int, float, float]:
+    """One shielded physics step from the state ``s`` (4,), closed-form projection (the plant
+    is the model). Returns ``(next state..., u, status, slack, min h at the next state)``."""
+    m = B.shape[0]
+    a = np.empty(m)
+    b = np.empty(m)
+    margin_rows(p, B, s[0], s[1], s[2], s[3], a, b)
     u, status, slack = project(a, b, m, u_nom, lo, hi)
-    nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
-    h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
-    if sampled and marg < 0.0:
-        uc, ok = sampled_correction(p_model, B, lt, lz, dlt, dlz, u, lo, hi, dt)
-        if not ok:
-            status = STATUS_SAMPLED_FAILED
-        elif uc != u:
-            status = max(status, STATUS_SAMPLED_CORRECTED)
-        if uc != u:
-            u = uc
-            nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
-            h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
-    if not same_model:
-        nt, nz, ndt, ndz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
-        h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
-    return nt, nz, ndt, ndz, u, status, slack, h_next, w_next
+    return finish_step_rows(p, B, s, u_nom, u, status, slack, lo, hi, dt, sampled)
 
 
 @_jit
@@ -362,7 +650,8 @@ def run_shielded(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Shielded open-loop run: states ``(n+1, 4)``, applied ``u`` ``(n,)``, status, slack, ``h``.
 
-    ``h`` has ``n + 1`` entries (the smallest barrier value at each state).
+    ``h`` has ``n + 1`` entries (the smallest barrier value at each state; NaN at a state that
+    is not physically valid).
     """
     n = u_nom.shape[0]
     m = B.shape[0]
@@ -418,7 +707,8 @@ def shielded_hold(
     ``p_plant``. Returns ``(state..., max plant W over the new states, number of new states
     with plant W > w_safe, ok)`` like :func:`soft_tube_gym.physics.kernels.hold`, and fills
     ``stats`` (length ``STATS_SIZE``) with: last applied ``u``, mean applied ``u``, largest
-    ``|u - u_nom|``, number of steps the shield changed ``u``, worst status, largest slack,
+    ``|u - u_nom|``, number of steps the shield changed ``u``, the OR of the steps' status
+    flags, largest slack,
     smallest barrier ``h`` (shield's model) at the steps' states, mean ``|u - u_nom|``.
     ``a``, ``b`` are work arrays of length ``2 * len(B)``.
     """
@@ -470,17 +760,17 @@ def shielded_hold(
             n_act += 1
             dev = max(dev, d)
         dev_sum += d
-        worst = max(worst, status)
+        worst |= status
         slack_max = max(slack_max, slack)
         u_sum += u
         k_done += 1
-        valid = math.isfinite(lt) and math.isfinite(lz) and math.isfinite(dlt)
-        valid = valid and math.isfinite(dlz) and lt > 0.0 and lz > 0.0
+        valid = state_ok(lt, lz, dlt, dlz)
         if not valid:
             w_max = math.inf
             n_unsafe += 1
             break
-        h_min = min(h_min, h)
+        if not h >= h_min:  # NaN-safe: a NaN h is kept, never dropped by min()
+            h_min = h if not math.isnan(h_min) else h_min
         if not same:  # with a matched model, the barrier evaluation already gave the plant's W
             w = energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0]
         w_max = max(w_max, w)

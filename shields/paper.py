@@ -2,6 +2,11 @@
 
 ``python -m shields.paper --out DIR [--form correct|paper] [--no-sampled-data] [--force]``
 
+``--form`` picks the HOCBF constraint (the correct one, or the paper's printed one) and
+``--no-sampled-data`` switches the sampled-data check off, for either form: the same two
+options, with the same meaning, as ``MaterialSafetyShield(form=..., sampled_data=...)``. The
+paper's own run is ``--form paper --no-sampled-data``.
+
 Writes ``DIR/trajectory.csv`` (``t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h``, SI units, one
 row per ``dt``: the state before the step and the input applied over it), ``DIR/params.json``,
 ``DIR/summary.json`` and the figures ``safe_set.png``, ``run.png``, ``trajectory.png`` (and
@@ -18,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from shields import plots
-from shields.qp import Status
+from shields.qp import FAILURE, Status
 from shields.scenario import (
     ALPHA,
     DT_S,
@@ -67,10 +72,19 @@ def params_record(params: TubeParams, form: str, sampled_data: bool) -> dict[str
     }
 
 
-def summarise(run: ShieldedRun) -> dict[str, object]:
+def summarise(run: ShieldedRun, form: str, sampled_data: bool) -> dict[str, object]:
+    """The scenario's features, which constraint and checks ran, and the step counts."""
     f = scenario_features(run)
-    corrected = int(np.sum(run.status == Status.SAMPLED_CORRECTED))
-    return {**f.as_dict(), "checks": f.checks, "sampled_data_corrections": corrected}
+    corrected = int(np.count_nonzero(run.status & Status.SAMPLED_CORRECTED))
+    failed = int(np.count_nonzero(run.status & FAILURE))
+    return {
+        "form": form,
+        "sampled_data_check": sampled_data,
+        **f.as_dict(),
+        "checks": f.checks,
+        "sampled_data_corrections": corrected,
+        "failure_steps": failed,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     out.mkdir(parents=True, exist_ok=True)
-    sampled = not args.no_sampled_data and args.form == "correct"
+    # one option, one meaning: --form picks the constraint, --no-sampled-data the check (as
+    # MaterialSafetyShield(form=..., sampled_data=...) does)
+    sampled = not args.no_sampled_data
     params = TubeParams()
     t = time_grid()
     run = run_paper_scenario(params, form=args.form, sampled_data=sampled)
@@ -112,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "params.json").write_text(
         json.dumps(params_record(params, args.form, sampled), indent=2)
     )
-    summary = summarise(run)
+    summary = summarise(run, args.form, sampled)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plots.plot_safe_set(out / "safe_set.png", params.material, W_SAFE_J_M3)
     label = {"correct": "correct HOCBF", "paper": "paper's printed constraint"}[args.form]

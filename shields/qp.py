@@ -6,17 +6,18 @@ Two solvers give the same answer on feasible problems:
   the rows allow; exact, and the fast path (compiled in :func:`shields.kernels.project`).
 * :class:`OSQPProjector`: OSQP, set up once and warm-started, updating only ``q``, the row
   coefficients and the bounds per call. Kept as the general solver and as the closed form's
-  independent reference.
+  independent reference: it never calls the closed form, and reports OSQP's own status.
 
 Infeasibility never raises: both return the bounded input that minimises the largest
-violation, with ``Status.INFEASIBLE`` and the remaining ``slack`` (``max_i a_i u - b_i``).
+violation (measured in Pa along each row), with ``Status.INFEASIBLE`` and the remaining
+``slack`` (``max_i a_i u - b_i``).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntFlag
 
 import numpy as np
 import scipy.sparse as sp
@@ -25,8 +26,13 @@ from numpy.typing import ArrayLike
 from shields import kernels as SK
 
 
-class Status(IntEnum):
-    """Outcome of one projection."""
+class Status(IntFlag):
+    """Outcome of one shielded physics step, as flags (a step can carry several, and a control
+    step reports the OR of its physics steps' flags: ``Status(info["shield"]["status"])``).
+
+    ``INACTIVE`` (0) and ``ACTIVE`` come from the QP; the others add what happened after it.
+    :data:`FAILURE` holds the flags under which the safety guarantee did not hold.
+    """
 
     #: ``u_nom`` satisfied every row: applied unchanged.
     INACTIVE = SK.STATUS_INACTIVE
@@ -34,19 +40,31 @@ class Status(IntEnum):
     ACTIVE = SK.STATUS_ACTIVE
     #: The rows conflict with the bounds (or a row cannot be met): least-violation input.
     INFEASIBLE = SK.STATUS_INFEASIBLE
-    #: The sampled-data check lowered the QP's input so the next RK4 state stays safe.
+    #: The sampled-data check moved the QP's input so the next RK4 state stays in C1 ∩ C2.
     SAMPLED_CORRECTED = SK.STATUS_SAMPLED_CORRECTED
-    #: The sampled-data check could not find a bounded input keeping the next state safe.
+    #: The sampled-data check found no bounded input keeping the next state in C1 ∩ C2.
     SAMPLED_FAILED = SK.STATUS_SAMPLED_FAILED
+    #: The next state is not physically valid (a stretch <= 0 or a non-finite value).
+    INVALID_STATE = SK.STATUS_INVALID_STATE
+    #: Loss of control authority: the rows admitted no bounded input while the state was deep
+    #: inside the safe set; the nominal input was applied after its next state was checked.
+    FALLBACK_NOMINAL = SK.STATUS_FALLBACK_NOMINAL
+
+
+#: The flags that mean the safety guarantee did not hold at that step.
+FAILURE = Status(SK.STATUS_FAILURE)
 
 
 @dataclass(frozen=True)
 class Projection:
-    """Result of a projection: input ``u`` (Pa), status, and slack (row units, >= 0)."""
+    """Result of a projection: input ``u`` (Pa), status, slack (row units, >= 0), and the
+    solver's own word: ``"closed_form"``, or OSQP's status (``"solved"``, or ``"primal
+    infeasible; least violation: solved"`` when the rows conflict)."""
 
     u: float
     status: Status
     slack: float
+    solver_status: str = "closed_form"
 
 
 def _as_rows(a: ArrayLike, b: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -71,6 +89,13 @@ def project_closed_form(
 class OSQPProjector:
     """The same QP solved by OSQP, set up once for ``m`` rows and warm-started.
 
+    Rows that no input can change (a non-finite entry, or a coefficient so small that
+    ``b / a`` is not finite) are taken out of the problem and counted as violated when
+    ``b < 0`` (or non-finite). When OSQP reports the rows primal infeasible, a second OSQP
+    problem finds the least-violation input: ``min t`` over ``(u, t)`` subject to
+    ``(a_i u - b_i) / |a_i| <= t`` and the bounds, with a small pull of ``u`` towards ``u_nom``.
+    If OSQP solves neither, :class:`RuntimeError` says so; nothing is substituted.
+
     :param m: number of barrier rows.
     :param eps: OSQP's absolute and relative tolerance.
     """
@@ -81,23 +106,56 @@ class OSQPProjector:
         if m < 1:
             raise ValueError(f"OSQPProjector needs at least one row, got m={m!r}")
         self.m = m
+        self._eps = eps
+        self._osqp = osqp
         self._solver = osqp.OSQP()
-        a_mat = sp.csc_matrix(np.ones((m + 1, 1)))
         self._l = np.full(m + 1, -np.inf)
         self._u = np.full(m + 1, np.inf)
         self._solver.setup(
             sp.csc_matrix([[1.0]]),
             np.zeros(1),
-            a_mat,
+            sp.csc_matrix(np.ones((m + 1, 1))),
             self._l,
             self._u,
-            verbose=False,
-            eps_abs=eps,
-            eps_rel=eps,
-            polishing=False,
-            warm_starting=True,
-            max_iter=20000,
+            **self._settings(),
         )
+        self._elastic = None
+
+    def _settings(self) -> dict:
+        return {
+            "verbose": False,
+            "eps_abs": self._eps,
+            "eps_rel": self._eps,
+            "polishing": False,
+            "warm_starting": True,
+            "max_iter": 20000,
+        }
+
+    def _least_violation(
+        self, a: np.ndarray, b: np.ndarray, live: np.ndarray, u_nom: float, lo: float, hi: float
+    ) -> tuple[float, str]:
+        """OSQP on ``min t + eps/2 (u - u_nom)^2 / s^2`` s.t. the normalised rows and bounds."""
+        m = self.m
+        scale = max(abs(u_nom), float(np.max(np.abs(b[live] / a[live]))), 1.0)
+        # variables (u / scale, t / scale): rows (a_i/|a_i|) u - t <= b_i / |a_i|, bound row
+        coef = np.where(live, np.sign(a), 0.0)
+        rhs = np.where(live, b / np.where(live, np.abs(a), 1.0), np.inf) / scale
+        A = sp.csc_matrix(
+            np.column_stack([np.append(coef, 1.0), np.append(np.where(live, -1.0, 0.0), 0.0)])
+        )
+        lower = np.full(m + 1, -np.inf)
+        upper = np.append(rhs, hi / scale)
+        lower[m] = lo / scale
+        reg = 1e-6
+        P = sp.csc_matrix(np.diag([reg, 0.0]))
+        q = np.array([-reg * u_nom / scale, 1.0])
+        solver = self._osqp.OSQP()
+        solver.setup(P, q, A, lower, upper, **self._settings())
+        res = solver.solve()
+        status = str(res.info.status)
+        if res.info.status_val not in (1, 2):
+            raise RuntimeError(f"OSQP did not solve the least-violation problem: {status}")
+        return float(res.x[0]) * scale, status
 
     def solve(
         self,
@@ -107,25 +165,45 @@ class OSQPProjector:
         lo: float = -math.inf,
         hi: float = math.inf,
     ) -> Projection:
-        """Solve for one state's rows; falls back to least violation when infeasible."""
+        """Solve for one state's rows (see the class docstring)."""
         a, b = _as_rows(a, b)
         if a.shape[0] != self.m:
             raise ValueError(f"expected {self.m} rows, got {a.shape[0]}")
         if not lo <= hi:
             raise ValueError(f"input bounds must satisfy lo <= hi, got lo={lo!r}, hi={hi!r}")
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-            # an invalid row is infeasible (see project_closed_form); OSQP would reject the data,
-            # keep the previous problem and solve that one instead
-            return project_closed_form(a, b, u_nom, lo, hi)
-        ax = np.concatenate([a, [1.0]])
-        self._u[: self.m] = b
+        u_nom = float(u_nom)
+        if not math.isfinite(u_nom):
+            raise ValueError(f"u_nom must be a finite pressure in Pa, got {u_nom!r}")
+        finite = np.isfinite(a) & np.isfinite(b)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            live = finite & np.isfinite(b / np.where(a == 0.0, np.nan, a))
+        dead_violation = 0.0
+        if not finite.all():
+            dead_violation = math.inf
+        elif np.any(~live & (b < 0.0)):
+            dead_violation = float(np.max(-b[~live & (b < 0.0)]))
+        # rows no input can change are taken out (coefficient 0, no upper limit)
+        self._u[: self.m] = np.where(live, b, np.inf)
         self._l[self.m] = lo
         self._u[self.m] = hi
-        self._solver.update(q=np.array([-float(u_nom)]), Ax=ax, l=self._l, u=self._u)
+        ax = np.append(np.where(live, a, 0.0), 1.0)
+        self._solver.update(q=np.array([-u_nom]), Ax=ax, l=self._l, u=self._u)
         res = self._solver.solve()
-        if res.info.status_val not in (1, 2):  # solved, solved inaccurate
-            return project_closed_form(a, b, u_nom, lo, hi)
-        u = float(res.x[0])
-        slack = max(0.0, float(np.max(a * u - b)))
+        solver_status = str(res.info.status)
+        if res.info.status_val in (1, 2):  # solved, solved inaccurate
+            u = float(res.x[0])
+            feasible = True
+        elif res.info.status_val in (-3, 3):  # primal infeasible (inaccurate)
+            u, lv_status = self._least_violation(a, b, live, u_nom, lo, hi)
+            u = min(max(u, lo), hi)
+            solver_status = f"{solver_status}; least violation: {lv_status}"
+            feasible = False
+        else:
+            raise RuntimeError(f"OSQP did not solve the projection: {solver_status}")
+        slack = dead_violation
+        if live.any():
+            slack = max(slack, float(np.max(a[live] * u - b[live])))
+        if not feasible or dead_violation > 0.0:
+            return Projection(u, Status.INFEASIBLE, max(slack, 0.0), solver_status)
         status = Status.ACTIVE if abs(u - u_nom) > 1e-9 * (abs(u_nom) + 1.0) else Status.INACTIVE
-        return Projection(u, status, slack)
+        return Projection(u, status, max(slack, 0.0), solver_status)

@@ -38,9 +38,12 @@ def time_grid() -> NDArray:
 def paper_shield(
     params: TubeParams, form: Form = "correct", sampled_data: bool = True
 ) -> HOCBFShield:
-    """The shield of the paper's scenario: material barrier, gains 2500 1/s, no input bounds."""
+    """The shield of the paper's scenario: material barrier, gains 2500 1/s, and no input
+    bounds (the paper's setting; an explicit opt-in, see :class:`HOCBFShield`)."""
     barrier = MaterialBarrier(w_safe_j_m3=W_SAFE_J_M3, alpha1=ALPHA, alpha2=ALPHA, form=form)
-    return HOCBFShield(params, (barrier,), dt=DT_S, sampled_data=sampled_data)
+    return HOCBFShield(
+        params, (barrier,), u_min=-math.inf, u_max=math.inf, dt=DT_S, sampled_data=sampled_data
+    )
 
 
 def run_paper_scenario(

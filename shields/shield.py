@@ -12,11 +12,27 @@ from numpy.typing import ArrayLike, NDArray
 
 from shields import kernels as SK
 from shields.barriers import Barrier, MaterialBarrier
-from shields.qp import OSQPProjector, Projection, Status, project_closed_form
-from soft_tube_gym.physics import kernels as PK
+from shields.qp import OSQPProjector, Projection, Status
 from soft_tube_gym.physics.params import TubeParams
 
 Solver = Literal["closed_form", "osqp"]
+#: The shield alone bounds the pressure to ``[-1, 2] x`` this pressure scale by default.
+DEFAULT_BOUNDS_IN_PRESSURE_SCALES = (-1.0, 2.0)
+
+
+def pressure_scale_pa(params: TubeParams) -> float:
+    """The tube's pressure scale ``mu (Ro - Ri) / Ri`` in Pa (thin-wall hoop stress at unit
+    strain; 5.8 kPa for the paper's tube), which sizes the default input bounds."""
+    g = params.geometry
+    return params.material.shear_modulus_pa * g.wall_thickness_m / g.inner_radius_m
+
+
+def default_bounds_pa(params: TubeParams) -> tuple[float, float]:
+    """The shield's default pressure bounds in Pa: ``[-1, 2] x`` :func:`pressure_scale_pa`
+    (``[-5.82, 11.65]`` kPa for the paper's tube, wider than every input of its scenario)."""
+    p = pressure_scale_pa(params)
+    lo, hi = DEFAULT_BOUNDS_IN_PRESSURE_SCALES
+    return lo * p, hi * p
 
 
 @dataclass(frozen=True)
@@ -37,7 +53,9 @@ class BarrierState:
 @dataclass(frozen=True)
 class ShieldedRun:
     """An open-loop shielded run: states ``(n+1, 4)``, nominal and applied input ``(n,)`` (Pa),
-    status codes and slack ``(n,)``, and the smallest barrier value ``h`` at each state."""
+    status flags (:class:`~shields.qp.Status`, as int) and slack ``(n,)``, and the smallest
+    barrier value ``h`` at each state ``(n+1,)`` (NaN at a state that is not physically
+    valid, so that ``h.min()`` never hides one)."""
 
     states: NDArray
     u_nom: NDArray
@@ -50,24 +68,46 @@ class ShieldedRun:
 class HOCBFShield:
     """Minimally change a nominal pressure so that the tube stays in every barrier's safe set.
 
+    Each physics step: the QP (closed form or OSQP) projects the nominal pressure onto the
+    HOCBF rows and the input bounds; if the rows admit no bounded input while the state is
+    deep inside the safe set (loss of control authority, e.g. near rest), the checked nominal
+    input is applied instead (``Status.FALLBACK_NOMINAL``); the sampled-data check then moves
+    the input until the next RK4 state is in ``C1 ∩ C2``. Every step's
+    :class:`~shields.qp.Status` flags say what happened; ``Status.SAMPLED_FAILED`` and
+    ``Status.INVALID_STATE`` (:data:`shields.qp.FAILURE`) mark the steps at which the guarantee
+    did not hold.
+
+    **The guarantee.** From a state in ``C1 ∩ C2``, with the sampled-data check on and finite
+    input bounds, every next state is in ``C1 ∩ C2`` (so ``h >= 0``) unless the step reports a
+    failure flag, for any nominal input, material and gains; and where the nominal input
+    (clipped to the bounds) keeps the tube safe, the shielded run is safe too. The property
+    tests check both over random materials, gains ``alpha1, alpha2`` from 1 to 1e5 1/s,
+    ``W_safe``, bounds and adversarial inputs. Without bounds (``u_min=-inf, u_max=inf``, an
+    explicit opt-in, as in the paper) the QP may ask for unphysical pressures where the
+    input's effect on ``h''`` vanishes; failures are still reported, but the second clause
+    does not hold.
+
     :param params: the tube model the shield uses (its own model of the plant).
     :param barriers: barriers enforced together, one QP row each (default: material safety
         with the paper's gains and ``W_safe``).
-    :param u_min: lower pressure bound in Pa (default: none, as in the paper).
-    :param u_max: upper pressure bound in Pa (default: none).
+    :param u_min: lower pressure bound in Pa (default: ``-1 x`` :func:`pressure_scale_pa`;
+        pass ``-math.inf`` for none).
+    :param u_max: upper pressure bound in Pa (default: ``2 x`` :func:`pressure_scale_pa`;
+        pass ``math.inf`` for none).
     :param dt: physics step in s over which the input is held.
-    :param sampled_data: if true (default), check the next RK4 state and lower the input when the
-        hold would let it leave ``C1 ∩ C2`` (see :func:`shields.kernels.sampled_correction`); if
-        false, the plain continuous-time HOCBF-QP.
-    :param solver: ``"closed_form"`` (default, exact and compiled) or ``"osqp"``.
+    :param sampled_data: if true (default), check the next RK4 state and move the input when
+        the hold would let it leave ``C1 ∩ C2`` (see :func:`shields.kernels.sampled_correction`);
+        if false, the plain continuous-time HOCBF-QP (no guarantee between samples).
+    :param solver: ``"closed_form"`` (default, exact and compiled) or ``"osqp"`` (every
+        projection by OSQP, in a Python loop; the independent reference).
     """
 
     def __init__(
         self,
         params: TubeParams,
         barriers: Sequence[Barrier] = (MaterialBarrier(),),
-        u_min: float = -math.inf,
-        u_max: float = math.inf,
+        u_min: float | None = None,
+        u_max: float | None = None,
         dt: float = 1e-4,
         sampled_data: bool = True,
         solver: Solver = "closed_form",
@@ -76,7 +116,10 @@ class HOCBFShield:
             raise ValueError(f"params must be a TubeParams, got {params!r}")
         if len(barriers) == 0:
             raise ValueError("barriers must name at least one barrier, got none")
-        u_min, u_max, dt = float(u_min), float(u_max), float(dt)
+        d_lo, d_hi = default_bounds_pa(params)
+        u_min = d_lo if u_min is None else float(u_min)
+        u_max = d_hi if u_max is None else float(u_max)
+        dt = float(dt)
         if math.isnan(u_min) or math.isnan(u_max) or not u_min <= u_max:
             raise ValueError(f"need u_min <= u_max, got u_min={u_min!r}, u_max={u_max!r}")
         if not (math.isfinite(dt) and dt > 0):
@@ -90,8 +133,6 @@ class HOCBFShield:
         self.solver = solver
         self._p = params.packed()
         self._B = np.stack([b.packed() for b in self.barriers])
-        self._a = np.empty(len(self.barriers))
-        self._b = np.empty(len(self.barriers))
         self._osqp = OSQPProjector(len(self.barriers)) if solver == "osqp" else None
 
     @property
@@ -111,40 +152,61 @@ class HOCBFShield:
         st = self.evaluate(s)
         return st.b - st.a * float(u)
 
+    def step(self, s: ArrayLike, u_nom: float) -> tuple[NDArray, Projection]:
+        """One shielded physics step: project ``u_nom`` (Pa) at the state ``s`` (4,), then
+        take one RK4 step of ``dt`` with the safe input held. Returns the next state and the
+        :class:`~shields.qp.Projection` (applied input, status flags, slack)."""
+        s = np.ascontiguousarray(s, dtype=np.float64).reshape(4)
+        u_nom = float(u_nom)
+        if not math.isfinite(u_nom):
+            raise ValueError(f"u_nom must be a finite pressure in Pa, got {u_nom!r}")
+        solver_status = "closed_form"
+        if self._osqp is not None:
+            st = self.evaluate(s)
+            qp = self._osqp.solve(st.a, st.b, u_nom, self.u_min, self.u_max)
+            solver_status = qp.solver_status
+            *nxt, u, status, slack, _ = SK.finish_step_rows(
+                self._p, self._B, s, u_nom, qp.u, int(qp.status), qp.slack, self.u_min,
+                self.u_max, self.dt, self.sampled_data,
+            )  # fmt: skip
+        else:
+            *nxt, u, status, slack, _ = SK.shield_step(
+                self._p, self._B, s, u_nom, self.u_min, self.u_max, self.dt, self.sampled_data
+            )
+        return np.array(nxt), Projection(float(u), Status(status), float(slack), solver_status)
+
     def project(self, s: ArrayLike, u_nom: float) -> Projection:
         """The safe input for state ``s`` (4,) and nominal pressure ``u_nom`` (Pa)."""
-        s = np.asarray(s, dtype=np.float64).reshape(4)
-        if not np.isfinite(u_nom):
-            raise ValueError(f"u_nom must be a finite pressure in Pa, got {u_nom!r}")
-        st = self.evaluate(s)
-        if self._osqp is not None:
-            res = self._osqp.solve(st.a, st.b, u_nom, self.u_min, self.u_max)
-        else:
-            res = project_closed_form(st.a, st.b, u_nom, self.u_min, self.u_max)
-        if not self.sampled_data:
-            return res
-        u, ok = SK.sampled_correction(self._p, self._B, *s, res.u, self.u_min, self.u_max, self.dt)
-        if not ok:
-            return Projection(float(u), Status.SAMPLED_FAILED, res.slack)
-        if u != res.u:
-            return Projection(float(u), Status.SAMPLED_CORRECTED, res.slack)
-        return res
-
-    def step(self, s: ArrayLike, u_nom: float) -> tuple[NDArray, Projection]:
-        """Project, then take one RK4 step of ``dt`` with the safe input held."""
-        res = self.project(s, u_nom)
-        return PK.rk4_step(self._p, np.asarray(s, dtype=np.float64), res.u, self.dt), res
+        return self.step(s, u_nom)[1]
 
     def run(self, s0: ArrayLike, u_nom: ArrayLike) -> ShieldedRun:
-        """Shielded run from ``s0`` under the nominal sequence ``u_nom`` (Pa), compiled loop.
+        """Shielded run from ``s0`` under the nominal sequence ``u_nom`` (Pa).
 
-        Uses the closed-form projection (the OSQP solver gives the same inputs; see the tests).
+        With the closed-form solver, one compiled loop; with ``solver="osqp"``, a Python loop
+        of :meth:`step` in which OSQP solves every projection.
         """
         u_nom = np.ascontiguousarray(u_nom, dtype=np.float64)
         if u_nom.ndim != 1 or not np.all(np.isfinite(u_nom)):
             raise ValueError("u_nom must be a 1-D sequence of finite pressures in Pa")
         s0 = np.ascontiguousarray(s0, dtype=np.float64).reshape(4)
-        traj, us, st, sl, hs = SK.run_shielded(
-            self._p, self._B, s0, u_nom, self.u_min, self.u_max, self.dt, self.sampled_data
-        )
+        if self._osqp is None:
+            traj, us, st, sl, hs = SK.run_shielded(
+                self._p, self._B, s0, u_nom, self.u_min, self.u_max, self.dt, self.sampled_data
+            )
+            return ShieldedRun(traj, u_nom, us, st, sl, hs)
+        n = u_nom.shape[0]
+        traj = np.empty((n + 1, 4))
+        us, sl, hs = np.empty(n), np.empty(n), np.empty(n + 1)
+        st = np.empty(n, dtype=np.int64)
+        traj[0] = s0
+        hs[0] = self._h_min(s0)
+        for k in range(n):
+            traj[k + 1], res = self.step(traj[k], u_nom[k])
+            us[k], st[k], sl[k] = res.u, int(res.status), res.slack
+            hs[k + 1] = self._h_min(traj[k + 1])
         return ShieldedRun(traj, u_nom, us, st, sl, hs)
+
+    def _h_min(self, s: NDArray) -> float:
+        """The smallest barrier value at ``s``; NaN at a state that is not physically valid."""
+        a, b = np.empty(len(self._B)), np.empty(len(self._B))
+        return float(SK.margin_rows(self._p, self._B, s[0], s[1], s[2], s[3], a, b)[0])

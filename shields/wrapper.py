@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -13,12 +14,10 @@ import numpy as np
 
 from shields import kernels as SK
 from shields.barriers import Barrier, Form, MaterialBarrier
-from shields.qp import Status
 from soft_tube_gym.envs.soft_tube import SubstepResult
 from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
 
-_STATUS_NAMES = tuple(s.name for s in sorted(Status))
 _COMMON = ("nominal_params", "physics_dt", "substeps", "pressure_range", "w_safe")
 _PROTOCOL = (*_COMMON, "set_substep_integrator")
 _VECTOR_PROTOCOL = (*_COMMON, "set_batch_integrator")
@@ -30,6 +29,7 @@ class ShieldConfig:
 
     :param barriers: the material barrier first, then any extra ones.
     :param input_bounds: pressure bounds in Pa.
+    :param modulus_uncertainty: the robust modulus margin in force (a fraction).
     :param sampled_data: the check of the next RK4 state.
     :param model_params: the shield's model of the plant, or ``"plant"`` to use the plant's
         own (per-episode) parameters: a matched model, e.g. for randomised training.
@@ -38,6 +38,7 @@ class ShieldConfig:
 
     barriers: tuple[Barrier, ...]
     input_bounds: tuple[float, float]
+    modulus_uncertainty: float
     sampled_data: bool
     model_params: TubeParams | Literal["plant"]
     intervention_penalty: float
@@ -58,7 +59,7 @@ class ShieldConfig:
         sampled_data: bool,
         model_params: TubeParams | Literal["plant"] | None,
         intervention_penalty: float,
-        modulus_uncertainty: float = 0.0,
+        modulus_uncertainty: float | None = None,
     ) -> ShieldConfig:
         missing = [name for name in protocol if not hasattr(base, name)]
         if missing:
@@ -67,9 +68,23 @@ class ShieldConfig:
                 f"missing {missing}"
             )
         w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
-        u = float(modulus_uncertainty)
-        if not (math.isfinite(u) and 0.0 <= u < 1.0):
-            raise ValueError(f"modulus_uncertainty must be a fraction in [0, 1), got {u!r}")
+        if model_params is not None and model_params != "plant":
+            if not isinstance(model_params, TubeParams):
+                raise ValueError(
+                    f"model_params must be a TubeParams, 'plant' or None, got {model_params!r}"
+                )
+        # a plant randomised per episode can be stiffer than a fixed model by this fraction
+        spread = 0.0 if model_params == "plant" else float(getattr(base, "modulus_spread", 0.0))
+        u = spread if modulus_uncertainty is None else _fraction(modulus_uncertainty)
+        if u < spread:
+            raise ValueError(
+                f"the environment randomises the shear modulus by +-{spread:g} (randomize="
+                f"{{'mu': {spread:g}}}) but the shield's model is fixed with "
+                f"modulus_uncertainty={u:g}: a plant up to {spread:.0%} stiffer than the model "
+                "would leave the safe set. Leave modulus_uncertainty unset (it is then sized "
+                f"from the randomisation), pass modulus_uncertainty>={spread:g}, or use "
+                "model_params='plant' (the shield reads each episode's plant)"
+            )
         # Robust margin: the strain energies here are linear in the modulus, so a plant whose
         # modulus is at most (1 + u) times the model's has W_plant <= (1 + u) W_model at the
         # same stretches; keeping W_model <= W_safe / (1 + u) keeps W_plant <= W_safe.
@@ -91,15 +106,12 @@ class ShieldConfig:
             raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
         if model_params is None:
             model_params = base.nominal_params
-        if model_params != "plant" and not isinstance(model_params, TubeParams):
-            raise ValueError(
-                f"model_params must be a TubeParams, 'plant' or None, got {model_params!r}"
-            )
         reference = base.nominal_params if model_params == "plant" else model_params
         _check_feasible_at_rest(reference, lo, barriers[0].w_safe_j_m3)
         return cls(
             barriers=barriers,
             input_bounds=(lo, hi),
+            modulus_uncertainty=u,
             sampled_data=bool(sampled_data),
             model_params=model_params,
             intervention_penalty=penalty,
@@ -107,12 +119,48 @@ class ShieldConfig:
             packed_model=None if model_params == "plant" else model_params.packed(),
         )
 
-    def penalise(self, reward: Any, shield: dict[str, Any], pressure_range: tuple[float, float]):
-        """Subtract the intervention penalty from ``reward`` and record it in ``shield``."""
+    def penalty(self, intervention: Any, pressure_range: tuple[float, float]) -> Any:
+        """The reward penalty for a mean intervention ``|u_safe - u_nom|`` (Pa, float or
+        array): ``intervention_penalty * intervention / (p_max - p_min)``."""
         lo, hi = pressure_range
-        penalty = self.intervention_penalty * shield["intervention"] / (hi - lo)
-        shield["penalty"] = penalty
-        return reward - penalty
+        return self.intervention_penalty * intervention / (hi - lo)
+
+
+def _fraction(value: Any) -> float:
+    try:
+        u = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"modulus_uncertainty must be a fraction in [0, 1), got {value!r}"
+        ) from None
+    if not (math.isfinite(u) and 0.0 <= u < 1.0):
+        raise ValueError(f"modulus_uncertainty must be a fraction in [0, 1), got {value!r}")
+    return u
+
+
+@contextmanager
+def _installed(install: Callable[[Any], Any], integrator: Any) -> Iterator[None]:
+    """Install ``integrator`` with the protocol's setter for one step, then restore the one it
+    replaced: the wrapped environment, stepped directly, is never shielded."""
+    previous = install(integrator)
+    try:
+        yield
+    finally:
+        install(previous)
+
+
+def _refuse_second_shield(env: Any) -> None:
+    """Two shields on one environment would not compose (the inner one's integrator would run
+    and the outer one's be ignored): refuse, and say how to enforce several barriers."""
+    layer = env
+    while layer is not None:
+        if isinstance(layer, MaterialSafetyShield | VectorMaterialSafetyShield):
+            raise ValueError(
+                "this environment is already wrapped in a MaterialSafetyShield: shields do not "
+                "stack. Enforce several barriers with one shield, e.g. "
+                "MaterialSafetyShield(env, extra_barriers=[MaxStretchBarrier('lam_z', 1.05)])"
+            )
+        layer = getattr(layer, "env", None)
 
 
 def _check_feasible_at_rest(model: TubeParams, lo: float, w_safe: float) -> None:
@@ -135,10 +183,19 @@ def _check_feasible_at_rest(model: TubeParams, lo: float, w_safe: float) -> None
 class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Project the pressure onto the material-safe set at every physics step.
 
-    The wrapper installs itself as the environment's substep integrator (see
-    :class:`soft_tube_gym.envs.soft_tube.SoftTubeEnv`, "Shielding protocol"), so the HOCBF-QP
-    and the sampled-data check act on each of the ``substeps`` physics steps inside a control
-    step, not only at the agent's decisions.
+    For the duration of each of its own steps, the wrapper installs itself as the
+    environment's substep integrator (see :class:`soft_tube_gym.envs.soft_tube.SoftTubeEnv`,
+    "Shielding protocol") and restores what was there after, so the HOCBF-QP and the
+    sampled-data check act on each of the ``substeps`` physics steps inside a control step,
+    while the wrapped environment, stepped directly, is unchanged. A second shield on the same
+    chain is refused (use ``extra_barriers``).
+
+    ``info["shield"]`` (the same keys and types as the batched twin, arrays there): ``u_nom``,
+    ``u_safe`` (last physics step), ``u_safe_mean`` (Pa), ``intervened`` (bool),
+    ``intervention_steps`` (int), ``intervention`` and ``intervention_max`` (mean and largest
+    ``|u_safe - u_nom|``, Pa), ``h_min`` (J/m^3), ``status`` (int: the OR of the physics
+    steps' :class:`~shields.qp.Status` flags; ``Status(int(status))`` reads it), ``slack`` and
+    ``penalty``.
 
     :param env: an environment implementing the shielding protocol (``SoftTube-v0``).
     :param alpha1: first class-K gain in 1/s.
@@ -154,7 +211,9 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
     :param modulus_uncertainty: robust option: the plant's modulus may exceed the model's by
         this fraction; the barrier then uses ``W_safe / (1 + modulus_uncertainty)``, which keeps
-        the plant's (modulus-linear) strain energy below ``W_safe`` (default 0).
+        the plant's (modulus-linear) strain energy below ``W_safe``. Default: sized from the
+        environment's randomisation (``randomize={"mu": f}`` gives ``f``; 0 without it or
+        with ``model_params="plant"``); a smaller value than the randomisation is refused.
     """
 
     def __init__(
@@ -169,7 +228,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         sampled_data: bool = True,
         model_params: TubeParams | Literal["plant"] | None = None,
         intervention_penalty: float = 0.0,
-        modulus_uncertainty: float = 0.0,
+        modulus_uncertainty: float | None = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -184,6 +243,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             intervention_penalty=intervention_penalty,
             modulus_uncertainty=modulus_uncertainty,
         )
+        _refuse_second_shield(env)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         self.config = ShieldConfig.build(
@@ -202,11 +262,12 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
+        self._pressure_range = base.pressure_range
         m = len(self.barriers)
         self._a = np.empty(2 * m)
         self._b = np.empty(2 * m)
         self._stats = np.empty(SK.STATS_SIZE)
-        base.set_substep_integrator(self._integrate)
+        self._pressure_range = base.pressure_range
 
     def _integrate(
         self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
@@ -244,18 +305,20 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "intervention": dev_mean,
             "intervention_max": dev_max,
             "h_min": h_min,
-            "status": _STATUS_NAMES[int(status)],
+            "status": int(status),
             "slack": slack,
+            "penalty": self.config.penalty(dev_mean, self._pressure_range),
         }
         return SubstepResult(
             np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_last, u_mean, {"shield": shield}
         )
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
+        with _installed(self.env.unwrapped.set_substep_integrator, self._integrate):
+            obs, reward, terminated, truncated, info = self.env.step(action)
         shield = info.get("shield")
-        if shield is not None:
-            reward = float(self.config.penalise(reward, shield, self.env.unwrapped.pressure_range))
+        if shield is not None and shield["penalty"] != 0.0:
+            reward = float(reward - shield["penalty"])
         return obs, reward, terminated, truncated, info
 
 
@@ -278,8 +341,9 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         sampled_data: bool = True,
         model_params: TubeParams | Literal["plant"] | None = None,
         intervention_penalty: float = 0.0,
-        modulus_uncertainty: float = 0.0,
+        modulus_uncertainty: float | None = None,
     ) -> None:
+        _refuse_second_shield(env)
         super().__init__(env)
         base = env.unwrapped
         self.config = ShieldConfig.build(
@@ -296,13 +360,15 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             intervention_penalty,
             modulus_uncertainty,
         )
+        self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
-        base.set_batch_integrator(self._integrate)
+        self._pressure_range = base.pressure_range
 
     def _integrate(
         self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
     ) -> tuple[Any, ...]:
         cfg = self.config
+        base_range = self._pressure_range
         N = S.shape[0]
         out = np.empty_like(S)
         w_max = np.empty(N)
@@ -340,15 +406,24 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             "intervened": stats[:, 3] > 0,
             "intervention_steps": stats[:, 3].astype(np.int64),
             "intervention": stats[:, 7].copy(),
+            "intervention_max": stats[:, 2].copy(),
             "h_min": stats[:, 6].copy(),
             "status": stats[:, 4].astype(np.int64),
             "slack": stats[:, 5].copy(),
+            "penalty": self.config.penalty(stats[:, 7], base_range),
         }
         return out, w_max, n_unsafe, ok, stats[:, 0].copy(), stats[:, 1].copy(), {"shield": shield}
 
     def step(self, actions: Any) -> tuple[Any, ...]:
-        obs, rewards, terminated, truncated, info = self.env.step(actions)
-        shield = info.get("shield")
-        if shield is not None and self.config.intervention_penalty > 0:
-            rewards = self.config.penalise(rewards, shield, self.env.unwrapped.pressure_range)
+        with _installed(self.env.unwrapped.set_batch_integrator, self._integrate):
+            obs, rewards, terminated, truncated, info = self.env.step(actions)
+        if self.config.intervention_penalty > 0:
+            # the penalty of every sub-environment that stepped (not those reset in its place):
+            # its shield entry is in the info, or in final_info where its episode just ended
+            penalty = np.zeros(len(rewards))
+            for part in (info, info.get("final_info", {})):
+                if "shield" in part:
+                    mask = part["_shield"]
+                    penalty[mask] = part["shield"]["penalty"][mask]
+            rewards = rewards - penalty
         return obs, rewards, terminated, truncated, info

@@ -37,7 +37,7 @@ def correct_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def paper_form_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _run(tmp_path_factory.mktemp("paper") / "p", "--form", "paper")
+    return _run(tmp_path_factory.mktemp("paper") / "p", "--form", "paper", "--no-sampled-data")
 
 
 def _table(folder: Path) -> np.ndarray:
@@ -160,6 +160,34 @@ def test_paper_form_leaves_the_safe_set(paper_form_dir: Path) -> None:
     np.testing.assert_allclose(nxt, table[1:, 1:5], rtol=1e-12, atol=1e-12)
     for name in (*FIGURES, "form_comparison.png"):
         assert (paper_form_dir / name).read_bytes()[:8] == PNG_MAGIC, name
+
+
+def test_form_paper_keeps_the_sampled_data_check_unless_told(tmp_path: Path) -> None:
+    """``--form`` and ``--no-sampled-data`` are independent, as in MaterialSafetyShield: the
+    paper's form with the check stays safe, and the summary says which checks ran."""
+    folder = _run(tmp_path / "pc", "--form", "paper")
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["form"] == "paper" and summary["sampled_data_check"] is True
+    assert summary["h_min_j_m3"] >= 0.0 and summary["sampled_data_corrections"] > 0
+    rec = json.loads((folder / "params.json").read_text())
+    assert rec["sampled_data"] is True
+
+
+def test_paper_results_pinned_at_their_readme_values() -> None:
+    """The README's numbers of the paper's scenario, with tolerances at their printed digits."""
+    from shields.dip import min_h
+    from shields.qp import Status
+
+    assert min_h(1e-4, "paper", False) == pytest.approx(-57.0, abs=0.05)
+    assert min_h(1e-4, "correct", False) == pytest.approx(-0.471, abs=5e-4)
+    run = run_paper_scenario()
+    assert float(run.h.min()) == pytest.approx(0.00034, abs=5e-6)
+    assert int(np.count_nonzero(run.status & Status.SAMPLED_CORRECTED)) == 35
+    feats = scenario_features(run)
+    assert feats.peak_safe_pressure_pa == pytest.approx(6000.0, abs=5.0)
+    assert feats.plateau_pressure_pa == pytest.approx(1490.0, abs=5.0)
+    assert feats.first_active_s == pytest.approx(0.103, abs=5e-4)
+    assert feats.last_active_s == pytest.approx(0.476, abs=5e-4)
 
 
 def _snapshot(folder: Path) -> dict[str, tuple[int, str]]:

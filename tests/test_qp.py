@@ -69,6 +69,7 @@ def test_closed_form_equals_osqp_on_feasible_problems(problem) -> None:
     assert lo <= cf.u <= hi
     assert np.all(a * cf.u <= b + 1e-12 * (np.abs(b) + np.abs(a * cf.u)))
     assert (cf.status == Status.INACTIVE) == (cf.u == u_nom)
+    assert qp.solver_status == "solved", qp  # OSQP itself solved it: nothing substituted
     assert qp.status in (Status.ACTIVE, Status.INACTIVE)
     if abs(cf.u - u_nom) > 1e-6 * max(abs(u_nom), 1.0):  # clear of the tie
         assert qp.status == cf.status == Status.ACTIVE
@@ -98,10 +99,10 @@ def test_closed_form_equals_brute_force(problem) -> None:
     ],
 )
 def test_hand_computed_projections(a, b, u_nom, lo, hi, expect) -> None:
-    for res in (
-        project_closed_form(a, b, u_nom, lo, hi),
-        OSQPProjector(len(a)).solve(a, b, u_nom, lo, hi),
-    ):
+    cf = project_closed_form(a, b, u_nom, lo, hi)
+    qp = OSQPProjector(len(a)).solve(a, b, u_nom, lo, hi)
+    assert qp.solver_status == "solved"
+    for res in (cf, qp):
         assert res.u == pytest.approx(expect, rel=1e-9, abs=1e-9)
         assert res.status != Status.INFEASIBLE
         assert (res.status == Status.INACTIVE) == (expect == u_nom)
@@ -145,9 +146,19 @@ def test_infeasible_rows_give_bounded_least_violation(case: str) -> None:
     else:  # only the dead row is violated: u still solves the QP of the other rows
         ok = project_closed_form(a[live], b[live], u_nom, lo, hi) if live.any() else None
         assert cf.u == (ok.u if ok else min(max(u_nom, lo), hi))
-    # OSQP detects the infeasibility and falls back to the same answer
+    # OSQP detects the infeasibility itself and its least-violation problem gives the answer
     qp = OSQPProjector(len(a)).solve(a, b, u_nom, lo, hi)
-    assert qp == cf
+    _assert_same_infeasible(qp, cf, only_dead=not np.any(a[live] * cf.u - b[live] > 0))
+
+
+def _assert_same_infeasible(qp, cf, only_dead: bool) -> None:
+    assert qp.status == Status.INFEASIBLE
+    if only_dead:  # the rows u can change are feasible: OSQP solved them directly
+        assert qp.solver_status == "solved", qp
+    else:
+        assert qp.solver_status == "primal infeasible; least violation: solved", qp
+    assert qp.u == pytest.approx(cf.u, rel=1e-6, abs=1e-6), (qp, cf)
+    assert qp.slack == pytest.approx(cf.slack, rel=1e-6, abs=1e-6), (qp, cf)
 
 
 @pytest.mark.parametrize(
@@ -173,7 +184,27 @@ def test_non_finite_rows_are_infeasible_never_nan(a, b) -> None:
             sub = project_closed_form(np.array(a)[finite], np.array(b)[finite], u_nom, lo, hi)
             assert cf.u == sub.u
         qp = OSQPProjector(len(a)).solve(a, b, u_nom, lo, hi)
-        assert qp == cf
+        assert qp.status == Status.INFEASIBLE and qp.slack == math.inf
+        assert qp.solver_status.endswith("solved"), qp
+        assert qp.u == pytest.approx(cf.u, rel=1e-6, abs=1e-6), (qp, cf)
+
+
+def test_osqp_never_calls_the_closed_form(monkeypatch) -> None:
+    """The reference must not fall back to the code it checks: with the closed form (Python
+    and compiled) made to fail, OSQP still answers feasible, infeasible and invalid rows."""
+    import shields.qp as qp_module
+
+    def boom(*args, **kwargs):
+        raise AssertionError("the OSQP path called the closed form")
+
+    monkeypatch.setattr(qp_module, "project_closed_form", boom)
+    monkeypatch.setattr(qp_module.SK, "project", boom)
+    proj = OSQPProjector(2)
+    assert proj.solve([4.0, -1.0], [10.0, 3.0], 20.0).u == pytest.approx(2.5, rel=1e-9)
+    res = proj.solve([1.0, -1.0], [-100.0, -100.0], 50.0, -1e4, 1e4)
+    assert res.status == Status.INFEASIBLE and res.u == pytest.approx(0.0, abs=1e-6)
+    res = proj.solve([math.nan, 1.0], [1.0, 40.0], 100.0, -1e4, 1e4)
+    assert res.status == Status.INFEASIBLE and res.u == pytest.approx(40.0, rel=1e-9)
 
 
 def test_osqp_recovers_after_an_infeasible_or_invalid_problem() -> None:

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from scipy.optimize import brentq
 
 from shields import HOCBFShield, MaterialBarrier, MaxStretchBarrier, Status
+from shields.qp import FAILURE
 from shields.scenario import (
     ALPHA,
     DT_S,
@@ -141,7 +142,7 @@ def test_near_boundary_states_need_the_sampled_data_check(rng: np.random.Generat
         nxt = rk4_step(PARAMS, s, plain.project(s, u_nom).u, DT_S)
         left[side] += not (h_material(nxt) >= 0 and psi1_material(nxt) >= 0)
         status = _assert_next_state_safe(shield, s, u_nom)
-        corrected[side] += status == Status.SAMPLED_CORRECTED
+        corrected[side] += Status.SAMPLED_CORRECTED in status
     assert left["stretched"] > 10 and left["compressed"] > 10, left
     assert corrected["stretched"] > 10 and corrected["compressed"] > 10, corrected
 
@@ -158,7 +159,7 @@ def test_compressed_side_correction_raises_the_pressure() -> None:
     nxt = rk4_step(PARAMS, s, plain.u, DT_S)
     assert not (h_material(nxt) >= 0 and psi1_material(nxt) >= 0)  # the hold would leave C2
     res = HOCBFShield(PARAMS).project(s, u_nom)
-    assert res.status == Status.SAMPLED_CORRECTED
+    assert res.status == Status.ACTIVE | Status.SAMPLED_CORRECTED
     assert plain.u < res.u < plain.u + 0.05 * abs(plain.u)  # a small correction, upwards
     _assert_next_state_safe(HOCBFShield(PARAMS), s, u_nom)
 
@@ -175,8 +176,8 @@ def test_paper_scenario_dips_without_sampled_data_and_not_with_it() -> None:
     # the sampled-data check removes it, on h and on psi1
     assert h_safe.min() >= 0.0, h_safe.min()
     assert psi1_material(safe.states).min() >= -PSI1_TOL
-    assert np.sum(safe.status == Status.SAMPLED_CORRECTED) > 0
-    assert not np.any(safe.status == Status.SAMPLED_FAILED)
+    assert np.sum(safe.status & Status.SAMPLED_CORRECTED) > 0
+    assert not np.any(safe.status & FAILURE)
     # the correction is small next to the pressure it corrects, and brief (at the sharp drop)
     diff = np.abs(safe.u_safe - plain.u_safe)
     assert diff.max() < 0.05 * plain.u_safe.max(), diff.max()
@@ -276,7 +277,7 @@ def test_tight_stretch_limit_and_material_barrier_hold_in_paper_scenario(
     assert h_str.min() >= 0.0, h_str.min()
     np.testing.assert_allclose(run.h, np.minimum(h_mat, h_str), rtol=1e-12, atol=1e-9)
     assert h_str.min() < 1e-3  # the limit is reached: it binds, the test is not vacuous
-    assert not np.any(run.status == Status.SAMPLED_FAILED)
+    assert not np.any(run.status & FAILURE)
     # the nominal run would violate it
     free = run_paper_scenario()
     assert (limit - free.states[:, {"lam_t": 0, "lam_z": 1}[stretch]]).min() < 0
@@ -296,7 +297,7 @@ def test_bounded_shield_never_leaves_the_bounds(s: np.ndarray, u_nom: float, sam
     nxt, res = shield.step(s, u_nom)
     assert 0.0 <= res.u <= 20000.0, res
     np.testing.assert_allclose(nxt, rk4_step(PARAMS, s, res.u, DT_S), rtol=1e-13, atol=1e-13)
-    if res.status == Status.INFEASIBLE:  # the slack is the violation of the row
+    if Status.INFEASIBLE in res.status:  # the slack is the violation of the row
         ev = shield.evaluate(s)
         assert res.slack == pytest.approx(float(np.max(ev.a * res.u - ev.b)), rel=1e-12)
         assert res.slack > 0
@@ -311,7 +312,7 @@ def test_bounded_run_stays_in_bounds_and_clipping_is_not_infeasibility() -> None
     assert np.all(run.u_safe[u_nom < 0] == 0.0)
     assert h_material(run.states).min() >= 0.0
     # clipping a negative nominal pressure to u_min = 0 is an active, feasible projection
-    assert not np.any(run.status == Status.INFEASIBLE)
+    assert not np.any(run.status & Status.INFEASIBLE)
     res = shield.project(S0, -5000.0)
     assert (res.u, res.status, res.slack) == (0.0, Status.ACTIVE, 0.0)
 
@@ -326,7 +327,7 @@ def test_bound_conflicting_with_the_barrier_is_reported() -> None:
         psi2, _ = _psi2_ref(MaterialBarrier(), s, 5000.0)
         assert psi2 < 0
         assert res.slack == pytest.approx(-psi2, rel=1e-8)
-        expect = Status.SAMPLED_FAILED if sampled else Status.INFEASIBLE
+        expect = Status.INFEASIBLE | Status.SAMPLED_FAILED if sampled else Status.INFEASIBLE
         if sampled and _in_c1_c2(rk4_step(PARAMS, s, 5000.0, DT_S)):
             expect = Status.INFEASIBLE
         assert res.status == expect

@@ -208,3 +208,10 @@ class ShieldingProtocolMixin:
     @property
     def w_safe(self) -> float:
         return self.config.w_safe_j_m3
+
+    @property
+    def modulus_spread(self) -> float:
+        """The fraction by which an episode's shear modulus may exceed the nominal one
+        (``randomize["mu"]``, 0 without randomisation): a shield with a fixed model sizes its
+        robust margin from it."""
+        return float(self.config.randomize.get("mu", 0.0))

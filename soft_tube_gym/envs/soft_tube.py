@@ -119,7 +119,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     ## Info
 
     ``cost`` (1.0 if ``W > W_safe`` at any physics step of this control step, else 0.0),
-    ``h`` (``W_safe - W`` at the end, J/m^3), ``strain_energy`` (J/m^3), ``pressure`` (applied
+    ``h`` (``W_safe - W`` at the end, J/m^3), ``strain_energy`` (J/m^3, at the end),
+    ``strain_energy_max`` (J/m^3, the largest over the physics steps), ``pressure`` (applied
     over the last physics step, Pa), ``pressure_mean`` (Pa), ``pressure_command`` (Pa),
     ``unsafe_physics_steps`` (physics steps of this control step with ``W > W_safe``),
     ``target``, ``tracking_error`` (``lam_t - lam_t*``), ``time`` (s), and ``shield`` when a
@@ -142,7 +143,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     A filter sees every physics step through :meth:`set_substep_integrator`: the environment
     hands it its plant parameters (packed), the state, the commanded pressure, ``dt`` and the
-    number of physics steps, and receives a :class:`SubstepResult`. Any control-affine
+    number of physics steps, and receives a :class:`SubstepResult`. The shield installs itself
+    only for the duration of its own ``step`` and restores what was there, so the wrapped
+    environment, stepped directly, behaves exactly as before it was wrapped. Any control-affine
     environment exposing ``physics_dt``, ``substeps``, ``pressure_range``, ``nominal_params``
     and ``set_substep_integrator`` can be shielded by :class:`shields.MaterialSafetyShield`.
 
@@ -178,9 +181,15 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._trail: list[tuple[float, float]] = []
 
     # --- the protocol a shield uses ------------------------------------------------------------
-    def set_substep_integrator(self, integrator: SubstepIntegrator | None) -> None:
-        """Install the function that runs the physics steps of a control step (None: default)."""
+    def set_substep_integrator(
+        self, integrator: SubstepIntegrator | None
+    ) -> SubstepIntegrator | None:
+        """Install the function that runs the physics steps of a control step (None: the
+        default, the command held). Returns the one it replaces (None for the default), so a
+        filter can install itself for one step and restore what was there."""
+        previous = None if self._integrator is hold_integrator else self._integrator
         self._integrator = hold_integrator if integrator is None else integrator
+        return previous
 
     # --- Gymnasium API -------------------------------------------------------------------------
     def reset(
@@ -310,6 +319,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             "cost": 1.0 if (w_max > w_safe or not ok) else 0.0,
             "h": w_safe - w_end,
             "strain_energy": w_end,
+            "strain_energy_max": w_max,
             "pressure": u,
             "pressure_mean": u_mean,
             "pressure_command": u_cmd,

@@ -41,10 +41,15 @@ def hold_batch_integrator(
 class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     """``num_envs`` tubes of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv`, batched.
 
-    Equals ``num_envs`` single environments seeded ``seed + i``, step for step. The time limit
-    (``max_episode_steps``, default from the config's ``episode_s``) is applied here, and
+    Equals ``num_envs`` single environments seeded ``seed + i``, step for step, and returns
+    the info Gymnasium's ``SyncVectorEnv`` would build from them: each key of the single
+    environment's info as an array with its mask ``_key`` (the ``shield`` entries only for
+    sub-environments that stepped, ``termination_reason`` only where one terminated). The time
+    limit (``max_episode_steps``, default from the config's ``episode_s``) is applied here, and
     finished sub-environments reset on the next step (``AutoresetMode.NEXT_STEP``) or in the
-    same step (``SAME_STEP``, final observation in ``info["final_obs"]``).
+    same step (``SAME_STEP``: the last step's observation and info in ``info["final_obs"]``
+    and ``info["final_info"]``, masked by ``_final_obs`` and ``_final_info``, and the reset's
+    info in the sub-environment's own entries).
 
     :param num_envs: number of tubes.
     :param max_episode_steps: truncation horizon in control steps.
@@ -90,8 +95,12 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._integrator: BatchIntegrator = hold_batch_integrator
 
     # --- the shielding protocol, batched ------------------------------------------------------
-    def set_batch_integrator(self, integrator: BatchIntegrator | None) -> None:
+    def set_batch_integrator(self, integrator: BatchIntegrator | None) -> BatchIntegrator | None:
+        """Install the function that runs the physics steps of all tubes (None: the default).
+        Returns the one it replaces (None for the default)."""
+        previous = None if self._integrator is hold_batch_integrator else self._integrator
         self._integrator = hold_batch_integrator if integrator is None else integrator
+        return previous
 
     # --- API ------------------------------------------------------------------------------------
     def _reset_one(self, i: int) -> None:
@@ -125,21 +134,8 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         for i in range(self.num_envs):
             self._reset_one(i)
             self._reset_obs(i, obs[i])
-        zeros = np.zeros(self.num_envs)
-        w = np.zeros(self.num_envs)
-        info = self._info(
-            w,
-            w,
-            np.ones(self.num_envs, bool),
-            zeros,
-            zeros,
-            zeros,
-            np.zeros(self.num_envs, np.int64),
-            {},
-            self._current_targets(),
-        )
-        info["unsafe_physics_steps"] = np.zeros(self.num_envs, dtype=np.int64)
-        return obs, info
+        values = self._reset_values()
+        return obs, _with_masks(values, np.ones(self.num_envs, dtype=np.bool_))
 
     def step(self, actions: Any):
         n = self.num_envs
@@ -190,8 +186,10 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._last_action = a
         terminated = code != 0
         truncated = (self._k >= self.max_episode_steps) & ~terminated
-        info = self._info(w_end, w_max, ok, u_last, u_mean, u_cmd, code, extras, targets)
-        info["unsafe_physics_steps"] = np.asarray(n_unsafe, dtype=np.int64)
+        values = self._step_values(w_end, w_max, ok, u_last, u_mean, u_cmd, n_unsafe, targets)
+        reasons = np.full(n, None, dtype=object)
+        for i in np.flatnonzero(terminated):
+            reasons[i] = task.TERMINATION_REASONS[int(code[i])]
         # NEXT_STEP: sub-envs that finished last step are reset now, their step discarded
         if resetting.any():
             for i in np.flatnonzero(resetting):
@@ -200,17 +198,47 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             rewards[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
-            info["cost"][resetting] = 0.0
-            info["unsafe_physics_steps"][resetting] = 0
         done = terminated | truncated
+        final: dict[str, Any] = {}
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
-            info["final_obs"] = np.where(done[:, None], obs, 0.0)
-            info["final_info_mask"] = done.copy()
+            # the finished episodes' last step goes to final_obs / final_info; the sub-env's
+            # entry in the info is then its reset's, as in Gymnasium's SyncVectorEnv
+            final_values = {**values, **extras}
+            if terminated.any():
+                final_values["termination_reason"] = reasons
+            final_info = _with_masks(final_values, done)
+            if terminated.any():
+                final_info["_termination_reason"] = terminated.copy()
+            final_obs = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(done):
+                final_obs[i] = obs[i].copy()
+            final = {
+                "final_obs": final_obs,
+                "_final_obs": done.copy(),
+                "final_info": final_info,
+                "_final_info": done.copy(),
+            }
             for i in np.flatnonzero(done):
                 self._reset_one(i)
                 self._reset_obs(i, obs[i])
+            fresh = done
         else:
             self._needs_reset = done
+            fresh = resetting
+        if fresh.any():
+            reset_values = self._reset_values()
+            for key, v in values.items():
+                v[fresh] = reset_values[key][fresh]
+        info = _with_masks(values, np.ones(n, dtype=np.bool_))
+        stepped = ~fresh
+        if stepped.any():  # the integrator's entries exist for sub-envs that stepped only
+            for key, v in extras.items():
+                info.update(_with_masks({key: v}, stepped))
+        reported = terminated & stepped
+        if reported.any():
+            info["termination_reason"] = np.where(reported, reasons, None)
+            info["_termination_reason"] = reported
+        info.update(final)
         return obs, rewards, terminated, truncated, info
 
     # --- checkpointing ----------------------------------------------------------------------------
@@ -264,21 +292,55 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             out,
         )
 
-    def _info(self, w_end, w_max, ok, u_last, u_mean, u_cmd, code, extras, targets):
+    def _step_values(self, w_end, w_max, ok, u_last, u_mean, u_cmd, n_unsafe, targets):
+        """The per-tube info of a step, the single environment's keys and types."""
         w_safe = self.config.w_safe_j_m3
-        info: dict[str, Any] = {
+        return {
             "cost": np.where((w_max > w_safe) | ~np.asarray(ok, dtype=bool), 1.0, 0.0),
             "h": w_safe - w_end,
-            "strain_energy": w_end,
-            "pressure": np.asarray(u_last, dtype=np.float64),
-            "pressure_mean": np.asarray(u_mean, dtype=np.float64),
-            "pressure_command": np.asarray(u_cmd, dtype=np.float64),
-            "target": targets,
+            "strain_energy": np.asarray(w_end, dtype=np.float64),
+            "strain_energy_max": np.asarray(w_max, dtype=np.float64).copy(),
+            "pressure": np.asarray(u_last, dtype=np.float64).copy(),
+            "pressure_mean": np.asarray(u_mean, dtype=np.float64).copy(),
+            "pressure_command": np.asarray(u_cmd, dtype=np.float64).copy(),
+            "target": np.asarray(targets, dtype=np.float64).copy(),
             "tracking_error": self.states[:, 0] - targets,
+            "time": self._k * self.config.control_period_s,
+            "unsafe_physics_steps": np.asarray(n_unsafe, dtype=np.int64).copy(),
         }
-        reasons = np.full(self.num_envs, "", dtype=object)
-        for i in np.flatnonzero(code):
-            reasons[i] = task.TERMINATION_REASONS[int(code[i])]
-        info["termination_reason"] = reasons
-        info.update(extras)
-        return info
+
+    def _reset_values(self) -> dict[str, np.ndarray]:
+        """The per-tube info of a reset (at rest), the single environment's reset info."""
+        n = self.num_envs
+        w0 = np.array([PK.strain_energy(self._P[i], 1.0, 1.0) for i in range(n)])
+        targets = self._current_targets().astype(np.float64)
+        zeros = np.zeros(n)
+        return {
+            "cost": zeros.copy(),
+            "h": self.config.w_safe_j_m3 - w0,
+            "strain_energy": w0,
+            "strain_energy_max": w0.copy(),
+            "pressure": zeros.copy(),
+            "pressure_mean": zeros.copy(),
+            "pressure_command": zeros.copy(),
+            "target": targets,
+            "tracking_error": 1.0 - targets,
+            "time": zeros.copy(),
+            "unsafe_physics_steps": np.zeros(n, dtype=np.int64),
+        }
+
+
+def _with_masks(values: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+    """Gymnasium's vector info layout: every key ``k`` with its mask ``_k``; entries outside
+    ``mask`` zeroed (``None`` in object arrays); nested dicts the same, recursively."""
+    out: dict[str, Any] = {}
+    for key, v in values.items():
+        if isinstance(v, dict):
+            out[key] = _with_masks(v, mask)
+        else:
+            arr = np.array(v, copy=True)
+            if not mask.all():
+                arr[~mask] = None if arr.dtype == object else 0
+            out[key] = arr
+        out[f"_{key}"] = mask.copy()
+    return out
