@@ -8,11 +8,12 @@
 """
 
 from shields.barriers import Barrier, MaterialBarrier, MaxStretchBarrier
-from shields.qp import OSQPProjector, Projection, Status, project_closed_form
+from shields.qp import FAILURE, OSQPProjector, Projection, Status, project_closed_form
 from shields.shield import BarrierState, HOCBFShield, ShieldedRun
 from shields.wrapper import MaterialSafetyShield, VectorMaterialSafetyShield
 
 __all__ = [
+    "FAILURE",
     "Barrier",
     "BarrierState",
     "HOCBFShield",

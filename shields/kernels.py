@@ -469,12 +469,17 @@ def finish_step(
 ) -> tuple[float, float, float, float, float, int, float, float, float]:
     """Everything of a shielded physics step after the QP gave ``(u, status, slack)``.
 
-    1. Loss of control authority (with ``sampled``): if the rows admit no bounded input
-       (``INFEASIBLE``) while the state is :func:`deep_inside` the safe set, the HOCBF
-       condition is unattainable for a reason that does not threaten safety (typically near
-       rest, where the input's effect on ``h''`` vanishes with ``dW/dlam``): the nominal
-       input, clipped to the bounds, is applied if its next state is deep inside too
-       (``FALLBACK_NOMINAL``; ``slack`` is the rows' violation there).
+    1. Deep inside the safe set (with ``sampled``): if the QP changed the nominal input (beyond
+       clipping it to the bounds) while the state is :func:`deep_inside`, the nominal input,
+       clipped, is applied instead when its next state is deep inside too
+       (``FALLBACK_NOMINAL``; ``slack`` is the rows' violation there). The HOCBF rows are
+       sufficient conditions, and far from the boundary they can demand what safety does not
+       need: near rest the input's effect on ``h''`` vanishes with ``dW/dlam`` (loss of
+       control authority: with small gains the rows ask for unbounded pressures), and with
+       gains near ``1 / dt`` the sampled QP over-reacts to the rate terms and can launch the
+       tube towards the boundary. Both leave the next state in ``C1 ∩ C2``, so the
+       sampled-data guarantee is unchanged; near the boundary (where the paper's shield
+       acts: margins below 2 % of ``W_safe``) the QP is untouched.
     2. Integrates the shield's model one RK4 step and evaluates the barriers at that next
        state (filling ``a_next``, ``b_next``); only if the sampled-data margin there is
        negative runs :func:`sampled_correction`.
@@ -486,13 +491,14 @@ def finish_step(
     ``(next state..., u, status flags, slack, min h at the next state, model W there)``.
     """
     m = B.shape[0]
+    un = min(max(u_nom, lo), hi)
     if (
         sampled
-        and status == STATUS_INFEASIBLE
+        and status != STATUS_INACTIVE
+        and u != un
         and not math.isnan(u_nom)
         and deep_inside(p_model, B, lt, lz, dlt, dlz)
     ):
-        un = min(max(u_nom, lo), hi)
         nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, un, dt)
         if deep_inside(p_model, B, nt, nz, ndt, ndz):
             u = un

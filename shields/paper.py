@@ -44,6 +44,8 @@ OUTPUTS = (
     "run.png",
     "trajectory.png",
 )
+#: Written with ``--form paper`` only.
+PAPER_FORM_OUTPUTS = ("form_comparison.png",)
 
 
 def write_trajectory_csv(path: Path, t: np.ndarray, run: ShieldedRun) -> None:
@@ -109,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     out: Path = args.out
-    existing = [name for name in OUTPUTS if (out / name).exists()]
+    existing = [name for name in (*OUTPUTS, *PAPER_FORM_OUTPUTS) if (out / name).exists()]
     if existing and not args.force:
         print(
             f"error: {out} already holds {', '.join(existing)}; pass --force to overwrite",
@@ -148,7 +150,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{summary['last_active_s']:.4f} s"
     )
     print(f"  minimum h            {summary['h_min_j_m3']:+.6g} J/m^3")
-    print(f"  wrote {', '.join(sorted(p.name for p in out.iterdir()))} to {out}")
+    written = [*OUTPUTS, *(PAPER_FORM_OUTPUTS if args.form == "paper" else ())]
+    if args.form != "paper":  # with --force: no stale figure of an earlier --form paper run
+        for name in PAPER_FORM_OUTPUTS:
+            (out / name).unlink(missing_ok=True)
+    print(f"  wrote {', '.join(sorted(written))} to {out}")
     return 0
 
 

@@ -46,9 +46,17 @@ class Status(IntFlag):
     SAMPLED_FAILED = SK.STATUS_SAMPLED_FAILED
     #: The next state is not physically valid (a stretch <= 0 or a non-finite value).
     INVALID_STATE = SK.STATUS_INVALID_STATE
-    #: Loss of control authority: the rows admitted no bounded input while the state was deep
-    #: inside the safe set; the nominal input was applied after its next state was checked.
+    #: Deep inside the safe set the QP would have changed the input (e.g. loss of control
+    #: authority near rest); the nominal input was applied, its next state checked to be deep
+    #: inside too.
     FALLBACK_NOMINAL = SK.STATUS_FALLBACK_NOMINAL
+
+    @classmethod
+    def _missing_(cls, value: object) -> Status:
+        # accept NumPy integers (the batched info and ShieldedRun.status hold int64)
+        if isinstance(value, np.integer):
+            return cls(int(value))
+        return super()._missing_(value)
 
 
 #: The flags that mean the safety guarantee did not hold at that step.
@@ -58,8 +66,9 @@ FAILURE = Status(SK.STATUS_FAILURE)
 @dataclass(frozen=True)
 class Projection:
     """Result of a projection: input ``u`` (Pa), status, slack (row units, >= 0), and the
-    solver's own word: ``"closed_form"``, or OSQP's status (``"solved"``, or ``"primal
-    infeasible; least violation: solved"`` when the rows conflict)."""
+    solver's own word: ``"closed_form"``, or OSQP's status (``"solved"``; ``"primal
+    infeasible; least violation: solved"`` when the rows conflict; ``"...; rescaled cold restart:
+    solved"`` when a warm-started solve stalled and a cold one solved it)."""
 
     u: float
     status: Status
@@ -108,18 +117,21 @@ class OSQPProjector:
         self.m = m
         self._eps = eps
         self._osqp = osqp
-        self._solver = osqp.OSQP()
         self._l = np.full(m + 1, -np.inf)
         self._u = np.full(m + 1, np.inf)
-        self._solver.setup(
+        self._solver = self._new_solver()
+
+    def _new_solver(self):
+        solver = self._osqp.OSQP()
+        solver.setup(
             sp.csc_matrix([[1.0]]),
             np.zeros(1),
-            sp.csc_matrix(np.ones((m + 1, 1))),
-            self._l,
-            self._u,
+            sp.csc_matrix(np.ones((self.m + 1, 1))),
+            np.full(self.m + 1, -np.inf),
+            np.full(self.m + 1, np.inf),
             **self._settings(),
         )
-        self._elastic = None
+        return solver
 
     def _settings(self) -> dict:
         return {
@@ -128,7 +140,7 @@ class OSQPProjector:
             "eps_rel": self._eps,
             "polishing": False,
             "warm_starting": True,
-            "max_iter": 20000,
+            "max_iter": 100000,
         }
 
     def _least_violation(
@@ -151,11 +163,20 @@ class OSQPProjector:
         q = np.array([-reg * u_nom / scale, 1.0])
         solver = self._osqp.OSQP()
         solver.setup(P, q, A, lower, upper, **self._settings())
-        res = solver.solve()
+        res = solver.solve(raise_error=False)
         status = str(res.info.status)
         if res.info.status_val not in (1, 2):
             raise RuntimeError(f"OSQP did not solve the least-violation problem: {status}")
         return float(res.x[0]) * scale, status
+
+    def _solve_scaled(self, ax, rhs, u_nom: float, lo: float, hi: float, scale: float):
+        """OSQP on the rows ``ax u <= rhs`` and the bounds, for ``u / scale``."""
+        self._u[: self.m] = rhs / scale
+        self._l[self.m] = lo / scale
+        self._u[self.m] = hi / scale
+        q = np.array([-u_nom / scale])
+        self._solver.update(q=q, Ax=ax, l=self._l, u=self._u)
+        return self._solver.solve(raise_error=False), scale
 
     def solve(
         self,
@@ -182,16 +203,30 @@ class OSQPProjector:
             dead_violation = math.inf
         elif np.any(~live & (b < 0.0)):
             dead_violation = float(np.max(-b[~live & (b < 0.0)]))
-        # rows no input can change are taken out (coefficient 0, no upper limit)
-        self._u[: self.m] = np.where(live, b, np.inf)
-        self._l[self.m] = lo
-        self._u[self.m] = hi
-        ax = np.append(np.where(live, a, 0.0), 1.0)
-        self._solver.update(q=np.array([-u_nom]), Ax=ax, l=self._l, u=self._u)
-        res = self._solver.solve()
+        # rows no input can change are taken out (coefficient 0, no upper limit); the others
+        # are scaled to unit coefficients (a_i u <= b_i as sign(a_i) u <= b_i / |a_i|), which
+        # keeps OSQP well conditioned when coefficients span many decades
+        # keeps OSQP well conditioned when coefficients span many decades
+        norm = np.where(live, np.abs(a), 1.0)
+        ax = np.append(np.where(live, np.sign(a), 0.0), 1.0)
+        res, scale = self._solve_scaled(ax, np.where(live, b / norm, np.inf), u_nom, lo, hi, 1.0)
         solver_status = str(res.info.status)
+        if res.info.status_val not in (1, 2, -3, 3):
+            # a warm start from a very different problem can stall ADMM: solve again, cold,
+            # for the input in units of the largest pressure in the problem
+            self._solver = self._new_solver()
+            finite_bounds = [abs(x) for x in (lo, hi) if math.isfinite(x)]
+            res, scale = self._solve_scaled(
+                ax,
+                np.where(live, b / norm, np.inf),
+                u_nom,
+                lo,
+                hi,
+                max(1.0, abs(u_nom), *finite_bounds),
+            )
+            solver_status = f"{solver_status}; rescaled cold restart: {res.info.status}"
         if res.info.status_val in (1, 2):  # solved, solved inaccurate
-            u = float(res.x[0])
+            u = float(res.x[0]) * scale
             feasible = True
         elif res.info.status_val in (-3, 3):  # primal infeasible (inaccurate)
             u, lv_status = self._least_violation(a, b, live, u_nom, lo, hi)

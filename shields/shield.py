@@ -69,10 +69,12 @@ class HOCBFShield:
     """Minimally change a nominal pressure so that the tube stays in every barrier's safe set.
 
     Each physics step: the QP (closed form or OSQP) projects the nominal pressure onto the
-    HOCBF rows and the input bounds; if the rows admit no bounded input while the state is
-    deep inside the safe set (loss of control authority, e.g. near rest), the checked nominal
-    input is applied instead (``Status.FALLBACK_NOMINAL``); the sampled-data check then moves
-    the input until the next RK4 state is in ``C1 ∩ C2``. Every step's
+    HOCBF rows and the input bounds; if it changed the input while the state is deep inside
+    the safe set (where the rows can demand what safety does not need: loss of control
+    authority near rest, over-reaction with gains near ``1 / dt``), the nominal input is
+    applied instead when its next state is deep inside too (``Status.FALLBACK_NOMINAL``; see
+    :func:`shields.kernels.finish_step`); the sampled-data check then moves the input until
+    the next RK4 state is in ``C1 ∩ C2``. Every step's
     :class:`~shields.qp.Status` flags say what happened; ``Status.SAMPLED_FAILED`` and
     ``Status.INVALID_STATE`` (:data:`shields.qp.FAILURE`) mark the steps at which the guarantee
     did not hold.

@@ -11,6 +11,7 @@ too. Every next state here is re-integrated with the NumPy reference
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -165,8 +166,12 @@ def shield_cases(draw):
     return params, barrier, lo, hi, s0, u_nom
 
 
+#: Examples of the property test (``SOFT_TUBE_GUARANTEE_EXAMPLES=5000`` for a long fuzz).
+EXAMPLES = int(os.environ.get("SOFT_TUBE_GUARANTEE_EXAMPLES", "200"))
+
+
 @settings(
-    max_examples=200,
+    max_examples=EXAMPLES,
     deadline=None,
     suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow],
 )

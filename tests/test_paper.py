@@ -224,3 +224,14 @@ def test_calibration_residuals_are_the_recorded_ones() -> None:
     f = scenario_features(run_paper_scenario())
     assert res["peak"] == pytest.approx((f.peak_safe_pressure_pa - 6000.0) / 6000.0)
     assert res["plateau"] == pytest.approx((f.plateau_pressure_pa - 1500.0) / 1500.0)
+
+
+def test_force_leaves_no_stale_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--force after a --form paper run: the paper-form figure is not left behind, and the
+    summary lists only what this run wrote."""
+    folder = _run(tmp_path / "f", "--form", "paper")
+    assert (folder / "form_comparison.png").exists()
+    capsys.readouterr()
+    _run(folder, "--force")
+    assert not (folder / "form_comparison.png").exists()
+    assert "form_comparison.png" not in capsys.readouterr().out

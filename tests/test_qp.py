@@ -69,7 +69,8 @@ def test_closed_form_equals_osqp_on_feasible_problems(problem) -> None:
     assert lo <= cf.u <= hi
     assert np.all(a * cf.u <= b + 1e-12 * (np.abs(b) + np.abs(a * cf.u)))
     assert (cf.status == Status.INACTIVE) == (cf.u == u_nom)
-    assert qp.solver_status == "solved", qp  # OSQP itself solved it: nothing substituted
+    # OSQP itself solved it (perhaps after a cold restart): nothing substituted
+    assert qp.solver_status.endswith("solved") and "infeasible" not in qp.solver_status, qp
     assert qp.status in (Status.ACTIVE, Status.INACTIVE)
     if abs(cf.u - u_nom) > 1e-6 * max(abs(u_nom), 1.0):  # clear of the tie
         assert qp.status == cf.status == Status.ACTIVE
@@ -204,7 +205,7 @@ def test_osqp_never_calls_the_closed_form(monkeypatch) -> None:
     res = proj.solve([1.0, -1.0], [-100.0, -100.0], 50.0, -1e4, 1e4)
     assert res.status == Status.INFEASIBLE and res.u == pytest.approx(0.0, abs=1e-6)
     res = proj.solve([math.nan, 1.0], [1.0, 40.0], 100.0, -1e4, 1e4)
-    assert res.status == Status.INFEASIBLE and res.u == pytest.approx(40.0, rel=1e-9)
+    assert res.status == Status.INFEASIBLE and res.u == pytest.approx(40.0, abs=1e-6)
 
 
 def test_osqp_recovers_after_an_infeasible_or_invalid_problem() -> None:

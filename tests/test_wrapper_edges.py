@@ -242,3 +242,41 @@ def test_randomised_plant_gets_a_robust_default_shield() -> None:
     vec = VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=2, **kwargs))
     assert vec.config.modulus_uncertainty == 0.2
     assert MaterialSafetyShield(gym.make(ENV_ID)).config.modulus_uncertainty == 0.0
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED])
+def test_reset_mask_and_disabled_autoreset_follow_sync_vector_env(mode: AutoresetMode) -> None:
+    """``reset(options={"reset_mask": m})`` resets only the masked tubes (the others keep their
+    state and observation); with DISABLED autoreset, stepping a finished tube raises until it
+    is reset by mask."""
+    num, horizon = 3, 6
+    sync = SyncVectorEnv(
+        [lambda: gym.make(ENV_ID, max_episode_steps=horizon) for _ in range(num)],
+        autoreset_mode=mode,
+    )
+    ours = SoftTubeVectorEnv(num_envs=num, max_episode_steps=horizon, autoreset_mode=mode)
+    rng = np.random.default_rng(1)
+    for env in (sync, ours):
+        env.reset(seed=3)
+    for k in range(4 * horizon):
+        if k % horizon == 3:  # reset tube 0 only, mid-episode
+            mask = np.array([True, False, False])
+            o_ref, i_ref = sync.reset(options={"reset_mask": mask.copy()})
+            o, i = ours.reset(options={"reset_mask": mask.copy()})
+            np.testing.assert_allclose(o, o_ref, rtol=1e-6, atol=1e-6)
+            _compare_info(i, i_ref)
+        a = rng.uniform(-1, 1, (num, 1)).astype(np.float32)
+        ref, got = sync.step(a), ours.step(a)
+        for x, y in zip(got[:4], ref[:4], strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6)
+        _compare_info(got[4], ref[4])
+        done = ref[2] | ref[3]
+        if mode == AutoresetMode.DISABLED and done.any():
+            with pytest.raises(ValueError, match="reset_mask"):
+                ours.step(a)
+            sync.reset(options={"reset_mask": done.copy()})
+            ours.reset(options={"reset_mask": done.copy()})
+    with pytest.raises(ValueError, match="reset_mask"):
+        ours.reset(options={"reset_mask": np.zeros(num, dtype=np.bool_)})
+    with pytest.raises(TypeError, match="reset_mask"):
+        ours.reset(options={"reset_mask": [True, False, False]})

@@ -53,7 +53,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
 
     :param num_envs: number of tubes.
     :param max_episode_steps: truncation horizon in control steps.
-    :param autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default) or ``SAME_STEP``.
+    :param autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or
+        ``DISABLED`` (finished tubes must be reset with ``reset(options={"reset_mask": m})``
+        before the next step; stepping them raises).
     :param kwargs: any :class:`~soft_tube_gym.envs.config.SoftTubeConfig` field.
     """
 
@@ -91,6 +93,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._err_int = np.zeros(n)
         self._rows = np.arange(n)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
+        self._obs = np.zeros((n, task.OBS_SIZE), dtype=np.float32)
         self._rngs = [np.random.default_rng() for _ in range(n)]
         self._integrator: BatchIntegrator = hold_batch_integrator
 
@@ -127,15 +130,30 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seeds)}")
+        mask = self._reset_mask(options)
         for i, s in enumerate(seeds):
-            if s is not None or seed is None and self._rngs[i] is None:
+            if mask[i] and s is not None:
                 self._rngs[i], _ = seeding.np_random(s)
-        obs = np.empty((self.num_envs, task.OBS_SIZE), dtype=np.float32)
-        for i in range(self.num_envs):
+        obs = self._obs.copy()
+        for i in np.flatnonzero(mask):
             self._reset_one(i)
             self._reset_obs(i, obs[i])
-        values = self._reset_values()
-        return obs, _with_masks(values, np.ones(self.num_envs, dtype=np.bool_))
+        self._obs = obs.copy()
+        return obs, _with_masks(self._reset_values(), mask)
+
+    def _reset_mask(self, options: dict | None) -> np.ndarray:
+        """``options["reset_mask"]`` (which tubes to reset, as in ``SyncVectorEnv``), or all."""
+        if not options or "reset_mask" not in options:
+            return np.ones(self.num_envs, dtype=np.bool_)
+        mask = options["reset_mask"]
+        if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_:
+            raise TypeError(f"options['reset_mask'] must be a numpy bool array, got {mask!r}")
+        if mask.shape != (self.num_envs,) or not mask.any():
+            raise ValueError(
+                f"options['reset_mask'] must have shape ({self.num_envs},) and a True entry, "
+                f"got {mask!r}"
+            )
+        return mask.copy()
 
     def step(self, actions: Any):
         n = self.num_envs
@@ -145,6 +163,12 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         if not np.all(np.isfinite(a)):
             raise ValueError("actions must be finite, got a non-finite entry")
         a = np.clip(a[:, 0], -1.0, 1.0)
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._needs_reset.any():
+            raise ValueError(
+                f"sub-environments {np.flatnonzero(self._needs_reset).tolist()} have finished "
+                "and autoreset_mode is DISABLED: reset them first with "
+                "reset(options={'reset_mask': mask})"
+            )
         cfg = self.config
         u_cmd = task.action_to_pressure(a, cfg.pressure_range_pa)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
@@ -239,10 +263,19 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             info["termination_reason"] = np.where(reported, reasons, None)
             info["_termination_reason"] = reported
         info.update(final)
+        self._obs = obs.copy()
         return obs, rewards, terminated, truncated, info
 
     # --- checkpointing ----------------------------------------------------------------------------
-    _STATE_FIELDS = ("states", "_P", "_targets", "_k", "_last_action", "_err_int", "_needs_reset")
+    _STATE_FIELDS = (
+        "states",
+        "_P",
+        "_targets",
+        "_k",
+        "_last_action",
+        "_err_int",
+        "_needs_reset",
+    )
 
     def get_state(self) -> dict[str, Any]:
         """Everything that determines the next steps: tubes, targets, counters, generators."""
