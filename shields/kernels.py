@@ -405,29 +405,35 @@ def margin_rows(
 
     One evaluation serves twice: as the sampled-data margin of a candidate next state and, once
     that state is taken, as the QP rows of the following physics step. At a state that is not
-    physically valid (see :func:`next_margin`), or where a barrier is NaN, ``min h`` is NaN,
-    the margin ``-inf`` and the rows NaN (so the next projection reports it infeasible).
+    physically valid (see :func:`next_margin`), or where a barrier or its rate is not finite,
+    ``min h`` is NaN and the margin ``-inf`` (every step from such a state is then flagged
+    ``INVALID_STATE`` when its own next state is invalid too, as it normally is).
     """
-    valid = state_ok(lt, lz, dlt, dlz)
     h_min = math.inf
     worst = math.inf
     w = math.nan
+    # not finite if a state entry or any h' is not, or any h is NaN (min() would drop a NaN)
+    probe = lt + lz + dlt + dlz
     for i in range(B.shape[0]):
         h, hd, ai, bi, w = barrier_terms(p, B, i, lt, lz, dlt, dlz)
         a[i] = ai
         b[i] = bi
-        if math.isnan(h):
-            valid = False
+        probe += hd + (0.0 * h)
         h_min = min(h_min, h)
-        worst = min(worst, barrier_margin(h, hd, B[i, 3]))
-    if not valid:
-        for i in range(B.shape[0]):
-            a[i] = math.nan
-            b[i] = math.nan
+        worst = min(worst, h, h + hd / B[i, 3])
+    if not (math.isfinite(probe) and lt > 0.0 and lz > 0.0):
         return math.nan, -math.inf, w
     if not math.isfinite(worst):
         worst = -math.inf
     return h_min, worst, w
+
+
+@_jit_inline
+def rest_value(B: np.ndarray, i: int) -> float:
+    """Barrier ``i``'s ``h`` at rest (``lam = 1``, where every strain energy here is 0)."""
+    if B[i, 0] == BARRIER_MAX_STRETCH:
+        return B[i, 2] - 1.0
+    return B[i, 1]
 
 
 @_jit
@@ -438,10 +444,70 @@ def deep_inside(p: np.ndarray, B: np.ndarray, lt: float, lz: float, dlt: float, 
         return False
     for i in range(B.shape[0]):
         h, hd, _, _, _ = barrier_terms(p, B, i, lt, lz, dlt, dlz)
-        h0 = barrier_terms(p, B, i, 1.0, 1.0, 0.0, 0.0)[0]
+        h0 = rest_value(B, i)
         if not (h0 > 0.0 and barrier_margin(h, hd, B[i, 3]) >= DEEP_INSIDE_FRACTION * h0):
             return False
     return True
+
+
+@_jit_inline
+def maybe_deep_inside(B: np.ndarray, margin: float) -> bool:
+    """A cheap necessary condition of :func:`deep_inside` from the smallest margin over the
+    barriers (known from the rows' evaluation): it must reach the fraction of the smallest
+    ``h`` at rest."""
+    h0 = math.inf
+    for i in range(B.shape[0]):
+        h0 = min(h0, rest_value(B, i))
+    return h0 > 0.0 and margin >= DEEP_INSIDE_FRACTION * h0
+
+
+@_jit
+def nominal_fallback(
+    p: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    un: float,
+    dt: float,
+) -> tuple[bool, float]:
+    """Whether the state and the next state under the (clipped) nominal input ``un`` are both
+    :func:`deep_inside`, and the rows' violation at ``un`` (``max(a_i un - b_i, 0)``, the
+    rows recomputed here). Out of line, and given no row arrays: it runs rarely, and either
+    would slow every shielded step (measured: about 25 %)."""
+    if not deep_inside(p, B, lt, lz, dlt, dlz):
+        return False, 0.0
+    nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, un, dt)
+    if not deep_inside(p, B, nt, nz, ndt, ndz):
+        return False, 0.0
+    slack = 0.0
+    for i in range(B.shape[0]):
+        _, _, ai, bi, _ = barrier_terms(p, B, i, lt, lz, dlt, dlz)
+        slack = max(slack, ai * un - bi)
+    return True, slack
+
+
+@_jit
+def step_and_rows(
+    p_step: np.ndarray,
+    p_rows: np.ndarray,
+    B: np.ndarray,
+    lt: float,
+    lz: float,
+    dlt: float,
+    dlz: float,
+    u: float,
+    dt: float,
+    a: np.ndarray,
+    b: np.ndarray,
+) -> tuple[float, float, float, float, float, float, float]:
+    """One RK4 step with ``p_step``, then :func:`margin_rows` there with ``p_rows``; out of
+    line, for the paths of :func:`finish_step` that run rarely (inlined, every copy would
+    slow the common path). Returns ``(next state..., min h, margin, W)``."""
+    nt, nz, ndt, ndz = rk4(p_step, lt, lz, dlt, dlz, u, dt)
+    h, marg, w = margin_rows(p_rows, B, nt, nz, ndt, ndz, a, b)
+    return nt, nz, ndt, ndz, h, marg, w
 
 
 @_jit_inline
@@ -458,6 +524,7 @@ def finish_step(
     u: float,
     status: int,
     slack: float,
+    margin: float,
     lo: float,
     hi: float,
     dt: float,
@@ -466,8 +533,9 @@ def finish_step(
     b: np.ndarray,
     a_next: np.ndarray,
     b_next: np.ndarray,
-) -> tuple[float, float, float, float, float, int, float, float, float]:
-    """Everything of a shielded physics step after the QP gave ``(u, status, slack)``.
+) -> tuple[float, float, float, float, float, int, float, float, float, float]:
+    """Everything of a shielded physics step after the QP gave ``(u, status, slack)``;
+    ``margin`` is the current state's ``min(h, psi1 / alpha1)`` (from :func:`margin_rows`).
 
     1. Deep inside the safe set (with ``sampled``): if the QP changed the nominal input (beyond
        clipping it to the bounds) while the state is :func:`deep_inside`, the nominal input,
@@ -488,25 +556,22 @@ def finish_step(
 
     When the plant is the model (``same_model``), the model's next state is the plant's, so
     each physics step costs one RK4 step and one barrier evaluation. Returns
-    ``(next state..., u, status flags, slack, min h at the next state, model W there)``.
+    ``(next state..., u, status flags, slack, min h at the next state, model W there, margin
+    there)``.
     """
-    m = B.shape[0]
     un = min(max(u_nom, lo), hi)
     if (
         sampled
         and status != STATUS_INACTIVE
         and u != un
+        and maybe_deep_inside(B, margin)
         and not math.isnan(u_nom)
-        and deep_inside(p_model, B, lt, lz, dlt, dlz)
     ):
-        nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, un, dt)
-        if deep_inside(p_model, B, nt, nz, ndt, ndz):
+        applies, fallback_slack = nominal_fallback(p_model, B, lt, lz, dlt, dlz, un, dt)
+        if applies:
             u = un
             status = STATUS_FALLBACK_NOMINAL
-            slack = 0.0
-            for i in range(m):
-                if math.isfinite(a[i]) and math.isfinite(b[i]):
-                    slack = max(slack, a[i] * un - b[i])
+            slack = fallback_slack
     nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
     h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
     if sampled and marg < 0.0:
@@ -517,14 +582,16 @@ def finish_step(
             status |= STATUS_SAMPLED_CORRECTED
         if uc != u:
             u = uc
-            nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
-            h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
+            nt, nz, ndt, ndz, h_next, marg, w_next = step_and_rows(
+                p_model, p_model, B, lt, lz, dlt, dlz, u, dt, a_next, b_next
+            )
     if not same_model:
-        nt, nz, ndt, ndz = rk4(p_plant, lt, lz, dlt, dlz, u, dt)
-        h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
-    if not state_ok(nt, nz, ndt, ndz):
+        nt, nz, ndt, ndz, h_next, marg, w_next = step_and_rows(
+            p_plant, p_model, B, lt, lz, dlt, dlz, u, dt, a_next, b_next
+        )
+    if math.isnan(h_next):  # margin_rows: the next state is not physically valid
         status |= STATUS_INVALID_STATE
-    return nt, nz, ndt, ndz, u, status, slack, h_next, w_next
+    return nt, nz, ndt, ndz, u, status, slack, h_next, w_next, marg
 
 
 @_jit_inline
@@ -538,6 +605,7 @@ def step_once(
     dlt: float,
     dlz: float,
     u_nom: float,
+    margin: float,
     lo: float,
     hi: float,
     dt: float,
@@ -546,9 +614,9 @@ def step_once(
     b: np.ndarray,
     a_next: np.ndarray,
     b_next: np.ndarray,
-) -> tuple[float, float, float, float, float, int, float, float, float]:
-    """One shielded physics step, given the rows ``a``, ``b`` at the current state: the
-    closed-form projection of ``u_nom``, then :func:`finish_step`."""
+) -> tuple[float, float, float, float, float, int, float, float, float, float]:
+    """One shielded physics step, given the rows ``a``, ``b`` and the margin at the current
+    state: the closed-form projection of ``u_nom``, then :func:`finish_step`."""
     u, status, slack = project(a, b, B.shape[0], u_nom, lo, hi)
     return finish_step(
         p_plant,
@@ -563,6 +631,7 @@ def step_once(
         u,
         status,
         slack,
+        margin,
         lo,
         hi,
         dt,
@@ -596,8 +665,8 @@ def finish_step_rows(
     b = np.empty(m)
     a2 = np.empty(m)
     b2 = np.empty(m)
-    margin_rows(p, B, s[0], s[1], s[2], s[3], a, b)
-    nt, nz, ndt, ndz, u, status, slack, h, _ = finish_step(
+    margin = margin_rows(p, B, s[0], s[1], s[2], s[3], a, b)[1]
+    nt, nz, ndt, ndz, u, status, slack, h, _, _ = finish_step(
         p,
         p,
         True,
@@ -610,6 +679,7 @@ def finish_step_rows(
         u,
         status,
         slack,
+        margin,
         lo,
         hi,
         dt,
@@ -672,10 +742,10 @@ def run_shielded(
     hs = np.empty(n + 1)
     lt, lz, dlt, dlz = s0[0], s0[1], s0[2], s0[3]
     traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = lt, lz, dlt, dlz
-    hs[0] = margin_rows(p, B, lt, lz, dlt, dlz, a, b)[0]
+    hs[0], margin, _ = margin_rows(p, B, lt, lz, dlt, dlz, a, b)
     for k in range(n):
-        lt, lz, dlt, dlz, u, status, slack, h, _ = step_once(
-            p, p, True, B, lt, lz, dlt, dlz, u_nom[k], lo, hi, dt, sampled, a, b, a2, b2
+        lt, lz, dlt, dlz, u, status, slack, h, _, margin = step_once(
+            p, p, True, B, lt, lz, dlt, dlz, u_nom[k], margin, lo, hi, dt, sampled, a, b, a2, b2
         )
         a, a2 = a2, a
         b, b2 = b2, b
@@ -735,12 +805,12 @@ def shielded_hold(
     n_act = 0
     worst = 0
     slack_max = 0.0
-    h_min, _, _ = margin_rows(p_model, B, lt, lz, dlt, dlz, ra, rb)
+    h_min, margin, _ = margin_rows(p_model, B, lt, lz, dlt, dlz, ra, rb)
     u = u_nom
     k_done = 0
     valid = True
     for _ in range(n):
-        lt, lz, dlt, dlz, u, status, slack, h, w = step_once(
+        lt, lz, dlt, dlz, u, status, slack, h, w, margin = step_once(
             p_plant,
             p_model,
             same,
@@ -750,6 +820,7 @@ def shielded_hold(
             dlt,
             dlz,
             u_nom,
+            margin,
             lo,
             hi,
             dt,
