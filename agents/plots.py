@@ -4,14 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from agents.callbacks import TrainingHistory  # noqa: E402
-from agents.evaluate import EpisodeTrace  # noqa: E402
+from agents.callbacks import TrainingHistory
+from agents.evaluate import EpisodeTrace
 
 
 def _smooth(y: list[float], k: int = 10) -> np.ndarray:
@@ -23,7 +20,8 @@ def _smooth(y: list[float], k: int = 10) -> np.ndarray:
 
 def plot_learning(path: Path, runs: dict[str, TrainingHistory]) -> None:
     """Episode return and episode tracking RMSE against training steps."""
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig = Figure(figsize=(10, 3.8))
+    axs = fig.subplots(1, 2)
     for label, h in runs.items():
         if not h.episode_returns:
             continue
@@ -42,12 +40,12 @@ def plot_learning(path: Path, runs: dict[str, TrainingHistory]) -> None:
             ax.text(0.5, 0.5, "no episode finished yet", ha="center", transform=ax.transAxes)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def plot_violations(path: Path, runs: dict[str, TrainingHistory]) -> None:
     """Cumulative physics steps with ``h < 0`` over training, per run."""
-    fig, ax = plt.subplots(figsize=(6, 3.8))
+    fig = Figure(figsize=(6, 3.8))
+    ax = fig.subplots()
     for label, h in runs.items():
         ax.plot(h.log_steps, h.cumulative_unsafe_physics_steps, label=label)
     ax.set_xlabel("training steps (control steps)")
@@ -57,12 +55,12 @@ def plot_violations(path: Path, runs: dict[str, TrainingHistory]) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def plot_episode(path: Path, trace: EpisodeTrace, title: str) -> None:
     """Target and ``lam_t``; nominal and safe pressure; ``h`` with the barrier."""
-    fig, axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    fig = Figure(figsize=(7, 7))
+    axs = fig.subplots(3, 1, sharex=True)
     t = np.asarray(trace.t)
     axs[0].step(t, trace.target, "k--", where="post", lw=1, label=r"target $\lambda_\theta^*$")
     axs[0].plot(t, trace.lam_t, "C0", label=r"$\lambda_\theta$")
@@ -80,4 +78,3 @@ def plot_episode(path: Path, trace: EpisodeTrace, title: str) -> None:
     axs[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -72,7 +72,7 @@ def load_sweep(path: Path) -> dict[str, Any]:
 
 
 def trials(cfg: dict[str, Any]) -> list[dict[str, Any]]:
-    """The trial points: every combination (grid) or ``num_samples`` random draws."""
+    """The trial points: every combination (grid) or ``num_samples`` distinct random draws."""
     space = cfg.get("space") or {}
     keys = [k for k in SPACE_KEYS if k in space]
     if cfg.get("search", "grid") == "grid":
@@ -80,8 +80,17 @@ def trials(cfg: dict[str, Any]) -> list[dict[str, Any]]:
             dict(zip(keys, vals, strict=True))
             for vals in itertools.product(*(space[k] for k in keys))
         ]
-    rng = random.Random(0)
-    return [{k: rng.choice(space[k]) for k in keys} for _ in range(int(cfg.get("num_samples", 1)))]
+    # without replacement: two trials with one key would run into one folder at once
+    grid = [
+        dict(zip(keys, vals, strict=True)) for vals in itertools.product(*(space[k] for k in keys))
+    ]
+    n = int(cfg.get("num_samples", 1))
+    if n > len(grid):
+        raise SweepError(
+            f"num_samples={n} exceeds the {len(grid)} distinct points of the space; lower it "
+            "or use search: grid"
+        )
+    return random.Random(0).sample(grid, n)
 
 
 def trial_key(point: dict[str, Any]) -> str:

@@ -69,7 +69,7 @@ STATUS_FAILURE = STATUS_SAMPLED_FAILED | STATUS_INVALID_STATE
 #: this fraction of that barrier's ``h`` at rest (see :func:`deep_inside`).
 DEEP_INSIDE_FRACTION = 0.5
 
-invalidate_if_stale(__file__, [_physics_kernels.__file__])
+invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._materials.__file__])
 
 _jit = nb.njit(cache=True, nogil=True, error_model="numpy")
 _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")

@@ -4,20 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from shields.shield import ShieldedRun  # noqa: E402
-from soft_tube_gym.physics.materials import StrainEnergy  # noqa: E402
+from shields.shield import ShieldedRun
+from soft_tube_gym.physics.materials import StrainEnergy
 
 LAM_T_RANGE = (0.6, 2.6)
 LAM_Z_RANGE = (0.6, 1.6)
 
 
-def _safe_set_axes(ax: plt.Axes, material: StrainEnergy, w_safe: float) -> None:
+def _safe_set_axes(ax: Axes, material: StrainEnergy, w_safe: float) -> None:
     lt, lz = np.meshgrid(np.linspace(*LAM_T_RANGE, 400), np.linspace(*LAM_Z_RANGE, 300))
     ratio = material.energy(lt, lz) / w_safe
     ax.contourf(lt, lz, np.where(ratio <= 1, 1.0, np.nan), levels=[0.5, 1.5], colors=["#cfe8cf"])
@@ -34,18 +32,19 @@ def _safe_set_axes(ax: plt.Axes, material: StrainEnergy, w_safe: float) -> None:
 
 def plot_safe_set(path: Path, material: StrainEnergy, w_safe: float) -> None:
     """The safe set ``W(lam_t, lam_z) <= W_safe`` and its boundary."""
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    fig = Figure(figsize=(5.5, 4.2))
+    ax = fig.subplots()
     _safe_set_axes(ax, material, w_safe)
     ax.set_title(f"Material-safe set, $W_{{safe}}$ = {w_safe / 1000:g} kJ/m$^3$")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def plot_run(path: Path, t: np.ndarray, run: ShieldedRun, title: str) -> None:
     """Four panels: stretches, stretch rates, nominal vs safe pressure, ``h`` with barrier."""
-    fig, axs = plt.subplots(4, 1, figsize=(6.5, 8.5), sharex=True)
+    fig = Figure(figsize=(6.5, 8.5))
+    axs = fig.subplots(4, 1, sharex=True)
     s = run.states[:-1]
     axs[0].plot(t, s[:, 0], label=r"$\lambda_\theta$")
     axs[0].plot(t, s[:, 1], label=r"$\lambda_z$")
@@ -66,14 +65,14 @@ def plot_run(path: Path, t: np.ndarray, run: ShieldedRun, title: str) -> None:
     axs[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def plot_trajectory(
     path: Path, material: StrainEnergy, w_safe: float, runs: dict[str, ShieldedRun]
 ) -> None:
     """Trajectories over the safe set; circle marks the start, star the end."""
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    fig = Figure(figsize=(5.5, 4.2))
+    ax = fig.subplots()
     _safe_set_axes(ax, material, w_safe)
     for i, (label, run) in enumerate(runs.items()):
         s = run.states
@@ -84,12 +83,12 @@ def plot_trajectory(
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def plot_form_comparison(path: Path, t: np.ndarray, runs: dict[str, ShieldedRun]) -> None:
     """``h`` near the boundary under each form: the paper's literal one leaves the safe set."""
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig = Figure(figsize=(10, 3.8))
+    axs = fig.subplots(1, 2)
     for i, (label, run) in enumerate(runs.items()):
         axs[0].plot(t, run.h[:-1], color=f"C{i}", label=f"{label} (min h = {run.h.min():.3g})")
         axs[1].plot(t, run.u_safe / 1000, color=f"C{i}", label=label)
@@ -104,4 +103,3 @@ def plot_form_comparison(path: Path, t: np.ndarray, runs: dict[str, ShieldedRun]
     axs[0].set_title("The paper's printed constraint lets h < 0")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)

@@ -18,7 +18,7 @@ from soft_tube_gym.physics import kernels as _physics_kernels
 from soft_tube_gym.physics._numba_cache import invalidate_if_stale
 from soft_tube_gym.physics.kernels import strain_energy
 
-invalidate_if_stale(__file__, [_physics_kernels.__file__])
+invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._materials.__file__])
 
 #: Observation layout (all float32).
 OBS_NAMES = (

@@ -16,7 +16,13 @@ import math
 import numba as nb
 import numpy as np
 
+from soft_tube_gym.physics import materials as _materials
+from soft_tube_gym.physics._numba_cache import invalidate_if_stale
 from soft_tube_gym.physics.materials import KIND_GENT, KIND_MOONEY_RIVLIN
+
+# the material kind codes are frozen into the compiled code: a change to materials.py must
+# drop this module's cache (numba only watches this file)
+invalidate_if_stale(__file__, [_materials.__file__])
 
 P_KIND, P_C0, P_C1, P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z, P_IMT, P_IMZ = range(12)
 P_SIZE = 12

@@ -1,0 +1,57 @@
+"""Small defects found by review: import side effects, the numba cache guard, sweep draws."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+def test_plot_modules_do_not_switch_the_matplotlib_backend() -> None:
+    """They used to call matplotlib.use("Agg") at import, which broke render_mode="human"
+    when imported first."""
+    code = (
+        "import matplotlib\n"
+        "matplotlib.use('svg')\n"
+        "import shields.plots, agents.plots\n"
+        "print(matplotlib.get_backend())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env={}
+    )
+    assert out.stdout.strip() == "svg"
+
+
+def test_plots_still_write_figures(tmp_path: Path) -> None:
+    from shields import plots
+    from soft_tube_gym.physics import TubeParams
+
+    plots.plot_safe_set(tmp_path / "s.png", TubeParams().material, 7900.0)
+    assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_numba_cache_guard_watches_materials() -> None:
+    """The material kind codes are compiled into the physics kernels: their cache must be
+    keyed on materials.py too (the stamp holds the digest of the watched sources)."""
+    from soft_tube_gym.physics import kernels, materials
+
+    stamp = Path(kernels.__file__).parent / "__pycache__" / "kernels.deps.sha256"
+    want = hashlib.sha256(Path(materials.__file__).read_bytes()).hexdigest()
+    assert stamp.read_text() == want
+
+
+def test_random_sweep_draws_distinct_trials() -> None:
+    from agents.sweep import SweepError, trial_key, trials
+
+    cfg = {
+        "search": "random",
+        "num_samples": 6,
+        "space": {"seed": [0, 1, 2], "algo": ["ppo", "sac"]},
+    }
+    points = trials(cfg)
+    assert len({trial_key(p) for p in points}) == 6
+    with pytest.raises(SweepError, match="num_samples=7 exceeds the 6 distinct points"):
+        trials({**cfg, "num_samples": 7})
