@@ -55,3 +55,27 @@ def test_random_sweep_draws_distinct_trials() -> None:
     assert len({trial_key(p) for p in points}) == 6
     with pytest.raises(SweepError, match="num_samples=7 exceeds the 6 distinct points"):
         trials({**cfg, "num_samples": 7})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "names"),
+    [
+        ({"randomize": True}, ["randomize", "{'mu': 0.2, 'eta': 0.5}"]),
+        ({"randomize": ["mu"]}, ["randomize", "mapping"]),
+        ({"material_params": "x"}, ["material_params", "mu_pa"]),
+        ({"material_params": {"foo": 1.0}}, ["material_params", "foo", "mu_pa"]),
+        ({"material": "gent", "material_params": {"mu": 1.0}}, ["'mu'", "jm", "mu_pa"]),
+        ({"geometry": {"radius": 1.0}}, ["geometry", "radius", "inner_radius_m"]),
+    ],
+)
+def test_bad_make_keywords_are_named_with_their_valid_form(kwargs: dict, names: list) -> None:
+    """Every gym.make keyword of a wrong type or with unknown keys gets a ValueError that names
+    it and its valid form (was: a raw TypeError such as 'bool' object is not iterable)."""
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+
+    with pytest.raises(ValueError) as err:
+        gym.make("soft_tube_gym/SoftTube-v0", **kwargs)
+    for name in names:
+        assert name in str(err.value), (name, str(err.value))

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
@@ -49,13 +50,19 @@ def make_material(material: str | StrainEnergy, material_params: dict | None) ->
         "mooney_rivlin": {"c1_pa": 0.4 * CALIBRATED_MU_PA, "c2_pa": 0.1 * CALIBRATED_MU_PA},
         "gent": {"mu_pa": CALIBRATED_MU_PA, "jm": 10.0},
     }
-    kwargs = {**defaults[material], **(material_params or {})}
-    try:
-        return MATERIALS[material](**kwargs)
-    except TypeError as e:
+    if material_params is not None and not isinstance(material_params, Mapping):
         raise ValueError(
-            f"material_params {material_params!r} do not fit {material!r}: {e}"
-        ) from None
+            f"material_params must be a mapping of the {material!r} constants "
+            f"(keys {sorted(defaults[material])}), got {material_params!r}"
+        )
+    unknown = sorted(set(material_params or {}) - set(defaults[material]))
+    if unknown:
+        raise ValueError(
+            f"material_params has keys {unknown} that {material!r} does not take; its keys "
+            f"are {sorted(defaults[material])}"
+        )
+    kwargs = {**defaults[material], **(material_params or {})}
+    return MATERIALS[material](**kwargs)
 
 
 @dataclass(frozen=True)
@@ -85,7 +92,11 @@ class SoftTubeConfig:
         geometry = self.geometry
         if geometry is None:
             geometry = TubeGeometry()
-        elif isinstance(geometry, dict):
+        elif isinstance(geometry, Mapping):
+            valid = [f.name for f in fields(TubeGeometry)]
+            unknown = sorted(set(geometry) - set(valid))
+            if unknown:
+                raise ValueError(f"geometry has unknown keys {unknown}; its keys are {valid}")
             geometry = TubeGeometry(**geometry)
         elif not isinstance(geometry, TubeGeometry):
             raise ValueError(f"geometry must be a TubeGeometry or dict, got {geometry!r}")
@@ -129,6 +140,11 @@ class SoftTubeConfig:
         if arp < 0:
             raise ValueError(f"action_rate_penalty must be >= 0, got {self.action_rate_penalty!r}")
         object.__setattr__(self, "action_rate_penalty", arp)
+        if self.randomize is not None and not isinstance(self.randomize, Mapping):
+            raise ValueError(
+                "randomize must be a mapping of fractions, e.g. {'mu': 0.2, 'eta': 0.5} "
+                f"(keys {RANDOMIZABLE}), got {self.randomize!r}"
+            )
         rnd = dict(self.randomize or {})
         for key, frac in rnd.items():
             if key not in RANDOMIZABLE:
