@@ -79,3 +79,15 @@ def test_bad_make_keywords_are_named_with_their_valid_form(kwargs: dict, names: 
         gym.make("soft_tube_gym/SoftTube-v0", **kwargs)
     for name in names:
         assert name in str(err.value), (name, str(err.value))
+
+
+def test_license_is_declared_as_spdx_and_shipped() -> None:
+    """The deprecated license table (three setuptools warnings per install) is an SPDX string
+    now, and the LICENSE file it names exists and matches it."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    assert project["license"] == "MIT"
+    assert project["license-files"] == ["LICENSE"]
+    assert (root / "LICENSE").read_text().startswith("MIT License")
