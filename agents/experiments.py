@@ -24,7 +24,7 @@ import yaml
 
 #: Training budgets in control steps (chosen to fit the 2-core machine; see the README).
 STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000}
-#: Ablations of the agents issue: SAC/TD3 with the executed action in the replay buffer,
+#: The ablations: SAC/TD3 with the executed action in the replay buffer,
 #: and with an intervention penalty.
 ABLATIONS = {
     "executed_action": {"store_executed_action": True},

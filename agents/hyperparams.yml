@@ -1,7 +1,7 @@
 # Default hyperparameters for SoftTube-v0, in the style of rl-baselines3-zoo.
 # Keys are passed to the SB3 constructor; `n_envs` is the number of batched tubes and
 # `policy_kwargs` is evaluated from this YAML as a plain mapping (no Python code is run).
-# Chosen by short searches on the tuning targets (seeds 0-2), see the agents README section.
+# Chosen by short searches on the tuning targets (seeds 0-2), see the README section "Agents and results".
 ppo:
   n_envs: 8
   policy: MlpPolicy

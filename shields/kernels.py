@@ -881,7 +881,7 @@ def shielded_hold_rows(
 ) -> None:
     """:func:`shielded_hold` for rows ``i0 <= i < i1`` of ``S`` (N, 4); ``stats`` (N, 8).
 
-    ``P_plant``, ``P_model``: (1, 10) shared, or (N, 10) one row per tube.
+    ``P_plant``, ``P_model``: (1, P_SIZE) shared, or (N, P_SIZE) one row per tube.
     """
     m = B.shape[0]
     a = np.empty(2 * m)
@@ -933,7 +933,7 @@ def shielded_hold_batch(
 ) -> None:
     """:func:`shielded_hold` for every row of ``S`` (N, 4), on one thread.
 
-    ``P_plant`` and ``P_model`` are (1, 10) (shared) or (N, 10) (one row per tube).
+    ``P_plant`` and ``P_model`` are (1, P_SIZE) (shared) or (N, P_SIZE) (one row per tube).
     """
     shielded_hold_rows(
         P_plant,

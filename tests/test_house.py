@@ -91,3 +91,27 @@ def test_license_is_declared_as_spdx_and_shipped() -> None:
     assert project["license"] == "MIT"
     assert project["license-files"] == ["LICENSE"]
     assert (root / "LICENSE").read_text().startswith("MIT License")
+
+
+STALE = ("(N, 10)", "(1, 10)", "N,10", "agents issue", "about 1.68", "agents README section")
+
+
+def test_no_stale_facts_in_the_sources() -> None:
+    root = Path(__file__).resolve().parents[1]
+    files = [
+        p
+        for folder in ("soft_tube_gym", "shields", "agents", "bench")
+        for p in (root / folder).rglob("*")
+        if p.suffix in (".py", ".yml")
+    ]
+    hits = [(p.name, s) for p in files for s in STALE if s in p.read_text()]
+    assert hits == []
+
+
+def test_env_docstring_states_the_reachable_limit() -> None:
+    from agents.baselines import StaticInverse
+    from soft_tube_gym.envs.soft_tube import SoftTubeEnv
+    from soft_tube_gym.physics import TubeParams
+
+    lam = StaticInverse.build(TubeParams()).max_safe_stretch(7900.0)
+    assert f"about {lam:.3f}" in SoftTubeEnv.__doc__

@@ -66,7 +66,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     (about 1/6500 s) is resolved by the physics step, not by the agent.
 
     The target ``lam_t*`` is piecewise constant (segments of 0.5-1.5 s) drawn from
-    ``target_range = (1.0, 2.0)``. Targets above about 1.68 lie outside the material-safe set
+    ``target_range = (1.0, 2.0)``. Targets above about 1.705 lie outside the material-safe set
     ``W <= W_safe`` at equilibrium: a safe agent must learn to approach the boundary and stay.
 
     ## Action Space

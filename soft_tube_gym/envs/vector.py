@@ -16,7 +16,7 @@ from soft_tube_gym.envs.config import ShieldingProtocolMixin, SoftTubeConfig
 from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
 
-#: ``fn(P (N,10), S (N,4), U (N,), dt, n, w_safe)``
+#: ``fn(P (N, P_SIZE), S (N, 4), U (N,), dt, n, w_safe)``
 #: ``-> (S', w_max, n_unsafe, ok, u_last, u_mean, extras)``
 BatchIntegrator = Callable[..., tuple[Any, ...]]
 

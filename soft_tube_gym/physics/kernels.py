@@ -4,7 +4,8 @@ The kernels work on plain floats and on the packed parameter vector of
 :meth:`soft_tube_gym.physics.params.TubeParams.packed`, whose indices are the ``P_*`` constants
 below. Scalar kernels (one state, returned as a tuple) are for the single environment and the
 shield; ``*_batch`` kernels loop over rows of an ``(N, 4)`` array, each row with its own
-parameter row (``P`` of shape ``(N, 10)``) or one shared row (``P`` of shape ``(1, 10)``).
+parameter row (``P`` of shape ``(N, P_SIZE)``, ``P_SIZE = 12``) or one shared row (``P`` of shape
+``(1, P_SIZE)``).
 They implement exactly the arithmetic of :mod:`soft_tube_gym.physics.dynamics`; the tests check
 the two against each other.
 """
@@ -277,7 +278,8 @@ def hold_batch(
     n_unsafe: np.ndarray,
     ok: np.ndarray,
 ) -> None:
-    """:func:`hold` for every row of ``S`` (N, 4); parameters per row or shared (``P`` (1, 10))."""
+    """:func:`hold` for every row of ``S`` (N, 4); parameters per row or shared (``P``
+    (1, P_SIZE))."""
     hold_rows(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok, 0, S.shape[0])
 
 
