@@ -59,8 +59,14 @@ def run_one(out: Path, cfg: dict) -> Path:
     return out
 
 
+def sample_std(values: list[float]) -> float:
+    """The sample standard deviation (``ddof=1``); NaN for fewer than two values."""
+    return float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
+
+
 def summarise(runs: dict[str, list[Path]], out: Path) -> None:
-    """Aggregate metrics.json of every run: mean and std over seeds per policy."""
+    """Aggregate metrics.json of every run: mean and sample standard deviation (ddof=1) over
+    seeds per policy."""
     rows: dict[str, dict[str, list[float]]] = {}
     for group, paths in runs.items():
         for path in paths:
@@ -94,12 +100,12 @@ def summarise(runs: dict[str, list[Path]], out: Path) -> None:
     ]
     with (out / "summary.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["policy", "n"] + [f"{k}_{s}" for k in keys for s in ("mean", "std")])
+        w.writerow(["policy", "n"] + [f"{k}_{s}" for k in keys for s in ("mean", "sample_std")])
         for name, d in rows.items():
             n = len(d["tracking_rmse"])
             w.writerow(
                 [name, n]
-                + [f"{f(d[k]):.6g}" if k in d else "" for k in keys for f in (np.mean, np.std)]
+                + [f"{f(d[k]):.6g}" if k in d else "" for k in keys for f in (np.mean, sample_std)]
             )
     lines = [
         "| policy | seeds | tracking RMSE | RMSE vs reachable | unsafe physics steps, "
@@ -111,7 +117,9 @@ def summarise(runs: dict[str, list[Path]], out: Path) -> None:
         def cell(k: str, fmt: str = ".4f", d: dict[str, list[float]] = d) -> str:
             if k not in d:
                 return "-"
-            return f"{np.mean(d[k]):{fmt}} ± {np.std(d[k]):{fmt}}"
+            if len(d[k]) < 2:  # one seed (or a deterministic baseline): no spread to show
+                return f"{np.mean(d[k]):{fmt}}"
+            return f"{np.mean(d[k]):{fmt}} ± {sample_std(d[k]):{fmt}}"
 
         lines.append(
             f"| {name} | {len(d['tracking_rmse'])} | {cell('tracking_rmse')} | "
@@ -119,6 +127,8 @@ def summarise(runs: dict[str, list[Path]], out: Path) -> None:
             f"{cell('unsafe_physics_steps', '.0f')} | {cell('intervention_rate', '.3f')} "
             f"| {cell('train_wall_s', '.0f')} |"
         )
+    lines.append("")
+    lines.append("Mean ± sample standard deviation (ddof=1) over seeds.")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

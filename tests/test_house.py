@@ -115,3 +115,27 @@ def test_env_docstring_states_the_reachable_limit() -> None:
 
     lam = StaticInverse.build(TubeParams()).max_safe_stretch(7900.0)
     assert f"about {lam:.3f}" in SoftTubeEnv.__doc__
+
+
+def test_experiment_summary_uses_the_sample_std(tmp_path: Path) -> None:
+    import json
+
+    import numpy as np
+
+    from agents.experiments import summarise
+
+    runs = {}
+    values = [0.10, 0.11, 0.13]
+    for seed, v in enumerate(values):
+        folder = tmp_path / f"ppo-s{seed}"
+        folder.mkdir()
+        metrics = {"PPO shielded": {"tracking_rmse": v, "reachable_rmse": v / 2}}
+        metrics["PID + feedforward, shielded"] = {"tracking_rmse": 0.1035}
+        (folder / "metrics.json").write_text(json.dumps(metrics))
+        runs.setdefault("", []).append(folder)
+    summarise(runs, tmp_path)
+    md = (tmp_path / "summary.md").read_text()
+    assert f"{np.mean(values):.4f} ± {np.std(values, ddof=1):.4f}" in md
+    assert "sample standard deviation (ddof=1)" in md
+    assert "| 0.1035 |" in md  # a single value shows no spread
+    assert "sample_std" in (tmp_path / "summary.csv").read_text()
