@@ -28,11 +28,17 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from agents import plots
-from agents.baselines import MaxPressurePolicy, PIDPolicy
+from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
 from agents.callbacks import SafetyMonitor, TrainingHistory
 from agents.config import ConfigError, TrainConfig, parse_args
 from agents.evaluate import evaluate, sb3_policy
-from agents.factory import load_hyperparams, load_model, make_model, make_vec_env
+from agents.factory import (
+    check_hyperparams,
+    load_hyperparams,
+    load_model,
+    make_model,
+    make_vec_env,
+)
 from agents.tune_pid import load_gains
 from soft_tube_gym.envs.config import SoftTubeConfig
 
@@ -173,15 +179,47 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
     return model, monitor.history, wall
 
 
+def preflight(cfg: TrainConfig) -> None:
+    """Build, once, everything the run will need, so that a bad value costs one line and
+    nothing written: the environment and the shield, the evaluation baselines (the static
+    inverse must have an equilibrium branch for the material), the hyperparameters (unknown
+    keys refused by name) and the model itself. Raises ``ValueError`` (or ``TypeError``)."""
+    from shields import MaterialSafetyShield
+    from soft_tube_gym.envs.soft_tube import SoftTubeEnv
+
+    MaterialSafetyShield(SoftTubeEnv(**cfg.env), **cfg.shield_kwargs)
+    env_cfg = SoftTubeConfig(**cfg.env)
+    inverse = StaticInverse.build(env_cfg.params)
+    PIDPolicy(
+        env_cfg.params,
+        **load_gains(),
+        pressure_range=env_cfg.pressure_range_pa,
+        control_period_s=env_cfg.control_period_s,
+        inverse=inverse,
+    )
+    hp = load_hyperparams(cfg.algo)
+    hp.update(cfg.hyperparams)
+    check_hyperparams(cfg.algo, hp)
+    kwargs = {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty}
+    env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None)
+    try:
+        make_model(
+            cfg.algo,
+            env,
+            cfg.seed,
+            {k: v for k, v in hp.items() if k != "n_envs"},
+            store_executed_action=cfg.store_executed_action,
+            pressure_range=env_cfg.pressure_range_pa,
+        )
+    finally:
+        env.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     # 1. configuration -------------------------------------------------------------------------
     try:
         cfg = parse_args(argv)
-        # env and shield kwargs are checked before anything is written
-        from shields import MaterialSafetyShield
-        from soft_tube_gym.envs.soft_tube import SoftTubeEnv
-
-        MaterialSafetyShield(SoftTubeEnv(**cfg.env), **cfg.shield_kwargs)
+        preflight(cfg)  # everything the run needs is built before anything is written
     except (ConfigError, ValueError, TypeError) as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2

@@ -17,6 +17,21 @@ from soft_tube_gym.physics.dynamics import elastic_force, pressure_force
 from soft_tube_gym.physics.params import TubeParams
 
 
+def _finite_bracket(f, lo: float, hi: float) -> tuple[float, float]:
+    """Shrink ``[lo, hi]`` towards 1 until ``f`` is finite at both ends: a limited-chain
+    model (Gent) has no finite energy beyond its limit, where ``f`` is NaN or infinite."""
+    with np.errstate(all="ignore"):
+        for _ in range(60):
+            if np.isfinite(f(hi)):
+                break
+            hi = 1.0 + 0.5 * (hi - 1.0)
+        for _ in range(60):
+            if np.isfinite(f(lo)):
+                break
+            lo = 1.0 - 0.5 * (1.0 - lo)
+    return lo, hi
+
+
 @dataclass(frozen=True)
 class StaticInverse:
     """The pressure that holds ``lam_t`` at equilibrium, tabulated.
@@ -43,8 +58,9 @@ class StaticInverse:
                 fe, fx = elastic_force(params, lam), pressure_force(params, lam)
                 return float(fe[1] - fx[1] * fe[0] / fx[0])
 
+            lo, hi = _finite_bracket(axial, 0.3, 3.0)
             try:
-                lz = brentq(axial, 0.3, 3.0, xtol=1e-13)
+                lz = brentq(axial, lo, hi, xtol=1e-13)
             except ValueError:
                 break
             lam = np.array([lt, lz])
@@ -55,6 +71,12 @@ class StaticInverse:
             lz_out.append(lz)
             u_out.append(u)
             w_out.append(float(params.material.energy(lt, lz)))
+        if len(lt_out) < 2:
+            raise ValueError(
+                f"the static inverse (the PID's feedforward) found no equilibrium branch for "
+                f"this tube ({params.material!r}): no lam_z in (0.3, 3) balances the forces "
+                "at lam_t = 1"
+            )
         return cls(np.array(lt_out), np.array(lz_out), np.array(u_out), np.array(w_out))
 
     def pressure(self, lam_t: float) -> float:

@@ -81,6 +81,30 @@ class TD3Executed(_ExecutedActionMixin, TD3):
     """TD3 storing the shield's executed action."""
 
 
+#: Keys of hyperparams.yml that are not SB3 constructor arguments.
+EXTRA_KEYS = ("policy", "n_envs", "action_noise_std")
+
+
+def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
+    """Refuse, before any work, a hyperparameter the algorithm does not take (a typo such as
+    ``learning_rat``): a ``ValueError`` naming the key, the closest valid one and all of them."""
+    import difflib
+    import inspect
+
+    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    if algo not in classes:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    valid = set(inspect.signature(classes[algo].__init__).parameters) - {"self", "env"}
+    valid |= set(EXTRA_KEYS)
+    for key in hyperparams:
+        if key not in valid:
+            close = difflib.get_close_matches(key, sorted(valid), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(
+                f"hyperparams: {algo} takes no {key!r}{hint}; valid keys: {sorted(valid)}"
+            )
+
+
 def make_model(
     algo: str,
     env: VecEnv,

@@ -236,3 +236,42 @@ def test_resumed_ppo_run_equals_an_uninterrupted_one(tmp_path) -> None:
     b = load_model("ppo", resumed / "model.zip").policy.state_dict()
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+
+def test_gent_with_a_low_chain_limit_trains_and_evaluates(tmp_path) -> None:
+    """Gent jm = 5 used to train for minutes, then crash in evaluation (an empty static-inverse
+    table: the root bracket reached past the Gent limit) and leave a half-written folder."""
+    from agents.baselines import StaticInverse
+    from soft_tube_gym.envs.config import SoftTubeConfig
+
+    env = {"material": "gent", "material_params": {"jm": 5.0}}
+    inverse = StaticInverse.build(SoftTubeConfig(**env).params)
+    assert inverse.lam_t.size > 100 and 1.5 < inverse.max_safe_stretch(7900.0) < 1.705
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=64, n_envs=2, hyperparams=TINY["ppo"], env=env)
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 0
+    assert "PID + feedforward, shielded" in json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        ({"hyperparams": {"learning_rat": 1e-3}}, ["learning_rat", "'learning_rate'"]),
+        ({"algo": "sac", "hyperparams": {"buffer": 100}}, ["buffer", "buffer_size"]),
+        ({"env": {"material": "gent", "material_params": {"jm": "x"}}}, ["jm"]),
+    ],
+)
+def test_bad_values_are_refused_before_anything_is_written(
+    tmp_path, capsys, extra: dict, words: list
+) -> None:
+    """A hyperparameter typo used to give a raw TypeError after config.yaml was written."""
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=64, n_envs=2, **extra)
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("train.py: error:") and err.count("\n") == 1, err
+    for word in words:
+        assert word in err, (word, err)
+    assert not out.exists()
