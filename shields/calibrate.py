@@ -15,8 +15,8 @@ residual:
 The qualitative features (shield inactive before 0.5 s, axial stretch decreasing while active,
 still settling at 1 s, ``h >= 0``) are checked on the result and printed. ``rho`` is the
 datasheet density and is not fitted. A coarse grid seeds the solver, so the result does not
-depend on a hand-picked start. ``--write`` puts the result into
-``soft_tube_gym/physics/params.py``.
+depend on a hand-picked start. ``--write`` puts the result into the data file the package
+reads, ``soft_tube_gym/physics/calibration.json`` (never into source).
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import sys
 from pathlib import Path
 
@@ -33,7 +32,7 @@ from scipy.optimize import least_squares
 
 from shields.scenario import run_paper_scenario, scenario_features
 from soft_tube_gym.physics.materials import NeoHookean
-from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.physics.params import CALIBRATION_FILE, TubeParams
 
 TARGET_PEAK_PA = 6000.0
 TARGET_PLATEAU_PA = 1500.0
@@ -80,29 +79,17 @@ def calibrate() -> dict[str, object]:
     }
 
 
-def write_params(result: dict, path: Path) -> None:
-    """Replace the calibration block of the parameters module with ``result``."""
-    text = path.read_text()
-    res = {k: round(v, 6) for k, v in result["residuals"].items()}
-    block = (
-        "# --- calibration result (python -m shields.calibrate), see module docstring ---\n"
-        "#: Shear modulus of Ecoflex 00-50 in Pa. Source: calibration (not stated in the paper).\n"
-        f"CALIBRATED_MU_PA: float = {result['mu_pa']!r}\n"
-        "#: Linear viscous damping coefficient in Pa*s. Source: calibration (not stated in the "
-        "paper).\n"
-        f"CALIBRATED_ETA_PA_S: float = {result['eta_pa_s']!r}\n"
-        "#: Residual of each SPEC section-5 feature at the calibrated values (dimensionless).\n"
-        f"CALIBRATION_RESIDUALS: dict[str, float] = {res!r}\n"
-    )
-    new, n = re.subn(
-        r"# --- calibration result.*?CALIBRATION_RESIDUALS: dict\[str, float\] = \{.*?\}\n",
-        block,
-        text,
-        flags=re.S,
-    )
-    if n != 1:
-        raise RuntimeError(f"calibration block not found in {path}")
-    path.write_text(new)
+def write_calibration(result: dict, path: Path = CALIBRATION_FILE) -> None:
+    """Write ``result`` as the calibration data file the package reads (JSON; never source)."""
+    data = {
+        "source": "python -m shields.calibrate --write",
+        "mu_pa": result["mu_pa"],
+        "eta_pa_s": result["eta_pa_s"],
+        "residuals": {k: round(v, 6) for k, v in result["residuals"].items()},
+    }
+    tmp = Path(path).with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,7 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--write", action="store_true", help="write the result into params.py")
+    ap.add_argument(
+        "--write", action="store_true", help="write the result into the package's calibration.json"
+    )
     ap.add_argument("--json", type=Path, help="also write the result as JSON to this file")
     args = ap.parse_args(argv)
     result = calibrate()
@@ -124,9 +113,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     if args.write:
-        target = Path(__file__).resolve().parent.parent / "soft_tube_gym" / "physics" / "params.py"
-        write_params(result, target)
-        print(f"wrote {target}")
+        try:
+            write_calibration(result)
+        except OSError as e:
+            print(
+                f"error: cannot write {CALIBRATION_FILE} ({e}); keep the result with --json FILE",
+                file=sys.stderr,
+            )
+            return 2
+        print(f"wrote {CALIBRATION_FILE}")
     return 0 if all(result["checks"].values()) else 1
 
 

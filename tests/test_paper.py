@@ -235,3 +235,26 @@ def test_force_leaves_no_stale_figure(tmp_path: Path, capsys: pytest.CaptureFixt
     _run(folder, "--force")
     assert not (folder / "form_comparison.png").exists()
     assert "form_comparison.png" not in capsys.readouterr().out
+
+
+def test_calibration_is_written_as_data_never_source(tmp_path: Path) -> None:
+    """``--write`` used to rewrite params.py by regex (in site-packages on a normal install);
+    it writes the JSON file the package reads, and the package's constants come from it."""
+    from soft_tube_gym.physics import params
+
+    assert calibrate.CALIBRATION_FILE == params.CALIBRATION_FILE
+    assert params.CALIBRATION_FILE.suffix == ".json" and params.CALIBRATION_FILE.is_file()
+    assert params.load_calibration() == (
+        CALIBRATED_MU_PA,
+        CALIBRATED_ETA_PA_S,
+        CALIBRATION_RESIDUALS,
+    )
+    source_before = Path(params.__file__).read_text()
+    result = {"mu_pa": 1.0e4, "eta_pa_s": 5.0e3, "residuals": {"peak": 0.1234567}}
+    target = tmp_path / "calibration.json"
+    calibrate.write_calibration(result, target)
+    assert params.load_calibration(target) == (1.0e4, 5.0e3, {"peak": 0.123457})
+    assert Path(params.__file__).read_text() == source_before
+    target.write_text("{")
+    with pytest.raises(ValueError, match="malformed"):
+        params.load_calibration(target)

@@ -14,25 +14,39 @@ Every default states its source:
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from soft_tube_gym.physics.materials import NeoHookean, StrainEnergy
 
-# --- calibration result (python -m shields.calibrate), see module docstring ---
-#: Shear modulus of Ecoflex 00-50 in Pa. Source: calibration (not stated in the paper).
-CALIBRATED_MU_PA: float = 14090.0
-#: Linear viscous damping coefficient in Pa*s. Source: calibration (not stated in the paper).
-CALIBRATED_ETA_PA_S: float = 8218.0
-#: Residual of each SPEC section-5 feature at the calibrated values (dimensionless).
-CALIBRATION_RESIDUALS: dict[str, float] = {
-    "peak": 0.0007,
-    "plateau": -0.005333,
-    "order_of_magnitude": 0.045318,
-}
+#: The calibration result, as data: written by ``python -m shields.calibrate --write``.
+CALIBRATION_FILE = Path(__file__).with_name("calibration.json")
+
+
+def load_calibration(path: Path = CALIBRATION_FILE) -> tuple[float, float, dict[str, float]]:
+    """``(mu in Pa, eta in Pa*s, residuals)`` from a calibration file (JSON)."""
+    try:
+        data = json.loads(Path(path).read_text())
+        return (
+            float(data["mu_pa"]),
+            float(data["eta_pa_s"]),
+            {str(k): float(v) for k, v in data["residuals"].items()},
+        )
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise ValueError(f"calibration file {str(path)!r} is missing or malformed: {e}") from None
+
+
+# --- the calibration result (python -m shields.calibrate), see module docstring ---
+#: Shear modulus of Ecoflex 00-50 in Pa (calibration.json). Source: calibration (not stated in
+#: the paper). Linear viscous damping coefficient in Pa*s (calibration.json). Source:
+#: calibration (not stated in the paper). Residual of each feature of the paper's run at the
+#: calibrated values (dimensionless).
+CALIBRATED_MU_PA, CALIBRATED_ETA_PA_S, CALIBRATION_RESIDUALS = load_calibration()
 
 
 def _check_positive_finite(owner: str, name: str, value: Any) -> float:
