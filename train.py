@@ -39,6 +39,7 @@ from agents.factory import (
     make_model,
     make_vec_env,
 )
+from agents.progress import TrainingProgress
 from agents.tune_pid import load_gains
 from soft_tube_gym.envs.config import SoftTubeConfig
 
@@ -156,16 +157,21 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
         )
         reset = True
     remaining = cfg.total_steps - model.num_timesteps
-    callbacks = CallbackList(
-        [monitor, Checkpointer(out / "checkpoints", cfg.checkpoint_freq, monitor)]
-    )
+    parts: list[BaseCallback] = [
+        monitor,
+        Checkpointer(out / "checkpoints", cfg.checkpoint_freq, monitor),
+    ]
+    if cfg.progress:
+        label = f"{cfg.algo.upper()} {'shielded' if shield else 'unshielded'}"
+        parts.append(TrainingProgress(remaining, label))
+    callbacks = CallbackList(parts)
     t0 = time.perf_counter()
     if remaining > 0:
         try:
             model.learn(
                 remaining,
                 callback=callbacks,
-                progress_bar=cfg.progress,
+                progress_bar=False,
                 reset_num_timesteps=reset,
                 tb_log_name="shielded" if shield else "unshielded",
             )

@@ -275,3 +275,26 @@ def test_bad_values_are_refused_before_anything_is_written(
     for word in words:
         assert word in err, (word, err)
     assert not out.exists()
+
+
+def test_progress_counts_the_real_steps_and_logs_lines_off_a_terminal() -> None:
+    """Off a terminal the bar used to appear only at 100 %, and it read 301,056/300,000."""
+    import io
+
+    from gymnasium.vector import AutoresetMode
+    from stable_baselines3 import PPO
+
+    from agents import SB3VecEnvAdapter
+    from agents.progress import TrainingProgress
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+    venv = SB3VecEnvAdapter(SoftTubeVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.SAME_STEP))
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    log = io.StringIO()  # not a terminal
+    progress = TrainingProgress(100, "PPO test", stream=log, every=0.25)
+    model.learn(100, callback=progress)
+    lines = log.getvalue().splitlines()
+    assert lines[0] == "[progress] PPO test (100 asked, in whole rollouts of 64 steps): 128 steps"
+    assert [ln.split("(")[1].split(")")[0] for ln in lines[1:]] == ["25 %", "50 %", "75 %", "100 %"]
+    assert "128/128 steps" in lines[-1]
+    assert model.num_timesteps == 128
