@@ -136,7 +136,13 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
     env_cfg = SoftTubeConfig(**cfg.env)
     monitor = SafetyMonitor(substeps=env_cfg.substeps)
     if cfg.resume is not None and shield == cfg.shield:
-        model = load_model(cfg.algo, cfg.resume, env)
+        model = load_model(
+            cfg.algo,
+            cfg.resume,
+            env,
+            store_executed_action=cfg.store_executed_action,
+            pressure_range=env_cfg.pressure_range_pa,
+        )
         hist_file = cfg.resume.with_suffix(".history.json")
         if hist_file.is_file():
             monitor.history = TrainingHistory(**json.loads(hist_file.read_text()))
@@ -240,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 2
         try:  # a corrupt or incompatible checkpoint is refused before anything is written
-            load_model(cfg.algo, cfg.resume)
+            load_model(cfg.algo, cfg.resume, store_executed_action=cfg.store_executed_action)
         except Exception as e:  # noqa: BLE001  (SB3 raises many kinds for a bad zip)
             print(
                 f"train.py: error: could not train from checkpoint {str(cfg.resume)!r}: "

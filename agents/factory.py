@@ -139,9 +139,26 @@ def make_model(
     return model
 
 
-def load_model(algo: str, path: Path, env: VecEnv | None = None) -> BaseAlgorithm:
-    """Load a saved model (a pickle-based SB3 zip: only from trusted sources)."""
-    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+def load_model(
+    algo: str,
+    path: Path,
+    env: VecEnv | None = None,
+    store_executed_action: bool = False,
+    pressure_range: tuple[float, float] = (-2000.0, 8000.0),
+) -> BaseAlgorithm:
+    """Load a saved model (a pickle-based SB3 zip: only from trusted sources).
+
+    ``store_executed_action`` (SAC, TD3) loads the variant that stores the shield's executed
+    action, as :func:`make_model` built it: a resumed run keeps the original's option.
+    """
+    classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
     if algo not in classes:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    return classes[algo].load(path, env=env, device="cpu")
+    if store_executed_action:
+        if algo == "ppo":
+            raise ValueError("store_executed_action applies to sac and td3 only, not ppo")
+        classes = {"sac": SACExecuted, "td3": TD3Executed}
+    model = classes[algo].load(path, env=env, device="cpu")
+    if store_executed_action:
+        model.pressure_range = pressure_range  # type: ignore[attr-defined]
+    return model

@@ -298,3 +298,37 @@ def test_progress_counts_the_real_steps_and_logs_lines_off_a_terminal() -> None:
     assert [ln.split("(")[1].split(")")[0] for ln in lines[1:]] == ["25 %", "50 %", "75 %", "100 %"]
     assert "128/128 steps" in lines[-1]
     assert model.num_timesteps == 128
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_resumed_off_policy_run_keeps_store_executed_action(algo: str, tmp_path, monkeypatch):
+    """Resuming SAC/TD3 used to load the plain class and lose store_executed_action."""
+    from agents import factory
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(
+        cfg,
+        algo=algo,
+        total_steps=64,
+        n_envs=2,
+        checkpoint_freq=32,
+        hyperparams=TINY[algo],
+        store_executed_action=True,
+    )
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 0
+    ckpt = sorted((out / "checkpoints").glob("step_*.zip"))[0]
+    loaded = []
+    original = factory.load_model
+
+    def spy(*args, **kwargs):
+        model = original(*args, **kwargs)
+        loaded.append(model)
+        return model
+
+    monkeypatch.setattr(train, "load_model", spy)
+    resumed = tmp_path / "resumed"
+    assert train.main(["--config", str(cfg), "--out", str(resumed), "--resume", str(ckpt)]) == 0
+    executed = {"sac": factory.SACExecuted, "td3": factory.TD3Executed}[algo]
+    assert loaded and all(isinstance(m, executed) for m in loaded)
+    assert loaded[-1].pressure_range == (-2000.0, 8000.0)
