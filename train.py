@@ -191,6 +191,11 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
     return model, monitor.history, wall
 
 
+def _in_comparison(checkpoint: Path, out: Path) -> bool:
+    """Whether ``checkpoint`` belongs to the unshielded comparison (``OUT/unshielded/``)."""
+    return Path(checkpoint).resolve().parent.parent == (out / "unshielded").resolve()
+
+
 def preflight(cfg: TrainConfig) -> None:
     """Build, once, everything the run will need, so that a bad value costs one line and
     nothing written: the environment and the shield, the evaluation baselines (the static
@@ -268,13 +273,33 @@ def main(argv: list[str] | None = None) -> int:
     (out / config_name).write_text(yaml.safe_dump(cfg.to_yaml_dict(), sort_keys=False))
 
     # 3. train the agent, and the same agent without the shield for comparison --------------
+    # (a checkpoint under OUT/unshielded/ resumes the comparison: the main run is complete)
     label = f"{cfg.algo.upper()} {'shielded' if cfg.shield else 'unshielded'}"
-    print(f"[train] {label}: {cfg.total_steps} steps, seed {cfg.seed} -> {out}")
+    comparison = cfg.shield and cfg.compare_unshielded
+    resume_comparison = comparison and cfg.resume is not None and _in_comparison(cfg.resume, out)
     try:
-        model, history, wall = train_one(cfg, cfg.shield, out)
+        if resume_comparison:
+            print(f"[train] {label}: complete in {out}, kept; resuming the comparison")
+            model = load_model(cfg.algo, out / "model.zip")
+            history = TrainingHistory(**json.loads((out / "history.json").read_text()))
+            wall = float(json.loads((out / "train_wall.json").read_text())["wall_s"])
+        else:
+            print(f"[train] {label}: {cfg.total_steps} steps, seed {cfg.seed} -> {out}")
+            model, history, wall = train_one(cfg, cfg.shield, out)
+            (out / "train_wall.json").write_text(json.dumps({"wall_s": wall}))
+        runs = {label: history}
+        walls = {label: wall}
+        other = None
+        if comparison:
+            olabel = f"{cfg.algo.upper()} unshielded"
+            print(f"[train] {olabel} (comparison): {cfg.total_steps} steps")
+            resume = cfg.resume if resume_comparison else None
+            sub = TrainConfig(**{**cfg.__dict__, "resume": resume, "shield": False}).validate()
+            other, runs[olabel], walls[olabel] = train_one(sub, False, out / "unshielded")
     except Interrupted as e:
+        phase = "the unshielded comparison" if _in_comparison(e.checkpoint, out) else label
         print(
-            f"train.py: interrupted; saved {e.checkpoint}. Continue with: "
+            f"train.py: interrupted {phase}; saved {e.checkpoint}. Continue with: "
             f"python train.py --out {out} --resume {e.checkpoint} [same options]",
             file=sys.stderr,
         )
@@ -284,14 +309,6 @@ def main(argv: list[str] | None = None) -> int:
             f"train.py: error: could not train from {cfg.resume or 'scratch'}: {e}", file=sys.stderr
         )
         return 2
-    runs = {label: history}
-    walls = {label: wall}
-    other = None
-    if cfg.shield and cfg.compare_unshielded:
-        olabel = f"{cfg.algo.upper()} unshielded"
-        print(f"[train] {olabel} (comparison): {cfg.total_steps} steps")
-        sub = TrainConfig(**{**cfg.__dict__, "resume": None}).validate()
-        other, runs[olabel], walls[olabel] = train_one(sub, False, out / "unshielded")
 
     # 4. evaluate on the held-out targets, with the baselines ---------------------------------
     print(f"[eval] {cfg.eval_episodes} held-out episodes")

@@ -332,3 +332,53 @@ def test_resumed_off_policy_run_keeps_store_executed_action(algo: str, tmp_path,
     executed = {"sac": factory.SACExecuted, "td3": factory.TD3Executed}[algo]
     assert loaded and all(isinstance(m, executed) for m in loaded)
     assert loaded[-1].pressure_range == (-2000.0, 8000.0)
+
+
+def test_interrupt_in_the_comparison_run_saves_and_resumes_that_phase(
+    tmp_path, monkeypatch, capsys
+):
+    """Ctrl-C during the unshielded comparison used to give a traceback, and its checkpoint
+    would have been resumed into the shielded run."""
+    import hashlib
+
+    from agents.callbacks import SafetyMonitor
+
+    original = SafetyMonitor._on_step
+
+    def interrupt_unshielded(self):
+        if getattr(self, "_phase", None) == "unshielded" and self.num_timesteps >= 100:
+            raise KeyboardInterrupt
+        return original(self)
+
+    real_train_one = train.train_one
+
+    def tag_phase(cfg, shield, out):
+        monkeypatch.setattr(
+            SafetyMonitor, "_phase", "shielded" if shield else "unshielded", raising=False
+        )
+        return real_train_one(cfg, shield, out)
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(
+        cfg,
+        total_steps=256,
+        n_envs=2,
+        checkpoint_freq=1000,
+        hyperparams=TINY["ppo"],
+        compare_unshielded=True,
+    )
+    out = tmp_path / "run"
+    monkeypatch.setattr(train, "train_one", tag_phase)
+    monkeypatch.setattr(SafetyMonitor, "_on_step", interrupt_unshielded)
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted the unshielded comparison" in err and "Traceback" not in err
+    ckpts = sorted((out / "unshielded" / "checkpoints").glob("step_*.zip"))
+    assert len(ckpts) == 1 and (out / "model.zip").is_file()
+    main_model = hashlib.sha256((out / "model.zip").read_bytes()).hexdigest()
+    monkeypatch.setattr(SafetyMonitor, "_on_step", original)
+    assert train.main(["--config", str(cfg), "--out", str(out), "--resume", str(ckpts[0])]) == 0
+    assert hashlib.sha256((out / "model.zip").read_bytes()).hexdigest() == main_model  # kept
+    assert load_model("ppo", out / "unshielded" / "model.zip").num_timesteps >= 256
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert {"PPO shielded", "PPO unshielded"} <= set(metrics)
