@@ -73,15 +73,23 @@ class Checkpointer(BaseCallback):
         return True
 
 
+def _atomic_write(path: Path, write) -> None:
+    """``write(tmp_path)``, then rename onto ``path``: a crash never leaves half a file."""
+    tmp = path.with_name(f".tmp_{path.name}")
+    write(tmp)
+    tmp.replace(path)
+
+
 def save_checkpoint(model: Any, folder: Path, step: int, monitor: SafetyMonitor) -> Path:
-    """``step_N.zip`` (model), ``.history.json``, ``.state.pkl`` (env and generator state)
-    and, off-policy, ``.buffer.pkl``."""
+    """One checkpoint as one unit: ``step_N.history.json``, ``.state.pkl`` (env and generator
+    state), off-policy ``.buffer.pkl``, and the manifest ``.parts.json`` listing them, each
+    written atomically; the model ``step_N.zip`` last, so that a checkpoint exists (its zip is
+    there) only once every part is complete."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"step_{step:09d}.zip"
-    tmp = folder / f".tmp_{step:09d}.zip"
-    model.save(tmp)
-    tmp.replace(path)  # a crash mid-save never leaves a half-written checkpoint behind
-    (folder / f"step_{step:09d}.history.json").write_text(json.dumps(monitor.history.as_dict()))
+    parts = [path.with_suffix(".history.json").name, path.with_suffix(".state.pkl").name]
+    history = json.dumps(monitor.history.as_dict())
+    _atomic_write(path.with_suffix(".history.json"), lambda f: f.write_text(history))
     state = {
         "env": model.get_env().get_state(),
         "last_obs": model._last_obs,
@@ -90,19 +98,37 @@ def save_checkpoint(model: Any, folder: Path, step: int, monitor: SafetyMonitor)
         "numpy_rng": np.random.get_state(),  # noqa: NPY002  (SB3 shuffles with the global one)
         "monitor": monitor.get_state(),
     }
-    with open(folder / f"step_{step:09d}.state.pkl", "wb") as fh:
-        pickle.dump(state, fh)
+    _atomic_write(path.with_suffix(".state.pkl"), lambda f: f.write_bytes(pickle.dumps(state)))
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-        model.save_replay_buffer(folder / f"step_{step:09d}.buffer.pkl")
+        buffer = path.with_suffix(".buffer.pkl")
+        # SB3 appends ".pkl" to a name without it: keep the suffix on the temporary name
+        tmp = buffer.with_name(f".tmp_{buffer.name}")
+        model.save_replay_buffer(tmp)
+        tmp.replace(buffer)
+        parts.append(buffer.name)
+    manifest = json.dumps({"parts": parts})
+    _atomic_write(path.with_suffix(".parts.json"), lambda f: f.write_text(manifest))
+    _atomic_write(path, lambda f: model.save(f))
     return path
 
 
-def restore_state(model: Any, checkpoint: Path, monitor: SafetyMonitor) -> bool:
-    """Restore what :func:`save_checkpoint` saved beside ``checkpoint``; False if absent."""
-    file = checkpoint.with_suffix(".state.pkl")
-    if not file.is_file():
-        return False
-    with open(file, "rb") as fh:
+def check_checkpoint(checkpoint: Path) -> None:
+    """Refuse a checkpoint whose parts are missing (it could not resume exactly)."""
+    manifest = checkpoint.with_suffix(".parts.json")
+    if not manifest.is_file():
+        raise ValueError(
+            f"checkpoint {str(checkpoint)!r} has no {manifest.name}: it is incomplete or not "
+            "written by this train.py, and would not resume exactly"
+        )
+    parts = json.loads(manifest.read_text())["parts"]
+    missing = [name for name in parts if not (checkpoint.parent / name).is_file()]
+    if missing:
+        raise ValueError(f"checkpoint {str(checkpoint)!r} is incomplete: missing {missing}")
+
+
+def restore_state(model: Any, checkpoint: Path, monitor: SafetyMonitor) -> None:
+    """Restore what :func:`save_checkpoint` saved beside ``checkpoint``."""
+    with open(checkpoint.with_suffix(".state.pkl"), "rb") as fh:
         state = pickle.load(fh)  # written by this program next to a checkpoint you chose
     model.get_env().set_state(state["env"])
     model._last_obs = state["last_obs"]
@@ -110,7 +136,6 @@ def restore_state(model: Any, checkpoint: Path, monitor: SafetyMonitor) -> bool:
     torch.set_rng_state(state["torch_rng"])
     np.random.set_state(state["numpy_rng"])  # noqa: NPY002
     monitor.set_state(state["monitor"])
-    return True
 
 
 class Interrupted(Exception):
@@ -250,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"train.py: error: checkpoint {str(cfg.resume)!r} does not exist", file=sys.stderr
             )
             return 2
-        try:  # a corrupt or incompatible checkpoint is refused before anything is written
+        try:  # a corrupt, incomplete or incompatible checkpoint is refused before anything
+            check_checkpoint(cfg.resume)  # is written
             load_model(cfg.algo, cfg.resume, store_executed_action=cfg.store_executed_action)
         except Exception as e:  # noqa: BLE001  (SB3 raises many kinds for a bad zip)
             print(

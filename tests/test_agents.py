@@ -382,3 +382,33 @@ def test_interrupt_in_the_comparison_run_saves_and_resumes_that_phase(
     assert load_model("ppo", out / "unshielded" / "model.zip").num_timesteps >= 256
     metrics = json.loads((out / "metrics.json").read_text())
     assert {"PPO shielded", "PPO unshielded"} <= set(metrics)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_checkpoint_is_one_unit_and_an_incomplete_one_is_refused(algo: str, tmp_path, capsys):
+    """Only the model zip used to be written atomically, and a missing state file silently gave
+    an inexact resume."""
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(
+        cfg, algo=algo, total_steps=192, n_envs=2, checkpoint_freq=32, hyperparams=TINY[algo]
+    )
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 0
+    folder = out / "checkpoints"
+    ckpt = sorted(folder.glob("step_*.zip"))[0]
+    parts = json.loads(ckpt.with_suffix(".parts.json").read_text())["parts"]
+    expect = {".history.json", ".state.pkl"} | ({".buffer.pkl"} if algo == "sac" else set())
+    assert {p[len(ckpt.stem) :] for p in parts} == expect
+    assert not list(folder.glob(".tmp_*"))  # no temporary file is left behind
+    for part in parts:
+        moved = folder / part
+        moved.rename(folder / f"{part}.away")
+        resumed = tmp_path / f"resumed-{part}"
+        code = train.main(["--config", str(cfg), "--out", str(resumed), "--resume", str(ckpt)])
+        assert code == 2 and "incomplete" in capsys.readouterr().err and part
+        assert not resumed.exists()
+        (folder / f"{part}.away").rename(moved)
+    assert (
+        train.main(["--config", str(cfg), "--out", str(tmp_path / "ok"), "--resume", str(ckpt)])
+        == 0
+    )
