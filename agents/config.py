@@ -118,6 +118,48 @@ def load_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
+#: Options a resumed run may set for itself; every other one is the original run's.
+RESUME_OVERRIDES = frozenset(
+    {"out", "resume", "total_steps", "progress", "force", "eval_episodes", "torch_threads",
+     "checkpoint_freq"}
+)  # fmt: skip
+
+
+def run_folder(checkpoint: Path) -> Path:
+    """The run a checkpoint belongs to: ``RUN/checkpoints/step_N.zip`` or, for the unshielded
+    comparison, ``RUN/unshielded/checkpoints/step_N.zip``."""
+    run = checkpoint.resolve().parent.parent
+    if run.name == "unshielded" and (run.parent / "config.yaml").is_file():
+        return run.parent
+    return run
+
+
+def resumed_values(checkpoint: Path, given: dict[str, Any]) -> dict[str, Any]:
+    """The configuration of a resumed run: the original run's ``config.yaml`` (every option),
+    with only :data:`RESUME_OVERRIDES` taken from ``given``; a conflicting option is refused."""
+    if not checkpoint.is_file():
+        raise ConfigError(f"checkpoint {str(checkpoint)!r} does not exist")
+    original_file = run_folder(checkpoint) / "config.yaml"
+    if not original_file.is_file():
+        raise ConfigError(
+            f"could not train from checkpoint {str(checkpoint)!r}: its run folder has no "
+            f"config.yaml ({str(original_file)!r}), so the original configuration is unknown"
+        )
+    original = load_yaml(original_file)
+    conflicts = sorted(
+        k for k, v in given.items() if k not in RESUME_OVERRIDES and original.get(k) != v
+    )
+    if conflicts:
+        detail = ", ".join(f"{k}={given[k]!r} (original {original.get(k)!r})" for k in conflicts)
+        raise ConfigError(
+            f"--resume continues a run with its own configuration ({str(original_file)!r}); "
+            f"these options differ: {detail}. Drop them, or start a new run"
+        )
+    values = {k: v for k, v in original.items() if k not in ("resume", "force")}
+    values.update({k: v for k, v in given.items() if k in RESUME_OVERRIDES})
+    return values
+
+
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
     """Defaults, then ``--config FILE``, then flags (flags win)."""
     ap = argparse.ArgumentParser(
@@ -148,6 +190,8 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     for k, v in vars(args).items():
         if k != "config" and v is not None:
             values[k] = v
+    if values.get("resume") is not None:
+        values = resumed_values(Path(values["resume"]), values)
     try:
         cfg = TrainConfig(**values)
     except TypeError as e:

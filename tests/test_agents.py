@@ -412,3 +412,37 @@ def test_checkpoint_is_one_unit_and_an_incomplete_one_is_refused(algo: str, tmp_
         train.main(["--config", str(cfg), "--out", str(tmp_path / "ok"), "--resume", str(ckpt)])
         == 0
     )
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_resumed_run_has_the_original_configuration(algo: str, tmp_path, capsys) -> None:
+    """A resumed run used to take whatever options were passed again (or the defaults): now it
+    takes every option from the original run's config.yaml, and refuses a conflicting one."""
+    extra = {"store_executed_action": True} if algo != "ppo" else {}
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(
+        cfg,
+        algo=algo,
+        seed=3,
+        total_steps=192,
+        n_envs=2,
+        checkpoint_freq=32,
+        intervention_penalty=0.25,
+        hyperparams=TINY[algo],
+        env={"obs_noise_std": 0.01},
+        **extra,
+    )
+    run = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(run)]) == 0
+    ckpt = sorted((run / "checkpoints").glob("step_*.zip"))[0]
+    resumed = tmp_path / "resumed"
+    # no options but where to write: every one comes from the original run
+    assert train.main(["--out", str(resumed), "--resume", str(ckpt), "--no-progress"]) == 0
+    original = yaml.safe_load((run / "config.yaml").read_text())
+    again = yaml.safe_load((resumed / "config.resumed.yaml").read_text())
+    differ = {k for k in original if original[k] != again[k]}
+    assert differ <= {"out", "resume", "progress"}, differ
+    code = train.main(["--out", str(tmp_path / "r2"), "--resume", str(ckpt), "--seed", "7"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "seed=7 (original 3)" in err and not (tmp_path / "r2").exists()
