@@ -326,7 +326,8 @@ def main(argv: list[str] | None = None) -> int:
         phase = "the unshielded comparison" if _in_comparison(e.checkpoint, out) else label
         print(
             f"train.py: interrupted {phase}; saved {e.checkpoint}. Continue with: "
-            f"python train.py --out {out} --resume {e.checkpoint} [same options]",
+            f"python train.py --out {out} --resume {e.checkpoint} (the run's own config.yaml "
+            "supplies every other option)",
             file=sys.stderr,
         )
         return 130
