@@ -268,8 +268,11 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._b = np.empty(2 * m)
         self._stats = np.empty(SK.STATS_SIZE)
         self._pressure_range = base.pressure_range
+        self._install = base.set_substep_integrator
+        self._penalty_per_pa = float(self.config.penalty(1.0, base.pressure_range))
+        self._integrate = self._integrate_substeps  # one bound method, made once
 
-    def _integrate(
+    def _integrate_substeps(
         self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
     ) -> SubstepResult:
         cfg = self.config
@@ -307,15 +310,20 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "h_min": h_min,
             "status": int(status),
             "slack": slack,
-            "penalty": self.config.penalty(dev_mean, self._pressure_range),
+            "penalty": dev_mean * self._penalty_per_pa,
         }
         return SubstepResult(
             np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_last, u_mean, {"shield": shield}
         )
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        with _installed(self.env.unwrapped.set_substep_integrator, self._integrate):
+        # installed for this step only (a plain try/finally: cheaper than a context manager)
+        install = self._install
+        previous = install(self._integrate)
+        try:
             obs, reward, terminated, truncated, info = self.env.step(action)
+        finally:
+            install(previous)
         shield = info.get("shield")
         if shield is not None and shield["penalty"] != 0.0:
             reward = float(reward - shield["penalty"])
