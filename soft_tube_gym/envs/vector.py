@@ -139,7 +139,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             self._reset_one(i)
             self._reset_obs(i, obs[i])
         self._obs = obs.copy()
-        return obs, _with_masks(self._reset_values(), mask)
+        return obs, _with_masks(self._reset_values(mask), mask)
 
     def _reset_mask(self, options: dict | None) -> np.ndarray:
         """``options["reset_mask"]`` (which tubes to reset, as in ``SyncVectorEnv``), or all."""
@@ -250,7 +250,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             self._needs_reset = done
             fresh = resetting
         if fresh.any():
-            reset_values = self._reset_values()
+            reset_values = self._reset_values(fresh)
             for key, v in values.items():
                 v[fresh] = reset_values[key][fresh]
         info = _with_masks(values, np.ones(n, dtype=np.bool_))
@@ -342,10 +342,13 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             "unsafe_physics_steps": np.asarray(n_unsafe, dtype=np.int64).copy(),
         }
 
-    def _reset_values(self) -> dict[str, np.ndarray]:
-        """The per-tube info of a reset (at rest), the single environment's reset info."""
+    def _reset_values(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """The per-tube info of a reset (at rest), the single environment's reset info, for the
+        tubes ``rows`` (bool mask; the other entries are zeros and never read)."""
         n = self.num_envs
-        w0 = np.array([PK.strain_energy(self._P[i], 1.0, 1.0) for i in range(n)])
+        w0 = np.zeros(n)
+        for i in np.flatnonzero(rows):  # only the tubes that reset: not N calls per step
+            w0[i] = PK.strain_energy(self._P[i], 1.0, 1.0)
         targets = self._current_targets().astype(np.float64)
         zeros = np.zeros(n)
         return {
