@@ -113,7 +113,17 @@ def save_checkpoint(model: Any, folder: Path, step: int, monitor: SafetyMonitor)
 
 
 def check_checkpoint(checkpoint: Path) -> None:
-    """Refuse a checkpoint whose parts are missing (it could not resume exactly)."""
+    """Refuse a checkpoint whose parts are missing (it could not resume exactly). A finished
+    run's ``model.zip`` needs its ``history.json`` and ``train_wall.json``."""
+    if checkpoint.name == "model.zip":
+        missing = [
+            n for n in ("history.json", "train_wall.json") if not (checkpoint.parent / n).is_file()
+        ]
+        if missing:
+            raise ValueError(
+                f"{str(checkpoint)!r} is not a finished run of this train.py: missing {missing}"
+            )
+        return
     manifest = checkpoint.with_suffix(".parts.json")
     if not manifest.is_file():
         raise ValueError(
@@ -212,8 +222,27 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
     (out / "history.json").write_text(json.dumps(monitor.history.as_dict()))
+    (out / "train_wall.json").write_text(json.dumps({"wall_s": wall}))
     env.close()
     return model, monitor.history, wall
+
+
+def load_finished(algo: str, folder: Path) -> tuple[Any, TrainingHistory, float]:
+    """A finished phase's model, history and wall time (s), as :func:`train_one` wrote them."""
+    model = load_model(algo, folder / "model.zip")
+    history = TrainingHistory(**json.loads((folder / "history.json").read_text()))
+    wall = float(json.loads((folder / "train_wall.json").read_text())["wall_s"])
+    return model, history, wall
+
+
+def _finished(folder: Path) -> bool:
+    """Whether ``folder`` holds a finished phase (model, history and wall time)."""
+    return all((folder / n).is_file() for n in ("model.zip", "history.json", "train_wall.json"))
+
+
+def _latest_checkpoint(folder: Path) -> Path | None:
+    ckpts = sorted(folder.glob("step_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    return ckpts[-1] if ckpts else None
 
 
 def _in_comparison(checkpoint: Path, out: Path) -> bool:
@@ -257,6 +286,50 @@ def preflight(cfg: TrainConfig) -> None:
         env.close()
 
 
+def evaluate_all(
+    cfg: TrainConfig,
+    label: str,
+    model: Any,
+    other: Any,
+    runs: dict[str, TrainingHistory],
+    walls: dict[str, float],
+) -> tuple[dict[str, Any], Any]:
+    """Evaluate the trained agent (and its unshielded twin ``other``, if any) and the baselines
+    on the held-out targets; returns the metrics by policy and the agent's first episode."""
+    history = runs[label]
+    print(f"[eval] {cfg.eval_episodes} held-out episodes")
+    kw = {"episodes": cfg.eval_episodes, "env_kwargs": cfg.env, "shield_kwargs": cfg.shield_kwargs}
+    metrics: dict[str, Any] = {}
+    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
+    metrics[label] = {
+        **m.as_dict(),
+        "train_wall_s": walls[label],
+        "train_violation_steps": history.violation_steps,
+        "train_unsafe_physics_steps": history.unsafe_physics_steps,
+    }
+    if other is not None:
+        mo, _ = evaluate(sb3_policy(other), shield=False, **kw)
+        ol = f"{cfg.algo.upper()} unshielded"
+        metrics[ol] = {
+            **mo.as_dict(),
+            "train_wall_s": walls[ol],
+            "train_violation_steps": runs[ol].violation_steps,
+            "train_unsafe_physics_steps": runs[ol].unsafe_physics_steps,
+        }
+    env_params = SoftTubeConfig(**cfg.env)
+    pid = PIDPolicy(
+        env_params.params,
+        **load_gains(),
+        pressure_range=env_params.pressure_range_pa,
+        control_period_s=env_params.control_period_s,
+    )
+    metrics["PID + feedforward, shielded"] = evaluate(pid, True, reset_policy=pid.reset, **kw)[
+        0
+    ].as_dict()
+    metrics["max pressure, shielded"] = evaluate(MaxPressurePolicy(), True, **kw)[0].as_dict()
+    return metrics, trace
+
+
 def main(argv: list[str] | None = None) -> int:
     # 1. configuration -------------------------------------------------------------------------
     try:
@@ -269,6 +342,14 @@ def main(argv: list[str] | None = None) -> int:
 
     # 2. output folder: never overwrite silently ---------------------------------------------
     out = cfg.out
+    finished = cfg.resume is not None and cfg.resume.name == "model.zip"
+    if finished and cfg.resume.resolve() != (out / "model.zip").resolve():
+        print(
+            f"train.py: error: {str(cfg.resume)!r} is a finished run's model; evaluate it into "
+            f"its own folder (--out {cfg.resume.parent})",
+            file=sys.stderr,
+        )
+        return 2
     if cfg.resume is not None:
         if not cfg.resume.is_file():
             print(
@@ -304,24 +385,28 @@ def main(argv: list[str] | None = None) -> int:
     comparison = cfg.shield and cfg.compare_unshielded
     resume_comparison = comparison and cfg.resume is not None and _in_comparison(cfg.resume, out)
     try:
-        if resume_comparison:
-            print(f"[train] {label}: complete in {out}, kept; resuming the comparison")
-            model = load_model(cfg.algo, out / "model.zip")
-            history = TrainingHistory(**json.loads((out / "history.json").read_text()))
-            wall = float(json.loads((out / "train_wall.json").read_text())["wall_s"])
+        if resume_comparison or finished:
+            print(f"[train] {label}: complete in {out}, kept")
+            model, history, wall = load_finished(cfg.algo, out)
         else:
             print(f"[train] {label}: {cfg.total_steps} steps, seed {cfg.seed} -> {out}")
             model, history, wall = train_one(cfg, cfg.shield, out)
-            (out / "train_wall.json").write_text(json.dumps({"wall_s": wall}))
         runs = {label: history}
         walls = {label: wall}
         other = None
         if comparison:
             olabel = f"{cfg.algo.upper()} unshielded"
-            print(f"[train] {olabel} (comparison): {cfg.total_steps} steps")
-            resume = cfg.resume if resume_comparison else None
-            sub = TrainConfig(**{**cfg.__dict__, "resume": resume, "shield": False}).validate()
-            other, runs[olabel], walls[olabel] = train_one(sub, False, out / "unshielded")
+            folder = out / "unshielded"
+            if finished and _finished(folder):
+                print(f"[train] {olabel} (comparison): complete in {folder}, kept")
+                other, runs[olabel], walls[olabel] = load_finished(cfg.algo, folder)
+            else:
+                resume = cfg.resume if resume_comparison else None
+                if finished:  # the comparison was interrupted: continue its last checkpoint
+                    resume = _latest_checkpoint(folder / "checkpoints")
+                print(f"[train] {olabel} (comparison): {cfg.total_steps} steps")
+                sub = TrainConfig(**{**cfg.__dict__, "resume": resume, "shield": False})
+                other, runs[olabel], walls[olabel] = train_one(sub.validate(), False, folder)
     except Interrupted as e:
         phase = "the unshielded comparison" if _in_comparison(e.checkpoint, out) else label
         print(
@@ -338,36 +423,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     # 4. evaluate on the held-out targets, with the baselines ---------------------------------
-    print(f"[eval] {cfg.eval_episodes} held-out episodes")
-    kw = {"episodes": cfg.eval_episodes, "env_kwargs": cfg.env, "shield_kwargs": cfg.shield_kwargs}
-    metrics: dict[str, Any] = {}
-    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
-    metrics[label] = {
-        **m.as_dict(),
-        "train_wall_s": walls[label],
-        "train_violation_steps": history.violation_steps,
-        "train_unsafe_physics_steps": history.unsafe_physics_steps,
-    }
-    if other is not None:
-        mo, _ = evaluate(sb3_policy(other), shield=False, **kw)
-        ol = f"{cfg.algo.upper()} unshielded"
-        metrics[ol] = {
-            **mo.as_dict(),
-            "train_wall_s": walls[ol],
-            "train_violation_steps": runs[ol].violation_steps,
-            "train_unsafe_physics_steps": runs[ol].unsafe_physics_steps,
-        }
-    env_params = SoftTubeConfig(**cfg.env)
-    pid = PIDPolicy(
-        env_params.params,
-        **load_gains(),
-        pressure_range=env_params.pressure_range_pa,
-        control_period_s=env_params.control_period_s,
-    )
-    metrics["PID + feedforward, shielded"] = evaluate(pid, True, reset_policy=pid.reset, **kw)[
-        0
-    ].as_dict()
-    metrics["max pressure, shielded"] = evaluate(MaxPressurePolicy(), True, **kw)[0].as_dict()
+    try:
+        metrics, trace = evaluate_all(cfg, label, model, other, runs, walls)
+    except KeyboardInterrupt:
+        print(
+            f"train.py: interrupted the evaluation; the trained model(s) are saved in {out}. "
+            f"Evaluate them with: python train.py --out {out} --resume {out / 'model.zip'}",
+            file=sys.stderr,
+        )
+        return 130
 
     # 5. results and plots -----------------------------------------------------------------
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))

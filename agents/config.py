@@ -127,7 +127,10 @@ RESUME_OVERRIDES = frozenset(
 
 def run_folder(checkpoint: Path) -> Path:
     """The run a checkpoint belongs to: ``RUN/checkpoints/step_N.zip`` or, for the unshielded
-    comparison, ``RUN/unshielded/checkpoints/step_N.zip``."""
+    comparison, ``RUN/unshielded/checkpoints/step_N.zip``; or a finished run's ``RUN/model.zip``
+    (resumed to evaluate it)."""
+    if checkpoint.name == "model.zip":
+        return checkpoint.resolve().parent
     run = checkpoint.resolve().parent.parent
     if run.name == "unshielded" and (run.parent / "config.yaml").is_file():
         return run.parent

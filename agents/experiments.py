@@ -5,8 +5,9 @@
 
 Each run is a ``train.py`` process (shielded, with the unshielded comparison), so the numbers
 are exactly what ``train.py`` reports. Finished runs (with a ``metrics.json``) are skipped, so an
-interrupted sweep resumes. Writes ``summary.csv`` and ``summary.md`` (mean and standard
-deviation over seeds) into ``--out``.
+interrupted sweep resumes. Writes ``summary.csv``, ``summary.md`` and ``summary.json`` (mean
+and sample standard deviation over seeds) into ``--out``, and the JSON also to ``--json FILE``:
+the README's results table is rendered from ``docs/results/experiments.json``.
 """
 
 from __future__ import annotations
@@ -64,49 +65,31 @@ def sample_std(values: list[float]) -> float:
     return float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
 
 
-def summarise(runs: dict[str, list[Path]], out: Path) -> None:
-    """Aggregate metrics.json of every run: mean and sample standard deviation (ddof=1) over
-    seeds per policy."""
-    rows: dict[str, dict[str, list[float]]] = {}
-    for group, paths in runs.items():
-        for path in paths:
-            metrics = json.loads((path / "metrics.json").read_text())
-            for policy, m in metrics.items():
-                baseline = policy.startswith(("PID", "max"))
-                name = policy if baseline else f"{policy}{group}"
-                if baseline and name in rows:
-                    continue  # deterministic: every run evaluates the same baseline
-                d = rows.setdefault(name, {})
-                for key in (
-                    "tracking_rmse",
-                    "reachable_rmse",
-                    "unsafe_physics_steps",
-                    "episodes_with_violation",
-                    "train_unsafe_physics_steps",
-                    "train_violation_steps",
-                    "intervention_rate",
-                    "mean_abs_intervention_pa",
-                    "train_wall_s",
-                ):
-                    if key in m:
-                        d.setdefault(key, []).append(float(m[key]))
-    keys = [
-        "tracking_rmse",
-        "reachable_rmse",
-        "train_unsafe_physics_steps",
-        "unsafe_physics_steps",
-        "intervention_rate",
-        "train_wall_s",
-    ]
-    with (out / "summary.csv").open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["policy", "n"] + [f"{k}_{s}" for k in keys for s in ("mean", "sample_std")])
-        for name, d in rows.items():
-            n = len(d["tracking_rmse"])
-            w.writerow(
-                [name, n]
-                + [f"{f(d[k]):.6g}" if k in d else "" for k in keys for f in (np.mean, sample_std)]
-            )
+#: The metrics the summary aggregates over seeds.
+SUMMARY_KEYS = (
+    "tracking_rmse",
+    "reachable_rmse",
+    "unsafe_physics_steps",
+    "episodes_with_violation",
+    "train_unsafe_physics_steps",
+    "train_violation_steps",
+    "intervention_rate",
+    "mean_abs_intervention_pa",
+    "train_wall_s",
+)
+#: The columns of ``summary.csv``.
+CSV_KEYS = (
+    "tracking_rmse",
+    "reachable_rmse",
+    "train_unsafe_physics_steps",
+    "unsafe_physics_steps",
+    "intervention_rate",
+    "train_wall_s",
+)
+
+
+def render_table(rows: dict[str, dict[str, list[float]]]) -> str:
+    """The results table in Markdown: mean ± sample standard deviation (ddof=1) over seeds."""
     lines = [
         "| policy | seeds | tracking RMSE | RMSE vs reachable | unsafe physics steps, "
         "training | unsafe physics steps, evaluation | intervention rate | train wall (s) |",
@@ -121,16 +104,87 @@ def summarise(runs: dict[str, list[Path]], out: Path) -> None:
                 return f"{np.mean(d[k]):{fmt}}"
             return f"{np.mean(d[k]):{fmt}} ± {sample_std(d[k]):{fmt}}"
 
+        seeds = len(d["tracking_rmse"]) if "train_wall_s" in d else "-"
         lines.append(
-            f"| {name} | {len(d['tracking_rmse'])} | {cell('tracking_rmse')} | "
+            f"| {name} | {seeds} | {cell('tracking_rmse')} | "
             f"{cell('reachable_rmse')} | {cell('train_unsafe_physics_steps', '.0f')} | "
             f"{cell('unsafe_physics_steps', '.0f')} | {cell('intervention_rate', '.3f')} "
             f"| {cell('train_wall_s', '.0f')} |"
         )
-    lines.append("")
-    lines.append("Mean ± sample standard deviation (ddof=1) over seeds.")
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    lines += [
+        "",
+        "Mean ± sample standard deviation (ddof=1) over seeds; the baselines are deterministic "
+        "(one value, the same in every run).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def git_commit() -> str:
+    """The commit of the working tree, with ``+dirty`` if tracked files have changed."""
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return rev + ("+dirty" if dirty else "")
+
+
+def summarise(
+    runs: dict[str, list[Path]],
+    out: Path,
+    json_file: Path | None = None,
+    meta: dict | None = None,
+) -> dict[str, dict[str, list[float]]]:
+    """Aggregate the ``metrics.json`` of every run over seeds, per policy.
+
+    :param runs: run folders by group suffix (``""`` or ``" [ablation]"``).
+    :param out: folder for ``summary.csv``, ``summary.md`` and ``summary.json``.
+    :param json_file: also write ``summary.json`` here (e.g. ``docs/results/experiments.json``).
+    :param meta: what produced the runs (command, commit, budgets), stored in the JSON.
+    :return: the per-seed values by policy and metric.
+    """
+    rows: dict[str, dict[str, list[float]]] = {}
+    for group, paths in runs.items():
+        for path in paths:
+            metrics = json.loads((path / "metrics.json").read_text())
+            for policy, m in metrics.items():
+                baseline = policy.startswith(("PID", "max"))
+                name = policy if baseline else f"{policy}{group}"
+                if baseline and name in rows:
+                    continue  # deterministic: every run evaluates the same baseline
+                d = rows.setdefault(name, {})
+                for key in SUMMARY_KEYS:
+                    if key in m:
+                        d.setdefault(key, []).append(float(m[key]))
+    with (out / "summary.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["policy", "n"] + [f"{k}_{s}" for k in CSV_KEYS for s in ("mean", "sample_std")])
+        for name, d in rows.items():
+            n = len(d["tracking_rmse"])
+            w.writerow(
+                [name, n]
+                + [
+                    f"{f(d[k]):.6g}" if k in d else ""
+                    for k in CSV_KEYS
+                    for f in (np.mean, sample_std)
+                ]
+            )
+    table = render_table(rows)
+    (out / "summary.md").write_text(table)
+    text = json.dumps({**(meta or {}), "rows": rows}, indent=1) + "\n"
+    (out / "summary.json").write_text(text)
+    if json_file is not None:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(text)
+    print(table)
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every training budget")
+    ap.add_argument("--json", type=Path, default=None, help="also write summary.json here")
     args = ap.parse_args(argv)
+    commit = git_commit()  # of the code that runs, read before the runs start
     jobs: list[tuple[str, Path, dict]] = []
     for algo in args.algos:
         for seed in args.seeds:
@@ -178,7 +234,15 @@ def main(argv: list[str] | None = None) -> int:
     groups: dict[str, list[Path]] = {}
     for group, path in done:
         groups.setdefault(group, []).append(path)
-    summarise(groups, args.out)
+    meta = {
+        "command": " ".join(["python -m agents.experiments", *(argv or sys.argv[1:])]),
+        "commit": commit,
+        "seeds": args.seeds,
+        "budgets": {a: int(STEPS[a] * args.scale) for a in args.algos},
+        "eval_episodes": args.eval_episodes,
+        "jobs": args.jobs,
+    }
+    summarise(groups, args.out, args.json, meta)
     return 0
 
 

@@ -446,3 +446,55 @@ def test_resumed_run_has_the_original_configuration(algo: str, tmp_path, capsys)
     assert code == 2
     err = capsys.readouterr().err
     assert "seed=7 (original 3)" in err and not (tmp_path / "r2").exists()
+
+
+def test_interrupt_in_the_evaluation_keeps_the_models_and_resumes_it(tmp_path, monkeypatch, capsys):
+    """Ctrl-C during the evaluation used to print a traceback and give no way to evaluate the
+    trained models again: now it exits 130 with the command that evaluates them."""
+    import hashlib
+
+    real_evaluate = train.evaluate
+    calls = {"n": 0}
+
+    def interrupt_second(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:  # the unshielded comparison's evaluation
+            raise KeyboardInterrupt
+        return real_evaluate(*args, **kwargs)
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(
+        cfg,
+        total_steps=128,
+        n_envs=2,
+        checkpoint_freq=1000,
+        eval_episodes=1,
+        hyperparams=TINY["ppo"],
+        compare_unshielded=True,
+    )
+    out = tmp_path / "run"
+    monkeypatch.setattr(train, "evaluate", interrupt_second)
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted the evaluation" in err and "Traceback" not in err
+    command = err.split("Evaluate them with: python train.py ")[1].split()
+    assert command == ["--out", str(out), "--resume", str(out / "model.zip")]
+    assert not (out / "metrics.json").exists()
+    digests = {
+        p: hashlib.sha256((out / p).read_bytes()).hexdigest()
+        for p in ("model.zip", "unshielded/model.zip")
+    }
+    monkeypatch.setattr(train, "evaluate", real_evaluate)
+    assert train.main(command) == 0
+    for p, digest in digests.items():  # neither phase is trained again
+        assert hashlib.sha256((out / p).read_bytes()).hexdigest() == digest
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert {"PPO shielded", "PPO unshielded", "PID + feedforward, shielded"} <= set(metrics)
+    assert "complete in" in capsys.readouterr().out
+    # a finished model is evaluated only into its own folder, and needs its history
+    other = tmp_path / "elsewhere"
+    assert train.main(["--out", str(other), "--resume", str(out / "model.zip")]) == 2
+    assert "its own folder" in capsys.readouterr().err and not other.exists()
+    (out / "history.json").unlink()
+    assert train.main(command) == 2
+    assert "not a finished run" in capsys.readouterr().err

@@ -133,7 +133,11 @@ def test_experiment_summary_uses_the_sample_std(tmp_path: Path) -> None:
         metrics["PID + feedforward, shielded"] = {"tracking_rmse": 0.1035}
         (folder / "metrics.json").write_text(json.dumps(metrics))
         runs.setdefault("", []).append(folder)
-    summarise(runs, tmp_path)
+    out_json = tmp_path / "docs" / "experiments.json"
+    summarise(runs, tmp_path, out_json, {"commit": "abc"})
+    doc = json.loads(out_json.read_text())
+    assert doc["commit"] == "abc" and doc["rows"]["PPO shielded"]["tracking_rmse"] == values
+    assert doc == json.loads((tmp_path / "summary.json").read_text())
     md = (tmp_path / "summary.md").read_text()
     assert f"{np.mean(values):.4f} ± {np.std(values, ddof=1):.4f}" in md
     assert "sample standard deviation (ddof=1)" in md
