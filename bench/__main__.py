@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from bench import command_line
+
 
 def _median_time(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
     for _ in range(warmup):
@@ -232,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
         default=["paper", "env", "vector", "ppo"],
     )
     args = ap.parse_args(argv)
-    results: dict[str, Any] = {"machine": machine(), "quick": args.quick}
+    command = command_line("python -m bench", argv)
+    results: dict[str, Any] = {"command": command, "machine": machine(), "quick": args.quick}
     benches = {"paper": bench_paper, "env": bench_env, "vector": bench_vector, "ppo": bench_ppo}
     for name in args.only:
         print(f"[bench] {name} ...", flush=True)
@@ -240,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     args.json.write_text(json.dumps(results, indent=2))
     print(f"\n{'benchmark':<36s} {'value':>14s}")
     for key, value in results.items():
-        if key == "machine":
+        if key in ("machine", "command"):
             continue
         if isinstance(value, dict):
             for k, v in value.items():

@@ -1,6 +1,6 @@
 """Model mismatch: the nominal shield on plants whose parameters differ from its model.
 
-``python -m bench.mismatch [--envs 64] [--episodes-steps 300] [--json F]``
+``python -m bench.mismatch [--envs 32] [--steps 300] [--robust 0.2] [--json F] [--md F]``
 
 Every corner of the box mu +-20 %, eta +-50 %, radii +-5 % (Ri and Ro scaled together), with
 and without observation noise (std 0.005 on the stretches and rates the policy sees), under
@@ -8,7 +8,11 @@ the maximum-pressure and random policies, with the shield's model fixed at the n
 parameters. Reports the fraction of physics steps with ``W > W_safe`` (``h < 0``) and the worst
 ``W / W_safe`` over all physics steps. The shield sees the true state; observation noise only
 perturbs the policy.
-``--robust 0.2`` runs the shield's robust option (``modulus_uncertainty``) instead.
+Every corner runs twice: with the nominal shield and with the robust option
+``modulus_uncertainty = --robust`` (0.2 covers the box). The robust option's cost in tracking is
+measured too: the tuned PID's held-out RMSE on the nominal plant under either shield.
+``--json`` writes every number, ``--md`` the table the README shows (rendered from the JSON by
+:func:`render`).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 import soft_tube_gym  # noqa: F401
+from bench import command_line
 from shields import VectorMaterialSafetyShield
 from soft_tube_gym.physics.params import (
     CALIBRATED_ETA_PA_S,
@@ -83,6 +88,64 @@ def run_corner(
     }
 
 
+def pid_rmse(robust: float, episodes: int) -> float:
+    """The tuned PID's held-out tracking RMSE on the nominal plant under the shield with
+    ``modulus_uncertainty = robust``."""
+    from agents.baselines import PIDPolicy
+    from agents.evaluate import evaluate
+    from agents.tune_pid import load_gains
+    from soft_tube_gym.envs.config import SoftTubeConfig
+
+    cfg = SoftTubeConfig()
+    pid = PIDPolicy(
+        cfg.params,
+        **load_gains(),
+        pressure_range=cfg.pressure_range_pa,
+        control_period_s=cfg.control_period_s,
+    )
+    m, _ = evaluate(
+        pid,
+        True,
+        episodes=episodes,
+        reset_policy=pid.reset,
+        shield_kwargs={"modulus_uncertainty": robust},
+    )
+    return float(m.tracking_rmse)
+
+
+def _pct(f: float) -> str:
+    return f"{(f - 1) * 100:+.0f}%"
+
+
+def render(doc: dict) -> str:
+    """The README's mismatch table and summary (Markdown) from the JSON this command writes."""
+    u = doc["robust"]
+    lines = [
+        f"| mu | eta | radii | violation rate, nominal shield | max W/W_safe | "
+        f"violation rate, robust (u = {u:g}) | max W/W_safe |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for corner in doc["corners"]:
+        n, r = corner["nominal"], corner["robust"]
+        lines.append(
+            f"| {_pct(corner['mu'])} | {_pct(corner['eta'])} | {_pct(corner['radii'])} | "
+            f"{n['violation_rate']:.3f} | {n['max_W_over_W_safe']:.3f} | "
+            f"{r['violation_rate']:.3f} | {r['max_W_over_W_safe']:.3f} |"
+        )
+    lines += [
+        "",
+        f"Each row: {doc['settings_per_corner']} settings (observation noise 0 and "
+        f"{max(doc['noise']):g}; max-pressure and random policies), {doc['envs']} tubes x "
+        f"{doc['steps']} control steps each; {doc['physics_steps_per_column']:,} physics steps "
+        f"per column. Overall violation rate: **{doc['overall']['nominal']:.3f}** with the "
+        f"nominal shield, **{doc['overall']['robust']:.3g}** with the robust option. The tuned "
+        f"PID's held-out tracking RMSE on the nominal plant ({doc['pid_episodes']} episodes): "
+        f"{doc['pid_rmse']['nominal']:.4f} with the nominal shield, "
+        f"{doc['pid_rmse']['robust']:.4f} with the robust option.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m bench.mismatch",
@@ -91,35 +154,74 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--envs", type=int, default=32)
     ap.add_argument("--steps", type=int, default=300, help="control steps per corner")
-    ap.add_argument("--json", type=Path)
+    ap.add_argument("--json", type=Path, help="write every number to this file")
+    ap.add_argument("--md", type=Path, help="write the README's table to this file")
     ap.add_argument(
         "--robust",
         type=float,
-        default=0.0,
-        help="the shield's modulus_uncertainty (0: nominal shield; 0.2 covers the box)",
+        default=0.2,
+        help="the robust shield's modulus_uncertainty (0.2 covers the box)",
     )
+    ap.add_argument("--pid-episodes", type=int, default=20, help="held-out episodes for the PID")
     args = ap.parse_args(argv)
-    rows = []
+    if args.robust <= 0:
+        ap.error(f"--robust must be > 0 (got {args.robust})")
     print(
         f"{'mu':>5s} {'eta':>5s} {'radii':>5s} {'noise':>6s} {'policy':>13s} "
-        f"{'viol. rate':>10s} {'max W/Ws':>9s}"
+        f"{'viol. rate':>10s} {'max W/Ws':>9s} {'robust: rate':>12s} {'max W/Ws':>9s}"
     )
-    for mu_f, eta_f, r_f, noise, policy in itertools.product(
-        (0.8, 1.2), (0.5, 1.5), (0.95, 1.05), (0.0, 0.005), ("max_pressure", "random")
-    ):
-        r = run_corner(mu_f, eta_f, r_f, noise, policy, args.envs, args.steps, robust=args.robust)
-        rows.append({"mu": mu_f, "eta": eta_f, "radii": r_f, "noise": noise, "policy": policy, **r})
-        print(
-            f"{mu_f:5.2f} {eta_f:5.2f} {r_f:5.2f} {noise:6.3f} {policy:>13s} "
-            f"{r['violation_rate']:10.4f} {r['max_W_over_W_safe']:9.3f}",
-            flush=True,
-        )
-    overall = sum(r["unsafe_physics_steps"] for r in rows) / sum(r["physics_steps"] for r in rows)
-    print(f"overall violation rate over the box (modulus_uncertainty={args.robust}): {overall:.4f}")
+    noises, policies = (0.0, 0.005), ("max_pressure", "random")
+    corners = []
+    totals = {"nominal": [0, 0], "robust": [0, 0]}
+    for mu_f, eta_f, r_f in itertools.product((0.8, 1.2), (0.5, 1.5), (0.95, 1.05)):
+        corner: dict = {"mu": mu_f, "eta": eta_f, "radii": r_f, "settings": []}
+        for noise, policy in itertools.product(noises, policies):
+            setting: dict = {"noise": noise, "policy": policy}
+            for shield, u in (("nominal", 0.0), ("robust", args.robust)):
+                r = run_corner(mu_f, eta_f, r_f, noise, policy, args.envs, args.steps, robust=u)
+                setting[shield] = r
+                totals[shield][0] += r["unsafe_physics_steps"]
+                totals[shield][1] += r["physics_steps"]
+            corner["settings"].append(setting)
+            n, rb = setting["nominal"], setting["robust"]
+            print(
+                f"{mu_f:5.2f} {eta_f:5.2f} {r_f:5.2f} {noise:6.3f} {policy:>13s} "
+                f"{n['violation_rate']:10.4f} {n['max_W_over_W_safe']:9.3f} "
+                f"{rb['violation_rate']:12.4f} {rb['max_W_over_W_safe']:9.3f}",
+                flush=True,
+            )
+        for shield in ("nominal", "robust"):  # the corner over its settings
+            unsafe = sum(x[shield]["unsafe_physics_steps"] for x in corner["settings"])
+            steps = sum(x[shield]["physics_steps"] for x in corner["settings"])
+            worst = max(x[shield]["max_W_over_W_safe"] for x in corner["settings"])
+            corner[shield] = {"violation_rate": unsafe / steps, "max_W_over_W_safe": worst}
+        corners.append(corner)
+    overall = {k: unsafe / steps for k, (unsafe, steps) in totals.items()}
+    print(
+        f"overall violation rate: nominal {overall['nominal']:.4f}, robust {overall['robust']:.4g}"
+    )
+    rmse = {
+        k: pid_rmse(u, args.pid_episodes) for k, u in (("nominal", 0.0), ("robust", args.robust))
+    }
+    print(f"PID held-out RMSE: nominal shield {rmse['nominal']:.4f}, robust {rmse['robust']:.4f}")
+    doc = {
+        "command": command_line("python -m bench.mismatch", argv),
+        "robust": args.robust,
+        "envs": args.envs,
+        "steps": args.steps,
+        "noise": list(noises),
+        "policies": list(policies),
+        "settings_per_corner": len(noises) * len(policies),
+        "physics_steps_per_column": totals["nominal"][1],
+        "corners": corners,
+        "overall": overall,
+        "pid_rmse": rmse,
+        "pid_episodes": args.pid_episodes,
+    }
     if args.json:
-        args.json.write_text(
-            json.dumps({"rows": rows, "overall_violation_rate": overall}, indent=2)
-        )
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    if args.md:
+        args.md.write_text(render(doc))
     return 0
 
 

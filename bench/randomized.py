@@ -24,6 +24,7 @@ import numpy as np
 from agents.baselines import MaxPressurePolicy, PIDPolicy
 from agents.evaluate import evaluate, make_eval_env, sb3_policy
 from agents.tune_pid import load_gains
+from bench import command_line
 
 RANDOMIZE = {"mu": 0.2, "eta": 0.5}
 
@@ -98,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(f"unsafe physics steps over all policies: {total}")
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
+        command = command_line("python -m bench.randomized", argv)
+        args.json.write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
     return 0
 
 

@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 import soft_tube_gym  # noqa: F401
+from bench import command_line
 from bench.__main__ import _rss_mb
 from shields import VectorMaterialSafetyShield
 
@@ -104,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(f"resident memory: start {rss_start:.1f} MB, end {result['rss_mb_end']:.1f} MB")
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
+        command = command_line("python -m bench.soak", argv)
+        args.json.write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
     bad = sum(r["unsafe_physics_steps"] + r["non_finite"] for r in report.values())
     return 0 if bad == 0 else 1
 

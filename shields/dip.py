@@ -1,16 +1,19 @@
 """How far ``h`` dips below zero with the input held for ``dt`` (paper's scenario).
 
-``python -m shields.dip [--dt 4e-4 2e-4 1e-4 5e-5]``
+``python -m shields.dip [--dt 4e-4 2e-4 1e-4 5e-5] [--json FILE]``
 
 For each ``dt`` prints the minimum ``h`` (J/m^3) of the correct HOCBF without and with the
-sampled-data check, and of the paper's printed constraint.
+sampled-data check, and of the paper's printed constraint; ``--json FILE`` writes them too (the
+README's numbers come from ``docs/results/dip.json``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -42,13 +45,26 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--dt", type=float, nargs="+", default=[4e-4, 2e-4, 1e-4, 5e-5])
+    ap.add_argument("--json", type=Path, help="also write the table to this file")
     args = ap.parse_args(argv)
     print(f"{'dt (s)':>10} {'correct, no check':>18} {'correct + check':>16} {'paper form':>12}")
+    rows = []
     for dt in args.dt:
+        row = {
+            "dt_s": dt,
+            "correct_no_check": min_h(dt, "correct", False),
+            "correct_with_check": min_h(dt, "correct", True),
+            "paper_form": min_h(dt, "paper", False),
+        }
+        rows.append(row)
         print(
-            f"{dt:10.2e} {min_h(dt, 'correct', False):18.4g} {min_h(dt, 'correct', True):16.4g}"
-            f" {min_h(dt, 'paper', False):12.4g}"
+            f"{dt:10.2e} {row['correct_no_check']:18.4g} {row['correct_with_check']:16.4g}"
+            f" {row['paper_form']:12.4g}"
         )
+    if args.json:
+        command = " ".join(["python -m shields.dip", *(argv or sys.argv[1:])])
+        doc = {"command": command, "units": "minimum h, J/m^3", "rows": rows}
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
     return 0
 
 

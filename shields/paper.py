@@ -1,6 +1,7 @@
 """Reproduce the paper's simulation study.
 
-``python -m shields.paper --out DIR [--form correct|paper] [--no-sampled-data] [--force]``
+``python -m shields.paper --out DIR [--form correct|paper] [--no-sampled-data] [--force]
+[--json FILE]``
 
 ``--form`` picks the HOCBF constraint (the correct one, or the paper's printed one) and
 ``--no-sampled-data`` switches the sampled-data check off, for either form: the same two
@@ -10,7 +11,9 @@ paper's own run is ``--form paper --no-sampled-data``.
 Writes ``DIR/trajectory.csv`` (``t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h``, SI units, one
 row per ``dt``: the state before the step and the input applied over it), ``DIR/params.json``,
 ``DIR/summary.json`` and the figures ``safe_set.png``, ``run.png``, ``trajectory.png`` (and
-``form_comparison.png`` with ``--form paper``), then prints a short summary.
+``form_comparison.png`` with ``--form paper``), then prints a short summary. ``--json FILE``
+also writes the summary to ``FILE`` (the README's numbers come from
+``docs/results/paper.json``).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from shields.scenario import (
     scenario_features,
     time_grid,
 )
-from shields.shield import ShieldedRun
+from shields.shield import ShieldedRun, default_bounds_pa
 from soft_tube_gym.physics.params import TubeParams
 
 CSV_HEADER = "t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h"
@@ -79,6 +82,9 @@ def summarise(run: ShieldedRun, form: str, sampled_data: bool) -> dict[str, obje
     f = scenario_features(run)
     corrected = int(np.count_nonzero(run.status & Status.SAMPLED_CORRECTED))
     failed = int(np.count_nonzero(run.status & FAILURE))
+    active = run.status[: run.h.size - 1] != Status.INACTIVE
+    # the largest margin (h before the step, a fraction of W_safe) at which the shield acted
+    acted_at = float(np.max(run.h[:-1][active]) / W_SAFE_J_M3) if active.any() else float("nan")
     return {
         "form": form,
         "sampled_data_check": sampled_data,
@@ -86,6 +92,8 @@ def summarise(run: ShieldedRun, form: str, sampled_data: bool) -> dict[str, obje
         "checks": f.checks,
         "sampled_data_corrections": corrected,
         "failure_steps": failed,
+        "steps": int(run.u_safe.size),
+        "max_active_margin_fraction": acted_at,
     }
 
 
@@ -108,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         help="plain continuous-time HOCBF-QP, without the check of the next state",
     )
     ap.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
+    ap.add_argument("--json", type=Path, help="also write the summary to this file")
     args = ap.parse_args(argv)
 
     out: Path = args.out
@@ -132,6 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     summary = summarise(run, args.form, sampled)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if args.json:
+        command = " ".join(["python -m shields.paper", *(argv or sys.argv[1:])])
+        lo, hi = default_bounds_pa(params)  # the shield's default bounds on this tube
+        doc = {"command": command, **summary, "default_input_bounds_pa": [lo, hi]}
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
     plots.plot_safe_set(out / "safe_set.png", params.material, W_SAFE_J_M3)
     label = {"correct": "correct HOCBF", "paper": "paper's printed constraint"}[args.form]
     plots.plot_run(out / "run.png", t, run, f"Shielded run ({label})")

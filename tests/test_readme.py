@@ -32,3 +32,60 @@ def test_readme_python_block_runs_and_prints_what_it_claims(index: int) -> None:
     assert out.returncode == 0, out.stderr[-2000:]
     if expected is not None:
         assert out.stdout.strip().splitlines() == expected.strip().splitlines()
+
+
+GENERATED = re.compile(r"<!-- generated: [\w-]+ -->.*?<!-- /generated -->", re.S)
+
+
+def test_readme_numbers_are_those_of_the_result_files() -> None:
+    """Every measured number in the README is rendered from docs/results by bench.readme;
+    hand-edited or stale numbers fail here (fix: rerun the command named beside them, then
+    ``python -m bench.readme``)."""
+    from bench import readme
+
+    text = README.read_text()
+    assert readme.stale_blocks(text) == []
+    assert set(readme.BLOCKS) == set(re.findall(r"<!-- generated: ([\w-]+) -->", text))
+    # and the check can fail: one changed digit inside a block is caught
+    i = text.index("<!-- generated: agents -->")
+    j = text.index("0.", i)
+    changed = text[:j] + ("1" if text[j] != "1" else "2") + text[j + 1 :]
+    assert readme.stale_blocks(changed) == ["agents"]
+
+
+def test_no_measured_number_outside_the_generated_blocks() -> None:
+    """Outside the generated blocks and code, the README states only definitions and settings;
+    the few computed numbers are checked against the code here."""
+    text = GENERATED.sub("", README.read_text())
+    text = re.sub(r"```.*?```", "", text, flags=re.S)
+    found = set(re.findall(r"(?<![\w.])\d+\.\d{2,}|\d{1,3},\d{3}", text))
+    allowed = {"2.13", "2509.23623", "1.05", "7,900", "1.705"}
+    assert found <= allowed, sorted(found - allowed)
+
+
+def test_computed_numbers_in_the_readme_match_the_code() -> None:
+    import yaml
+
+    from agents.baselines import StaticInverse
+    from soft_tube_gym.physics.params import TubeParams
+
+    text = README.read_text()
+    lam = StaticInverse.build(TubeParams()).max_safe_stretch(7900.0)
+    assert f"safe set is **{lam:.3f}**" in text and f"min(lam_t*, {lam:.3f})" in text
+    gains = yaml.safe_load((README.parent / "agents" / "pid_gains.yml").read_text())
+    assert f"`kp` =\n  {gains['kp'] / 1e3:.0f} kPa per unit stretch" in text
+
+
+def test_result_files_are_not_ignored_by_git() -> None:
+    """``results/`` in .gitignore used to match docs/results too: the README cited files that
+    were never committed."""
+    import shutil
+
+    if shutil.which("git") is None or not (README.parent / ".git").exists():
+        pytest.skip("not a git checkout")
+    files = sorted((README.parent / "docs" / "results").glob("*.json"))
+    assert files
+    out = subprocess.run(
+        ["git", "check-ignore", *map(str, files)], capture_output=True, text=True, cwd=README.parent
+    )
+    assert out.stdout == "", f"ignored by git: {out.stdout}"

@@ -1,0 +1,367 @@
+"""The README's measured numbers, rendered from the result files in ``docs/results/``.
+
+``python -m bench.readme [--check]``
+
+Every measured number in the README sits between ``<!-- generated: NAME -->`` and
+``<!-- /generated -->`` and is rendered here from a file that a named command wrote (its
+``command`` field is shown beside it). The command rewrites those blocks; ``--check`` exits 1,
+naming the blocks, when the README differs from what the files say (a test runs it). The text
+outside the blocks states no measured number.
+
+To regenerate everything at a commit (about 1.5 h on 2 cores, most of it the experiments): run
+the commands of ``scripts/regenerate-results`` in order, then this one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.experiments import render_table, sample_std
+from bench.mismatch import render as render_mismatch
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results"
+CALIBRATION = ROOT / "soft_tube_gym" / "physics" / "calibration.json"
+BLOCK = re.compile(r"(<!-- generated: ([\w-]+) -->\n)(.*?)(<!-- /generated -->)", re.S)
+
+
+def _load(name: str) -> dict[str, Any]:
+    path = RESULTS / name
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: run the command that writes it")
+    return json.loads(path.read_text())
+
+
+def _source(*docs: dict[str, Any]) -> str:
+    return "; ".join(f"`{d['command']}`" for d in docs if "command" in d)
+
+
+def _minsec(seconds: float) -> str:
+    m, s = divmod(round(seconds), 60)
+    return f"{m} min {s:02d} s" if m else f"{s} s"
+
+
+def main_job() -> str:
+    d = _load("main_job.json")
+    return (
+        f"Measured by `{d['command']}` (`docs/results/main_job.json`, commit {d['commit']}): "
+        f"`{d['train_command']}` took **{_minsec(d['wall_s'])}** on this 2-core machine, once "
+        "`.venv` exists (the first call of `scripts/venv-run` also builds it).\n"
+    )
+
+
+def paper() -> str:
+    p, c = _load("paper.json"), json.loads(CALIBRATION.read_text())
+    r = c["residuals"]
+    lo, hi = p["default_input_bounds_pa"]
+    return (
+        f"From `{c['source']}` (`soft_tube_gym/physics/calibration.json`): "
+        f"**`mu = {c['mu_pa']:,.0f} Pa`, `eta = {c['eta_pa_s']:,.0f} Pa s`**; residuals: peak "
+        f"{r['peak'] * 100:+.2f} %, plateau {r['plateau'] * 100:+.2f} %, order of magnitude "
+        f"{r['order_of_magnitude']:+.3f} decades. At these values, `{p['command']}` "
+        f"(`docs/results/paper.json`) finds every feature of the paper's run "
+        f"({sum(p['checks'].values())} of {len(p['checks'])} checks hold): the safe pressure "
+        f"follows the nominal one to **{p['peak_safe_pressure_pa'] / 1e3:.2f} kPa**, then drops "
+        f"to a plateau of **{p['plateau_pressure_pa'] / 1e3:.2f} kPa**; the shield is active "
+        f"from {p['first_active_s']:.3f} s to {p['last_active_s']:.3f} s, and only at margins "
+        f"`h` below {p['max_active_margin_fraction'] * 100:.1f} % of `W_safe`; the axial "
+        f"stretch changes by {p['axial_change_while_active']:+.2f} while it is active; the "
+        f"circumferential rates span {p['circumferential_to_axial_rate_range']:.1f} times the "
+        f"axial ones; the stretches are still settling at 1 s (distance "
+        f"{p['distance_from_rest_at_end']:.3f} from rest); minimum `h` "
+        f"{p['h_min_j_m3']:+.2g} J/m^3. The shield's default pressure bounds on this tube "
+        f"(not used in the paper's scenario) are [{lo / 1e3:.2f}, {hi / 1e3:.2f}] kPa.\n"
+    )
+
+
+def dip() -> str:
+    d, p = _load("dip.json"), _load("paper.json")
+    rows = {row["dt_s"]: row for row in d["rows"]}
+    at = rows[1e-4]
+
+    def seq(key: str) -> str:
+        return ", ".join(f"{row[key]:.3g}" for row in d["rows"])
+
+    steps = ", ".join(f"{row['dt_s']:g}" for row in d["rows"])
+    return (
+        "| constraint | minimum `h` (J/m^3) | options of `python -m shields.paper` |\n"
+        "|---|---|---|\n"
+        f"| the paper's printed constraint (missing `a1 h'`) | **{at['paper_form']:.3g}** | "
+        "`--form paper --no-sampled-data` |\n"
+        f"| correct HOCBF, continuous-time QP only | **{at['correct_no_check']:.3g}** | "
+        "`--no-sampled-data` |\n"
+        f"| correct HOCBF + sampled-data check (default) | **{at['correct_with_check']:+.2g}** | "
+        "(default) |\n\n"
+        f"At `dt` = {steps} s (`{d['command']}`, `docs/results/dip.json`), the minimum `h` "
+        f"(J/m^3) is {seq('paper_form')} with the paper's constraint, {seq('correct_no_check')} "
+        f"with the correct HOCBF alone and {seq('correct_with_check')} with the sampled-data "
+        f"check, which corrects {p['sampled_data_corrections']} of {p['steps']:,} steps of the "
+        "paper's run.\n"
+    )
+
+
+def randomized() -> str:
+    d = _load("randomized.json")
+    pol = d["policies"]
+    unsafe = sum(m["unsafe_physics_steps"] for m in pol.values())
+    steps = {m["physics_steps"] for m in pol.values()}
+    rand = ", ".join(f'"{k}": {v:g}' for k, v in d["randomize"].items())
+    return (
+        f"On {d['episodes']} held-out episodes with `randomize={{{rand}}}` and the default "
+        f"shield (`modulus_uncertainty = {d['modulus_uncertainty']:g}`), the policies "
+        f"{', '.join(pol)} had **{unsafe} unsafe physics steps** in all "
+        f"({' / '.join(f'{s:,}' for s in sorted(steps))} physics steps each; `{d['command']}`, "
+        "`docs/results/randomized.json`).\n"
+    )
+
+
+def _mean(rows: dict, name: str, key: str) -> float:
+    return float(np.mean(rows[name][key]))
+
+
+def agents() -> str:
+    d, mj = _load("experiments.json"), _load("main_job.json")
+    rows = d["rows"]
+    budgets = ", ".join(f"{a.upper()} {n:,}" for a, n in d["budgets"].items())
+    lines = [
+        f"Produced by `{d['command']}` at commit "
+        f"{d['commit']} (`docs/results/experiments.json`): budgets {budgets} control steps; "
+        f"seeds {', '.join(map(str, d['seeds']))}; each shielded run paired with the same agent "
+        f"trained unshielded; {d['eval_episodes']} held-out episodes; wall times with "
+        f"{d['jobs']} runs sharing the 2 cores.",
+        "",
+        render_table(rows).rstrip("\n"),
+        "",
+    ]
+    shielded = [
+        n for n in rows if n.split(" [")[0].endswith(" shielded") and "train_wall_s" in rows[n]
+    ]
+    unshielded = [n for n in rows if " unshielded" in n]
+    pid = "PID + feedforward, shielded"
+    train_unsafe = sum(sum(rows[n].get("train_unsafe_physics_steps", [0])) for n in shielded)
+    eval_unsafe = sum(sum(rows[n]["unsafe_physics_steps"]) for n in shielded)
+    if train_unsafe == 0 and eval_unsafe == 0:
+        lines.append(
+            "- **Shielded agents had zero violations** in all of training (every physics step "
+            "of every run, ablations included) and in evaluation."
+        )
+    else:
+        lines.append(
+            f"- **Shielded agents violated**: {train_unsafe:.0f} unsafe physics steps in "
+            f"training, {eval_unsafe:.0f} in evaluation (see the failure flags)."
+        )
+    if unshielded:
+
+        def span(names: list[str], key: str, fmt: str = ".3f") -> str:
+            v = [_mean(rows, n, key) for n in names]
+            return f"{min(v):{fmt}}-{max(v):{fmt}}"
+
+        lines.append(
+            f"- Unshielded agents left the safe set in "
+            f"{span(unshielded, 'unsafe_physics_steps', ',.0f')} of the evaluation's physics "
+            f"steps (means over seeds). Their tracking RMSE ({span(unshielded, 'tracking_rmse')}) "
+            "counts reaching the unreachable targets by leaving the safe set; against the "
+            f"reachable targets they are at {span(unshielded, 'reachable_rmse')}, the shielded "
+            f"agents at {span(shielded, 'reachable_rmse')}."
+        )
+    for key, what in (("tracking_rmse", "tracking RMSE"), ("reachable_rmse", "RMSE vs reachable")):
+        best = min(shielded, key=lambda n, key=key: _mean(rows, n, key))
+        b, p = _mean(rows, best, key), _mean(rows, pid, key)
+        spread = sample_std(rows[best][key])
+        verdict = "beats" if b < p else "**does not beat** (target not met)"
+        lines.append(
+            f"- {what}: the best shielded agent, {best}, at {b:.4f} ± {spread:.4f} "
+            f"{verdict} the tuned PID's {p:.4f} ({(b / p - 1) * 100:+.1f} %)."
+        )
+    main = next(k for k in mj["metrics"] if k.endswith("shielded") and "PID" not in k)
+    m, p = mj["metrics"][main], mj["metrics"][pid]
+    lines.append(
+        f"- The main job (`docs/results/main_job.json`, seed 0): {main} {m['tracking_rmse']:.4f} "
+        f"/ {m['reachable_rmse']:.4f} (tracking / vs reachable) against the PID's "
+        f"{p['tracking_rmse']:.4f} / {p['reachable_rmse']:.4f}; "
+        f"{m['train_unsafe_physics_steps']} unsafe physics steps in training."
+    )
+    for algo in ("SAC", "TD3"):
+        base = f"{algo} shielded"
+        ex, pen = f"{base} [executed_action]", f"{base} [intervention_penalty]"
+        if not {base, ex, pen} <= set(rows):
+            continue
+        ir = {n: _mean(rows, n, "intervention_rate") for n in (base, ex, pen)}
+        rm = {n: _mean(rows, n, "tracking_rmse") for n in (base, ex, pen)}
+        lines.append(
+            f"- {algo} ablations: intervention rate {ir[base]:.3f} -> {ir[ex]:.3f} with the "
+            f"executed action stored, {ir[pen]:.3f} with the intervention penalty; tracking "
+            f"RMSE {rm[base]:.4f} -> {rm[ex]:.4f} / {rm[pen]:.4f}."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def bench() -> str:
+    d = _load("bench.json")
+    m = d["machine"]
+    v = d["vector_substeps_per_s"]
+    rates = " / ".join(f"{v[n] / 1e6:.1f} M" for n in ("1", "64", "1024", "8192"))
+    rows = [
+        (
+            "paper scenario, 10,000 shielded RK4 steps (`paper_scenario_s`)",
+            f"{d['paper_scenario_s'] * 1e3:.2f} ms ({d['paper_substep_ns']:.0f} ns a step)",
+            "",
+        ),
+        (
+            "same arithmetic as a plain C loop, `-O2` (`paper_scenario_native_s`)",
+            f"{d['paper_scenario_native_s'] * 1e3:.2f} ms",
+            "",
+        ),
+        ("ratio to the C loop", f"**{d['paper_vs_native_ratio']:.2f}x**", "< 2x"),
+        (
+            "paper scenario with CVXPY per step, as in the paper (`paper_scenario_cvxpy_s`)",
+            f"{d['paper_scenario_cvxpy_s']:.1f} s",
+            "",
+        ),
+        ("speed-up over CVXPY", f"**{d['cvxpy_vs_paper_speedup']:,.0f}x**", ">= 3,000x"),
+        (
+            "shielded `SoftTube-v0` step via `gym.make`, random actions (`env_step_us`)",
+            f"{d['env_step_us']:.1f} us",
+            "",
+        ),
+        (
+            "`Pendulum-v1` step via `gym.make` (`pendulum_step_us`)",
+            f"{d['pendulum_step_us']:.1f} us",
+            "",
+        ),
+        ("ratio", f"**{d['env_vs_pendulum_ratio']:.2f}x**", "<= 2x"),
+        ("batched shielded physics steps/s, N = 1 / 64 / 1024 / 8192", rates, ">= 10 M at 8192"),
+        (
+            "memory added at N = 8192 (`vector_rss_mb`)",
+            f"**{d['vector_rss_mb']:.1f} MB**",
+            "< 50 MB",
+        ),
+        (
+            f"SB3 PPO steps/s, shielded batched tube vs `Pendulum-v1` ({d['ppo_n_envs']} envs)",
+            f"{d['ppo_steps_per_s_tube']:.0f} vs {d['ppo_steps_per_s_pendulum']:.0f}: "
+            f"**{d['ppo_tube_vs_pendulum']:.2f}**",
+            ">= 0.8",
+        ),
+    ]
+    targets = {
+        "ratio to the C loop": d["paper_vs_native_ratio"] < 2,
+        "speed-up over CVXPY": d["cvxpy_vs_paper_speedup"] >= 3000,
+        "ratio": d["env_vs_pendulum_ratio"] <= 2,
+        "batched": v["8192"] >= 10e6,
+        "memory": d["vector_rss_mb"] < 50,
+        "SB3": d["ppo_tube_vs_pendulum"] >= 0.8,
+    }
+    missed = [k for k, ok in targets.items() if not ok]
+    lines = [
+        f"`{d['command']}` (`docs/results/bench.json`; medians after warm-up, all in one "
+        f"process; {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, numba "
+        f"{m['numba']}{', quick mode' if d.get('quick') else ''}):",
+        "",
+        "| figure | measured | target |",
+        "|---|---|---|",
+        *(f"| {a} | {b} | {c} |" for a, b, c in rows),
+        "",
+        "Every target met." if not missed else f"**Target not met**: {', '.join(missed)}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def mismatch() -> str:
+    d = _load("mismatch.json")
+    return f"`{d['command']}` (`docs/results/mismatch.json`, `docs/results/mismatch.md`):\n\n" + (
+        render_mismatch(d)
+    )
+
+
+def soak() -> str:
+    d = _load("soak.json")
+    pol = d["policies"]
+    total = sum(p["physics_steps"] for p in pol.values())
+    unsafe = sum(p["unsafe_physics_steps"] for p in pol.values())
+    bad = sum(p["non_finite"] for p in pol.values())
+    each = {p["physics_steps"] for p in pol.values()}
+    rand = ", ".join(f"{k} +-{v * 100:.0f} %" for k, v in d["randomize"].items())
+    return (
+        f"`{d['command']}` (`docs/results/soak.json`): {d['envs']:,} batched shielded tubes, "
+        f"{rand} per episode, the shield using each episode's parameters "
+        f'(`model_params="plant"`); {" / ".join(f"{s / 1e6:.2f} M" for s in sorted(each))} '
+        f"physics steps each under the policies {', '.join(pol)}, {total / 1e6:.2f} M in all: "
+        f"**{unsafe}** unsafe physics steps, **{bad}** non-finite observations or rewards, "
+        f"resident memory {d['rss_mb_start']:.1f} MB after warm-up and {d['rss_mb_end']:.1f} MB "
+        "at the end.\n"
+    )
+
+
+#: Block name -> renderer.
+BLOCKS: dict[str, Callable[[], str]] = {
+    "main-job": main_job,
+    "paper": paper,
+    "dip": dip,
+    "randomized": randomized,
+    "agents": agents,
+    "bench": bench,
+    "mismatch": mismatch,
+    "soak": soak,
+}
+
+
+def render(text: str) -> str:
+    """``text`` (the README) with every generated block rendered from its result files."""
+    seen = set()
+
+    def fill(match: re.Match[str]) -> str:
+        name = match.group(2)
+        if name not in BLOCKS:
+            raise KeyError(f"README block {name!r} has no renderer (known: {sorted(BLOCKS)})")
+        seen.add(name)
+        return match.group(1) + BLOCKS[name]() + match.group(4)
+
+    out = BLOCK.sub(fill, text)
+    missing = sorted(set(BLOCKS) - seen)
+    if missing:
+        raise KeyError(f"the README has no block for {missing}")
+    return out
+
+
+def stale_blocks(text: str) -> list[str]:
+    """The names of the blocks whose text differs from what the result files say."""
+    current = {m.group(2): m.group(3) for m in BLOCK.finditer(text)}
+    fresh = {m.group(2): m.group(3) for m in BLOCK.finditer(render(text))}
+    return sorted(k for k in fresh if fresh[k] != current.get(k))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.readme",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    ap.add_argument("--check", action="store_true", help="only compare; exit 1 if stale")
+    ap.add_argument("--results", type=Path, help="the result files' folder (docs/results)")
+    args = ap.parse_args(argv)
+    global RESULTS
+    RESULTS = args.results or RESULTS
+    text = args.readme.read_text()
+    stale = stale_blocks(text)
+    if args.check:
+        if stale:
+            print(f"README blocks out of date with docs/results: {', '.join(stale)}")
+            return 1
+        print("README numbers match docs/results")
+        return 0
+    args.readme.write_text(render(text))
+    print(f"rewrote {len(stale)} block(s): {', '.join(stale) or 'none changed'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
