@@ -14,23 +14,22 @@ evaluation on the held-out targets with the baselines, then results and plots. W
 from __future__ import annotations
 
 import json
-import pickle
+import os
 import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from agents import plots
 from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
 from agents.callbacks import SafetyMonitor, TrainingHistory
-from agents.config import ConfigError, TrainConfig, parse_args
+from agents.checkpoint import Checkpointer, Interrupted, check_checkpoint, restore_state
+from agents.config import ConfigError, TrainConfig, parse_args, run_folder
 from agents.evaluate import evaluate, sb3_policy
 from agents.factory import (
     check_hyperparams,
@@ -39,121 +38,9 @@ from agents.factory import (
     make_model,
     make_vec_env,
 )
-from agents.progress import TrainingProgress
+from agents.progress import TrainingProgress, planned_steps
 from agents.tune_pid import load_gains
 from soft_tube_gym.envs.config import SoftTubeConfig
-
-
-class Checkpointer(BaseCallback):
-    """Save a checkpoint every ``freq`` steps, atomically.
-
-    PPO checkpoints are taken at the start of a rollout (after the previous update), with the
-    environment's state, the random generators and the last observations, so a resumed run
-    continues exactly as the uninterrupted one would. SAC/TD3 checkpoints (taken between
-    steps) also save the replay buffer.
-    """
-
-    def __init__(self, folder: Path, freq: int, monitor: SafetyMonitor) -> None:
-        super().__init__()
-        self.folder, self.freq, self.monitor = folder, freq, monitor
-        self._next = freq
-
-    def _save_if_due(self) -> None:
-        if self.num_timesteps >= self._next:
-            self._next = (self.num_timesteps // self.freq + 1) * self.freq
-            save_checkpoint(self.model, self.folder, self.num_timesteps, self.monitor)
-
-    def _on_rollout_start(self) -> None:
-        if isinstance(self.model, OnPolicyAlgorithm):
-            self._save_if_due()
-
-    def _on_step(self) -> bool:
-        if not isinstance(self.model, OnPolicyAlgorithm):
-            self._save_if_due()
-        return True
-
-
-def _atomic_write(path: Path, write) -> None:
-    """``write(tmp_path)``, then rename onto ``path``: a crash never leaves half a file."""
-    tmp = path.with_name(f".tmp_{path.name}")
-    write(tmp)
-    tmp.replace(path)
-
-
-def save_checkpoint(model: Any, folder: Path, step: int, monitor: SafetyMonitor) -> Path:
-    """One checkpoint as one unit: ``step_N.history.json``, ``.state.pkl`` (env and generator
-    state), off-policy ``.buffer.pkl``, and the manifest ``.parts.json`` listing them, each
-    written atomically; the model ``step_N.zip`` last, so that a checkpoint exists (its zip is
-    there) only once every part is complete."""
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"step_{step:09d}.zip"
-    parts = [path.with_suffix(".history.json").name, path.with_suffix(".state.pkl").name]
-    history = json.dumps(monitor.history.as_dict())
-    _atomic_write(path.with_suffix(".history.json"), lambda f: f.write_text(history))
-    state = {
-        "env": model.get_env().get_state(),
-        "last_obs": model._last_obs,
-        "last_episode_starts": model._last_episode_starts,
-        "torch_rng": torch.get_rng_state(),
-        "numpy_rng": np.random.get_state(),  # noqa: NPY002  (SB3 shuffles with the global one)
-        "monitor": monitor.get_state(),
-    }
-    _atomic_write(path.with_suffix(".state.pkl"), lambda f: f.write_bytes(pickle.dumps(state)))
-    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-        buffer = path.with_suffix(".buffer.pkl")
-        # SB3 appends ".pkl" to a name without it: keep the suffix on the temporary name
-        tmp = buffer.with_name(f".tmp_{buffer.name}")
-        model.save_replay_buffer(tmp)
-        tmp.replace(buffer)
-        parts.append(buffer.name)
-    manifest = json.dumps({"parts": parts})
-    _atomic_write(path.with_suffix(".parts.json"), lambda f: f.write_text(manifest))
-    _atomic_write(path, lambda f: model.save(f))
-    return path
-
-
-def check_checkpoint(checkpoint: Path) -> None:
-    """Refuse a checkpoint whose parts are missing (it could not resume exactly). A finished
-    run's ``model.zip`` needs its ``history.json`` and ``train_wall.json``."""
-    if checkpoint.name == "model.zip":
-        missing = [
-            n for n in ("history.json", "train_wall.json") if not (checkpoint.parent / n).is_file()
-        ]
-        if missing:
-            raise ValueError(
-                f"{str(checkpoint)!r} is not a finished run of this train.py: missing {missing}"
-            )
-        return
-    manifest = checkpoint.with_suffix(".parts.json")
-    if not manifest.is_file():
-        raise ValueError(
-            f"checkpoint {str(checkpoint)!r} has no {manifest.name}: it is incomplete or not "
-            "written by this train.py, and would not resume exactly"
-        )
-    parts = json.loads(manifest.read_text())["parts"]
-    missing = [name for name in parts if not (checkpoint.parent / name).is_file()]
-    if missing:
-        raise ValueError(f"checkpoint {str(checkpoint)!r} is incomplete: missing {missing}")
-
-
-def restore_state(model: Any, checkpoint: Path, monitor: SafetyMonitor) -> None:
-    """Restore what :func:`save_checkpoint` saved beside ``checkpoint``."""
-    with open(checkpoint.with_suffix(".state.pkl"), "rb") as fh:
-        state = pickle.load(fh)  # written by this program next to a checkpoint you chose
-    model.get_env().set_state(state["env"])
-    model._last_obs = state["last_obs"]
-    model._last_episode_starts = state["last_episode_starts"]
-    torch.set_rng_state(state["torch_rng"])
-    np.random.set_state(state["numpy_rng"])  # noqa: NPY002
-    monitor.set_state(state["monitor"])
-
-
-class Interrupted(Exception):
-    """Training was interrupted; ``checkpoint`` holds the state at the interruption."""
-
-    def __init__(self, checkpoint: Path) -> None:
-        super().__init__(str(checkpoint))
-        self.checkpoint = checkpoint
 
 
 def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingHistory, float]:
@@ -185,6 +72,7 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
         if buffer.is_file() and hasattr(model, "load_replay_buffer"):
             model.load_replay_buffer(buffer)
         restore_state(model, cfg.resume, monitor)
+        model.tensorboard_log = str(out / "tb")  # SB3 does not keep it in the saved model
         reset = False
     else:
         model = make_model(
@@ -198,12 +86,19 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
         )
         reset = True
     remaining = cfg.total_steps - model.num_timesteps
-    parts: list[BaseCallback] = [
-        monitor,
-        Checkpointer(out / "checkpoints", cfg.checkpoint_freq, monitor),
-    ]
+    label = f"{cfg.algo.upper()} {'shielded' if shield else 'unshielded'}"
+    if remaining <= 0:
+        print(
+            f"[train] {label}: the checkpoint is at {model.num_timesteps:,} steps, at or beyond "
+            f"total_steps {cfg.total_steps:,}: nothing more to train"
+        )
+    else:
+        planned, why = planned_steps(model, remaining)
+        if why:  # PPO trains whole rollouts
+            print(f"[train] {label}: {why}: {planned:,} steps")
+    checkpointer = Checkpointer(out / "checkpoints", cfg.checkpoint_freq, monitor)
+    parts: list[BaseCallback] = [monitor, checkpointer]
     if cfg.progress:
-        label = f"{cfg.algo.upper()} {'shielded' if shield else 'unshielded'}"
         parts.append(TrainingProgress(remaining, label))
     callbacks = CallbackList(parts)
     t0 = time.perf_counter()
@@ -217,8 +112,7 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
                 tb_log_name="shielded" if shield else "unshielded",
             )
         except KeyboardInterrupt:
-            path = save_checkpoint(model, out / "checkpoints", model.num_timesteps, monitor)
-            raise Interrupted(path) from None
+            raise Interrupted(checkpointer.save_interrupted(model)) from None
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
     (out / "history.json").write_text(json.dumps(monitor.history.as_dict()))
@@ -243,6 +137,17 @@ def _finished(folder: Path) -> bool:
 def _latest_checkpoint(folder: Path) -> Path | None:
     ckpts = sorted(folder.glob("step_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
     return ckpts[-1] if ckpts else None
+
+
+def _is_comparison(checkpoint: Path) -> bool:
+    """Whether ``checkpoint`` is one of a run's unshielded comparison (``RUN/unshielded/...``)."""
+    return run_folder(checkpoint) != Path(checkpoint).resolve().parent.parent
+
+
+def _command() -> str:
+    """How to run train.py again, as the user ran it (through ``scripts/venv-run`` or not)."""
+    venv_run = os.environ.get("SOFT_TUBE_VENV_RUN")
+    return "bash scripts/venv-run python train.py" if venv_run else "python train.py"
 
 
 def _in_comparison(checkpoint: Path, out: Path) -> bool:
@@ -342,11 +247,14 @@ def main(argv: list[str] | None = None) -> int:
 
     # 2. output folder: never overwrite silently ---------------------------------------------
     out = cfg.out
+    run = run_folder(cfg.resume) if cfg.resume is not None else None
+    own_folder = run is not None and out.resolve() == run.resolve()
     finished = cfg.resume is not None and cfg.resume.name == "model.zip"
-    if finished and cfg.resume.resolve() != (out / "model.zip").resolve():
+    if cfg.resume is not None and not own_folder and (finished or _is_comparison(cfg.resume)):
+        what = "a finished run's model" if finished else "a checkpoint of the unshielded comparison"
         print(
-            f"train.py: error: {str(cfg.resume)!r} is a finished run's model; evaluate it into "
-            f"its own folder (--out {cfg.resume.parent})",
+            f"train.py: error: {str(cfg.resume)!r} is {what}; it resumes only into its own run "
+            f"folder (--out {run})",
             file=sys.stderr,
         )
         return 2
@@ -366,17 +274,30 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
-    elif out.exists() and any(out.iterdir()):
+    if not own_folder and out.exists() and any(out.iterdir()):
         if not cfg.force:
+            hint = "pass --force to overwrite" + (
+                f", or resume into the run's own folder (--out {run})"
+                if cfg.resume is not None
+                else " or --resume CHECKPOINT to continue"
+            )
             print(
-                f"train.py: error: output folder {str(out)!r} exists and is not empty; "
-                "pass --force to overwrite or --resume CHECKPOINT to continue",
+                f"train.py: error: output folder {str(out)!r} exists and is not empty; {hint}",
+                file=sys.stderr,
+            )
+            return 2
+        if cfg.resume is not None and cfg.resume.resolve().is_relative_to(out.resolve()):
+            print(
+                f"train.py: error: --force would delete {str(out)!r}, which holds the checkpoint "
+                "to resume; choose another --out",
                 file=sys.stderr,
             )
             return 2
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    config_name = "config.yaml" if cfg.resume is None else "config.resumed.yaml"
+    # a new folder gets the full config.yaml (so that its own checkpoints resume); the run's own
+    # folder keeps the original and adds config.resumed.yaml
+    config_name = "config.resumed.yaml" if (out / "config.yaml").is_file() else "config.yaml"
     (out / config_name).write_text(yaml.safe_dump(cfg.to_yaml_dict(), sort_keys=False))
 
     # 3. train the agent, and the same agent without the shield for comparison --------------
@@ -411,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
         phase = "the unshielded comparison" if _in_comparison(e.checkpoint, out) else label
         print(
             f"train.py: interrupted {phase}; saved {e.checkpoint}. Continue with: "
-            f"python train.py --out {out} --resume {e.checkpoint} (the run's own config.yaml "
+            f"{_command()} --out {out} --resume {e.checkpoint} (the run's own config.yaml "
             "supplies every other option)",
             file=sys.stderr,
         )
@@ -428,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(
             f"train.py: interrupted the evaluation; the trained model(s) are saved in {out}. "
-            f"Evaluate them with: python train.py --out {out} --resume {out / 'model.zip'}",
+            f"Evaluate them with: {_command()} --out {out} --resume {out / 'model.zip'}",
             file=sys.stderr,
         )
         return 130

@@ -17,6 +17,36 @@ class ConfigError(ValueError):
     """A configuration that cannot be run; the message says what is wrong."""
 
 
+def check_keys(section: str, given: dict[str, Any], valid: set[str], hints: dict | None = None):
+    """Refuse a key of ``section`` that is not in ``valid``, naming the closest valid one."""
+    import difflib
+
+    for key in given:
+        if hints and key in hints:
+            raise ConfigError(f"{section}.{key}: {hints[key]}")
+        if key not in valid:
+            close = difflib.get_close_matches(str(key), sorted(valid), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{section} has no key {key!r}{hint}; valid keys: {sorted(valid)}")
+
+
+def env_keys() -> set[str]:
+    """The keyword arguments of ``SoftTube-v0`` (``SoftTubeConfig``'s fields)."""
+    from soft_tube_gym.envs.config import SoftTubeConfig
+
+    return {f.name for f in dataclasses.fields(SoftTubeConfig)}
+
+
+def shield_keys() -> set[str]:
+    """The keyword arguments of the shield wrappers that a config may set."""
+    import inspect
+
+    from shields import MaterialSafetyShield
+
+    params = set(inspect.signature(MaterialSafetyShield.__init__).parameters)
+    return params - {"self", "env", "intervention_penalty"}
+
+
 @dataclass
 class TrainConfig:
     """Everything one ``train.py`` run needs.
@@ -28,7 +58,8 @@ class TrainConfig:
     :param n_envs: batched tubes; ``None`` takes the algorithm's default from hyperparams.yml.
     :param out: output folder.
     :param force: overwrite an existing output folder.
-    :param resume: checkpoint (``.zip``) to continue from, in ``out``.
+    :param resume: checkpoint (``.zip``) to continue, or a finished run's ``model.zip`` to
+        evaluate again; the run's own ``config.yaml`` supplies every other option.
     :param eval_episodes: held-out episodes for the evaluation.
     :param compare_unshielded: also train the same agent without the shield (for the
         violation comparison); only when ``shield`` is on.
@@ -39,7 +70,9 @@ class TrainConfig:
     :param torch_threads: torch intra-op threads (1 is fastest for these small networks).
     :param progress: show a progress bar.
     :param hyperparams: overrides of the algorithm's defaults from hyperparams.yml.
-    :param env: keyword arguments of ``SoftTube-v0``.
+    :param env: keyword arguments of ``SoftTube-v0`` (``material``, ``material_params``,
+        ``geometry``, ``damping_pa_s``, ``randomize``, ...; see the docstring of
+        ``soft_tube_gym.envs.soft_tube.SoftTubeEnv``).
     :param shield_kwargs: keyword arguments of the shield wrappers (``alpha1``, ``alpha2``,
         ``w_safe_j_m3``, ``form``, ``modulus_uncertainty``, ...).
     """
@@ -83,6 +116,13 @@ class TrainConfig:
         for name in ("hyperparams", "env", "shield_kwargs"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"{name} must be a mapping, got {getattr(self, name)!r}")
+        check_keys("env", self.env, env_keys())
+        check_keys(
+            "shield_kwargs",
+            self.shield_kwargs,
+            shield_keys(),
+            {"intervention_penalty": "set the config's top-level intervention_penalty instead"},
+        )
         self.out = Path(self.out)
         if self.resume is not None:
             self.resume = Path(self.resume)
@@ -102,7 +142,11 @@ def load_yaml(path: Path) -> dict[str, Any]:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
-        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {e}") from None
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        msg = f"config file {str(path)!r} is not valid YAML{where}: {problem}"
+        raise ConfigError(msg) from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -163,12 +207,42 @@ def resumed_values(checkpoint: Path, given: dict[str, Any]) -> dict[str, Any]:
     return values
 
 
+def config_reference() -> str:
+    """Every key of a ``train.py`` config file, with its default and meaning (for ``--help``)."""
+    import re
+    import textwrap
+
+    doc = TrainConfig.__doc__ or ""
+    meaning = {
+        m.group(1): " ".join(m.group(2).replace("``", "").split())
+        for m in re.finditer(r":param (\w+): (.*?)(?=\n\s*:param|\Z)", doc, re.S)
+    }
+    lines = ["config file keys (YAML; flags override the file):"]
+    for f in dataclasses.fields(TrainConfig):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        text = f"{f.name} (default {default!s}): {meaning.get(f.name, '')}"
+        lines += textwrap.wrap(text, 96, initial_indent="  ", subsequent_indent="      ")
+    lines += [
+        "",
+        "example:",
+        "  algo: sac",
+        "  total_steps: 50000",
+        "  hyperparams: {learning_rate: 3.0e-4}",
+        "  env: {material: gent, material_params: {jm: 5.0}}",
+        "  shield_kwargs: {alpha1: 1000.0, alpha2: 1000.0}",
+    ]
+    return "\n".join(lines)
+
+
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
     """Defaults, then ``--config FILE``, then flags (flags win)."""
     ap = argparse.ArgumentParser(
-        prog="train.py", description="Train and evaluate an agent on SoftTube-v0."
+        prog="train.py",
+        description="Train and evaluate an agent on SoftTube-v0.",
+        epilog=config_reference(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--config", type=Path, help="YAML file with TrainConfig fields")
+    ap.add_argument("--config", type=Path, help="YAML config file (its keys: below)")
     ap.add_argument("--algo", choices=ALGOS)
     ap.add_argument("--shield", dest="shield", action="store_true", default=None)
     ap.add_argument("--no-shield", dest="shield", action="store_false")

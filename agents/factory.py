@@ -83,6 +83,13 @@ class TD3Executed(_ExecutedActionMixin, TD3):
 
 #: Keys of hyperparams.yml that are not SB3 constructor arguments.
 EXTRA_KEYS = ("policy", "n_envs", "action_noise_std")
+#: Constructor arguments that train.py sets itself, and where to set them instead.
+SET_BY_TRAIN = {
+    "seed": "use the config's seed",
+    "tensorboard_log": "written to OUT/tb",
+    "device": "always cpu",
+    "verbose": "train.py prints its own progress",
+}
 
 
 def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
@@ -94,9 +101,14 @@ def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
     if algo not in classes:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    valid = set(inspect.signature(classes[algo].__init__).parameters) - {"self", "env"}
+    params = inspect.signature(classes[algo].__init__).parameters
+    valid = {k for k in params if not k.startswith("_")} - {"self", "env"} - set(SET_BY_TRAIN)
     valid |= set(EXTRA_KEYS)
+    if algo == "ppo":
+        valid.discard("action_noise_std")  # PPO explores through its Gaussian policy
     for key in hyperparams:
+        if key in SET_BY_TRAIN:
+            raise ValueError(f"hyperparams: {key!r} is set by train.py ({SET_BY_TRAIN[key]})")
         if key not in valid:
             close = difflib.get_close_matches(key, sorted(valid), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
@@ -127,10 +139,12 @@ def make_model(
         cls = SACExecuted if store_executed_action else SAC
     elif algo == "td3":
         cls = TD3Executed if store_executed_action else TD3
-        if noise_std is not None:
-            hp["action_noise"] = NormalActionNoise(np.zeros(1), np.full(1, float(noise_std)))
     else:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if noise_std is not None:  # SAC or TD3 (check_hyperparams refuses it for PPO)
+        if algo == "ppo":
+            raise ValueError("hyperparams: action_noise_std applies to sac and td3, not ppo")
+        hp["action_noise"] = NormalActionNoise(np.zeros(1), np.full(1, float(noise_std)))
     model = cls(
         policy, env, seed=seed, tensorboard_log=tensorboard_log, device="cpu", verbose=0, **hp
     )

@@ -7,7 +7,7 @@ The config file (YAML, read with the safe loader)::
     search: grid            # grid (every combination) or random (num_samples draws)
     num_samples: 1          # random search only
     max_concurrent: 2       # trials at once (each uses one CPU)
-    trial:                  # train.py fields shared by every trial (see agents.config)
+    trial:                  # train.py fields shared by every trial (see python train.py --help)
       total_steps: 50000
       eval_episodes: 10
     space:                  # each a list of values

@@ -260,6 +260,15 @@ def test_gent_with_a_low_chain_limit_trains_and_evaluates(tmp_path) -> None:
         ({"hyperparams": {"learning_rat": 1e-3}}, ["learning_rat", "'learning_rate'"]),
         ({"algo": "sac", "hyperparams": {"buffer": 100}}, ["buffer", "buffer_size"]),
         ({"env": {"material": "gent", "material_params": {"jm": "x"}}}, ["jm"]),
+        # review: a private constructor argument was listed as valid, and crashed late
+        ({"hyperparams": {"_init_setup_model": False}}, ["_init_setup_model"]),
+        ({"hyperparams": {"seed": 3}}, ["'seed' is set by train.py"]),
+        # review: PPO accepted and ignored action_noise_std
+        ({"hyperparams": {"action_noise_std": 0.3}}, ["action_noise_std"]),
+        # review: typos under env / shield_kwargs gave a bare TypeError
+        ({"env": {"materal": "gent"}}, ["env has no key 'materal'", "'material'"]),
+        ({"shield_kwargs": {"alpah1": 10.0}}, ["shield_kwargs has no key 'alpah1'", "'alpha1'"]),
+        ({"shield_kwargs": {"intervention_penalty": 1.0}}, ["top-level intervention_penalty"]),
     ],
 )
 def test_bad_values_are_refused_before_anything_is_written(
@@ -275,6 +284,53 @@ def test_bad_values_are_refused_before_anything_is_written(
     for word in words:
         assert word in err, (word, err)
     assert not out.exists()
+
+
+def test_broken_yaml_is_one_line_naming_where(tmp_path, capsys) -> None:
+    cfg = tmp_path / "cfg.yml"
+    cfg.write_text("algo: ppo\nhyperparams: {learning_rate: [1e-3}\n")
+    assert train.main(["--config", str(cfg), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not valid YAML at line 2" in err, err
+
+
+def test_action_noise_reaches_sac(tmp_path) -> None:
+    """action_noise_std was read for TD3 only, and silently ignored for SAC."""
+    from agents.factory import make_model, make_vec_env
+
+    env = make_vec_env(1, shield=False)
+    try:
+        model = make_model("sac", env, 0, {"action_noise_std": 0.3, **TINY["sac"]})
+        assert model.action_noise is not None and float(model.action_noise._sigma[0]) == 0.3
+    finally:
+        env.close()
+
+
+def test_run_messages_say_how_many_steps_and_how_to_resume(tmp_path, monkeypatch, capsys):
+    """The steps PPO really trains (whole rollouts) used to show only on the progress line, and
+    the resume command lacked the scripts/venv-run prefix the user had started with."""
+    from agents.callbacks import SafetyMonitor
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=100, n_envs=2, checkpoint_freq=1000, hyperparams=TINY["ppo"])
+    out = tmp_path / "run"
+    original = SafetyMonitor._on_step
+
+    def interrupt(self):
+        if self.num_timesteps >= 70:
+            raise KeyboardInterrupt
+        return original(self)
+
+    monkeypatch.setattr(SafetyMonitor, "_on_step", interrupt)
+    monkeypatch.setenv("SOFT_TUBE_VENV_RUN", "1")
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 130
+    captured = capsys.readouterr()
+    assert "100 asked, in whole rollouts of 64 steps: 128 steps" in captured.out
+    assert "Continue with: bash scripts/venv-run python train.py --out" in captured.err
+    monkeypatch.undo()
+    ckpt = sorted((out / "checkpoints").glob("step_*.zip"))[0]
+    assert train.main(["--out", str(out), "--resume", str(ckpt), "--total-steps", "64"]) == 0
+    assert "nothing more to train" in capsys.readouterr().out
 
 
 def test_progress_counts_the_real_steps_and_logs_lines_off_a_terminal() -> None:
@@ -439,7 +495,7 @@ def test_resumed_run_has_the_original_configuration(algo: str, tmp_path, capsys)
     # no options but where to write: every one comes from the original run
     assert train.main(["--out", str(resumed), "--resume", str(ckpt), "--no-progress"]) == 0
     original = yaml.safe_load((run / "config.yaml").read_text())
-    again = yaml.safe_load((resumed / "config.resumed.yaml").read_text())
+    again = yaml.safe_load((resumed / "config.yaml").read_text())  # a new folder: its own
     differ = {k for k in original if original[k] != again[k]}
     assert differ <= {"out", "resume", "progress"}, differ
     code = train.main(["--out", str(tmp_path / "r2"), "--resume", str(ckpt), "--seed", "7"])
@@ -473,6 +529,7 @@ def test_interrupt_in_the_evaluation_keeps_the_models_and_resumes_it(tmp_path, m
         compare_unshielded=True,
     )
     out = tmp_path / "run"
+    monkeypatch.delenv("SOFT_TUBE_VENV_RUN", raising=False)  # plain "python train.py" hints
     monkeypatch.setattr(train, "evaluate", interrupt_second)
     assert train.main(["--config", str(cfg), "--out", str(out)]) == 130
     err = capsys.readouterr().err
@@ -494,7 +551,132 @@ def test_interrupt_in_the_evaluation_keeps_the_models_and_resumes_it(tmp_path, m
     # a finished model is evaluated only into its own folder, and needs its history
     other = tmp_path / "elsewhere"
     assert train.main(["--out", str(other), "--resume", str(out / "model.zip")]) == 2
-    assert "its own folder" in capsys.readouterr().err and not other.exists()
+    assert "its own run folder" in capsys.readouterr().err and not other.exists()
     (out / "history.json").unlink()
     assert train.main(command) == 2
     assert "not a finished run" in capsys.readouterr().err
+
+
+def _params(path):
+    return load_model("ppo", path).policy.state_dict()
+
+
+@pytest.mark.parametrize("where", ["rollout", "update"])
+def test_an_interrupt_mid_rollout_or_update_resumes_exactly(where, tmp_path, monkeypatch, capsys):
+    """A Ctrl-C in the middle of a PPO rollout (or of its gradient update) used to save that
+    moment: the resume trained whole rollouts on top (more steps than asked) and ended with
+    other parameters than the uninterrupted run. Now the interrupt saves the latest rollout
+    start, and the resumed run equals the uninterrupted one bit for bit."""
+    import torch
+
+    from agents.callbacks import SafetyMonitor
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=256, n_envs=2, checkpoint_freq=1000, hyperparams=TINY["ppo"])
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert train.main(["--config", str(cfg), "--out", str(full)]) == 0
+    if where == "rollout":  # 100 is not a rollout boundary (rollouts of 2 x 32 steps)
+        original = SafetyMonitor._on_step
+
+        def interrupt(self):
+            if self.num_timesteps >= 100:
+                raise KeyboardInterrupt
+            return original(self)
+
+        monkeypatch.setattr(SafetyMonitor, "_on_step", interrupt)
+    else:  # the third optimiser step: inside the second rollout's update
+        calls = {"n": 0}
+        step = torch.optim.Adam.step
+
+        def interrupt(self, *args, **kwargs):
+            calls["n"] += 1
+            if calls["n"] == 3:
+                raise KeyboardInterrupt
+            return step(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.optim.Adam, "step", interrupt)
+    assert train.main(["--config", str(cfg), "--out", str(part)]) == 130
+    capsys.readouterr()
+    (ckpt,) = sorted((part / "checkpoints").glob("step_*.zip"))
+    assert int(ckpt.stem.split("_")[1]) % 64 == 0  # a rollout start
+    monkeypatch.undo()
+    assert train.main(["--out", str(part), "--resume", str(ckpt)]) == 0
+    assert load_model("ppo", part / "model.zip").num_timesteps == 256  # the budget, no more
+    a, b = _params(full / "model.zip"), _params(part / "model.zip")
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    history = json.loads((part / "history.json").read_text())
+    assert history == json.loads((full / "history.json").read_text())
+
+
+def test_resume_never_overwrites_another_run_and_a_new_folder_resumes_again(tmp_path, capsys):
+    """--resume into another run's finished folder used to overwrite it without --force; a run
+    resumed into a new folder had no config.yaml and no TensorBoard log, so its own
+    checkpoints could not be resumed."""
+    import hashlib
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=192, n_envs=2, checkpoint_freq=64, hyperparams=TINY["ppo"])
+    a, other = tmp_path / "a", tmp_path / "other"
+    assert train.main(["--config", str(cfg), "--out", str(a)]) == 0
+    assert train.main(["--config", str(cfg), "--out", str(other), "--seed", "5"]) == 0
+    digest = hashlib.sha256((other / "model.zip").read_bytes()).hexdigest()
+    ckpt = a / "checkpoints" / "step_000000064.zip"
+    capsys.readouterr()
+    assert train.main(["--out", str(other), "--resume", str(ckpt)]) == 2
+    assert "exists and is not empty" in capsys.readouterr().err
+    assert hashlib.sha256((other / "model.zip").read_bytes()).hexdigest() == digest
+    # --force may not delete the folder that holds the checkpoint
+    assert train.main(["--out", str(tmp_path), "--resume", str(ckpt), "--force"]) == 2
+    assert "holds the checkpoint" in capsys.readouterr().err and ckpt.is_file()
+    # a new folder: full config.yaml and TensorBoard logs, and its checkpoints resume
+    new = tmp_path / "new"
+    assert train.main(["--out", str(new), "--resume", str(ckpt), "--checkpoint-freq", "64"]) == 0
+    assert (new / "config.yaml").is_file() and list((new / "tb").iterdir())
+    again = sorted((new / "checkpoints").glob("step_*.zip"))[-1]
+    assert train.main(["--out", str(new), "--resume", str(again)]) == 0
+
+
+def test_a_second_ctrl_c_during_the_save_is_held(tmp_path, monkeypatch, capsys):
+    """A second Ctrl-C while the interrupt's checkpoint was written gave a double traceback and
+    left a checkpoint without its zip."""
+    import os
+    import signal
+
+    from agents import checkpoint
+    from agents.callbacks import SafetyMonitor
+
+    original = SafetyMonitor._on_step
+
+    def interrupt(self):
+        if self.num_timesteps >= 100:
+            raise KeyboardInterrupt
+        return original(self)
+
+    real_save = checkpoint.save_checkpoint
+
+    def save_with_a_second_ctrl_c(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the parts are written
+        return real_save(*args, **kwargs)
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=256, n_envs=2, checkpoint_freq=1000, hyperparams=TINY["ppo"])
+    monkeypatch.setattr(SafetyMonitor, "_on_step", interrupt)
+    monkeypatch.setattr(checkpoint, "save_checkpoint", save_with_a_second_ctrl_c)
+    assert train.main(["--config", str(cfg), "--out", str(tmp_path / "run")]) == 130
+    assert "Traceback" not in capsys.readouterr().err
+    (ckpt,) = sorted((tmp_path / "run" / "checkpoints").glob("step_*.zip"))
+    train.check_checkpoint(ckpt)  # complete
+
+
+def test_help_documents_every_config_key(capsys) -> None:
+    """The config file's keys were documented nowhere a user could find them."""
+    import dataclasses
+
+    from agents.config import TrainConfig
+
+    with pytest.raises(SystemExit):
+        train.main(["--help"])
+    out = capsys.readouterr().out
+    for f in dataclasses.fields(TrainConfig):
+        assert f"\n  {f.name} (default" in out, f.name

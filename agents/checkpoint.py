@@ -1,0 +1,215 @@
+"""Checkpoints of a training run: written as one unit, refused when incomplete, exact to resume.
+
+A checkpoint ``step_N.zip`` is the SB3 model plus, beside it, ``step_N.history.json`` (the safety
+history), ``step_N.state.pkl`` (environment state, random generators, last observations),
+``step_N.buffer.pkl`` (SAC/TD3 replay buffer) and the manifest ``step_N.parts.json``. Every part
+is written atomically and the zip last, so a checkpoint exists only once it is complete, and a
+Ctrl-C during a save is held until the save has finished.
+
+PPO checkpoints are taken at rollout starts. An interrupt (Ctrl-C) in the middle of a rollout or
+of a gradient update saves the state of the last rollout start, kept in memory by
+:class:`Checkpointer`, so that every PPO checkpoint resumes exactly (bit for bit) and within the
+step budget. SAC/TD3 checkpoints are taken between steps; an interrupt saves the current state.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import json
+import pickle
+import signal
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+from agents.callbacks import SafetyMonitor
+
+
+@contextlib.contextmanager
+def sigint_held(reraise: bool = True) -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) while the block runs, so a save is never cut in half; with
+    ``reraise``, a Ctrl-C that arrived meanwhile raises ``KeyboardInterrupt`` afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught and reraise:
+        raise KeyboardInterrupt
+
+
+def live_state(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:
+    """What a checkpoint saves beside the model: environment, generators, last observations."""
+    return {
+        "env": model.get_env().get_state(),
+        "last_obs": model._last_obs,
+        "last_episode_starts": model._last_episode_starts,
+        "torch_rng": torch.get_rng_state(),
+        "numpy_rng": np.random.get_state(),  # noqa: NPY002  (SB3 shuffles with the global one)
+        "monitor": monitor.get_state(),
+    }
+
+
+#: Model attributes that change during a rollout or an update (besides the parameters).
+_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "ep_info_buffer", "ep_success_buffer")
+
+
+def take_snapshot(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:
+    """A copy, in memory, of everything a checkpoint of ``model`` would save now."""
+    return copy.deepcopy(
+        {
+            "state": live_state(model, monitor),
+            "policy": model.policy.state_dict(),
+            "optimizer": model.policy.optimizer.state_dict(),
+            "counters": {k: getattr(model, k, None) for k in _COUNTERS},
+        }
+    )
+
+
+def restore_snapshot(model: Any, snapshot: dict[str, Any]) -> dict[str, Any]:
+    """Put ``model`` back to ``snapshot`` (parameters, optimiser, counters); returns the state
+    to save beside it."""
+    model.policy.load_state_dict(snapshot["policy"])
+    model.policy.optimizer.load_state_dict(snapshot["optimizer"])
+    for k, v in snapshot["counters"].items():
+        if v is not None:
+            setattr(model, k, copy.deepcopy(v))
+    return snapshot["state"]
+
+
+class Checkpointer(BaseCallback):
+    """Save a checkpoint every ``freq`` steps, atomically, and the one an interrupt needs.
+
+    PPO checkpoints are taken at the start of a rollout (after the previous update), with the
+    environment's state, the random generators and the last observations, so a resumed run
+    continues exactly as the uninterrupted one would; the state at the latest rollout start is
+    also kept in memory for :meth:`save_interrupted`. SAC/TD3 checkpoints (taken between
+    steps) also save the replay buffer.
+    """
+
+    def __init__(self, folder: Path, freq: int, monitor: SafetyMonitor) -> None:
+        super().__init__()
+        self.folder, self.freq, self.monitor = folder, freq, monitor
+        self._next = freq
+        self._snapshot: dict[str, Any] | None = None
+
+    def _save_if_due(self) -> None:
+        if self.num_timesteps >= self._next:
+            self._next = (self.num_timesteps // self.freq + 1) * self.freq
+            with sigint_held():
+                save_checkpoint(self.model, self.folder, self.num_timesteps, self.monitor)
+
+    def _on_rollout_start(self) -> None:
+        if isinstance(self.model, OnPolicyAlgorithm):
+            self._save_if_due()
+            self._snapshot = take_snapshot(self.model, self.monitor)
+
+    def _on_step(self) -> bool:
+        if not isinstance(self.model, OnPolicyAlgorithm):
+            self._save_if_due()
+        return True
+
+    def save_interrupted(self, model: Any) -> Path:
+        """The checkpoint after an interrupt: for PPO the latest rollout start (the partial
+        rollout or update is dropped), otherwise the current state; Ctrl-C is ignored while
+        it is written."""
+        with sigint_held(reraise=False):
+            if isinstance(model, OnPolicyAlgorithm) and self._snapshot is not None:
+                state = restore_snapshot(model, self._snapshot)
+                self.monitor.set_state(copy.deepcopy(state["monitor"]))
+                return save_checkpoint(model, self.folder, model.num_timesteps, self.monitor, state)
+            return save_checkpoint(model, self.folder, model.num_timesteps, self.monitor)
+
+
+def _atomic_write(path: Path, write) -> None:
+    """``write(tmp_path)``, then rename onto ``path``: a crash never leaves half a file."""
+    tmp = path.with_name(f".tmp_{path.name}")
+    write(tmp)
+    tmp.replace(path)
+
+
+def save_checkpoint(
+    model: Any,
+    folder: Path,
+    step: int,
+    monitor: SafetyMonitor,
+    state: dict[str, Any] | None = None,
+) -> Path:
+    """One checkpoint as one unit: ``step_N.history.json``, ``.state.pkl`` (env and generator
+    state), off-policy ``.buffer.pkl``, and the manifest ``.parts.json`` listing them, each
+    written atomically; the model ``step_N.zip`` last, so that a checkpoint exists (its zip is
+    there) only once every part is complete. ``state`` defaults to :func:`live_state`."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"step_{step:09d}.zip"
+    parts = [path.with_suffix(".history.json").name, path.with_suffix(".state.pkl").name]
+    history = json.dumps(monitor.history.as_dict())
+    _atomic_write(path.with_suffix(".history.json"), lambda f: f.write_text(history))
+    if state is None:
+        state = live_state(model, monitor)
+    _atomic_write(path.with_suffix(".state.pkl"), lambda f: f.write_bytes(pickle.dumps(state)))
+    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+        buffer = path.with_suffix(".buffer.pkl")
+        # SB3 appends ".pkl" to a name without it: keep the suffix on the temporary name
+        tmp = buffer.with_name(f".tmp_{buffer.name}")
+        model.save_replay_buffer(tmp)
+        tmp.replace(buffer)
+        parts.append(buffer.name)
+    manifest = json.dumps({"parts": parts})
+    _atomic_write(path.with_suffix(".parts.json"), lambda f: f.write_text(manifest))
+    _atomic_write(path, lambda f: model.save(f))
+    return path
+
+
+def check_checkpoint(checkpoint: Path) -> None:
+    """Refuse a checkpoint whose parts are missing (it could not resume exactly). A finished
+    run's ``model.zip`` needs its ``history.json`` and ``train_wall.json``."""
+    if checkpoint.name == "model.zip":
+        missing = [
+            n for n in ("history.json", "train_wall.json") if not (checkpoint.parent / n).is_file()
+        ]
+        if missing:
+            raise ValueError(
+                f"{str(checkpoint)!r} is not a finished run of this train.py: missing {missing}"
+            )
+        return
+    manifest = checkpoint.with_suffix(".parts.json")
+    if not manifest.is_file():
+        raise ValueError(
+            f"checkpoint {str(checkpoint)!r} has no {manifest.name}: it is incomplete or not "
+            "written by this train.py, and would not resume exactly"
+        )
+    parts = json.loads(manifest.read_text())["parts"]
+    missing = [name for name in parts if not (checkpoint.parent / name).is_file()]
+    if missing:
+        raise ValueError(f"checkpoint {str(checkpoint)!r} is incomplete: missing {missing}")
+
+
+def restore_state(model: Any, checkpoint: Path, monitor: SafetyMonitor) -> None:
+    """Restore what :func:`save_checkpoint` saved beside ``checkpoint``."""
+    with open(checkpoint.with_suffix(".state.pkl"), "rb") as fh:
+        state = pickle.load(fh)  # written by this program next to a checkpoint you chose
+    model.get_env().set_state(state["env"])
+    model._last_obs = state["last_obs"]
+    model._last_episode_starts = state["last_episode_starts"]
+    torch.set_rng_state(state["torch_rng"])
+    np.random.set_state(state["numpy_rng"])  # noqa: NPY002
+    monitor.set_state(state["monitor"])
+
+
+class Interrupted(Exception):
+    """Training was interrupted; ``checkpoint`` holds the state at the interruption."""
+
+    def __init__(self, checkpoint: Path) -> None:
+        super().__init__(str(checkpoint))
+        self.checkpoint = checkpoint
