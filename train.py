@@ -16,7 +16,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -28,7 +30,13 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from agents import plots
 from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
 from agents.callbacks import SafetyMonitor, TrainingHistory
-from agents.checkpoint import Checkpointer, Interrupted, check_checkpoint, restore_state
+from agents.checkpoint import (
+    STOP_SIGNALS,
+    Checkpointer,
+    Interrupted,
+    check_checkpoint,
+    restore_state,
+)
 from agents.config import ConfigError, TrainConfig, parse_args, run_folder
 from agents.evaluate import evaluate, sb3_policy
 from agents.factory import (
@@ -144,6 +152,22 @@ def _is_comparison(checkpoint: Path) -> bool:
     return run_folder(checkpoint) != Path(checkpoint).resolve().parent.parent
 
 
+def _trained_steps(algo: str, model_zip: Path) -> int | None:
+    """The steps a saved model was trained for (``None`` if it cannot be read)."""
+    try:
+        return int(load_model(algo, model_zip).num_timesteps)
+    except Exception:  # noqa: BLE001  (a damaged final model: treat as unknown)
+        return None
+
+
+def _stop(signum: int, frame: Any) -> None:
+    """SIGINT / SIGTERM: stop training with a checkpoint (``KeyboardInterrupt``); the signals
+    that follow are ignored, so a second Ctrl-C cannot cut the checkpoint or the message."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def _command() -> str:
     """How to run train.py again, as the user ran it (through ``scripts/venv-run`` or not)."""
     venv_run = os.environ.get("SOFT_TUBE_VENV_RUN")
@@ -187,6 +211,12 @@ def preflight(cfg: TrainConfig) -> None:
             store_executed_action=cfg.store_executed_action,
             pressure_range=env_cfg.pressure_range_pa,
         )
+    except (AssertionError, ValueError, TypeError, KeyError) as e:  # SB3's own checks
+        first = (str(e).strip().splitlines() or [""])[0]
+        raise ConfigError(
+            f"hyperparams: {cfg.algo} cannot be built with {cfg.hyperparams}: "
+            f"{type(e).__name__}: {first}"
+        ) from None
     finally:
         env.close()
 
@@ -236,6 +266,21 @@ def evaluate_all(
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run train.py; Ctrl-C or SIGTERM at any phase stops it with a checkpoint (exit 130)."""
+    if threading.current_thread() is not threading.main_thread():
+        return run(argv)
+    previous = {sig: signal.signal(sig, _stop) for sig in STOP_SIGNALS}
+    try:
+        return run(argv)
+    except KeyboardInterrupt:  # outside training and evaluation (set-up, plots)
+        print("train.py: interrupted (outside training and evaluation)", file=sys.stderr)
+        return 130
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def run(argv: list[str] | None = None) -> int:
     # 1. configuration -------------------------------------------------------------------------
     try:
         cfg = parse_args(argv)
@@ -258,6 +303,22 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    if (
+        own_folder
+        and not finished
+        and not _is_comparison(cfg.resume)
+        and (out / "model.zip").is_file()
+        and not cfg.force
+    ):
+        done = _trained_steps(cfg.algo, out / "model.zip")
+        if done is None or cfg.total_steps <= done:  # not an extension of the finished run
+            print(
+                f"train.py: error: {str(out)!r} holds a finished run of {done} steps; resuming "
+                f"{str(cfg.resume)!r} to {cfg.total_steps} steps would replace its model and "
+                "metrics: pass --force, a larger --total-steps, or --out NEW",
+                file=sys.stderr,
+            )
+            return 2
     if cfg.resume is not None:
         if not cfg.resume.is_file():
             print(
@@ -374,4 +435,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    for sig in STOP_SIGNALS:  # a late Ctrl-C must not print a traceback at exit
+        signal.signal(sig, signal.SIG_IGN)
+    sys.exit(code)

@@ -3,8 +3,9 @@
 A checkpoint ``step_N.zip`` is the SB3 model plus, beside it, ``step_N.history.json`` (the safety
 history), ``step_N.state.pkl`` (environment state, random generators, last observations),
 ``step_N.buffer.pkl`` (SAC/TD3 replay buffer) and the manifest ``step_N.parts.json``. Every part
-is written atomically and the zip last, so a checkpoint exists only once it is complete, and a
-Ctrl-C during a save is held until the save has finished.
+is written atomically and the zip last, so a checkpoint exists only once it is complete; the
+manifest holds each part's SHA-256, so a part changed afterwards is refused; and a Ctrl-C during
+a save is held until the save has finished.
 
 PPO checkpoints are taken at rollout starts. An interrupt (Ctrl-C) in the middle of a rollout or
 of a gradient update saves the state of the last rollout start, kept in memory by
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import hashlib
 import json
 import pickle
 import signal
@@ -31,22 +33,31 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from agents.callbacks import SafetyMonitor
 
+#: The signals that stop a run with a checkpoint: Ctrl-C, and what schedulers send.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
 
 @contextlib.contextmanager
 def sigint_held(reraise: bool = True) -> Iterator[None]:
-    """Hold Ctrl-C (SIGINT) while the block runs, so a save is never cut in half; with
-    ``reraise``, a Ctrl-C that arrived meanwhile raises ``KeyboardInterrupt`` afterwards."""
+    """Hold Ctrl-C (SIGINT) and SIGTERM while the block runs, so a save is never cut in half.
+    With ``reraise``, a signal that arrived meanwhile is delivered afterwards to the handler
+    that was in place (``KeyboardInterrupt`` by default); without, it is dropped."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers can only be set from the main thread
         return
     caught: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    previous = {sig: signal.signal(sig, lambda n, f: caught.append(n)) for sig in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if caught and reraise:
-        raise KeyboardInterrupt
+        handler = previous[caught[0]]
+        if callable(handler):
+            handler(caught[0], None)
+        elif handler == signal.SIG_DFL:
+            raise KeyboardInterrupt
 
 
 def live_state(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:
@@ -165,15 +176,28 @@ def save_checkpoint(
         model.save_replay_buffer(tmp)
         tmp.replace(buffer)
         parts.append(buffer.name)
-    manifest = json.dumps({"parts": parts})
+    zip_tmp = path.with_name(f".tmp_{path.name}")
+    model.save(zip_tmp)
+    sums = {name: _sha256(folder / name) for name in parts}
+    sums[path.name] = _sha256(zip_tmp)
+    manifest = json.dumps({"parts": parts, "sha256": sums})
     _atomic_write(path.with_suffix(".parts.json"), lambda f: f.write_text(manifest))
-    _atomic_write(path, lambda f: model.save(f))
+    zip_tmp.replace(path)  # last: the checkpoint exists once every part is complete
     return path
 
 
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def check_checkpoint(checkpoint: Path) -> None:
-    """Refuse a checkpoint whose parts are missing (it could not resume exactly). A finished
-    run's ``model.zip`` needs its ``history.json`` and ``train_wall.json``."""
+    """Refuse a checkpoint whose parts are missing or changed since they were written (their
+    SHA-256 is in the manifest): it could not resume exactly. A finished run's ``model.zip``
+    needs its ``history.json`` and ``train_wall.json``."""
     if checkpoint.name == "model.zip":
         missing = [
             n for n in ("history.json", "train_wall.json") if not (checkpoint.parent / n).is_file()
@@ -189,10 +213,20 @@ def check_checkpoint(checkpoint: Path) -> None:
             f"checkpoint {str(checkpoint)!r} has no {manifest.name}: it is incomplete or not "
             "written by this train.py, and would not resume exactly"
         )
-    parts = json.loads(manifest.read_text())["parts"]
+    try:
+        record = json.loads(manifest.read_text())
+        parts, sums = record["parts"], record["sha256"]
+    except (ValueError, KeyError, TypeError):
+        raise ValueError(f"checkpoint manifest {str(manifest)!r} is corrupt") from None
     missing = [name for name in parts if not (checkpoint.parent / name).is_file()]
     if missing:
         raise ValueError(f"checkpoint {str(checkpoint)!r} is incomplete: missing {missing}")
+    names = [*parts, checkpoint.name]
+    changed = [name for name in names if _sha256(checkpoint.parent / name) != sums.get(name)]
+    if changed:
+        raise ValueError(
+            f"checkpoint {str(checkpoint)!r} is corrupt: {changed} changed since it was written"
+        )
 
 
 def restore_state(model: Any, checkpoint: Path, monitor: SafetyMonitor) -> None:

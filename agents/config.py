@@ -27,7 +27,9 @@ def check_keys(section: str, given: dict[str, Any], valid: set[str], hints: dict
         if key not in valid:
             close = difflib.get_close_matches(str(key), sorted(valid), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"{section} has no key {key!r}{hint}; valid keys: {sorted(valid)}")
+            raise ConfigError(
+                f"{section} has unknown keys [{key!r}]{hint}; valid keys: {sorted(valid)}"
+            )
 
 
 def env_keys() -> set[str]:
@@ -154,11 +156,10 @@ def load_yaml(path: Path) -> dict[str, Any]:
             f"config file {str(path)!r} must hold a mapping, got {type(data).__name__}"
         )
     known = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(
-            f"config file {str(path)!r} has unknown keys {unknown}; known: {sorted(known)}"
-        )
+    try:
+        check_keys(f"config file {str(path)!r}", data, known)
+    except ConfigError as e:
+        raise ConfigError(f"{e} (python train.py --help describes them)") from None
     return data
 
 

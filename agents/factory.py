@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,30 @@ SET_BY_TRAIN = {
 }
 
 
+#: Valid values of common hyperparameters: (test, what it must be).
+_VALUES: dict[str, tuple[Any, str]] = {
+    "gamma": (lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "gae_lambda": (lambda v: _num(v) and 0 <= v <= 1, "a number in [0, 1]"),
+    "tau": (lambda v: _num(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "learning_rate": (lambda v: _num(v) and v > 0, "a number > 0"),
+    "clip_range": (lambda v: _num(v) and v > 0, "a number > 0"),
+    "action_noise_std": (lambda v: _num(v) and v >= 0, "a number >= 0"),
+    "learning_starts": (lambda v: _int(v) and v >= 0, "an integer >= 0"),
+    **{
+        k: (lambda v: _int(v) and v >= 1, "an integer >= 1")
+        for k in ("n_steps", "batch_size", "n_epochs", "buffer_size", "gradient_steps", "n_envs")
+    },
+}
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     """Refuse, before any work, a hyperparameter the algorithm does not take (a typo such as
     ``learning_rat``): a ``ValueError`` naming the key, the closest valid one and all of them."""
@@ -114,6 +139,10 @@ def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ValueError(
                 f"hyperparams: {algo} takes no {key!r}{hint}; valid keys: {sorted(valid)}"
+            )
+        if key in _VALUES and not _VALUES[key][0](hyperparams[key]):
+            raise ValueError(
+                f"hyperparams.{key} must be {_VALUES[key][1]}, got {hyperparams[key]!r}"
             )
 
 

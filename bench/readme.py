@@ -293,7 +293,8 @@ def soak() -> str:
         f"`{d['command']}` (`docs/results/soak.json`): {d['envs']:,} batched shielded tubes, "
         f"{rand} per episode, the shield using each episode's parameters "
         f'(`model_params="plant"`); {" / ".join(f"{s / 1e6:.2f} M" for s in sorted(each))} '
-        f"physics steps each under the policies {', '.join(pol)}, {total / 1e6:.2f} M in all: "
+        f"physics steps per policy ({', '.join(pol)}; `--steps` split evenly over the policies "
+        f"and rounded up to whole control steps of all tubes), {total / 1e6:.2f} M in all: "
         f"**{unsafe}** unsafe physics steps, **{bad}** non-finite observations or rewards, "
         f"resident memory {d['rss_mb_start']:.1f} MB after warm-up and {d['rss_mb_end']:.1f} MB "
         "at the end.\n"

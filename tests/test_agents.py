@@ -266,8 +266,11 @@ def test_gent_with_a_low_chain_limit_trains_and_evaluates(tmp_path) -> None:
         # review: PPO accepted and ignored action_noise_std
         ({"hyperparams": {"action_noise_std": 0.3}}, ["action_noise_std"]),
         # review: typos under env / shield_kwargs gave a bare TypeError
-        ({"env": {"materal": "gent"}}, ["env has no key 'materal'", "'material'"]),
-        ({"shield_kwargs": {"alpah1": 10.0}}, ["shield_kwargs has no key 'alpah1'", "'alpha1'"]),
+        ({"env": {"materal": "gent"}}, ["env has unknown keys ['materal']", "'material'"]),
+        (
+            {"shield_kwargs": {"alpah1": 10.0}},
+            ["shield_kwargs has unknown keys ['alpah1']", "'alpha1'"],
+        ),
         ({"shield_kwargs": {"intervention_penalty": 1.0}}, ["top-level intervention_penalty"]),
     ],
 )
@@ -634,7 +637,7 @@ def test_resume_never_overwrites_another_run_and_a_new_folder_resumes_again(tmp_
     assert train.main(["--out", str(new), "--resume", str(ckpt), "--checkpoint-freq", "64"]) == 0
     assert (new / "config.yaml").is_file() and list((new / "tb").iterdir())
     again = sorted((new / "checkpoints").glob("step_*.zip"))[-1]
-    assert train.main(["--out", str(new), "--resume", str(again)]) == 0
+    assert train.main(["--out", str(new), "--resume", str(again), "--total-steps", "256"]) == 0
 
 
 def test_a_second_ctrl_c_during_the_save_is_held(tmp_path, monkeypatch, capsys):
@@ -680,3 +683,107 @@ def test_help_documents_every_config_key(capsys) -> None:
     out = capsys.readouterr().out
     for f in dataclasses.fields(TrainConfig):
         assert f"\n  {f.name} (default" in out, f.name
+
+
+@pytest.mark.parametrize(
+    ("hyperparams", "words"),
+    [
+        ({"learning_rate": "fast"}, ["hyperparams.learning_rate must be a number > 0"]),
+        ({"n_steps": 0}, ["hyperparams.n_steps must be an integer >= 1"]),
+        ({"batch_size": "abc"}, ["hyperparams.batch_size"]),
+        ({"gamma": 2}, ["hyperparams.gamma must be a number in (0, 1]"]),
+        ({"policy_kwargs": {"net_arc": [8]}}, ["cannot be built", "net_arc"]),
+    ],
+)
+def test_bad_hyperparameter_values_are_one_line_before_anything_is_written(
+    hyperparams, words, tmp_path, capsys
+) -> None:
+    """Review: bad values gave SB3 tracebacks (exit 1), or failed during training after the
+    output folder was written."""
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=64, n_envs=2, hyperparams={**TINY["ppo"], **hyperparams})
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and all(w in err for w in words), err
+    assert not out.exists()
+
+
+def test_top_level_typo_names_the_closest_key(tmp_path, capsys) -> None:
+    cfg = tmp_path / "cfg.yml"
+    cfg.write_text("total_step: 64\n")
+    assert train.main(["--config", str(cfg), "--out", str(tmp_path / "run")]) == 2
+    assert "did you mean 'total_steps'?" in capsys.readouterr().err
+
+
+def test_a_changed_or_truncated_checkpoint_part_is_refused_before_anything_is_written(
+    tmp_path, capsys
+) -> None:
+    """Review: a flipped byte in state.pkl resumed silently into other numbers, and a truncated
+    one failed with a traceback after config.yaml was written."""
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=128, n_envs=2, checkpoint_freq=64, hyperparams=TINY["ppo"])
+    run = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(run)]) == 0
+    ckpt = run / "checkpoints" / "step_000000064.zip"
+    for part in (ckpt.with_suffix(".state.pkl"), ckpt.with_suffix(".history.json"), ckpt):
+        original = part.read_bytes()
+        flipped = bytearray(original)
+        flipped[len(flipped) // 2] ^= 0x01
+        for damaged in (bytes(flipped), original[: len(original) // 2]):
+            part.write_bytes(damaged)
+            new = tmp_path / "new"
+            assert train.main(["--out", str(new), "--resume", str(ckpt)]) == 2
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and ("corrupt" in err or "zip" in err), err
+            assert not new.exists()
+        part.write_bytes(original)
+    capsys.readouterr()
+    assert train.main(["--out", str(tmp_path / "ok"), "--resume", str(ckpt)]) == 0
+
+
+def test_resuming_an_earlier_checkpoint_does_not_replace_a_finished_run(tmp_path, capsys):
+    """Review: resuming an early checkpoint into its own finished run replaced the run's model
+    and metrics without --force."""
+    import hashlib
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=128, n_envs=2, checkpoint_freq=64, hyperparams=TINY["ppo"])
+    run = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(run)]) == 0
+    digest = hashlib.sha256((run / "model.zip").read_bytes()).hexdigest()
+    ckpt = run / "checkpoints" / "step_000000064.zip"
+    capsys.readouterr()
+    assert train.main(["--out", str(run), "--resume", str(ckpt)]) == 2
+    assert "holds a finished run of 128 steps" in capsys.readouterr().err
+    assert hashlib.sha256((run / "model.zip").read_bytes()).hexdigest() == digest
+    assert train.main(["--out", str(run), "--resume", str(ckpt), "--force"]) == 0
+    # training it longer (an extension, not a replacement) needs no --force
+    assert train.main(["--out", str(run), "--resume", str(ckpt), "--total-steps", "192"]) == 0
+
+
+def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(tmp_path, monkeypatch, capsys) -> None:
+    """Review: SIGTERM (what schedulers send) killed the run without a checkpoint."""
+    import os
+    import signal
+
+    from agents.callbacks import SafetyMonitor
+
+    original = SafetyMonitor._on_step
+    sent = {"done": False}
+
+    def terminate(self):
+        if self.num_timesteps >= 100 and not sent["done"]:
+            sent["done"] = True
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGINT)  # and a second signal right after: ignored
+        return original(self)
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=256, n_envs=2, checkpoint_freq=1000, hyperparams=TINY["ppo"])
+    monkeypatch.setattr(SafetyMonitor, "_on_step", terminate)
+    assert train.main(["--config", str(cfg), "--out", str(tmp_path / "run")]) == 130
+    assert "Continue with" in capsys.readouterr().err
+    (ckpt,) = sorted((tmp_path / "run" / "checkpoints").glob("step_*.zip"))
+    train.check_checkpoint(ckpt)
+    assert signal.getsignal(signal.SIGTERM) is not train._stop  # handlers restored
