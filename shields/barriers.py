@@ -1,7 +1,7 @@
 """Barrier functions of relative degree two for the tube, as HOCBF constraint rows.
 
 For a barrier ``h(s)`` whose second derivative contains the pressure ``u`` (Pa), the HOCBF of
-SPEC section 3 with linear class-K functions ``alpha_i(x) = a_i x`` is
+docs/model.md section 6 with linear class-K functions ``alpha_i(x) = a_i x`` is
 
     psi0 = h
     psi1 = h' + a1 h

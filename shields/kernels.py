@@ -16,7 +16,7 @@ col   meaning
 ====  ==========================================================================
 
 Each barrier gives one linear row ``a u <= b`` on the pressure ``u`` (Pa), from
-``psi2 = h'' + (a1 + a2) h' + a1 a2 h >= 0`` (SPEC section 3).
+``psi2 = h'' + (a1 + a2) h' + a1 a2 h >= 0`` (docs/model.md section 6).
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ The reference never uses the hand-derived gradient, Hessian or acceleration form
 compiled kernels: ``h`` comes from the NumPy strain-energy model (or the stretch itself),
 ``h' = dh/dt`` is the complex-step directional derivative of ``h`` along the NumPy vector field
 ``s' = state_derivative(params, s, u)``, and ``h''`` is a central finite difference of ``h'``
-along the same field. Then ``psi2 = h'' + (a1 + a2) h' + a1 a2 h`` (SPEC section 3) must equal
-``b - a u`` of the compiled row, for the correct form; ``h'' + a2 (h' + a1 h)`` for the paper's.
+along the same field. Then ``psi2 = h'' + (a1 + a2) h' + a1 a2 h`` (docs/model.md section 6)
+must equal ``b - a u`` of the compiled row, for the correct form; ``h'' + a2 (h' + a1 h)`` for
+the paper's.
 """
 
 from __future__ import annotations
@@ -155,7 +156,7 @@ def test_evaluate_is_w_safe_minus_w_on_random_states(name: str, rng: np.random.G
 
 
 def test_neo_hookean_row_equals_spec_formula() -> None:
-    """SPEC section 3 constraint written out with the SPEC's own dW and d2W (Neo-Hookean)."""
+    """docs/model.md section 6's constraint written out with its own dW and d2W (Neo-Hookean)."""
     mu, eta, rho = 11000.0, 700.0, 1070.0
     params = TubeParams(material=NeoHookean(mu_pa=mu), damping_pa_s=eta, density_kg_m3=rho)
     ri, ro, z = 10.21e-3, 14.43e-3, 90e-3

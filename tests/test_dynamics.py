@@ -1,4 +1,5 @@
-"""Dynamics: SPEC formulas term by term, equilibria, RK4 order, batching, compiled kernels."""
+"""Dynamics: the formulas of docs/model.md sections 3-4 term by term, equilibria, RK4 order,
+batching, compiled kernels."""
 
 from __future__ import annotations
 

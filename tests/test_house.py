@@ -108,6 +108,55 @@ def test_no_stale_facts_in_the_sources() -> None:
     assert hits == []
 
 
+#: References to places outside the repository that a clone does not have.
+OUTSIDE = ("../shared", "SPEC.md", "SPEC section", "/work/", "/root/", "/opt/")
+
+
+def test_no_file_refers_to_anything_outside_the_repository() -> None:
+    """The README linked ../shared/SPEC.md and about twenty docstrings cited "SPEC section N";
+    the model is documented in docs/model.md, inside the repository."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    listed = subprocess.run(
+        ["git", "ls-files"], cwd=root, capture_output=True, text=True, check=False
+    ).stdout.split()
+    if not listed:
+        pytest.skip("not a git checkout: the repository's files are unknown")
+    files = [
+        root / name
+        for name in listed
+        if Path(name).suffix in (".py", ".md", ".yml", ".yaml", ".toml", ".json", ".c", ".txt", "")
+        and root / name != Path(__file__).resolve()
+        and (root / name).is_file()
+    ]
+    assert len(files) > 50
+    hits = [
+        (str(p.relative_to(root)), s)
+        for p in files
+        for s in OUTSIDE
+        if s in p.read_text(errors="replace")
+    ]
+    assert hits == []
+
+
+def test_model_doc_has_the_sections_the_code_cites() -> None:
+    """Every "docs/model.md section N" cited in the code exists in docs/model.md."""
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    doc = (root / "docs" / "model.md").read_text()
+    sections = {int(n) for n in re.findall(r"^## (\d+)\.", doc, re.M)}
+    cited: set[int] = set()
+    for p in [*root.glob("*.md"), *root.rglob("*.py")]:
+        if ".venv" in p.parts:
+            continue
+        for m in re.finditer(r"docs/model\.md`{0,2}'?s? sections? (\d+)(?:-(\d+))?", p.read_text()):
+            lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+            cited |= set(range(lo, hi + 1))
+    assert cited and cited <= sections, sorted(cited - sections)
+
+
 def test_env_docstring_states_the_reachable_limit() -> None:
     from agents.baselines import StaticInverse
     from soft_tube_gym.envs.soft_tube import SoftTubeEnv

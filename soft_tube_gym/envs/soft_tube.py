@@ -57,7 +57,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     ## Description
 
-    The tube of SPEC sections 1-2 (incompressible Neo-Hookean by default, inertia, viscous
+    The tube of docs/model.md sections 1-4 (incompressible Neo-Hookean by default, inertia, viscous
     damping, RK4 at ``physics_dt_s = 1e-4`` s) is inflated by a gauge pressure. The agent sets
     the pressure at a control rate of 100 Hz (``control_period_s = 0.01``: 100 physics steps
     per action). 100 Hz is fast against the tube's tracking dynamics (the calibrated slow pole

@@ -1,4 +1,4 @@
-"""Reference (NumPy) implementation of the tube's dynamics, SPEC section 2.
+"""Reference (NumPy) implementation of the tube's dynamics, docs/model.md sections 3-4.
 
 State ``s = [lam_t, lam_z, dlam_t, dlam_z]`` (stretches, dimensionless; rates in 1/s), input
 ``u`` the gauge pressure in Pa. Every function broadcasts over leading axes, so it works on one

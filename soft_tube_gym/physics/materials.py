@@ -13,7 +13,7 @@ leading axes and accept complex input (for complex-step tests).
 
 The elastic force of the tube uses the paper's area projection for every model,
 ``Fe_i = A_i lam_i dW/dlam_i`` with ``A = [Z t, 2 pi Rm t]`` (N); for Neo-Hookean this is exactly
-``mu [Z t (lam_t^2 - lam_r^2), 2 pi Rm t (lam_z^2 - lam_r^2)]`` (SPEC section 2).
+``mu [Z t (lam_t^2 - lam_r^2), 2 pi Rm t (lam_z^2 - lam_r^2)]`` (docs/model.md section 3).
 
 Models
 ------
