@@ -21,8 +21,9 @@ DEFAULT_BOUNDS_IN_PRESSURE_SCALES = (-1.0, 2.0)
 
 
 def pressure_scale_pa(params: TubeParams) -> float:
-    """The tube's pressure scale ``mu (Ro - Ri) / Ri`` in Pa (thin-wall hoop stress at unit
-    strain; 5.8 kPa for the paper's tube), which sizes the default input bounds."""
+    """The tube's pressure scale ``mu (Ro - Ri) / Ri`` in Pa (the thin-wall pressure at which
+    the hoop stress equals ``mu``; 5.8 kPa for the paper's tube), which sizes the default input
+    bounds (docs/model.md section 9)."""
     g = params.geometry
     return params.material.shear_modulus_pa * g.wall_thickness_m / g.inner_radius_m
 
