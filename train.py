@@ -8,7 +8,9 @@ bar, TensorBoard, checkpoints), the same agent trained without the shield for co
 evaluation on the held-out targets with the baselines, then results and plots. Writes into
 ``--out``: ``model.zip``, ``config.yaml``, ``metrics.json``, ``history.json``,
 ``learning.png``, ``violations.png``, ``eval_episode.png``, ``tb/`` and ``checkpoints/``
-(a resumed run writes ``config.resumed.yaml`` and keeps the original ``config.yaml``).
+(a run resumed into its own folder writes ``config.resumed.yaml`` and keeps the original
+``config.yaml``; one resumed into a new folder writes a full ``config.yaml`` there). Ctrl-C or
+SIGTERM in any phase stops with a checkpoint and prints the command that continues.
 """
 
 from __future__ import annotations
