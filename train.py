@@ -30,13 +30,14 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from agents import plots
-from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
+from agents.baselines import MaxPressurePolicy, StaticInverse
 from agents.callbacks import SafetyMonitor, TrainingHistory
 from agents.checkpoint import (
     STOP_SIGNALS,
     Checkpointer,
     Interrupted,
     check_checkpoint,
+    missing_finished_files,
     restore_state,
 )
 from agents.config import ConfigError, TrainConfig, parse_args, run_folder
@@ -49,7 +50,7 @@ from agents.factory import (
     make_vec_env,
 )
 from agents.progress import TrainingProgress, planned_steps
-from agents.tune_pid import load_gains
+from agents.tune_pid import tuned_pid
 from soft_tube_gym.envs.config import SoftTubeConfig
 
 
@@ -139,11 +140,6 @@ def load_finished(algo: str, folder: Path) -> tuple[Any, TrainingHistory, float]
     return model, history, wall
 
 
-def _finished(folder: Path) -> bool:
-    """Whether ``folder`` holds a finished phase (model, history and wall time)."""
-    return all((folder / n).is_file() for n in ("model.zip", "history.json", "train_wall.json"))
-
-
 def _latest_checkpoint(folder: Path) -> Path | None:
     ckpts = sorted(folder.glob("step_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
     return ckpts[-1] if ckpts else None
@@ -176,11 +172,6 @@ def _command() -> str:
     return "bash scripts/venv-run python train.py" if venv_run else "python train.py"
 
 
-def _in_comparison(checkpoint: Path, out: Path) -> bool:
-    """Whether ``checkpoint`` belongs to the unshielded comparison (``OUT/unshielded/``)."""
-    return Path(checkpoint).resolve().parent.parent == (out / "unshielded").resolve()
-
-
 def preflight(cfg: TrainConfig) -> None:
     """Build, once, everything the run will need, so that a bad value costs one line and
     nothing written: the environment and the shield, the evaluation baselines (the static
@@ -192,13 +183,7 @@ def preflight(cfg: TrainConfig) -> None:
     MaterialSafetyShield(SoftTubeEnv(**cfg.env), **cfg.shield_kwargs)
     env_cfg = SoftTubeConfig(**cfg.env)
     inverse = StaticInverse.build(env_cfg.params)
-    PIDPolicy(
-        env_cfg.params,
-        **load_gains(),
-        pressure_range=env_cfg.pressure_range_pa,
-        control_period_s=env_cfg.control_period_s,
-        inverse=inverse,
-    )
+    tuned_pid(env_cfg, inverse)
     hp = load_hyperparams(cfg.algo)
     hp.update(cfg.hyperparams)
     check_hyperparams(cfg.algo, hp)
@@ -233,33 +218,25 @@ def evaluate_all(
 ) -> tuple[dict[str, Any], Any]:
     """Evaluate the trained agent (and its unshielded twin ``other``, if any) and the baselines
     on the held-out targets; returns the metrics by policy and the agent's first episode."""
-    history = runs[label]
     print(f"[eval] {cfg.eval_episodes} held-out episodes")
     kw = {"episodes": cfg.eval_episodes, "env_kwargs": cfg.env, "shield_kwargs": cfg.shield_kwargs}
     metrics: dict[str, Any] = {}
-    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
-    metrics[label] = {
-        **m.as_dict(),
-        "train_wall_s": walls[label],
-        "train_violation_steps": history.violation_steps,
-        "train_unsafe_physics_steps": history.unsafe_physics_steps,
-    }
-    if other is not None:
-        mo, _ = evaluate(sb3_policy(other), shield=False, **kw)
-        ol = f"{cfg.algo.upper()} unshielded"
-        metrics[ol] = {
-            **mo.as_dict(),
-            "train_wall_s": walls[ol],
-            "train_violation_steps": runs[ol].violation_steps,
-            "train_unsafe_physics_steps": runs[ol].unsafe_physics_steps,
+
+    def with_training(name: str, m: Any) -> dict[str, Any]:
+        h = runs[name]
+        return {
+            **m.as_dict(),
+            "train_wall_s": walls[name],
+            "train_violation_steps": h.violation_steps,
+            "train_unsafe_physics_steps": h.unsafe_physics_steps,
         }
-    env_params = SoftTubeConfig(**cfg.env)
-    pid = PIDPolicy(
-        env_params.params,
-        **load_gains(),
-        pressure_range=env_params.pressure_range_pa,
-        control_period_s=env_params.control_period_s,
-    )
+
+    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
+    metrics[label] = with_training(label, m)
+    if other is not None:
+        ol = f"{cfg.algo.upper()} unshielded"
+        metrics[ol] = with_training(ol, evaluate(sb3_policy(other), shield=False, **kw)[0])
+    pid = tuned_pid(SoftTubeConfig(**cfg.env))
     metrics["PID + feedforward, shielded"] = evaluate(pid, True, reset_policy=pid.reset, **kw)[
         0
     ].as_dict()
@@ -294,14 +271,14 @@ def run(argv: list[str] | None = None) -> int:
 
     # 2. output folder: never overwrite silently ---------------------------------------------
     out = cfg.out
-    run = run_folder(cfg.resume) if cfg.resume is not None else None
-    own_folder = run is not None and out.resolve() == run.resolve()
+    run_dir = run_folder(cfg.resume) if cfg.resume is not None else None
+    own_folder = run_dir is not None and out.resolve() == run_dir.resolve()
     finished = cfg.resume is not None and cfg.resume.name == "model.zip"
     if cfg.resume is not None and not own_folder and (finished or _is_comparison(cfg.resume)):
         what = "a finished run's model" if finished else "a checkpoint of the unshielded comparison"
         print(
             f"train.py: error: {str(cfg.resume)!r} is {what}; it resumes only into its own run "
-            f"folder (--out {run})",
+            f"folder (--out {run_dir})",
             file=sys.stderr,
         )
         return 2
@@ -340,7 +317,7 @@ def run(argv: list[str] | None = None) -> int:
     if not own_folder and out.exists() and any(out.iterdir()):
         if not cfg.force:
             hint = "pass --force to overwrite" + (
-                f", or resume into the run's own folder (--out {run})"
+                f", or resume into the run's own folder (--out {run_dir})"
                 if cfg.resume is not None
                 else " or --resume CHECKPOINT to continue"
             )
@@ -367,7 +344,8 @@ def run(argv: list[str] | None = None) -> int:
     # (a checkpoint under OUT/unshielded/ resumes the comparison: the main run is complete)
     label = f"{cfg.algo.upper()} {'shielded' if cfg.shield else 'unshielded'}"
     comparison = cfg.shield and cfg.compare_unshielded
-    resume_comparison = comparison and cfg.resume is not None and _in_comparison(cfg.resume, out)
+    # (a comparison checkpoint resumes only into its own run folder, checked above)
+    resume_comparison = comparison and cfg.resume is not None and _is_comparison(cfg.resume)
     try:
         if resume_comparison or finished:
             print(f"[train] {label}: complete in {out}, kept")
@@ -381,7 +359,7 @@ def run(argv: list[str] | None = None) -> int:
         if comparison:
             olabel = f"{cfg.algo.upper()} unshielded"
             folder = out / "unshielded"
-            if finished and _finished(folder):
+            if finished and not missing_finished_files(folder):
                 print(f"[train] {olabel} (comparison): complete in {folder}, kept")
                 other, runs[olabel], walls[olabel] = load_finished(cfg.algo, folder)
             else:
@@ -392,7 +370,7 @@ def run(argv: list[str] | None = None) -> int:
                 sub = TrainConfig(**{**cfg.__dict__, "resume": resume, "shield": False})
                 other, runs[olabel], walls[olabel] = train_one(sub.validate(), False, folder)
     except Interrupted as e:
-        phase = "the unshielded comparison" if _in_comparison(e.checkpoint, out) else label
+        phase = "the unshielded comparison" if _is_comparison(e.checkpoint) else label
         print(
             f"train.py: interrupted {phase}; saved {e.checkpoint}. Continue with: "
             f"{_command()} --out {out} --resume {e.checkpoint} (the run's own config.yaml "

@@ -194,14 +194,21 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+#: What ``train.py`` writes for a finished phase (the model, its safety history, its wall time).
+FINISHED_FILES = ("model.zip", "history.json", "train_wall.json")
+
+
+def missing_finished_files(folder: Path) -> list[str]:
+    """The files of a finished phase that ``folder`` lacks (none: the phase is finished)."""
+    return [name for name in FINISHED_FILES if not (folder / name).is_file()]
+
+
 def check_checkpoint(checkpoint: Path) -> None:
     """Refuse a checkpoint whose parts are missing or changed since they were written (their
     SHA-256 is in the manifest): it could not resume exactly. A finished run's ``model.zip``
     needs its ``history.json`` and ``train_wall.json``."""
     if checkpoint.name == "model.zip":
-        missing = [
-            n for n in ("history.json", "train_wall.json") if not (checkpoint.parent / n).is_file()
-        ]
+        missing = missing_finished_files(checkpoint.parent)
         if missing:
             raise ValueError(
                 f"{str(checkpoint)!r} is not a finished run of this train.py: missing {missing}"

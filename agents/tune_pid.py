@@ -16,8 +16,9 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from agents.baselines import PID_GRID, PIDPolicy, tune_pid
+from agents.baselines import PID_GRID, PIDPolicy, StaticInverse, tune_pid
 from agents.evaluate import TUNING_SEED, evaluate
+from soft_tube_gym.envs.config import SoftTubeConfig
 from soft_tube_gym.physics.params import TubeParams
 
 GAINS_FILE = Path(__file__).resolve().parent / "pid_gains.yml"
@@ -27,6 +28,18 @@ def load_gains(path: Path = GAINS_FILE) -> dict[str, float]:
     """The tuned gains (``kp`` Pa, ``ki`` Pa/s, ``kd`` Pa s, per unit stretch)."""
     data = yaml.safe_load(path.read_text())
     return {k: float(data[k]) for k in ("kp", "ki", "kd")}
+
+
+def tuned_pid(config: SoftTubeConfig, inverse: StaticInverse | None = None) -> PIDPolicy:
+    """The PID baseline with the tuned gains, for the environment ``config`` describes (its
+    nominal parameters, pressure range and control period)."""
+    return PIDPolicy(
+        config.params,
+        **load_gains(),
+        pressure_range=config.pressure_range_pa,
+        control_period_s=config.control_period_s,
+        inverse=inverse,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

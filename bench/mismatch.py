@@ -91,18 +91,11 @@ def run_corner(
 def pid_rmse(robust: float, episodes: int) -> float:
     """The tuned PID's held-out tracking RMSE on the nominal plant under the shield with
     ``modulus_uncertainty = robust``."""
-    from agents.baselines import PIDPolicy
     from agents.evaluate import evaluate
-    from agents.tune_pid import load_gains
+    from agents.tune_pid import tuned_pid
     from soft_tube_gym.envs.config import SoftTubeConfig
 
-    cfg = SoftTubeConfig()
-    pid = PIDPolicy(
-        cfg.params,
-        **load_gains(),
-        pressure_range=cfg.pressure_range_pa,
-        control_period_s=cfg.control_period_s,
-    )
+    pid = tuned_pid(SoftTubeConfig())
     m, _ = evaluate(
         pid,
         True,

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.baselines import MaxPressurePolicy, PIDPolicy
+from agents.baselines import MaxPressurePolicy
 from agents.evaluate import evaluate, make_eval_env, sb3_policy
-from agents.tune_pid import load_gains
+from agents.tune_pid import tuned_pid
 from bench import command_line
 
 RANDOMIZE = {"mu": 0.2, "eta": 0.5}
@@ -56,13 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {"randomize": RANDOMIZE}
     probe = make_eval_env(True, env_kwargs)
     margin = probe.config.modulus_uncertainty
-    base = probe.unwrapped
-    pid = PIDPolicy(
-        base.nominal_params,
-        **load_gains(),
-        pressure_range=base.pressure_range,
-        control_period_s=base.config.control_period_s,
-    )
+    pid = tuned_pid(probe.unwrapped.config)
     policies: dict = {
         "PID + feedforward": (pid, pid.reset),
         "max pressure": (MaxPressurePolicy(), None),
