@@ -11,25 +11,9 @@ from typing import Any
 import yaml
 
 from agents.factory import ALGOS
+from agents.keys import ConfigError, check_keys
 
-
-class ConfigError(ValueError):
-    """A configuration that cannot be run; the message says what is wrong."""
-
-
-def check_keys(section: str, given: dict[str, Any], valid: set[str], hints: dict | None = None):
-    """Refuse a key of ``section`` that is not in ``valid``, naming the closest valid one."""
-    import difflib
-
-    for key in given:
-        if hints and key in hints:
-            raise ConfigError(f"{section}.{key}: {hints[key]}")
-        if key not in valid:
-            close = difflib.get_close_matches(str(key), sorted(valid), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(
-                f"{section} has unknown keys [{key!r}]{hint}; valid keys: {sorted(valid)}"
-            )
+__all__ = ["ConfigError", "TrainConfig", "check_keys", "parse_args", "run_folder"]
 
 
 def env_keys() -> set[str]:
@@ -123,7 +107,7 @@ class TrainConfig:
             "shield_kwargs",
             self.shield_kwargs,
             shield_keys(),
-            {"intervention_penalty": "set the config's top-level intervention_penalty instead"},
+            {"intervention_penalty": "is set as the config's top-level intervention_penalty"},
         )
         self.out = Path(self.out)
         if self.resume is not None:

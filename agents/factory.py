@@ -16,6 +16,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
+from agents.keys import check_keys
 from agents.vec_env import SB3VecEnvAdapter
 from shields.wrapper import VectorMaterialSafetyShield
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
@@ -119,8 +120,8 @@ def _int(v: Any) -> bool:
 
 def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     """Refuse, before any work, a hyperparameter the algorithm does not take (a typo such as
-    ``learning_rat``): a ``ValueError`` naming the key, the closest valid one and all of them."""
-    import difflib
+    ``learning_rat``) or a bad value: a ``ConfigError`` (a ``ValueError``) naming the key, the
+    closest valid one and all of them."""
     import inspect
 
     classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
@@ -131,15 +132,9 @@ def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     valid |= set(EXTRA_KEYS)
     if algo == "ppo":
         valid.discard("action_noise_std")  # PPO explores through its Gaussian policy
+    hints = {k: f"is set by train.py ({why})" for k, why in SET_BY_TRAIN.items()}
+    check_keys(f"hyperparams of {algo}", hyperparams, valid, hints)
     for key in hyperparams:
-        if key in SET_BY_TRAIN:
-            raise ValueError(f"hyperparams: {key!r} is set by train.py ({SET_BY_TRAIN[key]})")
-        if key not in valid:
-            close = difflib.get_close_matches(key, sorted(valid), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(
-                f"hyperparams: {algo} takes no {key!r}{hint}; valid keys: {sorted(valid)}"
-            )
         if key in _VALUES and not _VALUES[key][0](hyperparams[key]):
             raise ValueError(
                 f"hyperparams.{key} must be {_VALUES[key][1]}, got {hyperparams[key]!r}"
