@@ -1,27 +1,44 @@
 """Compiled kernels of the HOCBF-QP shield (numba).
 
-A set of barriers is a float array ``B`` of shape ``(m, B_SIZE)``, one row per barrier:
+Read top to bottom:
 
-====  ==========================================================================
-col   meaning
-====  ==========================================================================
-0     type: ``BARRIER_MATERIAL`` (``h = W_safe - W``) or ``BARRIER_MAX_STRETCH``
-      (``h = lam_max - lam_i``)
-1     material: ``W_safe`` in J/m^3; max stretch: index ``i`` (0 = lam_t, 1 = lam_z)
-2     max stretch: ``lam_max`` (dimensionless); unused for material
-3     ``alpha1`` in 1/s
-4     ``alpha2`` in 1/s
-5     form: ``FORM_CORRECT`` or ``FORM_PAPER`` (the paper's printed constraint, missing the
-      ``alpha1 h'`` term of ``psi1'``)
-====  ==========================================================================
+1. **Barriers**: :func:`barrier_terms` turns one barrier at a state into its value ``h``, its
+   rate ``h'`` and one linear row ``a u <= b`` on the pressure ``u`` (Pa), from
+   ``psi2 = h'' + (a1 + a2) h' + a1 a2 h >= 0`` (docs/model.md section 6);
+   :func:`margin_rows` does it for every barrier.
+2. **The QP**: :func:`project`, its closed-form solution.
+3. **The sampled-data check** (docs/model.md section 7): :func:`next_margin` judges the next
+   RK4 state, :func:`sampled_correction` moves the input until that state is safe.
+4. **One shielded physics step**: :func:`finish_step` (everything after the QP) and
+   :func:`step_once` (QP, then :func:`finish_step`).
+5. **One control step of one tube**: :func:`shielded_hold`, ``n`` shielded physics steps,
+   with the control step's statistics as a :data:`STATS_DTYPE` record.
+6. **Many tubes**: :func:`shielded_hold_batch` and :func:`shielded_hold_batch_parallel`
+   apply :func:`shielded_hold` to every row through one row body (:func:`_shielded_row`).
+7. **Entry points for :class:`shields.shield.HOCBFShield`**: :func:`shield_step`,
+   :func:`finish_step_rows` and :func:`run_shielded`.
 
-Each barrier gives one linear row ``a u <= b`` on the pressure ``u`` (Pa), from
-``psi2 = h'' + (a1 + a2) h' + a1 a2 h >= 0`` (docs/model.md section 6).
+A set of barriers is a float array ``B`` of shape ``(m, B_SIZE)``, one row per barrier, read
+through the ``B_*`` column indices:
+
+============  ==================================================================================
+column        meaning
+============  ==================================================================================
+``B_KIND``    ``BARRIER_MATERIAL`` (``h = W_safe - W``) or ``BARRIER_MAX_STRETCH``
+              (``h = lam_max - lam_i``)
+``B_LEVEL``   material: ``W_safe`` in J/m^3; max stretch: the index ``i`` (0 = lam_t, 1 = lam_z)
+``B_LAM_MAX`` max stretch: ``lam_max`` (dimensionless); unused for material
+``B_ALPHA1``  ``alpha1`` in 1/s
+``B_ALPHA2``  ``alpha2`` in 1/s
+``B_FORM``    ``FORM_CORRECT`` or ``FORM_PAPER`` (the paper's printed constraint, missing the
+              ``alpha1 h'`` term of ``psi1'``)
+============  ==================================================================================
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -39,6 +56,7 @@ from soft_tube_gym.physics.kernels import (
     P_KIND,
     P_RI,
     P_Z,
+    State,
     energy_grad,
     energy_grad_hess,
     rk4,
@@ -49,9 +67,8 @@ BARRIER_MATERIAL = 0
 BARRIER_MAX_STRETCH = 1
 FORM_CORRECT = 0
 FORM_PAPER = 1
+B_KIND, B_LEVEL, B_LAM_MAX, B_ALPHA1, B_ALPHA2, B_FORM = range(6)
 B_SIZE = 6
-#: Length of the statistics array filled by :func:`shielded_hold`.
-STATS_SIZE = 8
 
 #: Status flags of one shielded physics step (see :class:`shields.qp.Status`). They are bits:
 #: a step can be, say, ``ACTIVE | SAMPLED_CORRECTED``, and a control step reports the OR of its
@@ -69,30 +86,114 @@ STATUS_FAILURE = STATUS_SAMPLED_FAILED | STATUS_INVALID_STATE
 #: this fraction of that barrier's ``h`` at rest (see :func:`deep_inside`).
 DEEP_INSIDE_FRACTION = 0.5
 
+#: The statistics of one shielded control step, one record per tube, named as the keys of
+#: ``info["shield"]`` (:class:`shields.wrapper.MaterialSafetyShield`) that they become.
+STATS_FIELDS = [
+    ("u_safe", np.float64),  # the last physics step's applied pressure, Pa
+    ("u_safe_mean", np.float64),  # mean applied pressure, Pa
+    ("intervened", np.bool_),  # the shield changed the pressure at some physics step
+    ("intervention_steps", np.int64),  # physics steps at which it did
+    ("intervention", np.float64),  # mean |u_safe - u_nom|, Pa
+    ("intervention_max", np.float64),  # largest |u_safe - u_nom|, Pa
+    ("h_min", np.float64),  # smallest barrier h at the steps' states (J/m^3 if material)
+    ("status", np.int64),  # the OR of the physics steps' status flags
+    ("slack", np.float64),  # largest QP slack
+]
+STATS_DTYPE = np.dtype(STATS_FIELDS)
+#: Per-tube results of the batched kernels: :data:`STATS_DTYPE` and those of
+#: :data:`soft_tube_gym.physics.kernels.HOLD_DTYPE`.
+BATCH_DTYPE = np.dtype(_physics_kernels.HOLD_FIELDS + STATS_FIELDS)
+
 invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._materials.__file__])
 
 _jit = nb.njit(cache=True, nogil=True, error_model="numpy")
 _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+_jit_parallel = nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+
+
+class Bounds(NamedTuple):
+    """What a shielded physics step needs besides the state: the pressure bounds ``lo``,
+    ``hi`` (Pa), the physics step ``dt`` (s) and whether the sampled-data check runs."""
+
+    lo: float
+    hi: float
+    dt: float
+    sampled: bool
+
+
+#: :class:`Bounds` as a one-record array, the form in which Python passes them (numba passes
+#: arrays across the Python boundary far faster than named tuples); see :func:`bounds_record`.
+BOUNDS_DTYPE = np.dtype(
+    [("lo", np.float64), ("hi", np.float64), ("dt", np.float64), ("sampled", np.bool_)]
+)
+
+
+def bounds_record(lo: float, hi: float, dt: float, sampled: bool) -> np.ndarray:
+    """The :data:`BOUNDS_DTYPE` array ``(1,)`` of pressure bounds (Pa), physics step (s) and
+    sampled-data switch, for :func:`shielded_hold_state` and the batch kernels."""
+    rec = np.zeros(1, dtype=BOUNDS_DTYPE)
+    rec[0] = (lo, hi, dt, sampled)
+    return rec
+
+
+class Rows(NamedTuple):
+    """The QP's rows ``a[i] u <= b[i]``, one per barrier, at one state (work arrays)."""
+
+    a: np.ndarray
+    b: np.ndarray
+
+
+class Margins(NamedTuple):
+    """The barriers at one state: the smallest ``h``, the smallest sampled-data margin
+    ``min(h, psi1 / alpha1)``, and the strain energy ``W`` (J/m^3)."""
+
+    h_min: float
+    margin: float
+    w: float
+
+
+class Projection(NamedTuple):
+    """The QP's answer: the input ``u`` (Pa), its status flag and the largest row slack."""
+
+    u: float
+    status: int
+    slack: float
+
+
+class Step(NamedTuple):
+    """One shielded physics step: the next state, the applied input and its flags, and the
+    barriers at the next state (whose rows were written to the ``rows_next`` work arrays)."""
+
+    state: State
+    u: float
+    status: int
+    slack: float
+    next: Margins
+
+
+# --- 1. barriers -------------------------------------------------------------------------------
 
 
 @_jit_inline
 def barrier_terms(
-    p: np.ndarray, B: np.ndarray, j: int, lt: float, lz: float, dlt: float, dlz: float
+    p: np.ndarray, B: np.ndarray, j: int, s: State
 ) -> tuple[float, float, float, float, float]:
-    """``(h, h', a, b, W)`` of one barrier at a state: its value, rate, row ``a u <= b``, and
-    the strain energy ``W`` (J/m^3) at the state (the same for every barrier)."""
+    """``(h, h', a, b, W)`` of barrier ``j`` at the state ``s``: its value, rate, row
+    ``a u <= b``, and the strain energy ``W`` (J/m^3) at the state (the same for every
+    barrier)."""
+    lt, lz, dlt, dlz = s
     imt = p[P_IMT]  # inverse masses: multiplications instead of divisions
     imz = p[P_IMZ]
     at = p[P_AT]
     az = p[P_AZ]
     eta = p[P_ETA]
-    a1 = B[j, 3]
-    a2 = B[j, 4]
+    a1 = B[j, B_ALPHA1]
+    a2 = B[j, B_ALPHA2]
     ri = p[P_RI]
     fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz * imt  # M^-1 Fext
     fxz = math.pi * ri * ri * lt * lt * imz
-    if B[j, 0] == BARRIER_MAX_STRETCH:
-        i = int(B[j, 1])
+    if B[j, B_KIND] == BARRIER_MAX_STRETCH:
+        i = int(B[j, B_LEVEL])
         if i == 0:
             lam, dlam, gx = lt, dlt, fxt
         else:
@@ -102,14 +203,14 @@ def barrier_terms(
             drift_acc = -(eta * at * dlt + at * lt * gt) * imt
         else:
             drift_acc = -(eta * az * dlz + az * lz * gz) * imz
-        h = B[j, 2] - lam
+        h = B[j, B_LAM_MAX] - lam
         hd = -dlam
         # h'' = -lam'' = -drift_acc - gx u
         lf2 = -drift_acc
         lglf = -gx
     else:
         w, gt, gz, htt, htz, hzz = energy_grad_hess(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
-        h = B[j, 1] - w
+        h = B[j, B_LEVEL] - w
         hd = -(gt * dlt + gz * dlz)
         # drift part of lam'': -M^-1 (Fv + Fe)
         ft = -(eta * at * dlt + at * lt * gt) * imt
@@ -118,7 +219,7 @@ def barrier_terms(
         lf2 = -quad - (gt * ft + gz * fz)
         lglf = -(gt * fxt + gz * fxz)
     # psi2 = lf2 + lglf u + K >= 0   <=>   (-lglf) u <= lf2 + K
-    if B[j, 5] == FORM_PAPER:
+    if B[j, B_FORM] == FORM_PAPER:
         k = a2 * (hd + a1 * h)
     else:
         k = (a1 + a2) * hd + a1 * a2 * h
@@ -126,17 +227,67 @@ def barrier_terms(
 
 
 @_jit_inline
-def project(
-    a: np.ndarray, b: np.ndarray, m: int, u_nom: float, lo: float, hi: float
-) -> tuple[float, int, float]:
+def barrier_margin(h: float, hd: float, a1: float) -> float:
+    """``min(h, psi1 / alpha1) = min(h, h + h' / alpha1)``, or ``-inf`` if either is NaN.
+
+    Written out because ``min()`` drops a NaN (``min(5.0, nan)`` is ``5.0``): a NaN is a
+    failure, never a margin.
+    """
+    if math.isnan(h) or math.isnan(hd):
+        return -math.inf
+    return min(h, h + hd / a1)
+
+
+@_jit_inline
+def margin_rows(p: np.ndarray, B: np.ndarray, s: State, rows: Rows) -> Margins:
+    """Write every barrier's row at the state ``s`` into ``rows``; return its :class:`Margins`.
+
+    One evaluation serves twice: as the sampled-data margin of a candidate next state and, once
+    that state is taken, as the QP rows of the following physics step. At a state that is not
+    physically valid (see :func:`next_margin`), or where a barrier or its rate is not finite,
+    ``h_min`` is NaN and the margin ``-inf`` (every step from such a state is then flagged
+    ``INVALID_STATE`` when its own next state is invalid too, as it normally is).
+    """
+    h_min = math.inf
+    worst = math.inf
+    w = math.nan
+    # not finite if a state entry or any h' is not, or any h is NaN (min() would drop a NaN)
+    probe = s.lt + s.lz + s.dlt + s.dlz
+    for i in range(B.shape[0]):
+        h, hd, ai, bi, w = barrier_terms(p, B, i, s)
+        rows.a[i] = ai
+        rows.b[i] = bi
+        probe += hd + (0.0 * h)
+        h_min = min(h_min, h)
+        worst = min(worst, h, h + hd / B[i, B_ALPHA1])
+    if not (math.isfinite(probe) and s.lt > 0.0 and s.lz > 0.0):
+        return Margins(math.nan, -math.inf, w)
+    if not math.isfinite(worst):
+        worst = -math.inf
+    return Margins(h_min, worst, w)
+
+
+@_jit_inline
+def rest_value(B: np.ndarray, i: int) -> float:
+    """Barrier ``i``'s ``h`` at rest (``lam = 1``, where every strain energy here is 0)."""
+    if B[i, B_KIND] == BARRIER_MAX_STRETCH:
+        return B[i, B_LAM_MAX] - 1.0
+    return B[i, B_LEVEL]
+
+
+# --- 2. the QP -----------------------------------------------------------------------------------
+
+
+@_jit_inline
+def project(a: np.ndarray, b: np.ndarray, m: int, u_nom: float, lo: float, hi: float) -> Projection:
     """Closed-form solution of ``min 1/2 (u - u_nom)^2`` s.t. ``a_i u <= b_i``, ``lo <= u <= hi``.
 
-    Returns ``(u, status, slack)``. When the rows and bounds conflict, or a row's coefficient
-    vanishes with a negative right-hand side, the returned ``u`` is the bounded input that
-    minimises the largest violation (measured in Pa along each row), the status is
-    ``STATUS_INFEASIBLE`` and ``slack`` is the largest remaining violation ``max(a_i u - b_i)``.
-    A NaN ``u_nom`` never reaches the plant: it is replaced by zero pressure (clipped to the
-    bounds), projected as usual, and reported ``STATUS_INFEASIBLE`` with infinite slack.
+    When the rows and bounds conflict, or a row's coefficient vanishes with a negative
+    right-hand side, the returned ``u`` is the bounded input that minimises the largest
+    violation (measured in Pa along each row), the status is ``STATUS_INFEASIBLE`` and
+    ``slack`` is the largest remaining violation ``max(a_i u - b_i)``. A NaN ``u_nom`` never
+    reaches the plant: it is replaced by zero pressure (clipped to the bounds), projected as
+    usual, and reported ``STATUS_INFEASIBLE`` with infinite slack.
     """
     nan_input = math.isnan(u_nom)
     if nan_input:
@@ -178,48 +329,30 @@ def project(
         if math.isfinite(a[i]) and math.isfinite(b[i]):
             slack = max(slack, a[i] * u - b[i])
     if not feasible:
-        return u, STATUS_INFEASIBLE, slack
+        return Projection(u, STATUS_INFEASIBLE, slack)
     if u != u_nom:
-        return u, STATUS_ACTIVE, 0.0
-    return u, STATUS_INACTIVE, 0.0
+        return Projection(u, STATUS_ACTIVE, 0.0)
+    return Projection(u, STATUS_INACTIVE, 0.0)
 
 
-@_jit_inline
-def barrier_margin(h: float, hd: float, a1: float) -> float:
-    """``min(h, psi1 / alpha1) = min(h, h + h' / alpha1)``, or ``-inf`` if either is NaN.
-
-    Written out because ``min()`` drops a NaN (``min(5.0, nan)`` is ``5.0``): a NaN is a
-    failure, never a margin.
-    """
-    if math.isnan(h) or math.isnan(hd):
-        return -math.inf
-    return min(h, h + hd / a1)
+# --- 3. the sampled-data check ---------------------------------------------------------------
 
 
 @_jit
-def next_margin(
-    p: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u: float,
-    dt: float,
-) -> float:
+def next_margin(p: np.ndarray, B: np.ndarray, s: State, u: float, dt: float) -> float:
     """Smallest of ``h`` and ``psi1 / alpha1`` over all barriers at the next RK4 state.
 
     ``-inf`` when that state is not physically valid (a stretch ``<= 0`` or a non-finite value:
     the strain energy depends on squares of the stretches, so a step across ``lam = 0`` lands
     on a mirror state with finite ``W`` that must never count as safe) or any margin is NaN.
     """
-    nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, u, dt)
-    if not state_ok(nt, nz, ndt, ndz):
+    nxt = rk4(p, s, u, dt)
+    if not state_ok(nxt):
         return -math.inf
     worst = math.inf
     for i in range(B.shape[0]):
-        h, hd, _, _, _ = barrier_terms(p, B, i, nt, nz, ndt, ndz)
-        worst = min(worst, barrier_margin(h, hd, B[i, 3]))
+        h, hd, _, _, _ = barrier_terms(p, B, i, nxt)
+        worst = min(worst, barrier_margin(h, hd, B[i, B_ALPHA1]))
     if not math.isfinite(worst):
         return -math.inf
     return worst
@@ -229,19 +362,17 @@ def next_margin(
 def _bisect_to_boundary(
     p: np.ndarray,
     B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    safe_u: float,
-    safe_m: float,
-    bad_u: float,
-    bad_m: float,
+    s: State,
+    safe: tuple[float, float],
+    bad: tuple[float, float],
     dt: float,
     scale: float,
 ) -> float:
-    """Shrink the bracket ``[safe_u (margin >= 0), bad_u (margin < 0)]`` towards the boundary;
-    secant steps from the safe end, bisection as the safeguard. Returns a safe input."""
+    """Shrink the bracket between ``safe = (u, margin >= 0)`` and ``bad = (u, margin < 0)``
+    towards the boundary; secant steps from the safe end, bisection as the safeguard. Returns a
+    safe input."""
+    safe_u, safe_m = safe
+    bad_u, bad_m = bad
     for _ in range(60):
         if math.isfinite(bad_m) and safe_m - bad_m > 0.0:
             cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
@@ -251,10 +382,10 @@ def _bisect_to_boundary(
             cand = math.nan
         if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
             cand = 0.5 * (safe_u + bad_u)
-        mc = next_margin(p, B, lt, lz, dlt, dlz, cand, dt)
+        mc = next_margin(p, B, s, cand, dt)
         if mc >= 0.0:
             safe_u, safe_m = cand, mc
-            if mc <= 1e-7 * (abs(B[0, 1]) + 1.0):  # within ~1e-3 J/m^3 of the boundary
+            if mc <= 1e-7 * (abs(B[0, B_LEVEL]) + 1.0):  # within ~1e-3 J/m^3 of the boundary
                 break
         else:
             bad_u, bad_m = cand, mc
@@ -265,17 +396,7 @@ def _bisect_to_boundary(
 
 @_jit
 def _scan_correction(
-    p: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u: float,
-    m0: float,
-    lo: float,
-    hi: float,
-    dt: float,
+    p: np.ndarray, B: np.ndarray, s: State, u: float, m0: float, bounds: Bounds
 ) -> tuple[float, bool]:
     """The robust search, used when the fast one of :func:`sampled_correction` fails.
 
@@ -287,6 +408,7 @@ def _scan_correction(
     between them. Returns ``(u, ok)``; without any safe candidate, the one with the largest
     margin and ``False``.
     """
+    lo, hi, dt = bounds.lo, bounds.hi, bounds.dt
     scale = max(abs(u), 1000.0)
     reach_dn = u - lo if math.isfinite(lo) else 1e3 * scale
     reach_up = hi - u if math.isfinite(hi) else 1e3 * scale
@@ -299,7 +421,7 @@ def _scan_correction(
             if reach <= 0.0:
                 continue
             c = u + sign * min(d, reach)
-            mc = next_margin(p, B, lt, lz, dlt, dlz, c, dt)
+            mc = next_margin(p, B, s, c, dt)
             if mc > best_m:
                 best_u, best_m = c, mc
             if mc >= 0.0 and abs(c - u) < near_d:
@@ -312,7 +434,7 @@ def _scan_correction(
             c = min(max(c, lo), hi)
             if not math.isfinite(c):
                 continue
-            mc = next_margin(p, B, lt, lz, dlt, dlz, c, dt)
+            mc = next_margin(p, B, s, c, dt)
             if mc > best_m:
                 best_u, best_m = c, mc
             if mc >= 0.0 and abs(c - u) < near_d:
@@ -326,27 +448,18 @@ def _scan_correction(
         if abs(bad_u - safe_u) <= 1e-3 * max(abs(safe_u), 1000.0):
             break
         mid = 0.5 * (safe_u + bad_u)
-        mm = next_margin(p, B, lt, lz, dlt, dlz, mid, dt)
+        mm = next_margin(p, B, s, mid, dt)
         if mm >= 0.0:
             safe_u, safe_m = mid, mm
         else:
             bad_u, bad_m = mid, mm
-    safe_u = _bisect_to_boundary(p, B, lt, lz, dlt, dlz, safe_u, safe_m, bad_u, bad_m, dt, scale)
+    safe_u = _bisect_to_boundary(p, B, s, (safe_u, safe_m), (bad_u, bad_m), dt, scale)
     return min(max(safe_u, lo), hi), True
 
 
 @_jit
 def sampled_correction(
-    p: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u: float,
-    lo: float,
-    hi: float,
-    dt: float,
+    p: np.ndarray, B: np.ndarray, s: State, u: float, bounds: Bounds
 ) -> tuple[float, bool]:
     """Move ``u`` (one-dimensional search) until the next RK4 state is in ``C1 ∩ C2``.
 
@@ -361,14 +474,15 @@ def sampled_correction(
     both sides robustly. Returns ``(u, ok)``; ``ok`` is false when no admissible input keeps
     the next state safe (then the admissible input with the largest margin found is returned).
     """
-    m0 = next_margin(p, B, lt, lz, dlt, dlz, u, dt)
+    lo, hi, dt = bounds.lo, bounds.hi, bounds.dt
+    m0 = next_margin(p, B, s, u, dt)
     if m0 >= 0.0:
         return u, True
     scale = max(abs(u), 1.0)
     step = 1e-3 * max(abs(u), 1000.0)
     # the side on which the margin grows (lower pressure unless raising it helps more)
-    m_dn = next_margin(p, B, lt, lz, dlt, dlz, max(u - step, lo), dt) if u > lo else -math.inf
-    m_up = next_margin(p, B, lt, lz, dlt, dlz, min(u + step, hi), dt) if u < hi else -math.inf
+    m_dn = next_margin(p, B, s, max(u - step, lo), dt) if u > lo else -math.inf
+    m_up = next_margin(p, B, s, min(u + step, hi), dt) if u < hi else -math.inf
     sign = -1.0 if m_dn >= m_up else 1.0
     # the margin is nearly affine in u: jump to 1.5x the linear estimate of its root first
     gain = ((m_dn if sign < 0.0 else m_up) - m0) / step
@@ -379,73 +493,30 @@ def sampled_correction(
     m_low = m0
     for _ in range(40):
         lower = min(max(u + sign * step, lo), hi)
-        m_low = next_margin(p, B, lt, lz, dlt, dlz, lower, dt)
+        m_low = next_margin(p, B, s, lower, dt)
         if m_low >= 0.0 or lower <= lo or lower >= hi:
             break
         step *= 4.0
     if not m_low >= 0.0:
-        return _scan_correction(p, B, lt, lz, dlt, dlz, u, m0, lo, hi, dt)
+        return _scan_correction(p, B, s, u, m0, bounds)
     # bracket [lower (safe), u (unsafe)]
-    safe_u = _bisect_to_boundary(p, B, lt, lz, dlt, dlz, lower, m_low, u, m0, dt, scale)
+    safe_u = _bisect_to_boundary(p, B, s, (lower, m_low), (u, m0), dt, scale)
     return min(max(safe_u, lo), hi), True
 
 
-@_jit_inline
-def margin_rows(
-    p: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    a: np.ndarray,
-    b: np.ndarray,
-) -> tuple[float, float, float]:
-    """Fill every barrier's row at a state; return ``(min h, min(h, psi1 / alpha1), W)``.
-
-    One evaluation serves twice: as the sampled-data margin of a candidate next state and, once
-    that state is taken, as the QP rows of the following physics step. At a state that is not
-    physically valid (see :func:`next_margin`), or where a barrier or its rate is not finite,
-    ``min h`` is NaN and the margin ``-inf`` (every step from such a state is then flagged
-    ``INVALID_STATE`` when its own next state is invalid too, as it normally is).
-    """
-    h_min = math.inf
-    worst = math.inf
-    w = math.nan
-    # not finite if a state entry or any h' is not, or any h is NaN (min() would drop a NaN)
-    probe = lt + lz + dlt + dlz
-    for i in range(B.shape[0]):
-        h, hd, ai, bi, w = barrier_terms(p, B, i, lt, lz, dlt, dlz)
-        a[i] = ai
-        b[i] = bi
-        probe += hd + (0.0 * h)
-        h_min = min(h_min, h)
-        worst = min(worst, h, h + hd / B[i, 3])
-    if not (math.isfinite(probe) and lt > 0.0 and lz > 0.0):
-        return math.nan, -math.inf, w
-    if not math.isfinite(worst):
-        worst = -math.inf
-    return h_min, worst, w
-
-
-@_jit_inline
-def rest_value(B: np.ndarray, i: int) -> float:
-    """Barrier ``i``'s ``h`` at rest (``lam = 1``, where every strain energy here is 0)."""
-    if B[i, 0] == BARRIER_MAX_STRETCH:
-        return B[i, 2] - 1.0
-    return B[i, 1]
+# --- 4. one shielded physics step ------------------------------------------------------------
 
 
 @_jit
-def deep_inside(p: np.ndarray, B: np.ndarray, lt: float, lz: float, dlt: float, dlz: float) -> bool:
+def deep_inside(p: np.ndarray, B: np.ndarray, s: State) -> bool:
     """Whether every barrier's margin ``min(h, psi1 / alpha1)`` at the state is at least
     :data:`DEEP_INSIDE_FRACTION` of its ``h`` at rest (``[1, 1, 0, 0]``, which must be > 0)."""
-    if not state_ok(lt, lz, dlt, dlz):
+    if not state_ok(s):
         return False
     for i in range(B.shape[0]):
-        h, hd, _, _, _ = barrier_terms(p, B, i, lt, lz, dlt, dlz)
+        h, hd, _, _, _ = barrier_terms(p, B, i, s)
         h0 = rest_value(B, i)
-        if not (h0 > 0.0 and barrier_margin(h, hd, B[i, 3]) >= DEEP_INSIDE_FRACTION * h0):
+        if not (h0 > 0.0 and barrier_margin(h, hd, B[i, B_ALPHA1]) >= DEEP_INSIDE_FRACTION * h0):
             return False
     return True
 
@@ -463,51 +534,32 @@ def maybe_deep_inside(B: np.ndarray, margin: float) -> bool:
 
 @_jit
 def nominal_fallback(
-    p: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    un: float,
-    dt: float,
+    p: np.ndarray, B: np.ndarray, s: State, un: float, dt: float
 ) -> tuple[bool, float]:
     """Whether the state and the next state under the (clipped) nominal input ``un`` are both
     :func:`deep_inside`, and the rows' violation at ``un`` (``max(a_i un - b_i, 0)``, the
     rows recomputed here). Out of line, and given no row arrays: it runs rarely, and either
     would slow every shielded step (measured: about 25 %)."""
-    if not deep_inside(p, B, lt, lz, dlt, dlz):
+    if not deep_inside(p, B, s):
         return False, 0.0
-    nt, nz, ndt, ndz = rk4(p, lt, lz, dlt, dlz, un, dt)
-    if not deep_inside(p, B, nt, nz, ndt, ndz):
+    if not deep_inside(p, B, rk4(p, s, un, dt)):
         return False, 0.0
     slack = 0.0
     for i in range(B.shape[0]):
-        _, _, ai, bi, _ = barrier_terms(p, B, i, lt, lz, dlt, dlz)
+        _, _, ai, bi, _ = barrier_terms(p, B, i, s)
         slack = max(slack, ai * un - bi)
     return True, slack
 
 
 @_jit
 def step_and_rows(
-    p_step: np.ndarray,
-    p_rows: np.ndarray,
-    B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u: float,
-    dt: float,
-    a: np.ndarray,
-    b: np.ndarray,
-) -> tuple[float, float, float, float, float, float, float]:
+    p_step: np.ndarray, p_rows: np.ndarray, B: np.ndarray, s: State, u: float, dt: float, rows: Rows
+) -> tuple[State, Margins]:
     """One RK4 step with ``p_step``, then :func:`margin_rows` there with ``p_rows``; out of
     line, for the paths of :func:`finish_step` that run rarely (inlined, every copy would
-    slow the common path). Returns ``(next state..., min h, margin, W)``."""
-    nt, nz, ndt, ndz = rk4(p_step, lt, lz, dlt, dlz, u, dt)
-    h, marg, w = margin_rows(p_rows, B, nt, nz, ndt, ndz, a, b)
-    return nt, nz, ndt, ndz, h, marg, w
+    slow the common path)."""
+    nxt = rk4(p_step, s, u, dt)
+    return nxt, margin_rows(p_rows, B, nxt, rows)
 
 
 @_jit_inline
@@ -516,30 +568,19 @@ def finish_step(
     p_model: np.ndarray,
     same_model: bool,
     B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u_nom: float,
-    u: float,
-    status: int,
-    slack: float,
+    s: State,
     margin: float,
-    lo: float,
-    hi: float,
-    dt: float,
-    sampled: bool,
-    a: np.ndarray,
-    b: np.ndarray,
-    a_next: np.ndarray,
-    b_next: np.ndarray,
-) -> tuple[float, float, float, float, float, int, float, float, float, float]:
-    """Everything of a shielded physics step after the QP gave ``(u, status, slack)``;
-    ``margin`` is the current state's ``min(h, psi1 / alpha1)`` (from :func:`margin_rows`).
+    u_nom: float,
+    qp: Projection,
+    bounds: Bounds,
+    rows_next: Rows,
+) -> Step:
+    """Everything of a shielded physics step from the state ``s`` after the QP answered
+    ``qp``; ``margin`` is the state's ``min(h, psi1 / alpha1)`` (from :func:`margin_rows`).
 
-    1. Deep inside the safe set (with ``sampled``): if the QP changed the nominal input (beyond
-       clipping it to the bounds) while the state is :func:`deep_inside`, the nominal input,
-       clipped, is applied instead when its next state is deep inside too
+    1. Deep inside the safe set (with ``bounds.sampled``): if the QP changed the nominal input
+       (beyond clipping it to the bounds) while the state is :func:`deep_inside`, the nominal
+       input, clipped, is applied instead when its next state is deep inside too
        (``FALLBACK_NOMINAL``; ``slack`` is the rows' violation there). The HOCBF rows are
        sufficient conditions, and far from the boundary they can demand what safety does not
        need: near rest the input's effect on ``h''`` vanishes with ``dW/dlam`` (loss of
@@ -549,49 +590,46 @@ def finish_step(
        sampled-data guarantee is unchanged; near the boundary (where the paper's shield
        acts: margins below 2 % of ``W_safe``) the QP is untouched.
     2. Integrates the shield's model one RK4 step and evaluates the barriers at that next
-       state (filling ``a_next``, ``b_next``); only if the sampled-data margin there is
-       negative runs :func:`sampled_correction`.
+       state (filling ``rows_next``); only if the sampled-data margin there is negative runs
+       :func:`sampled_correction`.
     3. With a plant different from the model, integrates the plant with the chosen input.
     4. Flags ``INVALID_STATE`` if the next state is not physically valid.
 
     When the plant is the model (``same_model``), the model's next state is the plant's, so
-    each physics step costs one RK4 step and one barrier evaluation. Returns
-    ``(next state..., u, status flags, slack, min h at the next state, model W there, margin
-    there)``.
+    each physics step costs one RK4 step and one barrier evaluation. The returned
+    :class:`Step`'s ``next.w`` is the model's ``W`` at the next state.
     """
-    un = min(max(u_nom, lo), hi)
+    u, status, slack = qp
+    dt = bounds.dt
+    un = min(max(u_nom, bounds.lo), bounds.hi)
     if (
-        sampled
+        bounds.sampled
         and status != STATUS_INACTIVE
         and u != un
         and maybe_deep_inside(B, margin)
         and not math.isnan(u_nom)
     ):
-        applies, fallback_slack = nominal_fallback(p_model, B, lt, lz, dlt, dlz, un, dt)
+        applies, fallback_slack = nominal_fallback(p_model, B, s, un, dt)
         if applies:
             u = un
             status = STATUS_FALLBACK_NOMINAL
             slack = fallback_slack
-    nt, nz, ndt, ndz = rk4(p_model, lt, lz, dlt, dlz, u, dt)
-    h_next, marg, w_next = margin_rows(p_model, B, nt, nz, ndt, ndz, a_next, b_next)
-    if sampled and marg < 0.0:
-        uc, ok = sampled_correction(p_model, B, lt, lz, dlt, dlz, u, lo, hi, dt)
+    nxt = rk4(p_model, s, u, dt)
+    there = margin_rows(p_model, B, nxt, rows_next)
+    if bounds.sampled and there.margin < 0.0:
+        uc, ok = sampled_correction(p_model, B, s, u, bounds)
         if not ok:
             status |= STATUS_SAMPLED_FAILED
         elif uc != u:
             status |= STATUS_SAMPLED_CORRECTED
         if uc != u:
             u = uc
-            nt, nz, ndt, ndz, h_next, marg, w_next = step_and_rows(
-                p_model, p_model, B, lt, lz, dlt, dlz, u, dt, a_next, b_next
-            )
+            nxt, there = step_and_rows(p_model, p_model, B, s, u, dt, rows_next)
     if not same_model:
-        nt, nz, ndt, ndz, h_next, marg, w_next = step_and_rows(
-            p_plant, p_model, B, lt, lz, dlt, dlz, u, dt, a_next, b_next
-        )
-    if math.isnan(h_next):  # margin_rows: the next state is not physically valid
+        nxt, there = step_and_rows(p_plant, p_model, B, s, u, dt, rows_next)
+    if math.isnan(there.h_min):  # margin_rows: the next state is not physically valid
         status |= STATUS_INVALID_STATE
-    return nt, nz, ndt, ndz, u, status, slack, h_next, w_next, marg
+    return Step(nxt, u, status, slack, there)
 
 
 @_jit_inline
@@ -600,161 +638,20 @@ def step_once(
     p_model: np.ndarray,
     same_model: bool,
     B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u_nom: float,
+    s: State,
+    here: Rows,
     margin: float,
-    lo: float,
-    hi: float,
-    dt: float,
-    sampled: bool,
-    a: np.ndarray,
-    b: np.ndarray,
-    a_next: np.ndarray,
-    b_next: np.ndarray,
-) -> tuple[float, float, float, float, float, int, float, float, float, float]:
-    """One shielded physics step, given the rows ``a``, ``b`` and the margin at the current
-    state: the closed-form projection of ``u_nom``, then :func:`finish_step`."""
-    u, status, slack = project(a, b, B.shape[0], u_nom, lo, hi)
-    return finish_step(
-        p_plant,
-        p_model,
-        same_model,
-        B,
-        lt,
-        lz,
-        dlt,
-        dlz,
-        u_nom,
-        u,
-        status,
-        slack,
-        margin,
-        lo,
-        hi,
-        dt,
-        sampled,
-        a,
-        b,
-        a_next,
-        b_next,
-    )
-
-
-@_jit
-def finish_step_rows(
-    p: np.ndarray,
-    B: np.ndarray,
-    s: np.ndarray,
     u_nom: float,
-    u: float,
-    status: int,
-    slack: float,
-    lo: float,
-    hi: float,
-    dt: float,
-    sampled: bool,
-) -> tuple[float, float, float, float, float, int, float, float]:
-    """:func:`finish_step` for one state ``s`` (4,) with the plant equal to the model, for a
-    projection computed outside (the OSQP solver). Returns
-    ``(next state..., u, status, slack, min h at the next state)``."""
-    m = B.shape[0]
-    a = np.empty(m)
-    b = np.empty(m)
-    a2 = np.empty(m)
-    b2 = np.empty(m)
-    margin = margin_rows(p, B, s[0], s[1], s[2], s[3], a, b)[1]
-    nt, nz, ndt, ndz, u, status, slack, h, _, _ = finish_step(
-        p,
-        p,
-        True,
-        B,
-        s[0],
-        s[1],
-        s[2],
-        s[3],
-        u_nom,
-        u,
-        status,
-        slack,
-        margin,
-        lo,
-        hi,
-        dt,
-        sampled,
-        a,
-        b,
-        a2,
-        b2,
-    )
-    return nt, nz, ndt, ndz, u, status, slack, h
+    bounds: Bounds,
+    rows_next: Rows,
+) -> Step:
+    """One shielded physics step from the state ``s``, given its rows ``here`` and its margin:
+    the closed-form projection of ``u_nom``, then :func:`finish_step`."""
+    qp = project(here.a, here.b, B.shape[0], u_nom, bounds.lo, bounds.hi)
+    return finish_step(p_plant, p_model, same_model, B, s, margin, u_nom, qp, bounds, rows_next)
 
 
-@_jit
-def shield_step(
-    p: np.ndarray,
-    B: np.ndarray,
-    s: np.ndarray,
-    u_nom: float,
-    lo: float,
-    hi: float,
-    dt: float,
-    sampled: bool,
-) -> tuple[float, float, float, float, float, int, float, float]:
-    """One shielded physics step from the state ``s`` (4,), closed-form projection (the plant
-    is the model). Returns ``(next state..., u, status, slack, min h at the next state)``."""
-    m = B.shape[0]
-    a = np.empty(m)
-    b = np.empty(m)
-    margin_rows(p, B, s[0], s[1], s[2], s[3], a, b)
-    u, status, slack = project(a, b, m, u_nom, lo, hi)
-    return finish_step_rows(p, B, s, u_nom, u, status, slack, lo, hi, dt, sampled)
-
-
-@_jit
-def run_shielded(
-    p: np.ndarray,
-    B: np.ndarray,
-    s0: np.ndarray,
-    u_nom: np.ndarray,
-    lo: float,
-    hi: float,
-    dt: float,
-    sampled: bool,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Shielded open-loop run: states ``(n+1, 4)``, applied ``u`` ``(n,)``, status, slack, ``h``.
-
-    ``h`` has ``n + 1`` entries (the smallest barrier value at each state; NaN at a state that
-    is not physically valid).
-    """
-    n = u_nom.shape[0]
-    m = B.shape[0]
-    a = np.empty(m)
-    b = np.empty(m)
-    a2 = np.empty(m)
-    b2 = np.empty(m)
-    traj = np.empty((n + 1, 4))
-    us = np.empty(n)
-    st = np.empty(n, dtype=np.int64)
-    sl = np.empty(n)
-    hs = np.empty(n + 1)
-    lt, lz, dlt, dlz = s0[0], s0[1], s0[2], s0[3]
-    traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = lt, lz, dlt, dlz
-    hs[0], margin, _ = margin_rows(p, B, lt, lz, dlt, dlz, a, b)
-    for k in range(n):
-        lt, lz, dlt, dlz, u, status, slack, h, _, margin = step_once(
-            p, p, True, B, lt, lz, dlt, dlz, u_nom[k], margin, lo, hi, dt, sampled, a, b, a2, b2
-        )
-        a, a2 = a2, a
-        b, b2 = b2, b
-        traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = lt, lz, dlt, dlz
-        us[k] = u
-        st[k] = status
-        sl[k] = slack
-        hs[k + 1] = h
-    return traj, us, st, sl, hs
+# --- 5. one control step of one tube ---------------------------------------------------------
 
 
 @_jit
@@ -762,154 +659,122 @@ def shielded_hold(
     p_plant: np.ndarray,
     p_model: np.ndarray,
     B: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
+    s: State,
     u_nom: float,
-    lo: float,
-    hi: float,
-    dt: float,
+    bounds: Bounds,
     n: int,
-    sampled: bool,
     w_safe: float,
-    a: np.ndarray,
-    b: np.ndarray,
-    stats: np.ndarray,
-) -> tuple[float, float, float, float, float, int, bool]:
+    work: np.ndarray,
+    stats,
+) -> tuple[State, float, int, bool]:
     """``n`` physics steps of the plant, the pressure projected by the shield at every one.
 
     The shield's rows use ``p_model`` (its model of the plant); the plant is integrated with
-    ``p_plant``. Returns ``(state..., max plant W over the new states, number of new states
-    with plant W > w_safe, ok)`` like :func:`soft_tube_gym.physics.kernels.hold`, and fills
-    ``stats`` (length ``STATS_SIZE``) with: last applied ``u``, mean applied ``u``, largest
-    ``|u - u_nom|``, number of steps the shield changed ``u``, the OR of the steps' status
-    flags, largest slack,
-    smallest barrier ``h`` (shield's model) at the steps' states, mean ``|u - u_nom|``.
-    ``a``, ``b`` are work arrays of length ``2 * len(B)``.
+    ``p_plant``. Returns ``(state, max plant W over the new states (J/m^3), number of new
+    states with plant W > w_safe, ok)`` like :func:`soft_tube_gym.physics.kernels.hold`, and
+    fills the :data:`STATS_DTYPE` record ``stats``. ``work`` ``(4, len(B))`` holds the QP rows
+    at the current and the next state (given, not allocated here: an allocation per call
+    costs about 4 % of a batched control step).
     """
-    m = B.shape[0]
     same = True
     for i in range(p_plant.shape[0]):
         if p_plant[i] != p_model[i]:
             same = False
-    ra = a[:m]
-    rb = b[:m]
-    na = a[m:]
-    nb = b[m:]
+    here = Rows(work[0], work[1])
+    there = Rows(work[2], work[3])
     w_max = -math.inf
     n_unsafe = 0
     u_sum = 0.0
     dev_sum = 0.0
     dev = 0.0
     n_act = 0
-    worst = 0
+    flags = 0
     slack_max = 0.0
-    h_min, margin, _ = margin_rows(p_model, B, lt, lz, dlt, dlz, ra, rb)
+    h_min, margin, _ = margin_rows(p_model, B, s, here)
     u = u_nom
     k_done = 0
     valid = True
     for _ in range(n):
-        lt, lz, dlt, dlz, u, status, slack, h, w, margin = step_once(
-            p_plant,
-            p_model,
-            same,
-            B,
-            lt,
-            lz,
-            dlt,
-            dlz,
-            u_nom,
-            margin,
-            lo,
-            hi,
-            dt,
-            sampled,
-            ra,
-            rb,
-            na,
-            nb,
-        )
-        ra, na = na, ra
-        rb, nb = nb, rb
+        r = step_once(p_plant, p_model, same, B, s, here, margin, u_nom, bounds, there)
+        here, there = there, here  # the next state's rows are the next step's QP rows
+        s, u, margin = r.state, r.u, r.next.margin
         d = abs(u - u_nom)
         if d > 0.0:
             n_act += 1
             dev = max(dev, d)
         dev_sum += d
-        worst |= status
-        slack_max = max(slack_max, slack)
+        flags |= r.status
+        slack_max = max(slack_max, r.slack)
         u_sum += u
         k_done += 1
-        valid = state_ok(lt, lz, dlt, dlz)
+        valid = state_ok(s)
         if not valid:
             w_max = math.inf
             n_unsafe += 1
             break
+        h = r.next.h_min
         if not h >= h_min:  # NaN-safe: a NaN h is kept, never dropped by min()
             h_min = h if not math.isnan(h_min) else h_min
-        if not same:  # with a matched model, the barrier evaluation already gave the plant's W
-            w = energy_grad(p_plant[0], p_plant[1], p_plant[2], lt, lz)[0]
+        # with a matched model, the barrier evaluation already gave the plant's W
+        w = (
+            r.next.w
+            if same
+            else energy_grad(p_plant[P_KIND], p_plant[P_C0], p_plant[P_C1], s.lt, s.lz)[0]
+        )
         w_max = max(w_max, w)
         if w > w_safe:
             n_unsafe += 1
-    stats[0], stats[1], stats[2], stats[3] = u, u_sum / k_done, dev, n_act
-    stats[4], stats[5], stats[6], stats[7] = worst, slack_max, h_min, dev_sum / k_done
-    return lt, lz, dlt, dlz, w_max, n_unsafe, valid
+    stats.u_safe = u
+    stats.u_safe_mean = u_sum / k_done
+    stats.intervened = n_act > 0
+    stats.intervention_steps = n_act
+    stats.intervention = dev_sum / k_done
+    stats.intervention_max = dev
+    stats.h_min = h_min
+    stats.status = flags
+    stats.slack = slack_max
+    return s, w_max, n_unsafe, valid
 
 
-@_jit
-def shielded_hold_rows(
+# --- 6. many tubes: the one-tube control step, batched outside -------------------------------
+
+
+@_jit_inline
+def _unpack(rec) -> Bounds:
+    """A :data:`BOUNDS_DTYPE` record as :class:`Bounds`."""
+    return Bounds(rec.lo, rec.hi, rec.dt, rec.sampled)
+
+
+@_jit_inline
+def _shielded_row(
     P_plant: np.ndarray,
     P_model: np.ndarray,
     B: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
-    lo: float,
-    hi: float,
-    dt: float,
+    bounds: Bounds,
     n: int,
-    sampled: bool,
     w_safe: float,
-    out: np.ndarray,
-    w_max: np.ndarray,
-    n_unsafe: np.ndarray,
-    ok: np.ndarray,
-    stats: np.ndarray,
-    i0: int,
-    i1: int,
+    S_out: np.ndarray,
+    out,
+    work: np.ndarray,
+    i: int,
 ) -> None:
-    """:func:`shielded_hold` for rows ``i0 <= i < i1`` of ``S`` (N, 4); ``stats`` (N, 8).
-
-    ``P_plant``, ``P_model``: (1, P_SIZE) shared, or (N, P_SIZE) one row per tube.
-    """
-    m = B.shape[0]
-    a = np.empty(2 * m)
-    b = np.empty(2 * m)
-    shared = P_plant.shape[0] == 1
-    shared_model = P_model.shape[0] == 1
-    for i in range(i0, i1):
-        pp = P_plant[0] if shared else P_plant[i]
-        p_model = P_model[0] if shared_model else P_model[i]
-        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i]) = shielded_hold(
-            pp,
-            p_model,
-            B,
-            S[i, 0],
-            S[i, 1],
-            S[i, 2],
-            S[i, 3],
-            U[i],
-            lo,
-            hi,
-            dt,
-            n,
-            sampled,
-            w_safe,
-            a,
-            b,
-            stats[i],
-        )
+    """:func:`shielded_hold` of row ``i``, parameters shared (``(1, P_SIZE)``) or per row;
+    ``work[i]`` is its work space."""
+    s, out[i].w_max, out[i].n_unsafe, out[i].ok = shielded_hold(
+        P_plant[0] if P_plant.shape[0] == 1 else P_plant[i],
+        P_model[0] if P_model.shape[0] == 1 else P_model[i],
+        B,
+        State(S[i, 0], S[i, 1], S[i, 2], S[i, 3]),
+        U[i],
+        bounds,
+        n,
+        w_safe,
+        work[i],
+        out[i],
+    )
+    S_out[i, 0], S_out[i, 1], S_out[i, 2], S_out[i, 3] = s
 
 
 @_jit
@@ -919,86 +784,155 @@ def shielded_hold_batch(
     B: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
-    lo: float,
-    hi: float,
-    dt: float,
+    bounds: np.ndarray,
     n: int,
-    sampled: bool,
     w_safe: float,
+    S_out: np.ndarray,
     out: np.ndarray,
-    w_max: np.ndarray,
-    n_unsafe: np.ndarray,
-    ok: np.ndarray,
-    stats: np.ndarray,
 ) -> None:
-    """:func:`shielded_hold` for every row of ``S`` (N, 4), on one thread.
+    """:func:`shielded_hold` for every row of ``S`` ``(N, 4)`` under the nominal pressures
+    ``U`` ``(N,)`` (Pa), on one thread.
 
-    ``P_plant`` and ``P_model`` are (1, P_SIZE) (shared) or (N, P_SIZE) (one row per tube).
+    ``P_plant``, ``P_model``: ``(1, P_SIZE)`` (shared) or ``(N, P_SIZE)`` (one row per tube);
+    ``bounds``: a :func:`bounds_record`. Writes the next states to ``S_out`` and the rest to
+    ``out`` (:data:`BATCH_DTYPE`, ``(N,)``).
     """
-    shielded_hold_rows(
-        P_plant,
-        P_model,
-        B,
-        S,
-        U,
-        lo,
-        hi,
-        dt,
-        n,
-        sampled,
-        w_safe,
-        out,
-        w_max,
-        n_unsafe,
-        ok,
-        stats,
-        0,
-        S.shape[0],
-    )
+    b = _unpack(bounds[0])
+    work = np.empty((S.shape[0], 4, B.shape[0]))
+    for i in range(S.shape[0]):
+        _shielded_row(P_plant, P_model, B, S, U, b, n, w_safe, S_out, out, work, i)
 
 
-@nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+@_jit_parallel
 def shielded_hold_batch_parallel(
     P_plant: np.ndarray,
     P_model: np.ndarray,
     B: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
-    lo: float,
-    hi: float,
-    dt: float,
+    bounds: np.ndarray,
     n: int,
-    sampled: bool,
     w_safe: float,
+    S_out: np.ndarray,
     out: np.ndarray,
-    w_max: np.ndarray,
-    n_unsafe: np.ndarray,
-    ok: np.ndarray,
-    stats: np.ndarray,
-    chunks: int,
 ) -> None:
-    """:func:`shielded_hold_batch` split into ``chunks`` chunks of rows (one per thread)."""
-    N = S.shape[0]
-    size = (N + chunks - 1) // chunks
-    for c in nb.prange(chunks):
-        i0 = c * size
-        shielded_hold_rows(
-            P_plant,
-            P_model,
-            B,
-            S,
-            U,
-            lo,
-            hi,
-            dt,
-            n,
-            sampled,
-            w_safe,
-            out,
-            w_max,
-            n_unsafe,
-            ok,
-            stats,
-            i0,
-            min(N, i0 + size),
-        )
+    """:func:`shielded_hold_batch` on numba's threads (the same numbers, row for row)."""
+    b = _unpack(bounds[0])
+    work = np.empty((S.shape[0], 4, B.shape[0]))
+    for i in nb.prange(S.shape[0]):
+        _shielded_row(P_plant, P_model, B, S, U, b, n, w_safe, S_out, out, work, i)
+
+
+# --- 7. entry points for Python callers --------------------------------------------------------
+
+
+@_jit
+def shielded_hold_state(
+    p_plant: np.ndarray,
+    p_model: np.ndarray,
+    B: np.ndarray,
+    s: np.ndarray,
+    u_nom: float,
+    bounds: np.ndarray,
+    n: int,
+    w_safe: float,
+    work: np.ndarray,
+    stats: np.ndarray,
+) -> tuple[float, float, float, float, float, int, bool]:
+    """:func:`shielded_hold` from a state array ``s`` ``(4,)``, for the single environment's
+    wrapper: fills ``stats[0]`` (:data:`STATS_DTYPE`) and returns, flattened,
+    ``(lt, lz, dlt, dlz, w_max, n_unsafe, ok)``. ``work``: ``(4, len(B))``."""
+    nxt, w_max, n_unsafe, ok = shielded_hold(
+        p_plant, p_model, B, State(s[0], s[1], s[2], s[3]), u_nom, _unpack(bounds[0]), n, w_safe,
+        work, stats[0],
+    )  # fmt: skip
+    return nxt.lt, nxt.lz, nxt.dlt, nxt.dlz, w_max, n_unsafe, ok
+
+
+@_jit
+def evaluate(p: np.ndarray, B: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``(m, 4)``: each barrier's ``h``, ``h'``, ``a`` and ``b`` at the state array ``s``."""
+    st = State(s[0], s[1], s[2], s[3])
+    out = np.empty((B.shape[0], 4))
+    for j in range(B.shape[0]):
+        out[j, 0], out[j, 1], out[j, 2], out[j, 3], _ = barrier_terms(p, B, j, st)
+    return out
+
+
+@_jit
+def h_min_at(p: np.ndarray, B: np.ndarray, s: np.ndarray) -> float:
+    """The smallest barrier value at the state array ``s``; NaN where it is not valid."""
+    m = B.shape[0]
+    return margin_rows(p, B, State(s[0], s[1], s[2], s[3]), Rows(np.empty(m), np.empty(m))).h_min
+
+
+@_jit
+def finish_step_rows(
+    p: np.ndarray,
+    B: np.ndarray,
+    s: np.ndarray,
+    u_nom: float,
+    qp_u: float,
+    qp_status: int,
+    qp_slack: float,
+    bounds: np.ndarray,
+) -> tuple[float, float, float, float, float, int, float, float]:
+    """:func:`finish_step` from the state array ``s`` with the plant equal to the model, for a
+    projection computed outside (the OSQP solver). Returns
+    ``(next state..., u, status, slack, min h at the next state)``."""
+    m = B.shape[0]
+    st = State(s[0], s[1], s[2], s[3])
+    margin = margin_rows(p, B, st, Rows(np.empty(m), np.empty(m))).margin
+    qp = Projection(qp_u, qp_status, qp_slack)
+    r = finish_step(
+        p, p, True, B, st, margin, u_nom, qp, _unpack(bounds[0]), Rows(np.empty(m), np.empty(m))
+    )
+    return r.state.lt, r.state.lz, r.state.dlt, r.state.dlz, r.u, r.status, r.slack, r.next.h_min
+
+
+@_jit
+def shield_step(
+    p: np.ndarray, B: np.ndarray, s: np.ndarray, u_nom: float, bounds: np.ndarray
+) -> tuple[float, float, float, float, float, int, float, float]:
+    """One shielded physics step from the state array ``s`` with the closed-form projection
+    (the plant is the model); returns what :func:`finish_step_rows` does."""
+    m = B.shape[0]
+    rows = Rows(np.empty(m), np.empty(m))
+    margin_rows(p, B, State(s[0], s[1], s[2], s[3]), rows)
+    b = bounds[0]
+    qp = project(rows.a, rows.b, m, u_nom, b.lo, b.hi)
+    return finish_step_rows(p, B, s, u_nom, qp.u, qp.status, qp.slack, bounds)
+
+
+@_jit
+def run_shielded(
+    p: np.ndarray, B: np.ndarray, s0: np.ndarray, u_nom: np.ndarray, bounds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Shielded open-loop run: states ``(n+1, 4)``, applied ``u`` ``(n,)``, status, slack, ``h``.
+
+    ``h`` has ``n + 1`` entries (the smallest barrier value at each state; NaN at a state that
+    is not physically valid).
+    """
+    n = u_nom.shape[0]
+    m = B.shape[0]
+    lims = _unpack(bounds[0])
+    here = Rows(np.empty(m), np.empty(m))
+    there = Rows(np.empty(m), np.empty(m))
+    traj = np.empty((n + 1, 4))
+    us = np.empty(n)
+    st = np.empty(n, dtype=np.int64)
+    sl = np.empty(n)
+    hs = np.empty(n + 1)
+    s = State(s0[0], s0[1], s0[2], s0[3])
+    traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = s
+    hs[0], margin, _ = margin_rows(p, B, s, here)
+    for k in range(n):
+        r = step_once(p, p, True, B, s, here, margin, u_nom[k], lims, there)
+        here, there = there, here
+        s, margin = r.state, r.next.margin
+        traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = s
+        us[k] = r.u
+        st[k] = r.status
+        sl[k] = r.slack
+        hs[k + 1] = r.next.h_min
+    return traj, us, st, sl, hs

@@ -139,16 +139,20 @@ class HOCBFShield:
         self._osqp = OSQPProjector(len(self.barriers)) if solver == "osqp" else None
 
     @property
+    def _bounds(self) -> NDArray:
+        """The bounds, physics step and sampled-data switch as the kernels read them."""
+        return SK.bounds_record(self.u_min, self.u_max, self.dt, self.sampled_data)
+
+    @property
     def packed_barriers(self) -> NDArray:
         """The barrier array ``(m, B_SIZE)`` read by the compiled kernels."""
         return self._B
 
     def evaluate(self, s: ArrayLike) -> BarrierState:
         """Barrier values, rates, ``psi1`` and QP rows at the state ``s`` ``(4,)``."""
-        lt, lz, dlt, dlz = (float(x) for x in np.asarray(s, dtype=np.float64).reshape(4))
-        out = [SK.barrier_terms(self._p, self._B, j, lt, lz, dlt, dlz) for j in range(len(self._B))]
-        h, hd, a, b, _ = (np.array(col) for col in zip(*out, strict=True))
-        return BarrierState(h=h, h_dot=hd, psi1=hd + self._B[:, 3] * h, a=a, b=b)
+        s = np.ascontiguousarray(s, dtype=np.float64).reshape(4)
+        h, hd, a, b = SK.evaluate(self._p, self._B, s).T
+        return BarrierState(h=h, h_dot=hd, psi1=hd + self._B[:, SK.B_ALPHA1] * h, a=a, b=b)
 
     def psi2(self, s: ArrayLike, u: float) -> NDArray:
         """``psi2(s, u) = b - a u`` per barrier for the configured form (units of h / s^2)."""
@@ -169,13 +173,10 @@ class HOCBFShield:
             qp = self._osqp.solve(st.a, st.b, u_nom, self.u_min, self.u_max)
             solver_status = qp.solver_status
             *nxt, u, status, slack, _ = SK.finish_step_rows(
-                self._p, self._B, s, u_nom, qp.u, int(qp.status), qp.slack, self.u_min,
-                self.u_max, self.dt, self.sampled_data,
-            )  # fmt: skip
-        else:
-            *nxt, u, status, slack, _ = SK.shield_step(
-                self._p, self._B, s, u_nom, self.u_min, self.u_max, self.dt, self.sampled_data
+                self._p, self._B, s, u_nom, qp.u, int(qp.status), qp.slack, self._bounds
             )
+        else:
+            *nxt, u, status, slack, _ = SK.shield_step(self._p, self._B, s, u_nom, self._bounds)
         return np.array(nxt), Projection(float(u), Status(status), float(slack), solver_status)
 
     def project(self, s: ArrayLike, u_nom: float) -> Projection:
@@ -193,9 +194,7 @@ class HOCBFShield:
             raise ValueError("u_nom must be a 1-D sequence of finite pressures in Pa")
         s0 = np.ascontiguousarray(s0, dtype=np.float64).reshape(4)
         if self._osqp is None:
-            traj, us, st, sl, hs = SK.run_shielded(
-                self._p, self._B, s0, u_nom, self.u_min, self.u_max, self.dt, self.sampled_data
-            )
+            traj, us, st, sl, hs = SK.run_shielded(self._p, self._B, s0, u_nom, self._bounds)
             return ShieldedRun(traj, u_nom, us, st, sl, hs)
         n = u_nom.shape[0]
         traj = np.empty((n + 1, 4))
@@ -211,5 +210,4 @@ class HOCBFShield:
 
     def _h_min(self, s: NDArray) -> float:
         """The smallest barrier value at ``s``; NaN at a state that is not physically valid."""
-        a, b = np.empty(len(self._B)), np.empty(len(self._B))
-        return float(SK.margin_rows(self._p, self._B, s[0], s[1], s[2], s[3], a, b)[0])
+        return float(SK.h_min_at(self._p, self._B, np.ascontiguousarray(s, dtype=np.float64)))

@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import gymnasium as gym
-import numba as nb
 import numpy as np
 
 from shields import kernels as SK
@@ -21,6 +20,21 @@ from soft_tube_gym.physics.params import TubeParams
 _COMMON = ("nominal_params", "physics_dt", "substeps", "pressure_range", "w_safe")
 _PROTOCOL = (*_COMMON, "set_substep_integrator")
 _VECTOR_PROTOCOL = (*_COMMON, "set_batch_integrator")
+#: The ``info["shield"]`` entries the compiled kernels fill (after ``u_nom``, before ``penalty``).
+_STATS_NAMES: tuple[str, ...] = SK.STATS_DTYPE.names
+_STATS_ORDER = (
+    "u_safe",
+    "u_safe_mean",
+    "intervened",
+    "intervention_steps",
+    "intervention",
+    "intervention_max",
+    "h_min",
+    "status",
+    "slack",
+)
+if _STATS_NAMES != _STATS_ORDER:  # MaterialSafetyShield._integrate_substeps unpacks this order
+    raise ImportError(f"shields.kernels.STATS_DTYPE changed order: {_STATS_NAMES}")
 
 
 @dataclass(frozen=True)
@@ -169,9 +183,8 @@ def _check_feasible_at_rest(model: TubeParams, lo: float, w_safe: float) -> None
     if lo > 0.0:
         from soft_tube_gym.physics import kernels as PK
 
-        _, _, _, _, w_max, _, ok = PK.hold(
-            model.packed(), 1.0, 1.0, 0.0, 0.0, lo, 1e-4, 50_000, w_safe
-        )
+        rest = np.array([1.0, 1.0, 0.0, 0.0])
+        _, _, _, _, w_max, _, ok = PK.hold_state(model.packed(), rest, lo, 1e-4, 50_000, w_safe)
         if not ok or w_max >= w_safe:
             raise ValueError(
                 f"input_bounds low={lo!r} Pa alone drives the tube out of the safe set "
@@ -263,11 +276,10 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
         self._pressure_range = base.pressure_range
-        m = len(self.barriers)
-        self._a = np.empty(2 * m)
-        self._b = np.empty(2 * m)
-        self._stats = np.empty(SK.STATS_SIZE)
-        self._pressure_range = base.pressure_range
+        self._stats = np.zeros(1, dtype=SK.STATS_DTYPE)
+        self._work = np.empty((4, len(self.barriers)))
+        self._bounds = np.zeros(1, dtype=SK.BOUNDS_DTYPE)
+        self._bounds_dt = math.nan  # the physics step the bounds record was made for
         self._install = base.set_substep_integrator
         self._penalty_per_pa = float(self.config.penalty(1.0, base.pressure_range))
         self._integrate = self._integrate_substeps  # one bound method, made once
@@ -276,44 +288,40 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
     ) -> SubstepResult:
         cfg = self.config
-        lo, hi = cfg.input_bounds
+        if dt != self._bounds_dt:
+            self._bounds = SK.bounds_record(*cfg.input_bounds, dt, cfg.sampled_data)
+            self._bounds_dt = dt
         p_model = p_plant if cfg.packed_model is None else cfg.packed_model
-        s0, s1, s2, s3 = s.tolist()  # Python floats: cheaper to pass to the compiled kernel
-        lt, lz, dlt, dlz, w_max, n_unsafe, ok = SK.shielded_hold(
+        lt, lz, dlt, dlz, w_max, n_unsafe, ok = SK.shielded_hold_state(
             p_plant,
             p_model,
             cfg.packed_barriers,
-            s0,
-            s1,
-            s2,
-            s3,
+            s,
             u_nom,
-            lo,
-            hi,
-            dt,
+            self._bounds,
             n,
-            cfg.sampled_data,
             w_safe,
-            self._a,
-            self._b,
+            self._work,
             self._stats,
         )
-        u_last, u_mean, dev_max, n_act, status, slack, h_min, dev_mean = self._stats.tolist()
+        # unpacked in the order of SK.STATS_DTYPE (checked by _STATS_ORDER below): a dict
+        # literal costs half of dict(zip(names, values)) on this per-step path
+        u_safe, u_mean, intervened, steps, dev, dev_max, h_min, status, slack = self._stats.item()
         shield = {
             "u_nom": u_nom,
-            "u_safe": u_last,
+            "u_safe": u_safe,
             "u_safe_mean": u_mean,
-            "intervened": n_act > 0,
-            "intervention_steps": int(n_act),
-            "intervention": dev_mean,
+            "intervened": intervened,
+            "intervention_steps": steps,
+            "intervention": dev,
             "intervention_max": dev_max,
             "h_min": h_min,
-            "status": int(status),
+            "status": status,
             "slack": slack,
-            "penalty": dev_mean * self._penalty_per_pa,
+            "penalty": dev * self._penalty_per_pa,
         }
         return SubstepResult(
-            np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_last, u_mean, {"shield": shield}
+            np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_safe, u_mean, {"shield": shield}
         )
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
@@ -378,49 +386,27 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         cfg = self.config
         base_range = self._pressure_range
         N = S.shape[0]
-        out = np.empty_like(S)
-        w_max = np.empty(N)
-        n_unsafe = np.empty(N, dtype=np.int64)
-        ok = np.empty(N, dtype=np.bool_)
-        stats = np.empty((N, SK.STATS_SIZE))
+        S_out = np.empty_like(S)
+        out = np.empty(N, dtype=SK.BATCH_DTYPE)
         lo, hi = cfg.input_bounds
         P_model = P if cfg.packed_model is None else cfg.packed_model[None, :]
-        args = (
-            P,
-            P_model,
-            cfg.packed_barriers,
-            S,
-            U,
-            lo,
-            hi,
-            dt,
-            n,
-            cfg.sampled_data,
-            w_safe,
-            out,
-            w_max,
-            n_unsafe,
-            ok,
-            stats,
-        )
+        bounds = SK.bounds_record(lo, hi, dt, cfg.sampled_data)
+        args = (P, P_model, cfg.packed_barriers, S, U, bounds, n, w_safe, S_out, out)
         if N >= PARALLEL_MIN_ROWS:
-            SK.shielded_hold_batch_parallel(*args, nb.get_num_threads())
+            SK.shielded_hold_batch_parallel(*args)
         else:
             SK.shielded_hold_batch(*args)
-        shield = {
-            "u_nom": U.copy(),
-            "u_safe": stats[:, 0].copy(),
-            "u_safe_mean": stats[:, 1].copy(),
-            "intervened": stats[:, 3] > 0,
-            "intervention_steps": stats[:, 3].astype(np.int64),
-            "intervention": stats[:, 7].copy(),
-            "intervention_max": stats[:, 2].copy(),
-            "h_min": stats[:, 6].copy(),
-            "status": stats[:, 4].astype(np.int64),
-            "slack": stats[:, 5].copy(),
-            "penalty": self.config.penalty(stats[:, 7], base_range),
-        }
-        return out, w_max, n_unsafe, ok, stats[:, 0].copy(), stats[:, 1].copy(), {"shield": shield}
+        shield = {"u_nom": U.copy(), **{name: out[name].copy() for name in _STATS_NAMES}}
+        shield["penalty"] = self.config.penalty(shield["intervention"], base_range)
+        return (
+            S_out,
+            out["w_max"].copy(),
+            out["n_unsafe"].copy(),
+            out["ok"].copy(),
+            shield["u_safe"].copy(),
+            shield["u_safe_mean"].copy(),
+            {"shield": shield},
+        )
 
     def step(self, actions: Any) -> tuple[Any, ...]:
         with _installed(self.env.unwrapped.set_batch_integrator, self._integrate):

@@ -174,15 +174,16 @@ def test_compiled_kernels_equal_reference(name: str, rng: np.random.Generator) -
     ref = rk4_step(p, s, u, 1e-4)
     single = np.stack([K.rk4_step(pk, s[i], u[i], 1e-4) for i in range(64)])
     out = np.empty_like(s)
-    K.rk4_batch(pk[None, :], s, u, 1e-4, out)
+    held = np.empty(64, dtype=K.HOLD_DTYPE)
+    K.hold_batch(pk[None, :], s, u, 1e-4, 1, np.inf, out, held)  # one physics step per row
     np.testing.assert_allclose(single, ref, rtol=1e-13, atol=1e-13)
     np.testing.assert_array_equal(out, single)
     for i in range(5):
-        acc = K.acceleration(pk, *s[i], u[i])
+        acc = K.acceleration(pk, K.State(*s[i]), u[i])
         np.testing.assert_allclose(acc, state_derivative(p, s[i], u[i])[2:], rtol=1e-12)
     # per-row parameters
     rows = np.stack([p.replace(damping_pa_s=10.0 + i).packed() for i in range(64)])
-    K.rk4_batch(rows, s, u, 1e-4, out)
+    K.hold_batch(rows, s, u, 1e-4, 1, np.inf, out, held)
     for i in (0, 17, 63):
         expect = rk4_step(p.replace(damping_pa_s=10.0 + i), s[i], u[i], 1e-4)
         np.testing.assert_allclose(out[i], expect, rtol=1e-13, atol=1e-13)

@@ -291,23 +291,20 @@ def test_parallel_batch_kernels_equal_serial() -> None:
     P = np.tile(TubeParams().packed(), (n, 1))
     P[:, PK.P_ETA] *= rng.uniform(0.5, 1.5, n)
     B = MaterialSafetyShield(SoftTubeEnv()).barriers[0].packed()[None, :]
+    bounds = SK.bounds_record(-2000.0, 8000.0, 1e-4, True)
     outs = []
-    for parallel in (False, True):
-        o, w, k, ok = np.empty_like(S), np.empty(n), np.empty(n, np.int64), np.empty(n, bool)
-        if parallel:
-            PK.hold_batch_parallel(P, S, U, 1e-4, 100, 7900.0, o, w, k, ok, nb.get_num_threads())
-        else:
-            PK.hold_batch(P, S, U, 1e-4, 100, 7900.0, o, w, k, ok)
-        so, sw, sk, sok = np.empty_like(S), np.empty(n), np.empty(n, np.int64), np.empty(n, bool)
-        st = np.empty((n, SK.STATS_SIZE))
-        args = (P, P[:1], B, S, U, -2000.0, 8000.0, 1e-4, 100, True, 7900.0, so, sw, sk, sok, st)
-        if parallel:
-            SK.shielded_hold_batch_parallel(*args, nb.get_num_threads())
-        else:
-            SK.shielded_hold_batch(*args)
-        outs.append((o, w, k, ok, so, sw, sk, sok, st))
+    for hold, shielded in (
+        (PK.hold_batch, SK.shielded_hold_batch),
+        (PK.hold_batch_parallel, SK.shielded_hold_batch_parallel),
+    ):
+        s_plain, plain = np.empty_like(S), np.empty(n, dtype=PK.HOLD_DTYPE)
+        hold(P, S, U, 1e-4, 100, 7900.0, s_plain, plain)
+        s_shield, shield = np.empty_like(S), np.empty(n, dtype=SK.BATCH_DTYPE)
+        shielded(P, P[:1], B, S, U, bounds, 100, 7900.0, s_shield, shield)
+        outs.append((s_plain, plain, s_shield, shield))
     for serial, par in zip(*outs, strict=True):
         np.testing.assert_array_equal(serial, par)
+    assert nb.get_num_threads() >= 1 and np.any(outs[0][3]["intervened"])  # the shield acted
 
 
 def test_matched_model_shield_under_randomised_plants() -> None:

@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from shields import HOCBFShield, MaterialBarrier, Status
-from shields.kernels import barrier_margin, next_margin
+from shields.kernels import State, barrier_margin, next_margin
 from shields.qp import FAILURE
 from shields.shield import default_bounds_pa, pressure_scale_pa
 from soft_tube_gym.physics import TubeParams, rk4_step, state_derivative
@@ -216,7 +216,7 @@ def test_non_physical_next_state_is_never_called_safe() -> None:
     s0 = [1.4973486903827222, 0.5422020806240802, -0.039806766537891745, -0.10589410962441052]
     shield = HOCBFShield(TubeParams(), u_min=-INF, u_max=INF)  # the paper's setting: no bounds
     p, B = shield.params.packed(), shield.packed_barriers
-    assert next_margin(p, B, *s0, -234152739.9107692, 1e-4) == -INF  # the mirror state
+    assert next_margin(p, B, State(*s0), -234152739.9107692, 1e-4) == -INF  # the mirror state
     run = shield.run(s0, np.array([-234152739.9107692, 0.0, 0.0]))
     for k in range(3):
         nxt = run.states[k + 1]

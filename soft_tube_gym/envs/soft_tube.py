@@ -47,8 +47,7 @@ def hold_integrator(
     p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
 ) -> SubstepResult:
     """The default: the commanded pressure held over all ``n`` physics steps."""
-    s0, s1, s2, s3 = s.tolist()
-    lt, lz, dlt, dlz, w_max, n_unsafe, ok = PK.hold(p, s0, s1, s2, s3, u, dt, n, w_safe)
+    lt, lz, dlt, dlz, w_max, n_unsafe, ok = PK.hold_state(p, s, u, dt, n, w_safe)
     return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, int(n_unsafe), ok, u, u)
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import numba as nb
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -25,17 +24,11 @@ def hold_batch_integrator(
     P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
 ) -> tuple[Any, ...]:
     """The default: each tube's commanded pressure held over all ``n`` physics steps."""
-    out = np.empty_like(S)
-    w_max = np.empty(S.shape[0])
-    n_unsafe = np.empty(S.shape[0], dtype=np.int64)
-    ok = np.empty(S.shape[0], dtype=np.bool_)
-    if S.shape[0] >= PK.PARALLEL_MIN_ROWS:
-        PK.hold_batch_parallel(
-            P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok, nb.get_num_threads()
-        )
-    else:
-        PK.hold_batch(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok)
-    return out, w_max, n_unsafe, ok, U.copy(), U.copy(), {}
+    S_out = np.empty_like(S)
+    out = np.empty(S.shape[0], dtype=PK.HOLD_DTYPE)
+    hold = PK.hold_batch_parallel if S.shape[0] >= PK.PARALLEL_MIN_ROWS else PK.hold_batch
+    hold(P, S, U, dt, n, w_safe, S_out, out)
+    return S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {}
 
 
 class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):

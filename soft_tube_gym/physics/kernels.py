@@ -1,18 +1,30 @@
 """Compiled (numba) kernels of the tube's dynamics: the inner loop of everything.
 
-The kernels work on plain floats and on the packed parameter vector of
-:meth:`soft_tube_gym.physics.params.TubeParams.packed`, whose indices are the ``P_*`` constants
-below. Scalar kernels (one state, returned as a tuple) are for the single environment and the
-shield; ``*_batch`` kernels loop over rows of an ``(N, 4)`` array, each row with its own
-parameter row (``P`` of shape ``(N, P_SIZE)``, ``P_SIZE = 12``) or one shared row (``P`` of shape
-``(1, P_SIZE)``).
-They implement exactly the arithmetic of :mod:`soft_tube_gym.physics.dynamics`; the tests check
-the two against each other.
+Read top to bottom:
+
+1. **Material**: :func:`energy_grad_hess` and :func:`energy_grad`, the strain energy ``W``
+   (J/m^3) of each model and its derivatives in the stretches (docs/model.md section 2).
+2. **One tube** (the model, written once, as Brax writes a single environment's ``step``):
+   :class:`State`, :func:`acceleration` (section 4), :func:`rk4` (section 5) and :func:`hold`,
+   one control step of ``n`` physics steps with the pressure held, returning a :class:`Held`.
+3. **Many tubes**: :func:`hold_batch` and :func:`hold_batch_parallel` apply :func:`hold` to
+   every row of an ``(N, 4)`` state array, through one row body (:func:`_hold_row`), on one
+   thread or on numba's threads.
+4. **Entry points for Python callers** (:func:`hold_state`, :func:`rk4_step`,
+   :func:`rollout`): state arrays in, plain tuples or arrays out, because numba passes arrays
+   and floats across the Python boundary far faster than named tuples.
+
+Parameters travel as the packed vector of
+:meth:`soft_tube_gym.physics.params.TubeParams.packed`, read through the ``P_*`` indices below
+(``P`` of shape ``(N, P_SIZE)`` gives each tube its own row, ``(1, P_SIZE)`` one shared row).
+The kernels implement exactly the arithmetic of :mod:`soft_tube_gym.physics.dynamics`; the
+tests check the two against each other.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -33,6 +45,7 @@ P_SIZE = 12
 _jit = nb.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 #: Small scalar kernels are inlined into their callers (no call or array refcount overhead).
 _jit_inline = nb.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
+_jit_parallel = nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 
 
 @_jit_inline
@@ -123,6 +136,34 @@ def energy_grad(
     return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z)
 
 
+# --- one tube --------------------------------------------------------------------------------
+
+
+class State(NamedTuple):
+    """A tube's state: stretches (dimensionless) and their rates (1/s)."""
+
+    lt: float
+    lz: float
+    dlt: float
+    dlz: float
+
+
+class Held(NamedTuple):
+    """What :func:`hold` returns: the state after the hold, the largest ``W`` over its new
+    states (J/m^3), how many of them had ``W > w_safe``, and whether every one was physically
+    valid."""
+
+    state: State
+    w_max: float
+    n_unsafe: int
+    ok: bool
+
+
+#: Per-tube results of the batched hold (:func:`hold_batch`), named like :class:`Held`'s fields.
+HOLD_FIELDS = [("w_max", np.float64), ("n_unsafe", np.int64), ("ok", np.bool_)]
+HOLD_DTYPE = np.dtype(HOLD_FIELDS)
+
+
 @_jit
 def strain_energy(p: np.ndarray, a: float, b: float) -> float:
     """``W`` in J/m^3 at stretches ``(a, b)`` for the packed parameters ``p``."""
@@ -130,40 +171,37 @@ def strain_energy(p: np.ndarray, a: float, b: float) -> float:
 
 
 @_jit_inline
-def acceleration(
-    p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float
-) -> tuple[float, float]:
-    """``lam'' = M^-1 (Fext u - Fv - Fe)`` in 1/s^2."""
-    _, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
+def acceleration(p: np.ndarray, s: State, u: float) -> tuple[float, float]:
+    """``lam'' = M^-1 (Fext u - Fv - Fe)`` in 1/s^2 at the state ``s`` under ``u`` (Pa)."""
+    _, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], s.lt, s.lz)
     at = p[P_AT]
     az = p[P_AZ]
     eta = p[P_ETA]
     ri = p[P_RI]
-    fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz
-    fxz = math.pi * ri * ri * lt * lt
-    ddt = (fxt * u - eta * at * dlt - at * lt * gt) * p[P_IMT]
-    ddz = (fxz * u - eta * az * dlz - az * lz * gz) * p[P_IMZ]
+    fxt = 2.0 * math.pi * ri * p[P_Z] * s.lt * s.lz
+    fxz = math.pi * ri * ri * s.lt * s.lt
+    ddt = (fxt * u - eta * at * s.dlt - at * s.lt * gt) * p[P_IMT]
+    ddz = (fxz * u - eta * az * s.dlz - az * s.lz * gz) * p[P_IMZ]
     return ddt, ddz
 
 
 @_jit_inline
-def rk4(
-    p: np.ndarray, lt: float, lz: float, dlt: float, dlz: float, u: float, dt: float
-) -> tuple[float, float, float, float]:
+def rk4(p: np.ndarray, s: State, u: float, dt: float) -> State:
     """One classical RK4 step with ``u`` (Pa) held over ``dt`` (s); returns the next state."""
-    a1t, a1z = acceleration(p, lt, lz, dlt, dlz, u)
+    lt, lz, dlt, dlz = s
+    a1t, a1z = acceleration(p, s, u)
     h = 0.5 * dt
     v2t = dlt + h * a1t
     v2z = dlz + h * a1z
-    a2t, a2z = acceleration(p, lt + h * dlt, lz + h * dlz, v2t, v2z, u)
+    a2t, a2z = acceleration(p, State(lt + h * dlt, lz + h * dlz, v2t, v2z), u)
     v3t = dlt + h * a2t
     v3z = dlz + h * a2z
-    a3t, a3z = acceleration(p, lt + h * v2t, lz + h * v2z, v3t, v3z, u)
+    a3t, a3z = acceleration(p, State(lt + h * v2t, lz + h * v2z, v3t, v3z), u)
     v4t = dlt + dt * a3t
     v4z = dlz + dt * a3z
-    a4t, a4z = acceleration(p, lt + dt * v3t, lz + dt * v3z, v4t, v4z, u)
+    a4t, a4z = acceleration(p, State(lt + dt * v3t, lz + dt * v3z, v4t, v4z), u)
     c = dt / 6.0
-    return (
+    return State(
         lt + c * (dlt + 2.0 * v2t + 2.0 * v3t + v4t),
         lz + c * (dlz + 2.0 * v2z + 2.0 * v3z + v4z),
         dlt + c * (a1t + 2.0 * a2t + 2.0 * a3t + a4t),
@@ -171,98 +209,61 @@ def rk4(
     )
 
 
-@_jit
-def rk4_step(p: np.ndarray, s: np.ndarray, u: float, dt: float) -> np.ndarray:
-    """:func:`rk4` on a state array ``(4,)``; returns a new array."""
-    out = np.empty(4)
-    out[0], out[1], out[2], out[3] = rk4(p, s[0], s[1], s[2], s[3], u, dt)
-    return out
-
-
-@_jit
-def rk4_batch(P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, out: np.ndarray) -> None:
-    """One RK4 step of every row of ``S`` ``(N, 4)`` under ``U`` ``(N,)``, written to ``out``."""
-    shared = P.shape[0] == 1
-    for i in range(S.shape[0]):
-        p = P[0] if shared else P[i]
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = rk4(
-            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt
-        )
-
-
-@_jit
-def rollout(p: np.ndarray, s0: np.ndarray, u_seq: np.ndarray, dt: float) -> np.ndarray:
-    """States ``(len(u_seq) + 1, 4)`` from ``s0`` under the held inputs ``u_seq`` (Pa)."""
-    n = u_seq.shape[0]
-    traj = np.empty((n + 1, 4))
-    lt, lz, dlt, dlz = s0[0], s0[1], s0[2], s0[3]
-    traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = lt, lz, dlt, dlz
-    for k in range(n):
-        lt, lz, dlt, dlz = rk4(p, lt, lz, dlt, dlz, u_seq[k], dt)
-        traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = lt, lz, dlt, dlz
-    return traj
-
-
 @_jit_inline
-def state_ok(lt: float, lz: float, dlt: float, dlz: float) -> bool:
+def state_ok(s: State) -> bool:
     """Physically valid: every stretch (radial included) > 0 and every value finite."""
-    if not (math.isfinite(lt) and math.isfinite(lz) and math.isfinite(dlt) and math.isfinite(dlz)):
+    if not (
+        math.isfinite(s.lt)
+        and math.isfinite(s.lz)
+        and math.isfinite(s.dlt)
+        and math.isfinite(s.dlz)
+    ):
         return False
-    return lt > 0.0 and lz > 0.0
+    return s.lt > 0.0 and s.lz > 0.0
 
 
 @_jit
-def hold(
-    p: np.ndarray,
-    lt: float,
-    lz: float,
-    dlt: float,
-    dlz: float,
-    u: float,
-    dt: float,
-    n: int,
-    w_safe: float,
-) -> tuple[float, float, float, float, float, int, bool]:
-    """``n`` RK4 steps with ``u`` (Pa) held.
+def hold(p: np.ndarray, s: State, u: float, dt: float, n: int, w_safe: float) -> Held:
+    """``n`` RK4 steps of ``dt`` (s) with ``u`` (Pa) held: one control step of one tube,
+    judged against ``w_safe`` (J/m^3).
 
-    Returns ``(state..., max W over the new states (J/m^3), number of new states with
-    W > w_safe, ok)``. Stops at the first physically invalid state (``ok`` false), returning it.
+    Stops at the first physically invalid state (``ok`` false), returning it.
     """
     w_max = -math.inf
     n_unsafe = 0
     for _ in range(n):
-        lt, lz, dlt, dlz = rk4(p, lt, lz, dlt, dlz, u, dt)
-        if not state_ok(lt, lz, dlt, dlz):
-            return lt, lz, dlt, dlz, math.inf, n_unsafe + 1, False
-        w = strain_energy(p, lt, lz)
+        s = rk4(p, s, u, dt)
+        if not state_ok(s):
+            return Held(s, math.inf, n_unsafe + 1, False)
+        w = strain_energy(p, s.lt, s.lz)
         w_max = max(w_max, w)
         if w > w_safe:
             n_unsafe += 1
-    return lt, lz, dlt, dlz, w_max, n_unsafe, True
+    return Held(s, w_max, n_unsafe, True)
 
 
-@_jit
-def hold_rows(
+# --- many tubes: the one-tube functions, batched outside ---------------------------------------
+
+
+@_jit_inline
+def _hold_row(
     P: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
     dt: float,
     n: int,
     w_safe: float,
+    S_out: np.ndarray,
     out: np.ndarray,
-    w_max: np.ndarray,
-    n_unsafe: np.ndarray,
-    ok: np.ndarray,
-    i0: int,
-    i1: int,
+    i: int,
 ) -> None:
-    """:func:`hold` for rows ``i0 <= i < i1`` of ``S``; parameters per row or shared."""
-    shared = P.shape[0] == 1
-    for i in range(i0, i1):
-        p = P[0] if shared else P[i]
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3], w_max[i], n_unsafe[i], ok[i] = hold(
-            p, S[i, 0], S[i, 1], S[i, 2], S[i, 3], U[i], dt, n, w_safe
-        )
+    """:func:`hold` of row ``i``: parameters ``P[i]`` (or the shared ``P[0]``), state ``S[i]``."""
+    p = P[0] if P.shape[0] == 1 else P[i]
+    r = hold(p, State(S[i, 0], S[i, 1], S[i, 2], S[i, 3]), U[i], dt, n, w_safe)
+    S_out[i, 0], S_out[i, 1], S_out[i, 2], S_out[i, 3] = r.state
+    out[i].w_max = r.w_max
+    out[i].n_unsafe = r.n_unsafe
+    out[i].ok = r.ok
 
 
 @_jit
@@ -273,17 +274,20 @@ def hold_batch(
     dt: float,
     n: int,
     w_safe: float,
+    S_out: np.ndarray,
     out: np.ndarray,
-    w_max: np.ndarray,
-    n_unsafe: np.ndarray,
-    ok: np.ndarray,
 ) -> None:
-    """:func:`hold` for every row of ``S`` (N, 4); parameters per row or shared (``P``
-    (1, P_SIZE))."""
-    hold_rows(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok, 0, S.shape[0])
+    """:func:`hold` for every row of ``S`` ``(N, 4)`` under ``U`` ``(N,)`` (Pa), on one thread.
 
 
-@nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+    ``P`` is ``(N, P_SIZE)`` (one row per tube) or ``(1, P_SIZE)`` (shared). Writes the next
+    states to ``S_out`` ``(N, 4)`` and the rest of :class:`Held` to ``out`` (``HOLD_DTYPE``).
+    """
+    for i in range(S.shape[0]):
+        _hold_row(P, S, U, dt, n, w_safe, S_out, out, i)
+
+
+@_jit_parallel
 def hold_batch_parallel(
     P: np.ndarray,
     S: np.ndarray,
@@ -291,19 +295,46 @@ def hold_batch_parallel(
     dt: float,
     n: int,
     w_safe: float,
+    S_out: np.ndarray,
     out: np.ndarray,
-    w_max: np.ndarray,
-    n_unsafe: np.ndarray,
-    ok: np.ndarray,
-    chunks: int,
 ) -> None:
-    """:func:`hold_batch` split into ``chunks`` chunks of rows (one per thread)."""
-    N = S.shape[0]
-    size = (N + chunks - 1) // chunks
-    for c in nb.prange(chunks):
-        i0 = c * size
-        hold_rows(P, S, U, dt, n, w_safe, out, w_max, n_unsafe, ok, i0, min(N, i0 + size))
+    """:func:`hold_batch` on numba's threads (the same numbers, row for row)."""
+    for i in nb.prange(S.shape[0]):
+        _hold_row(P, S, U, dt, n, w_safe, S_out, out, i)
 
 
 #: Batches at least this large use the parallel kernels (below it, thread start-up dominates).
 PARALLEL_MIN_ROWS = 256
+
+
+# --- entry points for Python callers (plain arguments: cheap to pass) -------------------------
+
+
+@_jit
+def hold_state(
+    p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
+) -> tuple[float, float, float, float, float, int, bool]:
+    """:func:`hold` from a state array ``s`` ``(4,)``, flattened for Python:
+    ``(lt, lz, dlt, dlz, w_max, n_unsafe, ok)``."""
+    r = hold(p, State(s[0], s[1], s[2], s[3]), u, dt, n, w_safe)
+    return r.state.lt, r.state.lz, r.state.dlt, r.state.dlz, r.w_max, r.n_unsafe, r.ok
+
+
+@_jit
+def rk4_step(p: np.ndarray, s: np.ndarray, u: float, dt: float) -> np.ndarray:
+    """:func:`rk4` on a state array ``(4,)``; returns a new array."""
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = rk4(p, State(s[0], s[1], s[2], s[3]), u, dt)
+    return out
+
+
+@_jit
+def rollout(p: np.ndarray, s0: np.ndarray, u_seq: np.ndarray, dt: float) -> np.ndarray:
+    """States ``(len(u_seq) + 1, 4)`` from ``s0`` under the held inputs ``u_seq`` (Pa)."""
+    traj = np.empty((u_seq.shape[0] + 1, 4))
+    s = State(s0[0], s0[1], s0[2], s0[3])
+    traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = s
+    for k in range(u_seq.shape[0]):
+        s = rk4(p, s, u_seq[k], dt)
+        traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = s
+    return traj
