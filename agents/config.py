@@ -143,7 +143,7 @@ def load_yaml(path: Path) -> dict[str, Any]:
     try:
         check_keys(f"config file {str(path)!r}", data, known)
     except ConfigError as e:
-        raise ConfigError(f"{e} (python train.py --help describes them)") from None
+        raise ConfigError(f"{e} (--help describes them)") from None
     return data
 
 
@@ -219,10 +219,11 @@ def config_reference() -> str:
     return "\n".join(lines)
 
 
-def parse_args(argv: list[str] | None = None) -> TrainConfig:
-    """Defaults, then ``--config FILE``, then flags (flags win)."""
+def parse_args(argv: list[str] | None = None, prog: str = "train.py") -> TrainConfig:
+    """Defaults, then ``--config FILE``, then flags (flags win); ``prog`` names the command in
+    ``--help`` and errors."""
     ap = argparse.ArgumentParser(
-        prog="train.py",
+        prog=prog,
         description="Train and evaluate an agent on SoftTube-v0.",
         epilog=config_reference(),
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -3,11 +3,12 @@
 ``python -m agents.experiments --out results/experiments [--seeds 0 1 2] [--algos ppo sac td3]
 [--jobs 2] [--ablation]``
 
-Each run is a ``train.py`` process (shielded, with the unshielded comparison), so the numbers
-are exactly what ``train.py`` reports. Finished runs (with a ``metrics.json``) are skipped, so an
-interrupted sweep resumes. Writes ``summary.csv``, ``summary.md`` and ``summary.json`` (mean
-and sample standard deviation over seeds) into ``--out``, and the JSON also to ``--json FILE``:
-the README's results table is rendered from ``docs/results/experiments.json``.
+Each run is a ``train.py`` process (``python -m agents.run``; shielded, with the unshielded
+comparison), so the numbers are exactly what ``train.py`` reports. Finished runs (with a
+``metrics.json``) are skipped, so an interrupted sweep resumes. Writes ``summary.csv``,
+``summary.md`` and ``summary.json`` (mean and sample standard deviation over seeds) into
+``--out``, and the JSON also to ``--json FILE``: the README's results table is rendered from
+``docs/results/experiments.json``.
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ def run_one(out: Path, cfg: dict) -> Path:
         code = subprocess.call(
             [
                 sys.executable,
-                "train.py",
+                "-m",
+                "agents.run",
                 "--config",
                 str(cfg_file),
                 "--out",

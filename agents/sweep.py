@@ -19,12 +19,13 @@ The config file (YAML, read with the safe loader)::
       w_safe_j_m3: [7900.0]
       material: [neo_hookean, mooney_rivlin]
 
-Every trial is a ``train.py`` run (``train.main``) into ``DIR/trials/<key>/``, the key naming
-the trial's values. Locally the sweep starts Ray on this machine; with ``--address`` it joins an
-existing Ray cluster (every node needs this package installed; see the README). A trial whose
-``metrics.json`` exists is not run again, so an interrupted sweep resumes where it stopped. The
-results land in ``DIR/results.csv``, ``DIR/results.md`` and ``DIR/rmse_vs_violations.png``
-(tracking RMSE against training violations per configuration, mean and spread over seeds).
+Every trial is a ``train.py`` run (:func:`agents.run.main`) into ``DIR/trials/<key>/``, the key
+naming the trial's values. Locally the sweep starts Ray on this machine; with ``--address`` it
+joins an existing Ray cluster (every node needs this package installed; see the README). A trial
+whose ``metrics.json`` exists is not run again, so an interrupted sweep resumes where it
+stopped. The results land in ``DIR/results.csv``, ``DIR/results.md`` and
+``DIR/rmse_vs_violations.png`` (tracking RMSE against training violations per configuration,
+mean and spread over seeds).
 """
 
 from __future__ import annotations
@@ -118,8 +119,8 @@ def train_config(point: dict[str, Any], base: dict[str, Any], out: Path) -> dict
 
 
 def run_trial(config: dict[str, Any]) -> dict[str, Any]:
-    """One trial (runs in a Ray worker): train.py unless its metrics already exist."""
-    import train
+    """One trial (runs in a Ray worker): a training run unless its metrics already exist."""
+    from agents import run as train
 
     out = Path(config["out"])
     metrics_file = out / "metrics.json"
@@ -259,5 +260,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The installed command (see ``[project.scripts]``): :func:`main`, then exit."""
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()

@@ -256,5 +256,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The installed command (see ``[project.scripts]``): :func:`main`, then exit."""
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()

@@ -43,16 +43,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=Path("docs/results/main_job.json"))
     ap.add_argument("--figures", type=Path, help="copy the run's figures into this folder")
     args = ap.parse_args(argv)
-    train = Path(__file__).resolve().parent.parent / "train.py"
-    if not train.is_file():
-        ap.error(f"train.py not found at {train} (run from a clone of the repository)")
     commit = git_commit()
-    command = [sys.executable, str(train), "--out", str(args.out), "--force", "--no-progress"]
+    # the run of the README's `python train.py`, through the installed module it calls
+    command = [sys.executable, "-m", "agents.run", "--out", str(args.out), "--force"]
+    command.append("--no-progress")
     t0 = time.perf_counter()
     code = subprocess.call(command)
     wall = time.perf_counter() - t0
     if code != 0:
-        print(f"bench.main_job: train.py failed with exit code {code}", file=sys.stderr)
+        print(f"bench.main_job: the training run failed with exit code {code}", file=sys.stderr)
         return code
     metrics = json.loads((args.out / "metrics.json").read_text())
     doc = {

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-import train
+import agents.run as train
 from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
 from agents.evaluate import evaluate, sb3_policy
 from agents.factory import load_hyperparams, load_model, make_model, make_vec_env

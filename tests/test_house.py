@@ -192,3 +192,29 @@ def test_experiment_summary_uses_the_sample_std(tmp_path: Path) -> None:
     assert "sample standard deviation (ddof=1)" in md
     assert "| 0.1035 |" in md  # a single value shows no spread
     assert "sample_std" in (tmp_path / "summary.csv").read_text()
+
+
+def test_entry_points_name_callables_and_train_py_is_thin() -> None:
+    """Every ``[project.scripts]`` command names a function that exists; the checkout's
+    ``train.py`` only calls the installed run (the run itself lives in ``agents.run``)."""
+    import importlib
+    import tomllib
+
+    scripts = tomllib.loads(Path("pyproject.toml").read_text())["project"]["scripts"]
+    assert set(scripts) == {
+        "soft-tube-train",
+        "soft-tube-paper",
+        "soft-tube-bench",
+        "soft-tube-sweep",
+    }
+    for name, target in scripts.items():
+        module, attr = target.split(":")
+        assert callable(getattr(importlib.import_module(module), attr)), name
+    import ast
+
+    body = ast.parse(Path("train.py").read_text()).body
+    statements = [ast.unparse(node) for node in body if not isinstance(node, ast.Expr)]
+    assert statements == ["from agents.run import cli", "if __name__ == '__main__':\n    cli()"]
+    for module in ("agents/sweep.py", "agents/experiments.py", "bench/main_job.py"):
+        text = Path(module).read_text()
+        assert "import train\n" not in text and '"train.py",' not in text, module

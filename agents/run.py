@@ -1,0 +1,447 @@
+"""Train and evaluate an agent on SoftTube-v0 under the material-safety shield.
+
+    python train.py [--config FILE] [--algo ppo|sac|td3] [--no-shield] [--total-steps N]
+                    [--seed S] [--n-envs N] [--out DIR] [--force] [--resume CKPT] ...
+
+The same run is ``soft-tube-train ...`` once the package is installed, and
+``python -m agents.run ...``; the top-level ``train.py`` of a checkout only calls :func:`main`.
+
+Reads top to bottom: configuration, output folder, environments, model, training (progress
+bar, TensorBoard, checkpoints), the same agent trained without the shield for comparison,
+evaluation on the held-out targets with the baselines, then results and plots. Writes into
+``--out``: ``model.zip``, ``config.yaml``, ``metrics.json``, ``history.json``,
+``learning.png``, ``violations.png``, ``eval_episode.png``, ``tb/`` and ``checkpoints/``
+(a run resumed into its own folder writes ``config.resumed.yaml`` and keeps the original
+``config.yaml``; one resumed into a new folder writes a full ``config.yaml`` there). Ctrl-C or
+SIGTERM in any phase stops with a checkpoint and prints the command that continues.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+from agents import plots
+from agents.baselines import MaxPressurePolicy, StaticInverse
+from agents.callbacks import SafetyMonitor, TrainingHistory
+from agents.checkpoint import (
+    STOP_SIGNALS,
+    Checkpointer,
+    Interrupted,
+    check_checkpoint,
+    missing_finished_files,
+    restore_state,
+)
+from agents.config import ConfigError, TrainConfig, parse_args, run_folder
+from agents.evaluate import evaluate, sb3_policy
+from agents.factory import (
+    check_hyperparams,
+    load_hyperparams,
+    load_model,
+    make_model,
+    make_vec_env,
+)
+from agents.progress import TrainingProgress, planned_steps
+from agents.tune_pid import tuned_pid
+from soft_tube_gym.envs.config import SoftTubeConfig
+
+
+def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingHistory, float]:
+    """Train one agent (shielded or not) into ``out``; returns model, history, wall time."""
+    hp = load_hyperparams(cfg.algo)
+    hp.update(cfg.hyperparams)
+    n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
+    env = make_vec_env(
+        n_envs,
+        shield,
+        cfg.env,
+        {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty} if shield else None,
+    )
+    env.seed(cfg.seed)
+    env_cfg = SoftTubeConfig(**cfg.env)
+    monitor = SafetyMonitor(substeps=env_cfg.substeps)
+    if cfg.resume is not None and shield == cfg.shield:
+        model = load_model(
+            cfg.algo,
+            cfg.resume,
+            env,
+            store_executed_action=cfg.store_executed_action,
+            pressure_range=env_cfg.pressure_range_pa,
+        )
+        hist_file = cfg.resume.with_suffix(".history.json")
+        if hist_file.is_file():
+            monitor.history = TrainingHistory(**json.loads(hist_file.read_text()))
+        buffer = cfg.resume.with_suffix(".buffer.pkl")
+        if buffer.is_file() and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(buffer)
+        restore_state(model, cfg.resume, monitor)
+        model.tensorboard_log = str(out / "tb")  # SB3 does not keep it in the saved model
+        reset = False
+    else:
+        model = make_model(
+            cfg.algo,
+            env,
+            cfg.seed,
+            hp,
+            tensorboard_log=str(out / "tb"),
+            store_executed_action=cfg.store_executed_action,
+            pressure_range=env_cfg.pressure_range_pa,
+        )
+        reset = True
+    remaining = cfg.total_steps - model.num_timesteps
+    label = f"{cfg.algo.upper()} {'shielded' if shield else 'unshielded'}"
+    if remaining <= 0:
+        print(
+            f"[train] {label}: the checkpoint is at {model.num_timesteps:,} steps, at or beyond "
+            f"total_steps {cfg.total_steps:,}: nothing more to train"
+        )
+    else:
+        planned, why = planned_steps(model, remaining)
+        if why:  # PPO trains whole rollouts
+            print(f"[train] {label}: {why}: {planned:,} steps")
+    checkpointer = Checkpointer(out / "checkpoints", cfg.checkpoint_freq, monitor)
+    parts: list[BaseCallback] = [monitor, checkpointer]
+    if cfg.progress:
+        parts.append(TrainingProgress(remaining, label))
+    callbacks = CallbackList(parts)
+    t0 = time.perf_counter()
+    if remaining > 0:
+        try:
+            model.learn(
+                remaining,
+                callback=callbacks,
+                progress_bar=False,
+                reset_num_timesteps=reset,
+                tb_log_name="shielded" if shield else "unshielded",
+            )
+        except KeyboardInterrupt:
+            raise Interrupted(checkpointer.save_interrupted(model)) from None
+    wall = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    (out / "history.json").write_text(json.dumps(monitor.history.as_dict()))
+    (out / "train_wall.json").write_text(json.dumps({"wall_s": wall}))
+    env.close()
+    return model, monitor.history, wall
+
+
+def load_finished(algo: str, folder: Path) -> tuple[Any, TrainingHistory, float]:
+    """A finished phase's model, history and wall time (s), as :func:`train_one` wrote them."""
+    model = load_model(algo, folder / "model.zip")
+    history = TrainingHistory(**json.loads((folder / "history.json").read_text()))
+    wall = float(json.loads((folder / "train_wall.json").read_text())["wall_s"])
+    return model, history, wall
+
+
+def _latest_checkpoint(folder: Path) -> Path | None:
+    ckpts = sorted(folder.glob("step_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    return ckpts[-1] if ckpts else None
+
+
+def _is_comparison(checkpoint: Path) -> bool:
+    """Whether ``checkpoint`` is one of a run's unshielded comparison (``RUN/unshielded/...``)."""
+    return run_folder(checkpoint) != Path(checkpoint).resolve().parent.parent
+
+
+def _trained_steps(algo: str, model_zip: Path) -> int | None:
+    """The steps a saved model was trained for (``None`` if it cannot be read)."""
+    try:
+        return int(load_model(algo, model_zip).num_timesteps)
+    except Exception:  # noqa: BLE001  (a damaged final model: treat as unknown)
+        return None
+
+
+def _stop(signum: int, frame: Any) -> None:
+    """SIGINT / SIGTERM: stop training with a checkpoint (``KeyboardInterrupt``); the signals
+    that follow are ignored, so a second Ctrl-C cannot cut the checkpoint or the message."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def program() -> str:
+    """The command the user ran: ``soft-tube-train``, ``python -m agents.run`` or (from a
+    checkout, and by default) ``python train.py``; errors and hints start with it."""
+    launched = Path(sys.argv[0] if sys.argv else "")
+    if launched.name == "soft-tube-train":
+        return "soft-tube-train"
+    if launched.name == "run.py" and launched.parent.name == "agents":
+        return "python -m agents.run"
+    return "python train.py"
+
+
+def _prog() -> str:
+    """The program's name in messages (``train.py: error: ...``), as argparse writes it."""
+    return program().removeprefix("python ").removeprefix("-m ")
+
+
+def _command() -> str:
+    """How to run the command again, as the user ran it (through ``scripts/venv-run`` or not)."""
+    venv_run = os.environ.get("SOFT_TUBE_VENV_RUN")
+    return f"bash scripts/venv-run {program()}" if venv_run else program()
+
+
+def preflight(cfg: TrainConfig) -> None:
+    """Build, once, everything the run will need, so that a bad value costs one line and
+    nothing written: the environment and the shield, the evaluation baselines (the static
+    inverse must have an equilibrium branch for the material), the hyperparameters (unknown
+    keys refused by name) and the model itself. Raises ``ValueError`` (or ``TypeError``)."""
+    from shields import MaterialSafetyShield
+    from soft_tube_gym.envs.soft_tube import SoftTubeEnv
+
+    MaterialSafetyShield(SoftTubeEnv(**cfg.env), **cfg.shield_kwargs)
+    env_cfg = SoftTubeConfig(**cfg.env)
+    inverse = StaticInverse.build(env_cfg.params)
+    tuned_pid(env_cfg, inverse)
+    hp = load_hyperparams(cfg.algo)
+    hp.update(cfg.hyperparams)
+    check_hyperparams(cfg.algo, hp)
+    kwargs = {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty}
+    env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None)
+    try:
+        make_model(
+            cfg.algo,
+            env,
+            cfg.seed,
+            {k: v for k, v in hp.items() if k != "n_envs"},
+            store_executed_action=cfg.store_executed_action,
+            pressure_range=env_cfg.pressure_range_pa,
+        )
+    except (AssertionError, ValueError, TypeError, KeyError) as e:  # SB3's own checks
+        first = (str(e).strip().splitlines() or [""])[0]
+        raise ConfigError(
+            f"hyperparams: {cfg.algo} cannot be built with {cfg.hyperparams}: "
+            f"{type(e).__name__}: {first}"
+        ) from None
+    finally:
+        env.close()
+
+
+def evaluate_all(
+    cfg: TrainConfig,
+    label: str,
+    model: Any,
+    other: Any,
+    runs: dict[str, TrainingHistory],
+    walls: dict[str, float],
+) -> tuple[dict[str, Any], Any]:
+    """Evaluate the trained agent (and its unshielded twin ``other``, if any) and the baselines
+    on the held-out targets; returns the metrics by policy and the agent's first episode."""
+    print(f"[eval] {cfg.eval_episodes} held-out episodes")
+    kw = {"episodes": cfg.eval_episodes, "env_kwargs": cfg.env, "shield_kwargs": cfg.shield_kwargs}
+    metrics: dict[str, Any] = {}
+
+    def with_training(name: str, m: Any) -> dict[str, Any]:
+        h = runs[name]
+        return {
+            **m.as_dict(),
+            "train_wall_s": walls[name],
+            "train_violation_steps": h.violation_steps,
+            "train_unsafe_physics_steps": h.unsafe_physics_steps,
+        }
+
+    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
+    metrics[label] = with_training(label, m)
+    if other is not None:
+        ol = f"{cfg.algo.upper()} unshielded"
+        metrics[ol] = with_training(ol, evaluate(sb3_policy(other), shield=False, **kw)[0])
+    pid = tuned_pid(SoftTubeConfig(**cfg.env))
+    metrics["PID + feedforward, shielded"] = evaluate(pid, True, reset_policy=pid.reset, **kw)[
+        0
+    ].as_dict()
+    metrics["max pressure, shielded"] = evaluate(MaxPressurePolicy(), True, **kw)[0].as_dict()
+    return metrics, trace
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train and evaluate as the config says; Ctrl-C or SIGTERM at any phase stops it with a
+    checkpoint (exit 130)."""
+    if threading.current_thread() is not threading.main_thread():
+        return run(argv)
+    previous = {sig: signal.signal(sig, _stop) for sig in STOP_SIGNALS}
+    try:
+        return run(argv)
+    except KeyboardInterrupt:  # outside training and evaluation (set-up, plots)
+        print(f"{_prog()}: interrupted (outside training and evaluation)", file=sys.stderr)
+        return 130
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def run(argv: list[str] | None = None) -> int:
+    # 1. configuration -------------------------------------------------------------------------
+    try:
+        cfg = parse_args(argv, prog=_prog())
+        preflight(cfg)  # everything the run needs is built before anything is written
+    except (ConfigError, ValueError, TypeError) as e:
+        print(f"{_prog()}: error: {e}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(cfg.torch_threads)
+
+    # 2. output folder: never overwrite silently ---------------------------------------------
+    out = cfg.out
+    run_dir = run_folder(cfg.resume) if cfg.resume is not None else None
+    own_folder = run_dir is not None and out.resolve() == run_dir.resolve()
+    finished = cfg.resume is not None and cfg.resume.name == "model.zip"
+    if cfg.resume is not None and not own_folder and (finished or _is_comparison(cfg.resume)):
+        what = "a finished run's model" if finished else "a checkpoint of the unshielded comparison"
+        print(
+            f"{_prog()}: error: {str(cfg.resume)!r} is {what}; it resumes only into its own run "
+            f"folder (--out {run_dir})",
+            file=sys.stderr,
+        )
+        return 2
+    if (
+        own_folder
+        and not finished
+        and not _is_comparison(cfg.resume)
+        and (out / "model.zip").is_file()
+        and not cfg.force
+    ):
+        done = _trained_steps(cfg.algo, out / "model.zip")
+        if done is None or cfg.total_steps <= done:  # not an extension of the finished run
+            print(
+                f"{_prog()}: error: {str(out)!r} holds a finished run of {done} steps; resuming "
+                f"{str(cfg.resume)!r} to {cfg.total_steps} steps would replace its model and "
+                "metrics: pass --force, a larger --total-steps, or --out NEW",
+                file=sys.stderr,
+            )
+            return 2
+    if cfg.resume is not None:
+        if not cfg.resume.is_file():
+            print(
+                f"{_prog()}: error: checkpoint {str(cfg.resume)!r} does not exist", file=sys.stderr
+            )
+            return 2
+        try:  # a corrupt, incomplete or incompatible checkpoint is refused before anything
+            check_checkpoint(cfg.resume)  # is written
+            load_model(cfg.algo, cfg.resume, store_executed_action=cfg.store_executed_action)
+        except Exception as e:  # noqa: BLE001  (SB3 raises many kinds for a bad zip)
+            print(
+                f"{_prog()}: error: could not train from checkpoint {str(cfg.resume)!r}: "
+                f"{type(e).__name__}: {e}",
+                file=sys.stderr,
+            )
+            return 2
+    if not own_folder and out.exists() and any(out.iterdir()):
+        if not cfg.force:
+            hint = "pass --force to overwrite" + (
+                f", or resume into the run's own folder (--out {run_dir})"
+                if cfg.resume is not None
+                else " or --resume CHECKPOINT to continue"
+            )
+            print(
+                f"{_prog()}: error: output folder {str(out)!r} exists and is not empty; {hint}",
+                file=sys.stderr,
+            )
+            return 2
+        if cfg.resume is not None and cfg.resume.resolve().is_relative_to(out.resolve()):
+            print(
+                f"{_prog()}: error: --force would delete {str(out)!r}, which holds the checkpoint "
+                "to resume; choose another --out",
+                file=sys.stderr,
+            )
+            return 2
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    # a new folder gets the full config.yaml (so that its own checkpoints resume); the run's own
+    # folder keeps the original and adds config.resumed.yaml
+    config_name = "config.resumed.yaml" if (out / "config.yaml").is_file() else "config.yaml"
+    (out / config_name).write_text(yaml.safe_dump(cfg.to_yaml_dict(), sort_keys=False))
+
+    # 3. train the agent, and the same agent without the shield for comparison --------------
+    # (a checkpoint under OUT/unshielded/ resumes the comparison: the main run is complete)
+    label = f"{cfg.algo.upper()} {'shielded' if cfg.shield else 'unshielded'}"
+    comparison = cfg.shield and cfg.compare_unshielded
+    # (a comparison checkpoint resumes only into its own run folder, checked above)
+    resume_comparison = comparison and cfg.resume is not None and _is_comparison(cfg.resume)
+    try:
+        if resume_comparison or finished:
+            print(f"[train] {label}: complete in {out}, kept")
+            model, history, wall = load_finished(cfg.algo, out)
+        else:
+            print(f"[train] {label}: {cfg.total_steps} steps, seed {cfg.seed} -> {out}")
+            model, history, wall = train_one(cfg, cfg.shield, out)
+        runs = {label: history}
+        walls = {label: wall}
+        other = None
+        if comparison:
+            olabel = f"{cfg.algo.upper()} unshielded"
+            folder = out / "unshielded"
+            if finished and not missing_finished_files(folder):
+                print(f"[train] {olabel} (comparison): complete in {folder}, kept")
+                other, runs[olabel], walls[olabel] = load_finished(cfg.algo, folder)
+            else:
+                resume = cfg.resume if resume_comparison else None
+                if finished:  # the comparison was interrupted: continue its last checkpoint
+                    resume = _latest_checkpoint(folder / "checkpoints")
+                print(f"[train] {olabel} (comparison): {cfg.total_steps} steps")
+                sub = TrainConfig(**{**cfg.__dict__, "resume": resume, "shield": False})
+                other, runs[olabel], walls[olabel] = train_one(sub.validate(), False, folder)
+    except Interrupted as e:
+        phase = "the unshielded comparison" if _is_comparison(e.checkpoint) else label
+        print(
+            f"{_prog()}: interrupted {phase}; saved {e.checkpoint}. Continue with: "
+            f"{_command()} --out {out} --resume {e.checkpoint} (the run's own config.yaml "
+            "supplies every other option)",
+            file=sys.stderr,
+        )
+        return 130
+    except (ValueError, KeyError, OSError, RuntimeError) as e:
+        print(
+            f"{_prog()}: error: could not train from {cfg.resume or 'scratch'}: {e}",
+            file=sys.stderr,
+        )
+        return 2
+
+    # 4. evaluate on the held-out targets, with the baselines ---------------------------------
+    try:
+        metrics, trace = evaluate_all(cfg, label, model, other, runs, walls)
+    except KeyboardInterrupt:
+        print(
+            f"{_prog()}: interrupted the evaluation; the trained model(s) are saved in {out}. "
+            f"Evaluate them with: {_command()} --out {out} --resume {out / 'model.zip'}",
+            file=sys.stderr,
+        )
+        return 130
+
+    # 5. results and plots -----------------------------------------------------------------
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    plots.plot_learning(out / "learning.png", runs)
+    plots.plot_violations(out / "violations.png", runs)
+    plots.plot_episode(out / "eval_episode.png", trace, f"{label}: held-out episode 0")
+    print(
+        f"{'policy':<32s} {'RMSE':>7s} {'reach.RMSE':>10s} {'unsafe eval':>11s} "
+        f"{'unsafe train':>12s} {'interv.':>7s}"
+    )
+    for name, r in metrics.items():
+        print(
+            f"{name:<32s} {r['tracking_rmse']:7.4f} {r['reachable_rmse']:10.4f} "
+            f"{r['unsafe_physics_steps']:11d} {r.get('train_unsafe_physics_steps', 0):12d} "
+            f"{r['intervention_rate']:7.3f}"
+        )
+    print(f"[done] results in {out}")
+    return 0
+
+
+def cli() -> None:
+    """The ``soft-tube-train`` and ``python train.py`` command: :func:`main`, then exit."""
+    code = main()
+    for sig in STOP_SIGNALS:  # a late Ctrl-C must not print a traceback at exit
+        signal.signal(sig, signal.SIG_IGN)
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    cli()
