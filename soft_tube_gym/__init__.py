@@ -24,7 +24,8 @@ if ENV_ID not in registry:
         id=ENV_ID,
         entry_point="soft_tube_gym.envs.soft_tube:SoftTubeEnv",
         vector_entry_point="soft_tube_gym.envs.vector:SoftTubeVectorEnv",
-        max_episode_steps=300,
+        # no max_episode_steps: the horizon is the environment's own episode_s, which it
+        # truncates itself, so that its termination penalty and its truncation agree
     )
 
 __all__ = [

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -35,13 +36,104 @@ def _run(env: gym.Env, policy, steps: int, seed: int = 0) -> tuple[int, float, i
 
 
 def test_registration_and_time_limit() -> None:
+    """The horizon is the environment's own (episode_s): it truncates there, with or without
+    a shield, and the registration adds no TimeLimit of another length."""
     env = gym.make("soft_tube_gym:soft_tube_gym/SoftTube-v0")
-    assert env.spec.max_episode_steps == 300
+    assert env.spec.max_episode_steps is None and env.unwrapped.max_episode_steps == 300
     env.reset(seed=0)
-    for _ in range(300):
+    for _ in range(299):
         _, _, term, trunc, _ = env.step(np.array([-1.0], dtype=np.float32))
-        assert not term
-    assert trunc
+        assert not (term or trunc)
+    assert env.step(np.array([-1.0], dtype=np.float32))[3]
+    shielded = MaterialSafetyShield(gym.make(ENV_ID, episode_s=0.5))
+    shielded.reset(seed=0)
+    ends = [shielded.step(np.array([1.0], dtype=np.float32))[3] for _ in range(50)]
+    assert ends == [False] * 49 + [True]
+
+
+@pytest.mark.parametrize("episode_s", [0.3, 5.0])
+def test_the_termination_penalty_counts_the_steps_to_the_horizon(episode_s: float) -> None:
+    """A burst at step k costs -(horizon - k) on top of the step's reward, for the horizon
+    episode_s gives (the registration's fixed 300 steps could disagree with it)."""
+    env = gym.make(ENV_ID, episode_s=episode_s, pressure_range_pa=(0.0, 2.0e5))
+    env.reset(seed=0)
+    horizon = round(episode_s / 0.01)
+    steps = 0
+    for steps in range(1, horizon + 1):  # noqa: B007  (steps is read after the loop)
+        _, r, term, trunc, info = env.step(np.array([1.0], dtype=np.float32))
+        if term or trunc:
+            break
+    assert term and not trunc, "the unshielded tube at 200 kPa must burst"
+    # the step's own reward -min(|lam_t - lam_t*|, 5) / span (span 1), then -1 per step left
+    step_reward = -min(abs(info["tracking_error"]), 5.0)
+    assert r == pytest.approx(step_reward - (horizon - steps))
+
+
+def test_env_signature_is_the_config() -> None:
+    """SoftTubeEnv's keyword arguments are exactly SoftTubeConfig's fields, with the same
+    defaults, and the docstring's Arguments section names each one."""
+    import dataclasses
+    import inspect
+
+    from soft_tube_gym.envs.config import SoftTubeConfig
+
+    sig = inspect.signature(SoftTubeEnv.__init__).parameters
+    fields = [f for f in dataclasses.fields(SoftTubeConfig) if f.init]
+    assert [p for p in sig if p not in ("self", "render_mode")] == [f.name for f in fields]
+    doc = SoftTubeEnv.__doc__.split("## Arguments")[1].split("## Reset options")[0]
+    for f in fields:
+        assert sig[f.name].default == f.default, f.name
+        assert sig[f.name].kind is inspect.Parameter.KEYWORD_ONLY, f.name
+        assert f"* ``{f.name}``" in doc, f.name
+    with pytest.raises(TypeError, match="w_safe"):
+        SoftTubeEnv(w_safe=1.0)
+
+
+def test_reset_options_set_the_targets_and_the_initial_state() -> None:
+    """``reset(options=...)``: a given target sequence (the last value held) and initial state,
+    the same plant as without options for the same seed; bad values are refused by name; the
+    batched form takes the same options, for all tubes or one row per tube."""
+    env = gym.make(ENV_ID, randomize={"mu": 0.2})
+    s0 = [1.3, 0.98, 0.5, -0.1]
+    obs, info = env.reset(seed=4, options={"targets": [1.2, 1.4], "state": s0})
+    base = env.unwrapped
+    np.testing.assert_allclose(base.state, s0)
+    np.testing.assert_allclose(obs[:4], s0, rtol=1e-6)
+    assert obs[4] == np.float32(1.2) and info["target"] == 1.2
+    assert info["tracking_error"] == pytest.approx(1.3 - 1.2)
+    assert info["strain_energy"] == pytest.approx(base.params.material.energy(1.3, 0.98))
+    mu = base.params.material.shear_modulus_pa
+    targets = [env.step(np.array([0.0], dtype=np.float32))[4]["target"] for _ in range(5)]
+    assert targets == [1.4] * 5
+    env.reset(seed=4)
+    assert base.params.material.shear_modulus_pa == mu  # the same draws as with options
+    np.testing.assert_allclose(base.state, [1.0, 1.0, 0.0, 0.0])
+    for options, name in [
+        ({"target": [1.2]}, "unknown keys ['target']"),
+        ({"targets": []}, "1 to 301"),
+        ({"targets": [1.2, np.nan]}, "finite"),
+        ({"targets": np.ones(400)}, "1 to 301"),
+        ({"state": [1.0, 1.0, 0.0]}, "lam_t, lam_z"),
+        ({"state": [6.0, 1.0, 0.0, 0.0]}, "(0.2, 5.0)"),
+        ({"state": [1.0, 1.0, np.inf, 0.0]}, "finite"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(name)):
+            env.reset(options=options)
+    vec = SoftTubeVectorEnv(num_envs=3)
+    obs, info = vec.reset(seed=0, options={"state": s0, "targets": [[1.1], [1.2], [1.3]]})
+    np.testing.assert_allclose(obs[:, :4], np.tile(s0, (3, 1)), rtol=1e-6)
+    np.testing.assert_allclose(info["target"], [1.1, 1.2, 1.3])
+    single = SoftTubeEnv()
+    o1, i1 = single.reset(seed=1, options={"state": s0, "targets": [1.2]})
+    o2, i2 = SoftTubeVectorEnv(num_envs=1).reset(seed=1, options={"state": s0, "targets": [1.2]})
+    np.testing.assert_array_equal(o1, o2[0])
+    for key, value in i1.items():
+        np.testing.assert_allclose(i2[key][0], value, err_msg=key)
+    with pytest.raises(ValueError, match="one row per tube"):
+        vec.reset(options={"state": np.ones((2, 4))})
+    with pytest.raises(ValueError, match="disagrees with episode_s"):
+        SoftTubeVectorEnv(num_envs=2, max_episode_steps=50, episode_s=1.0)
+    assert SoftTubeVectorEnv(num_envs=2, max_episode_steps=50).config.episode_s == 0.5
 
 
 @pytest.mark.parametrize("shielded", [False, True])
@@ -336,7 +428,7 @@ def test_make_without_importing_the_package_first() -> None:
         "import gymnasium as gym, sys\n"
         "assert 'soft_tube_gym' not in sys.modules\n"
         "env = gym.make('soft_tube_gym:soft_tube_gym/SoftTube-v0')\n"
-        "print(env.spec.id, env.spec.max_episode_steps)\n"
+        "print(env.spec.id, env.unwrapped.max_episode_steps)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["soft_tube_gym/SoftTube-v0", "300"]

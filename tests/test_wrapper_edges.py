@@ -189,7 +189,7 @@ def test_batched_info_follows_sync_vector_env(mode: AutoresetMode, shielded: boo
     num, horizon = 3, 20
 
     def make():
-        env = gym.make(ENV_ID, max_episode_steps=horizon)
+        env = gym.make(ENV_ID, episode_s=horizon * 0.01)
         return MaterialSafetyShield(env) if shielded else env
 
     sync = SyncVectorEnv([make for _ in range(num)], autoreset_mode=mode)
@@ -251,7 +251,7 @@ def test_reset_mask_and_disabled_autoreset_follow_sync_vector_env(mode: Autorese
     is reset by mask."""
     num, horizon = 3, 6
     sync = SyncVectorEnv(
-        [lambda: gym.make(ENV_ID, max_episode_steps=horizon) for _ in range(num)],
+        [lambda: gym.make(ENV_ID, episode_s=horizon * 0.01) for _ in range(num)],
         autoreset_mode=mode,
     )
     ours = SoftTubeVectorEnv(num_envs=num, max_episode_steps=horizon, autoreset_mode=mode)

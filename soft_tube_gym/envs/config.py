@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from soft_tube_gym.envs.task import STRETCH_LIMITS
 from soft_tube_gym.physics.materials import MATERIALS, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 
@@ -192,6 +193,66 @@ class SoftTubeConfig:
         mu = p.material.shear_modulus_pa * (1.0 + rng.uniform(-mu_f, mu_f))
         eta = p.damping_pa_s * (1.0 + rng.uniform(-eta_f, eta_f))
         return p.replace(material=p.material.with_shear_modulus(mu), damping_pa_s=eta)
+
+
+#: The keys ``reset(options=...)`` takes (besides the batched form's ``reset_mask``).
+RESET_OPTIONS = ("targets", "state")
+
+
+def check_reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...] = ()) -> None:
+    """Refuse unknown ``reset`` options by name (a typo must not be ignored silently)."""
+    if options is None:
+        return
+    if not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be a dict, got {options!r}")
+    unknown = sorted(set(options) - set(RESET_OPTIONS) - set(extra))
+    if unknown:
+        raise ValueError(
+            f"reset options has unknown keys {unknown}; valid keys are "
+            f"{sorted((*RESET_OPTIONS, *extra))}"
+        )
+
+
+def reset_targets(value: Any, horizon: int) -> np.ndarray:
+    """``options["targets"]``: the target ``lam_t*`` at each control step from the reset, as
+    an array of length ``horizon + 1`` (a shorter sequence holds its last value)."""
+    try:
+        t = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"options['targets'] must be a sequence of stretches, got {value!r}"
+        ) from None
+    t = t.reshape(-1) if t.ndim == 0 else t
+    if t.ndim != 1 or not 1 <= t.size <= horizon + 1:
+        raise ValueError(
+            f"options['targets'] must be 1 to {horizon + 1} stretches (one per control step "
+            f"of the {horizon}-step episode, the last held), got shape {t.shape}"
+        )
+    if not (np.all(np.isfinite(t)) and np.all(t > 0)):
+        raise ValueError(f"options['targets'] must be finite stretches > 0, got {value!r}")
+    out = np.full(horizon + 1, t[-1])
+    out[: t.size] = t
+    return out
+
+
+def reset_state(value: Any) -> np.ndarray:
+    """``options["state"]``: the initial ``[lam_t, lam_z, dlam_t, dlam_z]`` (stretches, 1/s),
+    finite, with both stretches inside the modelled range (``task.STRETCH_LIMITS``)."""
+    try:
+        s = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"options['state'] must be 4 numbers, got {value!r}") from None
+    if s.shape != (4,):
+        raise ValueError(
+            f"options['state'] must be [lam_t, lam_z, dlam_t, dlam_z], got shape {s.shape}"
+        )
+    lo, hi = STRETCH_LIMITS
+    if not (np.all(np.isfinite(s)) and lo < s[0] < hi and lo < s[1] < hi):
+        raise ValueError(
+            f"options['state'] must be finite with both stretches in {STRETCH_LIMITS} (the "
+            f"modelled range), got {value!r}"
+        )
+    return s.copy()
 
 
 class ShieldingProtocolMixin:

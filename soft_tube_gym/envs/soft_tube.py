@@ -3,16 +3,24 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 
 from soft_tube_gym.envs import task
-from soft_tube_gym.envs.config import ShieldingProtocolMixin, SoftTubeConfig
+from soft_tube_gym.envs.config import (
+    Reference,
+    ShieldingProtocolMixin,
+    SoftTubeConfig,
+    check_reset_options,
+    reset_state,
+    reset_targets,
+)
 from soft_tube_gym.physics import kernels as PK
-from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.physics.materials import StrainEnergy
+from soft_tube_gym.physics.params import TubeGeometry, TubeParams
 
 S0 = np.array([1.0, 1.0, 0.0, 0.0])
 
@@ -106,14 +114,16 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     ## Starting State
 
     At rest, undeformed: ``s = [1, 1, 0, 0]``. The target sequence is drawn from
-    ``self.np_random``; with ``randomize``, ``mu`` and ``eta`` are drawn per episode too.
+    ``self.np_random``; with ``randomize``, ``mu`` and ``eta`` are drawn per episode too. Both
+    the state and the targets can be given instead (see Reset options).
 
     ## Episode End
 
     * Termination: a physically invalid state (non-finite value, a stretch ``<= 0``) or a
       stretch outside ``[0.2, 5]`` (outside any meaningful model range);
       ``info["termination_reason"]`` says which.
-    * Truncation: by the registration's ``max_episode_steps = 300`` (3 s).
+    * Truncation: at the horizon, ``episode_s / control_period_s`` control steps (300, 3 s, by
+      default), by the environment itself.
 
     ## Info
 
@@ -127,16 +137,48 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     ## Arguments
 
-    ``gym.make("soft_tube_gym/SoftTube-v0", **kwargs)`` with any field of
-    :class:`~soft_tube_gym.envs.config.SoftTubeConfig`: ``material`` (``"neo_hookean"``,
-    ``"mooney_rivlin"``, ``"gent"`` or a model object), ``material_params`` (dict, Pa),
-    ``geometry`` (``TubeGeometry`` or dict, m), ``damping_pa_s``, ``density_kg_m3``,
-    ``w_safe_j_m3`` (7900), ``physics_dt_s`` (1e-4), ``control_period_s`` (0.01),
-    ``episode_s`` (3.0; pass ``max_episode_steps`` to ``gym.make`` to match), ``target_range``
-    ((1.0, 2.0)), ``target_hold_s`` ((0.5, 1.5)), ``reference`` (``"piecewise"`` or ``"sine"``),
-    ``pressure_range_pa`` ((-2000, 8000)), ``action_rate_penalty`` (0), ``randomize`` (e.g.
-    ``{"mu": 0.2, "eta": 0.5}``, fractions; off by default), ``obs_noise_std`` (0),
-    ``render_mode``.
+    Every argument is a keyword of ``gym.make("soft_tube_gym/SoftTube-v0", ...)`` (and of
+    ``gym.make_vec``); each is validated, and a bad value raises ``ValueError`` naming it.
+
+    * ``render_mode`` (``None``): ``"rgb_array"`` or ``"human"``.
+    * ``material`` (``"neo_hookean"``): ``"neo_hookean"``, ``"mooney_rivlin"``, ``"gent"``, or
+      a :class:`~soft_tube_gym.physics.materials.StrainEnergy` object.
+    * ``material_params`` (``None``: the calibrated constants): the model's constants in Pa
+      (``{"mu_pa": ...}``; Mooney-Rivlin ``c1_pa``, ``c2_pa``; Gent ``mu_pa`` and the
+      dimensionless ``jm``).
+    * ``geometry`` (``None``: the paper's tube): a ``TubeGeometry`` or a dict of its fields, m.
+    * ``damping_pa_s`` (``None``: calibrated): viscous damping, Pa s.
+    * ``density_kg_m3`` (``None``: the paper's): wall density, kg/m^3.
+    * ``w_safe_j_m3`` (``7900.0``): the critical strain energy, J/m^3.
+    * ``physics_dt_s`` (``1e-4``): the RK4 step, s.
+    * ``control_period_s`` (``0.01``): time per action, s (a whole multiple of
+      ``physics_dt_s``).
+    * ``episode_s`` (``3.0``): the episode's length, s: the only source of the horizon
+      (``episode_s / control_period_s`` control steps, 300 by default). The environment
+      truncates there itself and the termination penalty counts the steps left to it; the
+      registration sets no ``max_episode_steps`` of its own. (A ``max_episode_steps`` passed
+      to ``gym.make`` adds Gymnasium's ``TimeLimit`` on top, which can only end episodes
+      earlier: change the horizon with ``episode_s``.)
+    * ``target_range`` (``(1.0, 2.0)``): the range of the target stretch ``lam_t*``.
+    * ``target_hold_s`` (``(0.5, 1.5)``): how long each piecewise-constant target holds, s.
+    * ``reference`` (``"piecewise"``): ``"piecewise"`` or ``"sine"`` targets.
+    * ``pressure_range_pa`` (``(-2000.0, 8000.0)``): the pressures actions ``-1`` and ``+1``
+      map to, Pa.
+    * ``randomize`` (``None``: off): per-episode spread of the plant, as fractions, e.g.
+      ``{"mu": 0.2, "eta": 0.5}`` (shear modulus within +-20 %, damping within +-50 %).
+    * ``obs_noise_std`` (``0.0``): Gaussian noise on the observed state (observation units).
+    * ``action_rate_penalty`` (``0.0``): reward penalty per unit of ``|a - a_prev| / 2``.
+
+    For example ``gym.make("soft_tube_gym/SoftTube-v0", material="gent",
+    material_params={"mu_pa": 2.6e4, "jm": 10.0}, w_safe_j_m3=6000.0, episode_s=5.0)``.
+
+    ## Reset options
+
+    ``reset(seed=..., options={...})`` takes ``"targets"`` (the target ``lam_t*`` at each
+    control step from the reset: 1 to ``horizon + 1`` finite stretches, the last one held) and
+    ``"state"`` (the initial ``[lam_t, lam_z, dlam_t, dlam_z]``, stretches in ``(0.2, 5)``,
+    rates in 1/s; default at rest). Random draws are made as without options (the same seed
+    gives the same plant), then replaced. Unknown keys raise ``ValueError``.
 
     ## Shielding protocol
 
@@ -150,18 +192,56 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version (the horizon is ``episode_s``, truncated by the environment; the
+      initial state and the targets can be given to ``reset``).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
 
-    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        *,
+        material: str | StrainEnergy = "neo_hookean",
+        material_params: Mapping[str, float] | None = None,
+        geometry: TubeGeometry | Mapping[str, float] | None = None,
+        damping_pa_s: float | None = None,
+        density_kg_m3: float | None = None,
+        w_safe_j_m3: float = 7900.0,
+        physics_dt_s: float = 1e-4,
+        control_period_s: float = 0.01,
+        episode_s: float = 3.0,
+        target_range: tuple[float, float] = (1.0, 2.0),
+        target_hold_s: tuple[float, float] = (0.5, 1.5),
+        reference: Reference = "piecewise",
+        pressure_range_pa: tuple[float, float] = (-2000.0, 8000.0),
+        randomize: Mapping[str, float] | None = None,
+        obs_noise_std: float = 0.0,
+        action_rate_penalty: float = 0.0,
+    ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        self.config = SoftTubeConfig(**kwargs)
+        self.config = SoftTubeConfig(
+            material=material,
+            material_params=material_params,
+            geometry=geometry,
+            damping_pa_s=damping_pa_s,
+            density_kg_m3=density_kg_m3,
+            w_safe_j_m3=w_safe_j_m3,
+            physics_dt_s=physics_dt_s,
+            control_period_s=control_period_s,
+            episode_s=episode_s,
+            target_range=target_range,
+            target_hold_s=target_hold_s,
+            reference=reference,
+            pressure_range_pa=pressure_range_pa,
+            randomize=randomize,
+            obs_noise_std=obs_noise_std,
+            action_rate_penalty=action_rate_penalty,
+        )
         self.render_mode = render_mode
         self.observation_space = task.observation_space()
         self.action_space = task.action_space()
@@ -195,19 +275,27 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        self._targets = self.config.draw_targets(self.np_random).tolist()
+        check_reset_options(options)
+        targets = self.config.draw_targets(self.np_random)
         self.params = self.config.draw_params(self.np_random)
         self._packed = self.params.packed()
-        self.state = S0.copy()
-        self._lam_t = 1.0
+        if options and "targets" in options:
+            targets = reset_targets(options["targets"], self._max_steps)
+        self._targets = targets.tolist()
+        self.state = reset_state(options["state"]) if options and "state" in options else S0.copy()
+        lt, lz, dlt, dlz = self.state.tolist()
+        self._lam_t = lt
         self._k = 0
         self._last_action = 0.0
         self._err_int = 0.0
-        self._trail = [(1.0, 1.0)]
-        w = float(PK.strain_energy(self._packed, 1.0, 1.0))
+        self._trail = [(lt, lz)]
+        w = float(PK.strain_energy(self._packed, lt, lz))
         obs = np.empty(task.OBS_SIZE, dtype=np.float32)
         n = self._noise()
-        task.observe(1.0 + n[0], 1.0 + n[1], n[2], n[3], self.target, w, self.w_safe, 0.0, 0.0, obs)
+        task.observe(
+            lt + n[0], lz + n[1], dlt + n[2], dlz + n[3], self.target, w, self.w_safe,
+            0.0, 0.0, obs,
+        )  # fmt: skip
         info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
         info["unsafe_physics_steps"] = 0
         if self.render_mode == "human":
@@ -270,9 +358,17 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             self._trail.append((float(s[0]), float(s[1])))
             if self.render_mode == "human":
                 self.render()
-        return obs, r, code != 0, False, info
+        terminated = code != 0
+        truncated = not terminated and self._k >= self._max_steps
+        return obs, r, terminated, truncated, info
 
     # --- helpers -------------------------------------------------------------------------------
+    @property
+    def max_episode_steps(self) -> int:
+        """The horizon in control steps (``episode_s / control_period_s``), where the
+        environment truncates."""
+        return self._max_steps
+
     @property
     def target(self) -> float:
         """The current target ``lam_t*``."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -11,7 +12,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from soft_tube_gym.envs import task
-from soft_tube_gym.envs.config import ShieldingProtocolMixin, SoftTubeConfig
+from soft_tube_gym.envs.config import (
+    ShieldingProtocolMixin,
+    SoftTubeConfig,
+    check_reset_options,
+    reset_state,
+    reset_targets,
+)
 from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
 
@@ -31,6 +38,21 @@ def hold_batch_integrator(
     return S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {}
 
 
+def _with_horizon(config: SoftTubeConfig, steps: Any, episode_s_given: bool) -> SoftTubeConfig:
+    """The config whose ``episode_s`` is ``steps`` control steps (``gym.make_vec`` passes a
+    ``max_episode_steps``); refuses an explicit ``episode_s`` that says otherwise."""
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+        raise ValueError(f"max_episode_steps must be a positive integer, got {steps!r}")
+    if steps == config.max_episode_steps:
+        return config
+    if episode_s_given:
+        raise ValueError(
+            f"max_episode_steps={steps} disagrees with episode_s={config.episode_s!r} "
+            f"({config.max_episode_steps} control steps): give one of them"
+        )
+    return dataclasses.replace(config, episode_s=int(steps) * config.control_period_s)
+
+
 class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     """``num_envs`` tubes of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv`, batched.
 
@@ -38,14 +60,15 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     the info Gymnasium's ``SyncVectorEnv`` would build from them: each key of the single
     environment's info as an array with its mask ``_key`` (the ``shield`` entries only for
     sub-environments that stepped, ``termination_reason`` only where one terminated). The time
-    limit (``max_episode_steps``, default from the config's ``episode_s``) is applied here, and
+    limit (the config's ``episode_s``, or ``max_episode_steps``) is applied here, and
     finished sub-environments reset on the next step (``AutoresetMode.NEXT_STEP``) or in the
     same step (``SAME_STEP``: the last step's observation and info in ``info["final_obs"]``
     and ``info["final_info"]``, masked by ``_final_obs`` and ``_final_info``, and the reset's
     info in the sub-environment's own entries).
 
     :param num_envs: number of tubes.
-    :param max_episode_steps: truncation horizon in control steps.
+    :param max_episode_steps: the horizon in control steps, another way to set ``episode_s``
+        (``gym.make_vec`` passes it when given one); both given must agree.
     :param autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or
         ``DISABLED`` (finished tubes must be reset with ``reset(options={"reset_mask": m})``
         before the next step; stepping them raises).
@@ -67,10 +90,11 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         if render_mode is not None:
             raise ValueError(f"the batched environment does not render, got {render_mode!r}")
         self.config = SoftTubeConfig(**kwargs)
+        if max_episode_steps is not None:
+            self.config = _with_horizon(self.config, max_episode_steps, "episode_s" in kwargs)
         self.num_envs = int(num_envs)
-        self.max_episode_steps = (
-            self.config.max_episode_steps if max_episode_steps is None else int(max_episode_steps)
-        )
+        #: The horizon in control steps: ``episode_s / control_period_s``, the only source.
+        self.max_episode_steps = self.config.max_episode_steps
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.single_observation_space = task.observation_space()
@@ -123,16 +147,43 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seeds)}")
+        check_reset_options(options, extra=("reset_mask",))
         mask = self._reset_mask(options)
+        given_targets = self._per_tube(options, "targets")
+        given_states = self._per_tube(options, "state")
         for i, s in enumerate(seeds):
             if mask[i] and s is not None:
                 self._rngs[i], _ = seeding.np_random(s)
         obs = self._obs.copy()
         for i in np.flatnonzero(mask):
             self._reset_one(i)
+            if given_targets is not None:
+                self._targets[i] = reset_targets(given_targets[i], self.max_episode_steps)
+            if given_states is not None:
+                self.states[i] = reset_state(given_states[i])
             self._reset_obs(i, obs[i])
         self._obs = obs.copy()
         return obs, _with_masks(self._reset_values(mask), mask)
+
+    def _per_tube(self, options: dict | None, key: str) -> list[Any] | None:
+        """``options[key]`` for each tube: one value for all (a ``targets`` sequence, a
+        ``state`` of 4 numbers) or one row per tube (``(num_envs, ...)``)."""
+        if not options or key not in options:
+            return None
+        value = options[key]
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"options[{key!r}] must be numeric, got {value!r}") from None
+        one = arr.ndim <= 1 if key == "targets" else arr.shape == (4,)
+        if one:
+            return [arr] * self.num_envs
+        if arr.ndim == 2 and arr.shape[0] == self.num_envs:
+            return list(arr)
+        raise ValueError(
+            f"options[{key!r}] must be one value for every tube or one row per tube "
+            f"({self.num_envs} rows), got shape {arr.shape}"
+        )
 
     def _reset_mask(self, options: dict | None) -> np.ndarray:
         """``options["reset_mask"]`` (which tubes to reset, as in ``SyncVectorEnv``), or all."""
@@ -301,17 +352,18 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         return noise
 
     def _reset_obs(self, i: int, out: np.ndarray) -> None:
-        """The observation of tube ``i`` at rest after its reset (as the single env's reset)."""
+        """The observation of tube ``i`` after its reset (as the single env's reset)."""
         nz = np.zeros(4)
         if self.config.obs_noise_std > 0:
             nz = self._rngs[i].normal(0.0, self.config.obs_noise_std, size=4)
+        lt, lz, dlt, dlz = self.states[i].tolist()
         task.observe(
-            1.0 + nz[0],
-            1.0 + nz[1],
-            nz[2],
-            nz[3],
+            lt + nz[0],
+            lz + nz[1],
+            dlt + nz[2],
+            dlz + nz[3],
             float(self._targets[i, 0]),
-            0.0,
+            PK.strain_energy(self._P[i], lt, lz),
             self.config.w_safe_j_m3,
             0.0,
             0.0,
@@ -336,12 +388,12 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         }
 
     def _reset_values(self, rows: np.ndarray) -> dict[str, np.ndarray]:
-        """The per-tube info of a reset (at rest), the single environment's reset info, for the
+        """The per-tube info of a reset, the single environment's reset info, for the
         tubes ``rows`` (bool mask; the other entries are zeros and never read)."""
         n = self.num_envs
         w0 = np.zeros(n)
         for i in np.flatnonzero(rows):  # only the tubes that reset: not N calls per step
-            w0[i] = PK.strain_energy(self._P[i], 1.0, 1.0)
+            w0[i] = PK.strain_energy(self._P[i], self.states[i, 0], self.states[i, 1])
         targets = self._current_targets().astype(np.float64)
         zeros = np.zeros(n)
         return {
@@ -353,7 +405,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             "pressure_mean": zeros.copy(),
             "pressure_command": zeros.copy(),
             "target": targets,
-            "tracking_error": 1.0 - targets,
+            "tracking_error": self.states[:, 0] - targets,
             "time": zeros.copy(),
             "unsafe_physics_steps": np.zeros(n, dtype=np.int64),
         }
