@@ -20,7 +20,7 @@ def env_keys() -> set[str]:
     """The keyword arguments of ``SoftTube-v0`` (``SoftTubeConfig``'s fields)."""
     from soft_tube_gym.envs.config import SoftTubeConfig
 
-    return {f.name for f in dataclasses.fields(SoftTubeConfig)}
+    return {f.name for f in dataclasses.fields(SoftTubeConfig) if f.init}
 
 
 def shield_keys() -> set[str]:
@@ -192,20 +192,29 @@ def resumed_values(checkpoint: Path, given: dict[str, Any]) -> dict[str, Any]:
     return values
 
 
-def config_reference() -> str:
-    """Every key of a ``train.py`` config file, with its default and meaning (for ``--help``)."""
+def _meanings() -> dict[str, str]:
+    """Each :class:`TrainConfig` field's ``:param:`` text, on one line."""
     import re
-    import textwrap
 
     doc = TrainConfig.__doc__ or ""
-    meaning = {
+    return {
         m.group(1): " ".join(m.group(2).replace("``", "").split())
         for m in re.finditer(r":param (\w+): (.*?)(?=\n\s*:param|\Z)", doc, re.S)
     }
+
+
+def _default(f: dataclasses.Field) -> Any:
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
+def config_reference() -> str:
+    """Every key of a ``train.py`` config file, with its default and meaning (for ``--help``)."""
+    import textwrap
+
+    meaning = _meanings()
     lines = ["config file keys (YAML; flags override the file):"]
     for f in dataclasses.fields(TrainConfig):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        text = f"{f.name} (default {default!s}): {meaning.get(f.name, '')}"
+        text = f"{f.name} (default {_default(f)!s}): {meaning.get(f.name, '')}"
         lines += textwrap.wrap(text, 96, initial_indent="  ", subsequent_indent="      ")
     lines += [
         "",
@@ -219,6 +228,35 @@ def config_reference() -> str:
     return "\n".join(lines)
 
 
+#: The flag type of each scalar :class:`TrainConfig` annotation; mappings are set in the file.
+_FLAG_TYPES: dict[str, type] = {
+    "str": str,
+    "int": int,
+    "int | None": int,
+    "float": float,
+    "Path": Path,
+    "Path | None": Path,
+}
+
+
+def add_config_flags(ap: argparse.ArgumentParser) -> None:
+    """One flag per scalar :class:`TrainConfig` field (``--total-steps``; booleans as
+    ``--shield`` / ``--no-shield``), each with its meaning and default from the dataclass, so
+    a new field needs only its line and its ``:param:``. Mapping fields (``hyperparams``,
+    ``env``, ``shield_kwargs``) are set in the config file."""
+    meaning = _meanings()
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        text = f"{meaning[f.name]} (default: {_default(f)!s})".replace("%", "%%")
+        if f.type == "bool":
+            ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=text)
+        elif f.type in _FLAG_TYPES:
+            choices = ALGOS if f.name == "algo" else None
+            ap.add_argument(flag, type=_FLAG_TYPES[f.type], choices=choices, help=text)
+        elif not f.type.startswith("dict"):
+            raise TypeError(f"TrainConfig.{f.name}: no flag for the type {f.type!r}")
+
+
 def parse_args(argv: list[str] | None = None, prog: str = "train.py") -> TrainConfig:
     """Defaults, then ``--config FILE``, then flags (flags win); ``prog`` names the command in
     ``--help`` and errors."""
@@ -229,23 +267,7 @@ def parse_args(argv: list[str] | None = None, prog: str = "train.py") -> TrainCo
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--config", type=Path, help="YAML config file (its keys: below)")
-    ap.add_argument("--algo", choices=ALGOS)
-    ap.add_argument("--shield", dest="shield", action="store_true", default=None)
-    ap.add_argument("--no-shield", dest="shield", action="store_false")
-    ap.add_argument("--total-steps", type=int)
-    ap.add_argument("--seed", type=int)
-    ap.add_argument("--n-envs", type=int)
-    ap.add_argument("--out", type=Path)
-    ap.add_argument("--force", action="store_true", default=None, help="overwrite --out")
-    ap.add_argument("--resume", type=Path, help="checkpoint .zip to continue from")
-    ap.add_argument("--eval-episodes", type=int)
-    ap.add_argument(
-        "--no-compare-unshielded", dest="compare_unshielded", action="store_false", default=None
-    )
-    ap.add_argument("--store-executed-action", action="store_true", default=None)
-    ap.add_argument("--intervention-penalty", type=float)
-    ap.add_argument("--checkpoint-freq", type=int)
-    ap.add_argument("--no-progress", dest="progress", action="store_false", default=None)
+    add_config_flags(ap)
     args = ap.parse_args(argv)
     values: dict[str, Any] = {}
     if args.config is not None:

@@ -15,27 +15,17 @@ render the safe set invariant.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
 from shields import kernels as SK
+from soft_tube_gym.physics.validation import real
 
 Form = Literal["correct", "paper"]
 _FORMS: dict[str, int] = {"correct": SK.FORM_CORRECT, "paper": SK.FORM_PAPER}
 _STRETCH_INDEX: dict[str, int] = {"lam_t": 0, "lam_z": 1}
-
-
-def _positive(owner: str, name: str, value: float) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{owner}.{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x) or x <= 0.0:
-        raise ValueError(f"{owner}.{name} must be finite and > 0, got {value!r}")
-    return x
 
 
 def _form(owner: str, form: str) -> str:
@@ -62,7 +52,9 @@ class MaterialBarrier:
 
     def __post_init__(self) -> None:
         for name in ("w_safe_j_m3", "alpha1", "alpha2"):
-            object.__setattr__(self, name, _positive("MaterialBarrier", name, getattr(self, name)))
+            object.__setattr__(
+                self, name, real(f"MaterialBarrier.{name}", getattr(self, name), "positive")
+            )
         _form("MaterialBarrier", self.form)
 
     def packed(self) -> np.ndarray:
@@ -104,7 +96,7 @@ class MaxStretchBarrier:
             )
         for name in ("max_stretch", "alpha1", "alpha2"):
             object.__setattr__(
-                self, name, _positive("MaxStretchBarrier", name, getattr(self, name))
+                self, name, real(f"MaxStretchBarrier.{name}", getattr(self, name), "positive")
             )
         _form("MaxStretchBarrier", self.form)
 

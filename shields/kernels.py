@@ -14,7 +14,9 @@ Read top to bottom:
 5. **One control step of one tube**: :func:`shielded_hold`, ``n`` shielded physics steps,
    with the control step's statistics as a :data:`STATS_DTYPE` record.
 6. **Many tubes**: :func:`shielded_hold_batch` and :func:`shielded_hold_batch_parallel`
-   apply :func:`shielded_hold` to every row through one row body (:func:`_shielded_row`).
+   apply :func:`shielded_hold` to every row: one loop body (:func:`_shielded_hold_batch`),
+   compiled by :func:`soft_tube_gym.physics.kernels.batched` for one thread and for numba's
+   threads.
 7. **Entry points for :class:`shields.shield.HOCBFShield`**: :func:`shield_step`,
    :func:`finish_step_rows` and :func:`run_shielded`.
 
@@ -57,6 +59,7 @@ from soft_tube_gym.physics.kernels import (
     P_RI,
     P_Z,
     State,
+    batched,
     energy_grad,
     energy_grad_hess,
     rk4,
@@ -108,7 +111,6 @@ invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._mate
 
 _jit = nb.njit(cache=True, nogil=True, error_model="numpy")
 _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-_jit_parallel = nb.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 
 
 class Bounds(NamedTuple):
@@ -745,40 +747,7 @@ def _unpack(rec) -> Bounds:
     return Bounds(rec.lo, rec.hi, rec.dt, rec.sampled)
 
 
-@_jit_inline
-def _shielded_row(
-    P_plant: np.ndarray,
-    P_model: np.ndarray,
-    B: np.ndarray,
-    S: np.ndarray,
-    U: np.ndarray,
-    bounds: Bounds,
-    n: int,
-    w_safe: float,
-    S_out: np.ndarray,
-    out,
-    work: np.ndarray,
-    i: int,
-) -> None:
-    """:func:`shielded_hold` of row ``i``, parameters shared (``(1, P_SIZE)``) or per row;
-    ``work[i]`` is its work space."""
-    s, out[i].w_max, out[i].n_unsafe, out[i].ok = shielded_hold(
-        P_plant[0] if P_plant.shape[0] == 1 else P_plant[i],
-        P_model[0] if P_model.shape[0] == 1 else P_model[i],
-        B,
-        State(S[i, 0], S[i, 1], S[i, 2], S[i, 3]),
-        U[i],
-        bounds,
-        n,
-        w_safe,
-        work[i],
-        out[i],
-    )
-    S_out[i, 0], S_out[i, 1], S_out[i, 2], S_out[i, 3] = s
-
-
-@_jit
-def shielded_hold_batch(
+def _shielded_hold_batch(
     P_plant: np.ndarray,
     P_model: np.ndarray,
     B: np.ndarray,
@@ -791,36 +760,32 @@ def shielded_hold_batch(
     out: np.ndarray,
 ) -> None:
     """:func:`shielded_hold` for every row of ``S`` ``(N, 4)`` under the nominal pressures
-    ``U`` ``(N,)`` (Pa), on one thread.
+    ``U`` ``(N,)`` (Pa).
 
     ``P_plant``, ``P_model``: ``(1, P_SIZE)`` (shared) or ``(N, P_SIZE)`` (one row per tube);
     ``bounds``: a :func:`bounds_record`. Writes the next states to ``S_out`` and the rest to
     ``out`` (:data:`BATCH_DTYPE`, ``(N,)``).
     """
     b = _unpack(bounds[0])
-    work = np.empty((S.shape[0], 4, B.shape[0]))
-    for i in range(S.shape[0]):
-        _shielded_row(P_plant, P_model, B, S, U, b, n, w_safe, S_out, out, work, i)
-
-
-@_jit_parallel
-def shielded_hold_batch_parallel(
-    P_plant: np.ndarray,
-    P_model: np.ndarray,
-    B: np.ndarray,
-    S: np.ndarray,
-    U: np.ndarray,
-    bounds: np.ndarray,
-    n: int,
-    w_safe: float,
-    S_out: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """:func:`shielded_hold_batch` on numba's threads (the same numbers, row for row)."""
-    b = _unpack(bounds[0])
-    work = np.empty((S.shape[0], 4, B.shape[0]))
+    work = np.empty((S.shape[0], 4, B.shape[0]))  # each tube's QP rows
     for i in nb.prange(S.shape[0]):
-        _shielded_row(P_plant, P_model, B, S, U, b, n, w_safe, S_out, out, work, i)
+        s, out[i].w_max, out[i].n_unsafe, out[i].ok = shielded_hold(
+            P_plant[0] if P_plant.shape[0] == 1 else P_plant[i],
+            P_model[0] if P_model.shape[0] == 1 else P_model[i],
+            B,
+            State(S[i, 0], S[i, 1], S[i, 2], S[i, 3]),
+            U[i],
+            b,
+            n,
+            w_safe,
+            work[i],
+            out[i],
+        )
+        S_out[i, 0], S_out[i, 1], S_out[i, 2], S_out[i, 3] = s
+
+
+#: :func:`_shielded_hold_batch` on one thread, and on numba's threads (the same numbers).
+shielded_hold_batch, shielded_hold_batch_parallel = batched(_shielded_hold_batch)
 
 
 # --- 7. entry points for Python callers --------------------------------------------------------

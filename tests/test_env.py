@@ -363,7 +363,6 @@ def test_termination_penalty_makes_bursting_not_pay() -> None:
 def test_parallel_batch_kernels_equal_serial() -> None:
     """The multi-threaded batch kernels (used from PARALLEL_MIN_ROWS rows) give the serial
     kernels' numbers exactly."""
-    import numba as nb
 
     from shields import kernels as SK
     from soft_tube_gym.physics import kernels as PK
@@ -396,7 +395,13 @@ def test_parallel_batch_kernels_equal_serial() -> None:
         outs.append((s_plain, plain, s_shield, shield))
     for serial, par in zip(*outs, strict=True):
         np.testing.assert_array_equal(serial, par)
-    assert nb.get_num_threads() >= 1 and np.any(outs[0][3]["intervened"])  # the shield acted
+    assert np.any(outs[0][3]["intervened"])  # the shield acted
+    for serial, parallel in (
+        (PK.hold_batch, PK.hold_batch_parallel),
+        (SK.shielded_hold_batch, SK.shielded_hold_batch_parallel),
+    ):  # one loop body, compiled twice (kernels.batched)
+        assert serial.py_func.__code__ is parallel.py_func.__code__
+        assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
 
 
 def test_matched_model_shield_under_randomised_plants() -> None:

@@ -218,3 +218,55 @@ def test_entry_points_name_callables_and_train_py_is_thin() -> None:
     for module in ("agents/sweep.py", "agents/experiments.py", "bench/main_job.py"):
         text = Path(module).read_text()
         assert "import train\n" not in text and '"train.py",' not in text, module
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        "NeoHookean(mu_pa=v)",
+        "MooneyRivlin(c1_pa=v, c2_pa=1.0)",
+        "TubeGeometry(inner_radius_m=v)",
+        "MaterialBarrier(w_safe_j_m3=v)",
+        "SoftTubeConfig(w_safe_j_m3=v)",
+    ],
+)
+@pytest.mark.parametrize(
+    ("value", "words"),
+    [
+        (float("nan"), "must be finite, got nan"),
+        (float("inf"), "must be finite, got inf"),
+        (-1.0, "must be > 0, got -1.0"),
+        (0.0, "must be > 0, got 0.0"),
+        ("x", "must be a real number, got 'x'"),
+        (True, "must be a real number, got True"),
+    ],
+)
+def test_one_validator_words_every_bad_number_alike(make: str, value: object, words: str) -> None:
+    """Materials, geometry, barriers and the environment's config share one check
+    (soft_tube_gym.physics.validation.real): the same message names the field and the value."""
+    from shields.barriers import MaterialBarrier  # noqa: F401
+    from soft_tube_gym.envs.config import SoftTubeConfig  # noqa: F401
+    from soft_tube_gym.physics import MooneyRivlin, NeoHookean, TubeGeometry  # noqa: F401
+
+    field = make.split("(")[1].split("=")[0]
+    with pytest.raises(ValueError) as err:
+        eval(make, {**globals(), **locals(), "v": value})
+    assert field in str(err.value) and str(err.value).endswith(words), str(err.value)
+
+
+def test_every_train_flag_comes_from_the_config_with_its_default() -> None:
+    """train.py's flags are generated from TrainConfig: one per scalar field, each with a help
+    text that ends with its default (most had none when the flags were written by hand)."""
+    import argparse
+    import dataclasses
+
+    from agents.config import TrainConfig, add_config_flags
+
+    ap = argparse.ArgumentParser()
+    add_config_flags(ap)
+    actions = [a for a in ap._actions if a.dest != "help"]
+    scalar = [f for f in dataclasses.fields(TrainConfig) if not f.type.startswith("dict")]
+    assert [a.dest for a in actions] == [f.name for f in scalar]
+    for action, f in zip(actions, scalar, strict=True):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        assert action.help.endswith(f"(default: {default!s})"), (f.name, action.help)

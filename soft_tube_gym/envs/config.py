@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
@@ -12,19 +11,10 @@ import numpy as np
 from soft_tube_gym.envs.task import STRETCH_LIMITS
 from soft_tube_gym.physics.materials import MATERIALS, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
+from soft_tube_gym.physics.validation import real
 
 Reference = Literal["piecewise", "sine"]
 RANDOMIZABLE = ("mu", "eta")
-
-
-def _finite(name: str, value: Any) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return x
 
 
 def _pair(name: str, value: Any) -> tuple[float, float]:
@@ -32,7 +22,7 @@ def _pair(name: str, value: Any) -> tuple[float, float]:
         lo, hi = value
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a pair (low, high), got {value!r}") from None
-    lo, hi = _finite(f"{name}[0]", lo), _finite(f"{name}[1]", hi)
+    lo, hi = real(f"{name}[0]", lo), real(f"{name}[1]", hi)
     if not lo < hi:
         raise ValueError(f"{name} must have low < high, got {value!r}")
     return lo, hi
@@ -109,10 +99,7 @@ class SoftTubeConfig:
             kw["density_kg_m3"] = self.density_kg_m3
         object.__setattr__(self, "params", TubeParams(**kw))
         for name in ("w_safe_j_m3", "physics_dt_s", "control_period_s", "episode_s"):
-            v = _finite(name, getattr(self, name))
-            if v <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, real(name, getattr(self, name), "positive"))
         ratio = self.control_period_s / self.physics_dt_s
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
             raise ValueError(
@@ -133,14 +120,8 @@ class SoftTubeConfig:
         )
         if self.reference not in ("piecewise", "sine"):
             raise ValueError(f"reference must be 'piecewise' or 'sine', got {self.reference!r}")
-        noise = _finite("obs_noise_std", self.obs_noise_std)
-        if noise < 0:
-            raise ValueError(f"obs_noise_std must be >= 0, got {self.obs_noise_std!r}")
-        object.__setattr__(self, "obs_noise_std", noise)
-        arp = _finite("action_rate_penalty", self.action_rate_penalty)
-        if arp < 0:
-            raise ValueError(f"action_rate_penalty must be >= 0, got {self.action_rate_penalty!r}")
-        object.__setattr__(self, "action_rate_penalty", arp)
+        for name in ("obs_noise_std", "action_rate_penalty"):
+            object.__setattr__(self, name, real(name, getattr(self, name), "non_negative"))
         if self.randomize is not None and not isinstance(self.randomize, Mapping):
             raise ValueError(
                 "randomize must be a mapping of fractions, e.g. {'mu': 0.2, 'eta': 0.5} "
@@ -150,7 +131,7 @@ class SoftTubeConfig:
         for key, frac in rnd.items():
             if key not in RANDOMIZABLE:
                 raise ValueError(f"randomize keys must be in {RANDOMIZABLE}, got {key!r}")
-            f = _finite(f"randomize[{key!r}]", frac)
+            f = real(f"randomize[{key!r}]", frac)
             if not 0 <= f < 1:
                 raise ValueError(f"randomize[{key!r}] must be a fraction in [0, 1), got {frac!r}")
             rnd[key] = f

@@ -125,12 +125,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     # --- API ------------------------------------------------------------------------------------
     def _reset_one(self, i: int) -> None:
         rng = self._rngs[i]
-        targets = self.config.draw_targets(rng)
-        self._targets[i] = (
-            targets[: self.max_episode_steps + 1]
-            if len(targets) > self.max_episode_steps
-            else np.resize(targets, self.max_episode_steps + 1)
-        )
+        self._targets[i] = self.config.draw_targets(rng)  # horizon + 1 entries, as the row
         self._P[i] = self.config.draw_params(rng).packed()
         self.states[i] = S0
         self._k[i] = 0

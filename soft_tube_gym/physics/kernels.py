@@ -8,8 +8,8 @@ Read top to bottom:
    :class:`State`, :func:`acceleration` (section 4), :func:`rk4` (section 5) and :func:`hold`,
    one control step of ``n`` physics steps with the pressure held, returning a :class:`Held`.
 3. **Many tubes**: :func:`hold_batch` and :func:`hold_batch_parallel` apply :func:`hold` to
-   every row of an ``(N, 4)`` state array, through one row body (:func:`_hold_row`), on one
-   thread or on numba's threads.
+   every row of an ``(N, 4)`` state array: one loop body (:func:`_hold_batch`), compiled by
+   :func:`batched` for one thread and for numba's threads.
 4. **Entry points for Python callers** (:func:`hold_state`, :func:`rk4_step`,
    :func:`rollout`): state arrays in, plain tuples or arrays out, because numba passes arrays
    and floats across the Python boundary far faster than named tuples.
@@ -24,7 +24,8 @@ tests check the two against each other.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+import types
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -245,29 +246,26 @@ def hold(p: np.ndarray, s: State, u: float, dt: float, n: int, w_safe: float) ->
 # --- many tubes: the one-tube functions, batched outside ---------------------------------------
 
 
-@_jit_inline
-def _hold_row(
-    P: np.ndarray,
-    S: np.ndarray,
-    U: np.ndarray,
-    dt: float,
-    n: int,
-    w_safe: float,
-    S_out: np.ndarray,
-    out: np.ndarray,
-    i: int,
-) -> None:
-    """:func:`hold` of row ``i``: parameters ``P[i]`` (or the shared ``P[0]``), state ``S[i]``."""
-    p = P[0] if P.shape[0] == 1 else P[i]
-    r = hold(p, State(S[i, 0], S[i, 1], S[i, 2], S[i, 3]), U[i], dt, n, w_safe)
-    S_out[i, 0], S_out[i, 1], S_out[i, 2], S_out[i, 3] = r.state
-    out[i].w_max = r.w_max
-    out[i].n_unsafe = r.n_unsafe
-    out[i].ok = r.ok
+def batched(body: Any) -> tuple[Any, Any]:
+    """``body`` (a loop over tubes written with ``nb.prange``) compiled twice: for one thread
+    (``prange`` runs as ``range``) and on numba's threads (``parallel=True``).
+
+    The two are distinct function objects with distinct names (``name`` and
+    ``name_parallel``): numba's on-disk cache is keyed on a function's qualified name and
+    first line, so one function object compiled twice would share, and mix up, its entries.
+    """
+
+    def copy(suffix: str) -> Any:
+        name = body.__name__ + suffix
+        f = types.FunctionType(body.__code__, body.__globals__, name, body.__defaults__)
+        f.__qualname__ = body.__qualname__ + suffix
+        f.__doc__ = body.__doc__
+        return f
+
+    return _jit(copy("")), _jit_parallel(copy("_parallel"))
 
 
-@_jit
-def hold_batch(
+def _hold_batch(
     P: np.ndarray,
     S: np.ndarray,
     U: np.ndarray,
@@ -277,31 +275,22 @@ def hold_batch(
     S_out: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """:func:`hold` for every row of ``S`` ``(N, 4)`` under ``U`` ``(N,)`` (Pa), on one thread.
-
+    """:func:`hold` for every row of ``S`` ``(N, 4)`` under ``U`` ``(N,)`` (Pa).
 
     ``P`` is ``(N, P_SIZE)`` (one row per tube) or ``(1, P_SIZE)`` (shared). Writes the next
     states to ``S_out`` ``(N, 4)`` and the rest of :class:`Held` to ``out`` (``HOLD_DTYPE``).
     """
-    for i in range(S.shape[0]):
-        _hold_row(P, S, U, dt, n, w_safe, S_out, out, i)
-
-
-@_jit_parallel
-def hold_batch_parallel(
-    P: np.ndarray,
-    S: np.ndarray,
-    U: np.ndarray,
-    dt: float,
-    n: int,
-    w_safe: float,
-    S_out: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """:func:`hold_batch` on numba's threads (the same numbers, row for row)."""
     for i in nb.prange(S.shape[0]):
-        _hold_row(P, S, U, dt, n, w_safe, S_out, out, i)
+        p = P[0] if P.shape[0] == 1 else P[i]
+        r = hold(p, State(S[i, 0], S[i, 1], S[i, 2], S[i, 3]), U[i], dt, n, w_safe)
+        S_out[i, 0], S_out[i, 1], S_out[i, 2], S_out[i, 3] = r.state
+        out[i].w_max = r.w_max
+        out[i].n_unsafe = r.n_unsafe
+        out[i].ok = r.ok
 
+
+#: :func:`_hold_batch` on one thread, and on numba's threads (the same numbers, row for row).
+hold_batch, hold_batch_parallel = batched(_hold_batch)
 
 #: Batches at least this large use the parallel kernels (below it, thread start-up dominates).
 PARALLEL_MIN_ROWS = 256

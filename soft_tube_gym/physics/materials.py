@@ -27,7 +27,6 @@ Models
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
@@ -35,21 +34,12 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from soft_tube_gym.physics.validation import real
+
 #: Kind codes shared with :mod:`soft_tube_gym.physics.kernels`.
 KIND_NEO_HOOKEAN = 0
 KIND_MOONEY_RIVLIN = 1
 KIND_GENT = 2
-
-
-def _check(owner: str, name: str, value: float, *, allow_zero: bool = False) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{owner}.{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x) or x < 0.0 or (x == 0.0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{owner}.{name} must be finite and {bound}, got {value!r}")
-    return x
 
 
 def invariants(lam_t: ArrayLike, lam_z: ArrayLike) -> tuple[NDArray, NDArray]:
@@ -150,7 +140,7 @@ class NeoHookean(StrainEnergy):
     kind: ClassVar[int] = KIND_NEO_HOOKEAN
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "mu_pa", _check("NeoHookean", "mu_pa", self.mu_pa))
+        object.__setattr__(self, "mu_pa", real("NeoHookean.mu_pa", self.mu_pa, "positive"))
 
     @property
     def coefficients(self) -> tuple[float, float]:
@@ -185,10 +175,8 @@ class MooneyRivlin(StrainEnergy):
     kind: ClassVar[int] = KIND_MOONEY_RIVLIN
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "c1_pa", _check("MooneyRivlin", "c1_pa", self.c1_pa))
-        object.__setattr__(
-            self, "c2_pa", _check("MooneyRivlin", "c2_pa", self.c2_pa, allow_zero=True)
-        )
+        object.__setattr__(self, "c1_pa", real("MooneyRivlin.c1_pa", self.c1_pa, "positive"))
+        object.__setattr__(self, "c2_pa", real("MooneyRivlin.c2_pa", self.c2_pa, "non_negative"))
 
     @property
     def coefficients(self) -> tuple[float, float]:
@@ -224,8 +212,8 @@ class Gent(StrainEnergy):
     kind: ClassVar[int] = KIND_GENT
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "mu_pa", _check("Gent", "mu_pa", self.mu_pa))
-        object.__setattr__(self, "jm", _check("Gent", "jm", self.jm))
+        object.__setattr__(self, "mu_pa", real("Gent.mu_pa", self.mu_pa, "positive"))
+        object.__setattr__(self, "jm", real("Gent.jm", self.jm, "positive"))
 
     @property
     def coefficients(self) -> tuple[float, float]:

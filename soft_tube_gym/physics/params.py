@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from soft_tube_gym.physics.materials import NeoHookean, StrainEnergy
+from soft_tube_gym.physics.validation import real
 
 #: The calibration result, as data: written by ``python -m shields.calibrate --write``.
 CALIBRATION_FILE = Path(__file__).with_name("calibration.json")
@@ -49,26 +50,13 @@ def load_calibration(path: Path = CALIBRATION_FILE) -> tuple[float, float, dict[
 CALIBRATED_MU_PA, CALIBRATED_ETA_PA_S, CALIBRATION_RESIDUALS = load_calibration()
 
 
-def _check_positive_finite(owner: str, name: str, value: Any) -> float:
-    """Return ``value`` as float, or raise ``ValueError`` naming ``owner.name`` and the value."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{owner}.{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
-    if x <= 0.0:
-        raise ValueError(f"{owner}.{name} must be > 0, got {value!r}")
-    return x
-
-
 def _validate_positive_fields(obj: Any) -> None:
     for f in fields(obj):
         if f.metadata.get("positive", False):
             object.__setattr__(
                 obj,
                 f.name,
-                _check_positive_finite(type(obj).__name__, f.name, getattr(obj, f.name)),
+                real(f"{type(obj).__name__}.{f.name}", getattr(obj, f.name), "positive"),
             )
 
 
