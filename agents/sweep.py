@@ -34,9 +34,11 @@ import argparse
 import csv
 import itertools
 import json
+import math
 import os
 import random
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -118,29 +120,63 @@ def train_config(point: dict[str, Any], base: dict[str, Any], out: Path) -> dict
     return cfg
 
 
-def run_trial(config: dict[str, Any]) -> dict[str, Any]:
-    """One trial (runs in a Ray worker): a training run unless its metrics already exist."""
-    from agents import run as train
+def warm_up() -> float:
+    """Load the compiled kernels a trial runs (or compile them, the first time on a node):
+    the batched and the single environment, each with and without the shield, one step each.
+    Returns the seconds it took."""
+    import gymnasium as gym
 
+    import soft_tube_gym
+    from shields import MaterialSafetyShield, VectorMaterialSafetyShield
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+    t0 = time.perf_counter()
+    for vec in (SoftTubeVectorEnv(num_envs=2), VectorMaterialSafetyShield(SoftTubeVectorEnv(2))):
+        vec.reset(seed=0)
+        vec.step(np.zeros((2, 1), dtype=np.float32))
+    for env in (
+        gym.make(soft_tube_gym.ENV_ID),
+        MaterialSafetyShield(gym.make(soft_tube_gym.ENV_ID)),
+    ):
+        env.reset(seed=0)
+        env.step(np.zeros(1, dtype=np.float32))
+    return time.perf_counter() - t0
+
+
+def run_trial(config: dict[str, Any]) -> dict[str, Any]:
+    """One trial (runs in a Ray worker): a training run unless its metrics already exist.
+
+    Its start-up (importing the package with torch and SB3, then :func:`warm_up`) is timed
+    apart from the training and reported as ``startup_s`` (``import_s`` + ``kernels_s``).
+    """
     out = Path(config["out"])
     metrics_file = out / "metrics.json"
+    startup_file = out.parent / f"{out.name}.startup.json"
     if not metrics_file.is_file():
+        t0 = time.perf_counter()
+        from agents import run as train
+
+        startup = {"import_s": time.perf_counter() - t0, "kernels_s": warm_up()}
+        startup["startup_s"] = startup["import_s"] + startup["kernels_s"]
         cfg_file = out.parent / f"{out.name}.yml"
         cfg_file.parent.mkdir(parents=True, exist_ok=True)
         cfg_file.write_text(yaml.safe_dump(config))
         code = train.main(["--config", str(cfg_file), "--force"])
         if code != 0:
             raise RuntimeError(f"trial {out.name} failed with exit code {code}")
+        startup_file.write_text(json.dumps(startup))
     metrics = json.loads(metrics_file.read_text())
     kind = "shielded" if config.get("shield", True) else "unshielded"
     label = f"{config.get('algo', 'ppo').upper()} {kind}"
     m = metrics[label]
+    startup = json.loads(startup_file.read_text()) if startup_file.is_file() else {}
     return {
         "tracking_rmse": m["tracking_rmse"],
         "reachable_rmse": m["reachable_rmse"],
         "train_unsafe_physics_steps": m["train_unsafe_physics_steps"],
         "eval_unsafe_physics_steps": m["unsafe_physics_steps"],
         "train_wall_s": m["train_wall_s"],
+        **{k: startup.get(k, math.nan) for k in ("startup_s", "import_s", "kernels_s")},
     }
 
 
@@ -161,16 +197,19 @@ def summarise(rows: list[dict[str, Any]], out: Path) -> None:
         groups.setdefault(name or "all", []).append(r)
     lines = [
         "| configuration | seeds | tracking RMSE | unsafe physics steps (training) | "
-        "unsafe physics steps (evaluation) |",
-        "|---|---|---|---|---|",
+        "unsafe physics steps (evaluation) | trial start-up (s) | training (s) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, rs in groups.items():
         rm = [r["tracking_rmse"] for r in rs]
         tv = [r["train_unsafe_physics_steps"] for r in rs]
         ev = [r["eval_unsafe_physics_steps"] for r in rs]
+        up = [r["startup_s"] for r in rs]
+        tw = [r["train_wall_s"] for r in rs]
         lines.append(
             f"| {name} | {len(rs)} | {np.mean(rm):.4f} ± {np.std(rm):.4f} | "
-            f"{np.mean(tv):.0f} ± {np.std(tv):.0f} | {np.mean(ev):.0f} |"
+            f"{np.mean(tv):.0f} ± {np.std(tv):.0f} | {np.mean(ev):.0f} | "
+            f"{np.mean(up):.1f} | {np.mean(tw):.1f} |"
         )
     (out / "results.md").write_text("\n".join(lines) + "\n")
     import matplotlib
@@ -223,17 +262,16 @@ def main(argv: list[str] | None = None) -> int:
     configs = [
         train_config(p, cfg.get("trial") or {}, out / "trials" / trial_key(p)) for p in points
     ]
+    # the workers import the installed package (nothing is shipped: a copy of the checkout as
+    # Ray's working_dir recompiled every kernel in each job, about 2 minutes a trial); a local
+    # Ray inherits this process's environment, so an uninstalled checkout works there too
     root = str(Path(__file__).resolve().parent.parent)
+    os.environ["PYTHONPATH"] = os.pathsep.join(
+        p for p in (root, os.environ.get("PYTHONPATH", "")) if p
+    )
     if args.address:
-        ray.init(
-            address=args.address,
-            runtime_env={"working_dir": root, "excludes": [".venv", "results"]},
-        )
+        ray.init(address=args.address, log_to_driver=False)
     else:
-        # a local Ray inherits this process's environment: let its workers import train.py
-        os.environ["PYTHONPATH"] = os.pathsep.join(
-            p for p in (root, os.environ.get("PYTHONPATH", "")) if p
-        )
         ray.init(include_dashboard=False, log_to_driver=False, num_cpus=os.cpu_count())
     tuner = tune.Tuner(
         tune.with_resources(_trainable, {"cpu": 1}),

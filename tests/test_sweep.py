@@ -35,6 +35,10 @@ def test_tiny_local_sweep_end_to_end_and_resume(tmp_path) -> None:
     assert len(rows) == 2
     by_shield = {r["shield"]: r for r in rows}
     assert int(by_shield["True"]["train_unsafe_physics_steps"]) == 0
+    for r in rows:  # each trial's start-up, timed apart from its training
+        up, imp, kern = (float(r[k]) for k in ("startup_s", "import_s", "kernels_s"))
+        assert up == pytest.approx(imp + kern) and imp > 0 and kern > 0
+    assert "trial start-up (s)" in (out / "results.md").read_text()
     assert (out / "results.md").is_file() and (out / "rmse_vs_violations.png").is_file()
     # resume: a finished trial is not trained again
     points = sweep.trials(sweep.load_sweep(cfg))
