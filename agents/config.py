@@ -93,6 +93,11 @@ class TrainConfig:
             raise ConfigError(f"n_envs must be a positive integer, got {self.n_envs!r}")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise ConfigError(f"seed must be an integer, got {self.seed!r}")
+        given = self.hyperparams.get("n_envs") if isinstance(self.hyperparams, dict) else None
+        if self.n_envs is not None and given is not None and given != self.n_envs:
+            raise ConfigError(
+                f"n_envs={self.n_envs!r} and hyperparams.n_envs={given!r} disagree: give one"
+            )
         if self.store_executed_action and self.algo == "ppo":
             raise ConfigError("store_executed_action applies to sac and td3 only, not ppo")
         if not isinstance(self.intervention_penalty, int | float) or self.intervention_penalty < 0:

@@ -45,6 +45,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from agents.keys import ConfigError, check_keys
+from soft_tube_gym.cli import program
+
 SPACE_KEYS = ("seed", "algo", "shield", "alpha1", "alpha2", "w_safe_j_m3", "material")
 
 
@@ -59,13 +62,14 @@ def load_sweep(path: Path) -> dict[str, Any]:
         cfg = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:
         raise SweepError(f"sweep config {str(path)!r} is not valid YAML: {e}") from None
-    unknown = sorted(set(cfg) - {"search", "num_samples", "max_concurrent", "trial", "space"})
-    if unknown:
-        raise SweepError(f"sweep config has unknown keys {unknown}")
+    try:
+        check_keys(
+            "sweep config", cfg, {"search", "num_samples", "max_concurrent", "trial", "space"}
+        )
+        check_keys("space", cfg.get("space") or {}, set(SPACE_KEYS))
+    except ConfigError as e:
+        raise SweepError(str(e)) from None
     space = cfg.get("space") or {}
-    bad = sorted(set(space) - set(SPACE_KEYS))
-    if bad:
-        raise SweepError(f"space has unknown keys {bad}; known: {list(SPACE_KEYS)}")
     for k, v in space.items():
         if not isinstance(v, list) or not v:
             raise SweepError(f"space[{k!r}] must be a non-empty list, got {v!r}")
@@ -196,19 +200,26 @@ def summarise(rows: list[dict[str, Any]], out: Path) -> None:
         name = trial_key({k: v for k, v in r.items() if k in SPACE_KEYS and k != "seed"})
         groups.setdefault(name or "all", []).append(r)
     lines = [
-        "| configuration | seeds | tracking RMSE | unsafe physics steps (training) | "
-        "unsafe physics steps (evaluation) | trial start-up (s) | training (s) |",
-        "|---|---|---|---|---|---|---|",
+        "| configuration | seeds | tracking RMSE | reachable RMSE | unsafe physics steps "
+        "(training) | unsafe physics steps (evaluation) | trial start-up (s) | training (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+
+    def spread(values: list[float], digits: int) -> str:
+        """Mean ± sample standard deviation over seeds (the spread is undefined for one)."""
+        std = f"{np.std(values, ddof=1):.{digits}f}" if len(values) > 1 else "n/a"
+        return f"{np.mean(values):.{digits}f} ± {std}"
+
     for name, rs in groups.items():
         rm = [r["tracking_rmse"] for r in rs]
+        rr = [r["reachable_rmse"] for r in rs]
         tv = [r["train_unsafe_physics_steps"] for r in rs]
         ev = [r["eval_unsafe_physics_steps"] for r in rs]
         up = [r["startup_s"] for r in rs]
         tw = [r["train_wall_s"] for r in rs]
         lines.append(
-            f"| {name} | {len(rs)} | {np.mean(rm):.4f} ± {np.std(rm):.4f} | "
-            f"{np.mean(tv):.0f} ± {np.std(tv):.0f} | {np.mean(ev):.0f} | "
+            f"| {name} | {len(rs)} | {spread(rm, 4)} | {spread(rr, 4)} | "
+            f"{spread(tv, 0)} | {np.mean(ev):.0f} | "
             f"{np.mean(up):.1f} | {np.mean(tw):.1f} |"
         )
     (out / "results.md").write_text("\n".join(lines) + "\n")
@@ -236,13 +247,17 @@ def summarise(rows: list[dict[str, Any]], out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m agents.sweep",
+        prog=program("soft-tube-sweep", "agents.sweep"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--config", type=Path, required=True)
+    ap.add_argument(
+        "--config", type=Path, required=True, help="the sweep's YAML file (its keys: above)"
+    )
     ap.add_argument("--address", help="join this Ray cluster (default: start Ray locally)")
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument(
+        "--out", type=Path, required=True, help="output folder (trials/, results.csv, ...)"
+    )
     args = ap.parse_args(argv)
     try:
         cfg = load_sweep(args.config)

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from bench import command_line
+from soft_tube_gym.cli import program
 
 
 def _median_time(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
@@ -221,7 +222,7 @@ def machine() -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m bench",
+        prog=program("soft-tube-bench", "bench"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

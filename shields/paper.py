@@ -36,6 +36,7 @@ from shields.scenario import (
     time_grid,
 )
 from shields.shield import ShieldedRun, default_bounds_pa
+from soft_tube_gym.cli import program
 from soft_tube_gym.physics.params import TubeParams
 
 CSV_HEADER = "t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h"
@@ -99,7 +100,7 @@ def summarise(run: ShieldedRun, form: str, sampled_data: bool) -> dict[str, obje
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m shields.paper",
+        prog=program("soft-tube-paper", "shields.paper"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -256,6 +256,11 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             intervention_penalty=intervention_penalty,
             modulus_uncertainty=modulus_uncertainty,
         )
+        if isinstance(env, gym.vector.VectorEnv):
+            raise TypeError(
+                "MaterialSafetyShield wraps a single environment; for a batched one use "
+                "VectorMaterialSafetyShield(vec_env)"
+            )
         _refuse_second_shield(env)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped

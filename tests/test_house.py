@@ -270,3 +270,36 @@ def test_every_train_flag_comes_from_the_config_with_its_default() -> None:
     for action, f in zip(actions, scalar, strict=True):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         assert action.help.endswith(f"(default: {default!s})"), (f.name, action.help)
+
+
+def test_review_edges_are_refused_by_name(monkeypatch) -> None:
+    """Found by a new user: an episode_s that is no whole number of control periods (was
+    rounded silently), batched actions of the wrong size (a raw numpy reshape error), n_envs
+    given twice with two values (one silently won), a single-env shield on a batched env (a
+    bare TypeError), and installed commands that named themselves 'python -m ...'."""
+    import numpy as np
+
+    from agents.config import ConfigError, TrainConfig
+    from shields import MaterialSafetyShield
+    from soft_tube_gym.cli import program
+    from soft_tube_gym.envs.config import SoftTubeConfig
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+    with pytest.raises(ValueError, match="whole number of control periods"):
+        SoftTubeConfig(episode_s=0.015)
+    assert SoftTubeConfig(episode_s=0.02).max_episode_steps == 2
+    vec = SoftTubeVectorEnv(num_envs=3)
+    vec.reset(seed=0)
+    for bad in (np.zeros((1, 1)), 0.0, np.zeros((4, 1)), np.zeros((3, 2))):
+        with pytest.raises(ValueError, match=r"shape \(3, 1\)"):
+            vec.step(bad)
+    vec.step(np.zeros(3))  # (N,) is a batch of scalar actions
+    with pytest.raises(ConfigError, match="disagree"):
+        TrainConfig(n_envs=4, hyperparams={"n_envs": 2}).validate()
+    TrainConfig(n_envs=4, hyperparams={"n_envs": 4}).validate()
+    with pytest.raises(TypeError, match="VectorMaterialSafetyShield"):
+        MaterialSafetyShield(vec)
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/soft-tube-paper"])
+    assert program("soft-tube-paper", "shields.paper") == "soft-tube-paper"
+    monkeypatch.setattr(sys, "argv", ["/repo/shields/paper.py"])
+    assert program("soft-tube-paper", "shields.paper") == "python -m shields.paper"

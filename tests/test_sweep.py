@@ -38,7 +38,9 @@ def test_tiny_local_sweep_end_to_end_and_resume(tmp_path) -> None:
     for r in rows:  # each trial's start-up, timed apart from its training
         up, imp, kern = (float(r[k]) for k in ("startup_s", "import_s", "kernels_s"))
         assert up == pytest.approx(imp + kern) and imp > 0 and kern > 0
-    assert "trial start-up (s)" in (out / "results.md").read_text()
+    table = (out / "results.md").read_text()
+    assert "trial start-up (s)" in table and "reachable RMSE" in table
+    assert "± n/a" in table  # one seed per configuration: no spread to show
     assert (out / "results.md").is_file() and (out / "rmse_vs_violations.png").is_file()
     # resume: a finished trial is not trained again
     points = sweep.trials(sweep.load_sweep(cfg))

@@ -107,6 +107,12 @@ class SoftTubeConfig:
                 f"control_period_s={self.control_period_s!r}, physics_dt_s={self.physics_dt_s!r}"
             )
         object.__setattr__(self, "substeps", round(ratio))
+        steps = self.episode_s / self.control_period_s
+        if steps < 1 or abs(steps - round(steps)) > 1e-9 * steps:
+            raise ValueError(
+                f"episode_s must be a whole number of control periods, got "
+                f"episode_s={self.episode_s!r}, control_period_s={self.control_period_s!r}"
+            )
         tr = _pair("target_range", self.target_range)
         if tr[0] <= 0:
             raise ValueError(f"target_range must be positive stretches, got {self.target_range!r}")
@@ -194,15 +200,18 @@ def check_reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...
         )
 
 
+def float_array(value: Any, what: str) -> np.ndarray:
+    """``value`` as a float64 array, or ``ValueError`` saying ``what`` it must be."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}, got {value!r}") from None
+
+
 def reset_targets(value: Any, horizon: int) -> np.ndarray:
     """``options["targets"]``: the target ``lam_t*`` at each control step from the reset, as
     an array of length ``horizon + 1`` (a shorter sequence holds its last value)."""
-    try:
-        t = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"options['targets'] must be a sequence of stretches, got {value!r}"
-        ) from None
+    t = float_array(value, "options['targets'] must be a sequence of stretches")
     t = t.reshape(-1) if t.ndim == 0 else t
     if t.ndim != 1 or not 1 <= t.size <= horizon + 1:
         raise ValueError(
@@ -219,10 +228,7 @@ def reset_targets(value: Any, horizon: int) -> np.ndarray:
 def reset_state(value: Any) -> np.ndarray:
     """``options["state"]``: the initial ``[lam_t, lam_z, dlam_t, dlam_z]`` (stretches, 1/s),
     finite, with both stretches inside the modelled range (``task.STRETCH_LIMITS``)."""
-    try:
-        s = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"options['state'] must be 4 numbers, got {value!r}") from None
+    s = float_array(value, "options['state'] must be 4 numbers")
     if s.shape != (4,):
         raise ValueError(
             f"options['state'] must be [lam_t, lam_z, dlam_t, dlam_z], got shape {s.shape}"

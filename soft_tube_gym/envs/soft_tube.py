@@ -104,11 +104,13 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     ## Rewards
 
-    ``r = -|lam_t - lam_t*| / (target_high - target_low)`` at the end of each control step:
-    dimensionless, in ``[-1, 0]`` for targets in range; with ``action_rate_penalty = c > 0``
-    also ``- c |a - a_prev| / 2`` (off by default). A terminating step adds ``-1`` for each
-    control step the episode would still have had (the worst in-range reward), so that ending
-    an episode early by bursting the tube never pays. Safety is not otherwise in the reward:
+    ``r = -min(|lam_t - lam_t*|, 5) / (target_high - target_low)`` at the end of each control
+    step: dimensionless, in ``[-1, 0]`` while ``lam_t`` stays inside the target range (lower
+    beyond it, down to about ``-4`` before a stretch leaves ``(0.2, 5)``); with
+    ``action_rate_penalty = c > 0`` also ``- c |a - a_prev| / 2`` (off by default). A
+    terminating step adds ``-1`` for each control step the episode would still have had (the
+    worst reward inside the target range), so that bursting the tube never pays more than
+    tracking anywhere in the target range would. Safety is not otherwise in the reward:
     ``info["cost"]`` reports it (Safety-Gymnasium convention).
 
     ## Starting State

@@ -16,6 +16,7 @@ from soft_tube_gym.envs.config import (
     ShieldingProtocolMixin,
     SoftTubeConfig,
     check_reset_options,
+    float_array,
     reset_state,
     reset_targets,
 )
@@ -165,11 +166,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         ``state`` of 4 numbers) or one row per tube (``(num_envs, ...)``)."""
         if not options or key not in options:
             return None
-        value = options[key]
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"options[{key!r}] must be numeric, got {value!r}") from None
+        arr = float_array(options[key], f"options[{key!r}] must be numeric")
         one = arr.ndim <= 1 if key == "targets" else arr.shape == (4,)
         if one:
             return [arr] * self.num_envs
@@ -196,9 +193,10 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
 
     def step(self, actions: Any):
         n = self.num_envs
-        a = np.asarray(actions, dtype=np.float64).reshape(n, -1)
-        if a.shape[1] != 1:
-            raise ValueError(f"actions must have shape ({n}, 1), got {np.shape(actions)}")
+        a = float_array(actions, f"actions must be numeric with shape ({n}, 1)")
+        if a.shape not in ((n, 1), (n,)):
+            raise ValueError(f"actions must have shape ({n}, 1), got shape {a.shape}")
+        a = a.reshape(n, 1)
         if not np.all(np.isfinite(a)):
             raise ValueError("actions must be finite, got a non-finite entry")
         a = np.clip(a[:, 0], -1.0, 1.0)

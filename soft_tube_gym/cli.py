@@ -1,0 +1,13 @@
+"""The name of the command the user ran, for ``usage:`` lines, errors and hints."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def program(installed: str, module: str) -> str:
+    """``installed`` (for example ``soft-tube-paper``) when the user ran the installed entry
+    point (see ``[project.scripts]``), else ``python -m module``."""
+    launched = Path(sys.argv[0] if sys.argv else "").name
+    return installed if launched == installed else f"python -m {module}"
