@@ -25,6 +25,8 @@ _PER_ENV_KEYS = (
     "target",
     "tracking_error",
     "unsafe_physics_steps",
+    "intervention",
+    "intervention_pa",
 )
 
 

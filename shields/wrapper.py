@@ -325,8 +325,14 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "slack": slack,
             "penalty": dev * self._penalty_per_pa,
         }
+        # the intervention at the top level too, as a cost signal (Monitor's info_keywords)
+        extras = {
+            "shield": shield,
+            "intervention": 1.0 if intervened else 0.0,
+            "intervention_pa": dev,
+        }
         return SubstepResult(
-            np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_safe, u_mean, {"shield": shield}
+            np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_safe, u_mean, extras
         )
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
@@ -410,7 +416,11 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             out["ok"].copy(),
             shield["u_safe"].copy(),
             shield["u_safe_mean"].copy(),
-            {"shield": shield},
+            {
+                "shield": shield,
+                "intervention": shield["intervened"].astype(np.float64),
+                "intervention_pa": shield["intervention"].copy(),
+            },
         )
 
     def step(self, actions: Any) -> tuple[Any, ...]:
@@ -426,3 +436,40 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
                     penalty[mask] = part["shield"]["penalty"][mask]
             rewards = rewards - penalty
         return obs, rewards, terminated, truncated, info
+
+
+def _split_kwargs(kwargs: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The keyword arguments of ``SoftTubeShielded-v0`` split into the environment's and the
+    shield's (a name both take, ``w_safe_j_m3``, goes to the environment: the shield's default
+    follows it)."""
+    import inspect
+
+    from soft_tube_gym.envs.soft_tube import SoftTubeEnv
+
+    env_names = set(inspect.signature(SoftTubeEnv.__init__).parameters) - {"self"}
+    shield_names = set(inspect.signature(MaterialSafetyShield.__init__).parameters)
+    shield_names -= {"self", "env"} | env_names
+    env_kw = {k: v for k, v in kwargs.items() if k not in shield_names}
+    shield_kw = {k: v for k, v in kwargs.items() if k in shield_names}
+    return env_kw, shield_kw
+
+
+def make_shielded(**kwargs: Any) -> MaterialSafetyShield:
+    """The entry point of ``soft_tube_gym/SoftTubeShielded-v0``: ``SoftTube-v0`` inside a
+    :class:`MaterialSafetyShield`. Each keyword goes to the environment or to the shield,
+    whichever takes it (``gym.make("soft_tube_gym/SoftTubeShielded-v0", material="gent",
+    alpha1=1000.0)``)."""
+    from soft_tube_gym.envs.soft_tube import SoftTubeEnv
+
+    env_kw, shield_kw = _split_kwargs(kwargs)
+    return MaterialSafetyShield(SoftTubeEnv(**env_kw), **shield_kw)
+
+
+def make_shielded_vector(num_envs: int = 1, **kwargs: Any) -> VectorMaterialSafetyShield:
+    """The vector entry point of ``SoftTubeShielded-v0``: the batched tube inside a
+    :class:`VectorMaterialSafetyShield` (``gym.make_vec(..., vectorization_mode=
+    "vector_entry_point")``); keywords split as in :func:`make_shielded`."""
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+    env_kw, shield_kw = _split_kwargs(kwargs)  # max_episode_steps, autoreset_mode: the env's
+    return VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=num_envs, **env_kw), **shield_kw)

@@ -1,6 +1,7 @@
 """soft-tube-gym: a pressurised hyperelastic tube, its material-safety shield, and RL on it.
 
-Importing the package registers ``soft_tube_gym/SoftTube-v0`` with Gymnasium;
+Importing the package registers ``soft_tube_gym/SoftTube-v0`` (the bare tube) and
+``soft_tube_gym/SoftTubeShielded-v0`` (the tube inside the material-safety shield) with Gymnasium;
 ``gym.make("soft_tube_gym:soft_tube_gym/SoftTube-v0")`` works without the import.
 """
 
@@ -18,6 +19,9 @@ from soft_tube_gym.physics import (
 __version__ = "0.1.0"
 
 ENV_ID = "soft_tube_gym/SoftTube-v0"
+#: The same tube inside the material-safety shield (``shields.MaterialSafetyShield``), with
+#: default settings; keywords reach the environment and the shield.
+SHIELDED_ENV_ID = "soft_tube_gym/SoftTubeShielded-v0"
 
 if ENV_ID not in registry:
     register(
@@ -27,9 +31,17 @@ if ENV_ID not in registry:
         # no max_episode_steps: the horizon is the environment's own episode_s, which it
         # truncates itself, so that its termination penalty and its truncation agree
     )
+if SHIELDED_ENV_ID not in registry:
+    # entry points given by name: importing soft_tube_gym does not import the shield layer
+    register(
+        id=SHIELDED_ENV_ID,
+        entry_point="shields.wrapper:make_shielded",
+        vector_entry_point="shields.wrapper:make_shielded_vector",
+    )
 
 __all__ = [
     "ENV_ID",
+    "SHIELDED_ENV_ID",
     "Gent",
     "MooneyRivlin",
     "NeoHookean",

@@ -280,3 +280,38 @@ def test_reset_mask_and_disabled_autoreset_follow_sync_vector_env(mode: Autorese
         ours.reset(options={"reset_mask": np.zeros(num, dtype=np.bool_)})
     with pytest.raises(TypeError, match="reset_mask"):
         ours.reset(options={"reset_mask": [True, False, False]})
+
+
+def test_registered_shielded_id_and_top_level_intervention() -> None:
+    """``soft_tube_gym/SoftTubeShielded-v0``: gym.make and gym.make_vec give the shielded
+    tube, each keyword reaching the environment or the shield; SoftTube-v0 stays bare. The
+    intervention is at the top level of the info (a cost for constrained RL), the same in
+    both forms."""
+    from soft_tube_gym import SHIELDED_ENV_ID
+
+    env = gym.make(SHIELDED_ENV_ID, material="gent", alpha1=1000.0, w_safe_j_m3=6000.0)
+    shield = env
+    while not isinstance(shield, MaterialSafetyShield):
+        shield = shield.env
+    assert shield.barriers[0].alpha1 == 1000.0 and shield.barriers[0].w_safe_j_m3 == 6000.0
+    assert env.unwrapped.config.material == "gent" and env.unwrapped.w_safe == 6000.0
+    env.reset(seed=0)
+    interventions = []
+    for _ in range(150):
+        _, _, term, trunc, info = env.step(MAX)
+        assert info["cost"] == 0.0 and not term
+        assert info["intervention"] == float(info["shield"]["intervened"])
+        assert info["intervention_pa"] == info["shield"]["intervention"]
+        interventions.append(info["intervention"])
+    assert 0 < sum(interventions) < 150  # the shield acts near the boundary only
+    bare = gym.make(ENV_ID)
+    bare.reset(seed=0)
+    assert "intervention" not in bare.step(MAX)[4]
+    vec = gym.make_vec(SHIELDED_ENV_ID, num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(vec, VectorMaterialSafetyShield)
+    vec.reset(seed=0)
+    for _ in range(150):
+        _, _, _, _, info = vec.step(np.ones((3, 1), np.float32))
+        np.testing.assert_array_equal(info["intervention"], info["shield"]["intervened"])
+        np.testing.assert_array_equal(info["intervention_pa"], info["shield"]["intervention"])
+        assert info["cost"].sum() == 0.0

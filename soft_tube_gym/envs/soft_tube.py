@@ -134,8 +134,12 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     ``strain_energy_max`` (J/m^3, the largest over the physics steps), ``pressure`` (applied
     over the last physics step, Pa), ``pressure_mean`` (Pa), ``pressure_command`` (Pa),
     ``unsafe_physics_steps`` (physics steps of this control step with ``W > W_safe``),
-    ``target``, ``tracking_error`` (``lam_t - lam_t*``), ``time`` (s), and ``shield`` when a
-    shield is installed.
+    ``target``, ``tracking_error`` (``lam_t - lam_t*``), ``time`` (s). When a shield is
+    installed, also ``shield`` (its statistics) and, at the top level as cost signals for
+    constrained RL, ``intervention`` (1.0 if the shield changed the pressure at any physics
+    step of this control step, else 0.0) and ``intervention_pa`` (the mean
+    ``|u_safe - u_nom|`` over the control step, Pa). Under the shield ``cost`` is 0 by
+    construction; the intervention is the cost of safety.
 
     ## Arguments
 
