@@ -15,6 +15,10 @@ class TrainingHistory:
     episode_end_steps: list[int] = field(default_factory=list)
     episode_returns: list[float] = field(default_factory=list)
     episode_rmse: list[float] = field(default_factory=list)
+    #: per episode: summed cost, and under the shield its intervention rate and mean Pa
+    episode_costs: list[float] = field(default_factory=list)
+    episode_intervention_rates: list[float] = field(default_factory=list)
+    episode_intervention_pa: list[float] = field(default_factory=list)
     log_steps: list[int] = field(default_factory=list)
     cumulative_violation_steps: list[int] = field(default_factory=list)
     cumulative_unsafe_physics_steps: list[int] = field(default_factory=list)
@@ -32,6 +36,12 @@ class SafetyMonitor(BaseCallback):
     """Counts violations (``info["cost"]``, unsafe physics steps), shield interventions and the
     smallest ``h``; logs them to TensorBoard under ``safety/``; keeps a :class:`TrainingHistory`.
 
+    Also the episode cost, next to SB3's ``rollout/ep_rew_mean`` and over the same window (the
+    model's last ``stats_window_size`` episodes): ``rollout/ep_cost_mean`` (summed
+    ``info["cost"]`` per episode) and, under the shield, ``rollout/ep_intervention_rate_mean``
+    and ``rollout/ep_intervention_pa_mean`` (from ``info["intervention"]`` and
+    ``info["intervention_pa"]``). Works with any SB3 model on ``SoftTube-v0`` (shielded or not).
+
     :param substeps: physics steps per control step of the environment.
     :param log_every: control steps (summed over environments) between history samples.
     """
@@ -44,6 +54,7 @@ class SafetyMonitor(BaseCallback):
         self._ret: np.ndarray | None = None
         self._sq: np.ndarray | None = None
         self._len: np.ndarray | None = None
+        self._ep: np.ndarray | None = None  # per env: cost, intervened steps, intervention Pa
         self._next_log = 0
 
     def _on_training_start(self) -> None:
@@ -51,6 +62,8 @@ class SafetyMonitor(BaseCallback):
             n = self.training_env.num_envs
             self._ret, self._sq, self._len = np.zeros(n), np.zeros(n), np.zeros(n)
             self._next_log = self.num_timesteps
+        if self._ep is None:  # also for a checkpoint written before it existed
+            self._ep = np.zeros((self.training_env.num_envs, 3))
 
     def get_state(self) -> dict:
         """The per-episode accumulators and history (for exact resumption)."""
@@ -59,12 +72,14 @@ class SafetyMonitor(BaseCallback):
             "ret": self._ret,
             "sq": self._sq,
             "len": self._len,
+            "ep": self._ep,
             "next_log": self._next_log,
         }
 
     def set_state(self, state: dict) -> None:
         self.history = TrainingHistory(**state["history"])
         self._ret, self._sq, self._len = state["ret"], state["sq"], state["len"]
+        self._ep = state.get("ep")
         self._next_log = state["next_log"]
 
     def _on_step(self) -> bool:
@@ -83,7 +98,16 @@ class SafetyMonitor(BaseCallback):
             self._ret[i] += float(rewards[i])
             self._sq[i] += float(info.get("tracking_error", 0.0)) ** 2
             self._len[i] += 1
+            ep = self._ep[i]
+            ep[0] += float(info.get("cost", 0.0))
+            ep[1] += float(info.get("intervention", 0.0))
+            ep[2] += float(info.get("intervention_pa", 0.0))
             if dones[i]:
+                h.episode_costs.append(float(ep[0]))
+                if "intervention" in info:
+                    h.episode_intervention_rates.append(float(ep[1] / self._len[i]))
+                    h.episode_intervention_pa.append(float(ep[2] / self._len[i]))
+                ep[:] = 0.0
                 h.episode_end_steps.append(self.num_timesteps)
                 h.episode_returns.append(float(self._ret[i]))
                 h.episode_rmse.append(float(np.sqrt(self._sq[i] / max(self._len[i], 1))))
@@ -103,3 +127,14 @@ class SafetyMonitor(BaseCallback):
             if h.episode_rmse:
                 self.logger.record("tracking/episode_rmse", float(np.mean(h.episode_rmse[-20:])))
         return True
+
+    def _on_rollout_end(self) -> None:
+        window = int(getattr(self.model, "_stats_window_size", 100))
+        h = self.history
+        for key, values in (
+            ("rollout/ep_cost_mean", h.episode_costs),
+            ("rollout/ep_intervention_rate_mean", h.episode_intervention_rates),
+            ("rollout/ep_intervention_pa_mean", h.episode_intervention_pa),
+        ):
+            if values:
+                self.logger.record(key, float(np.mean(values[-window:])))

@@ -17,7 +17,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.keys import check_keys
-from agents.vec_env import SB3VecEnvAdapter
+from agents.vec_env import SB3VecEnvAdapter, StatefulVecMonitor
 from shields.wrapper import VectorMaterialSafetyShield
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
@@ -53,7 +53,8 @@ def make_vec_env(
     )
     if shield:
         venv = VectorMaterialSafetyShield(venv, **(shield_kwargs or {}))
-    return SB3VecEnvAdapter(venv)
+    # VecMonitor: SB3's episode returns and lengths (rollout/ep_rew_mean, ep_len_mean)
+    return StatefulVecMonitor(SB3VecEnvAdapter(venv))
 
 
 class _ExecutedActionMixin:

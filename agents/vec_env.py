@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
+from stable_baselines3.common.vec_env import VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 _PER_ENV_KEYS = (
@@ -107,3 +108,22 @@ class SB3VecEnvAdapter(VecEnv):
         if indices is None:
             return list(range(self.num_envs))
         return [indices] if isinstance(indices, int) else list(indices)
+
+
+class StatefulVecMonitor(VecMonitor):
+    """SB3's ``VecMonitor`` (episode returns and lengths, for ``rollout/ep_rew_mean``) whose
+    counters are part of :meth:`get_state`, so that a checkpoint resumes them exactly."""
+
+    def get_state(self) -> dict[str, Any]:
+        return {
+            "env": self.venv.get_state(),
+            "episode_returns": self.episode_returns.copy(),
+            "episode_lengths": self.episode_lengths.copy(),
+            "episode_count": self.episode_count,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.venv.set_state(state["env"])
+        self.episode_returns = state["episode_returns"].copy()
+        self.episode_lengths = state["episode_lengths"].copy()
+        self.episode_count = state["episode_count"]

@@ -98,6 +98,33 @@ def _write_cfg(path, **extra) -> None:
     )
 
 
+def test_tensorboard_has_episode_return_and_cost_next_to_each_other(tmp_path) -> None:
+    """The main job's TensorBoard logs have SB3's rollout/ep_rew_mean (it had none: no
+    monitor on the batched env) and, beside it, rollout/ep_cost_mean and the intervention,
+    equal to means over the history's episodes."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = tmp_path / "cfg.yml"
+    _write_cfg(cfg, total_steps=256, n_envs=2, hyperparams=TINY["ppo"], env={"episode_s": 0.3})
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg), "--out", str(out)]) == 0
+    [events] = [p.parent for p in (out / "tb").rglob("events.out.tfevents.*")]
+    acc = EventAccumulator(str(events))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    want = {"rollout/ep_rew_mean", "rollout/ep_cost_mean", "rollout/ep_intervention_rate_mean"}
+    assert want <= tags, tags
+    history = json.loads((out / "history.json").read_text())
+    assert len(history["episode_costs"]) == 8 and set(history["episode_costs"]) == {0.0}
+    rates = history["episode_intervention_rates"]
+    logged = [e.value for e in acc.Scalars("rollout/ep_intervention_rate_mean")]
+    # each logged value is the mean over the episodes finished by then (SB3 writes a rollout's
+    # records at its next dump)
+    means = [np.mean(rates[:k]) for k in range(1, len(rates) + 1)]
+    assert all(min(abs(v - m) for m in means) < 1e-6 for v in logged), (logged, means)
+    assert all(e.value == 0.0 for e in acc.Scalars("rollout/ep_cost_mean"))
+
+
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_train_smoke_every_algorithm(algo: str, tmp_path) -> None:
     cfg = tmp_path / "cfg.yml"

@@ -1,0 +1,161 @@
+"""Episode statistics of safety: what Gymnasium's ``RecordEpisodeStatistics`` and SB3's
+``Monitor`` leave out.
+
+Both record only ``r``, ``l`` and ``t``; ``Monitor(info_keywords=("cost",))`` logs the last
+step's cost, not the episode's. :class:`RecordEpisodeCost` (one environment) and
+:class:`VectorRecordEpisodeCost` (a vector environment) add to ``info["episode"]``, at the end
+of each episode:
+
+* ``cost``: the episode's summed ``info["cost"]`` (control steps with ``W > W_safe``);
+* ``unsafe_physics_steps``: its summed ``info["unsafe_physics_steps"]``;
+* when shielded (the info has ``intervention``): ``intervention_rate``, the fraction of its
+  control steps at which the shield changed the pressure, and ``intervention_pa``, the mean
+  ``|u_safe - u_nom|`` over them (Pa).
+
+Apply them outermost, outside ``RecordEpisodeStatistics`` or ``Monitor`` (which replace or
+refuse an existing ``info["episode"]``); the keys are then added to theirs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+#: The keys added to ``info["episode"]``; the last two only under a shield.
+EPISODE_COST_KEYS = ("cost", "unsafe_physics_steps", "intervention_rate", "intervention_pa")
+
+
+class RecordEpisodeCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Add the episode's cost, unsafe physics steps and (shielded) intervention statistics to
+    ``info["episode"]`` when it ends (see the module docstring).
+
+    :param env: a ``SoftTube-v0`` (shielded or not) or any environment whose info has
+        ``cost`` and, optionally, ``unsafe_physics_steps`` and ``intervention``.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        self._clear()
+
+    def _clear(self) -> None:
+        self._cost = 0.0
+        self._unsafe = 0
+        self._steps = 0
+        self._intervened = 0.0
+        self._intervention_pa = 0.0
+        self._shielded = False
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        self._clear()
+        return self.env.reset(**kwargs)
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._cost += float(info.get("cost", 0.0))
+        self._unsafe += int(info.get("unsafe_physics_steps", 0))
+        self._steps += 1
+        if "intervention" in info:
+            self._shielded = True
+            self._intervened += float(info["intervention"])
+            self._intervention_pa += float(info["intervention_pa"])
+        if terminated or truncated:
+            episode = info.setdefault("episode", {})
+            episode["cost"] = self._cost
+            episode["unsafe_physics_steps"] = self._unsafe
+            if self._shielded:
+                episode["intervention_rate"] = self._intervened / self._steps
+                episode["intervention_pa"] = self._intervention_pa / self._steps
+        return obs, reward, terminated, truncated, info
+
+
+class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
+    """:class:`RecordEpisodeCost` for a vector environment (``SoftTube-v0``'s batched form,
+    shielded or not, or a ``SyncVectorEnv``): at the step where a sub-environment's episode
+    ends, ``info["episode"]`` gets each key as an array with its mask ``_key``, and
+    ``info["_episode"]`` marks the sub-environments that ended, as Gymnasium's vector
+    ``RecordEpisodeStatistics`` lays out ``r``, ``l`` and ``t``.
+
+    Follows the environment's autoreset mode: with ``NEXT_STEP`` the step after an episode's
+    end is its reset and counts for nothing; with ``SAME_STEP`` an ended episode's last step
+    is read from ``info["final_info"]``.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv) -> None:
+        super().__init__(env)
+        self._same_step = env.metadata.get("autoreset_mode") == AutoresetMode.SAME_STEP
+        n = self.num_envs
+        self._cost = np.zeros(n)
+        self._unsafe = np.zeros(n, dtype=np.int64)
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._intervened = np.zeros(n)
+        self._intervention_pa = np.zeros(n)
+        self._shielded = np.zeros(n, dtype=np.bool_)
+        self._was_done = np.zeros(n, dtype=np.bool_)
+
+    def _clear(self, rows: np.ndarray) -> None:
+        for acc in (self._cost, self._unsafe, self._steps, self._intervened, self._intervention_pa):
+            acc[rows] = 0
+        self._shielded[rows] = False
+
+    def reset(self, *, seed: Any = None, options: dict | None = None) -> tuple[Any, dict]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        rows = (options or {}).get("reset_mask", np.ones(self.num_envs, dtype=np.bool_))
+        self._clear(rows)
+        self._was_done[rows] = False
+        return obs, info
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        obs, rewards, terminated, truncated, info = self.env.step(actions)
+        done = np.asarray(terminated) | np.asarray(truncated)
+        # the sub-envs whose step this was (NEXT_STEP: not those that only reset)
+        stepped = np.ones(self.num_envs, dtype=np.bool_)
+        if not self._same_step:
+            stepped = ~self._was_done
+            self._was_done = done.copy()
+        final = info.get("final_info", {}) if self._same_step else {}
+
+        def value(key: str, default: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+            """The step's ``key`` per sub-env (the final step's where an episode just ended
+            in SAME_STEP mode) and where it exists."""
+            v = np.full(self.num_envs, default, dtype=np.float64)
+            has = np.zeros(self.num_envs, dtype=np.bool_)
+            for src, rows in ((info, ~done if final else stepped), (final, done)):
+                if key in src:
+                    mask = np.asarray(src.get(f"_{key}", np.ones(self.num_envs, bool))) & rows
+                    v[mask] = np.asarray(src[key], dtype=np.float64)[mask]
+                    has |= mask
+            return v, has & stepped
+
+        cost, has_cost = value("cost")
+        unsafe, _ = value("unsafe_physics_steps")
+        intervened, shielded = value("intervention")
+        pa, _ = value("intervention_pa")
+        self._cost[has_cost] += cost[has_cost]
+        self._unsafe[stepped] += unsafe[stepped].astype(np.int64)
+        self._steps[stepped] += 1
+        self._intervened[shielded] += intervened[shielded]
+        self._intervention_pa[shielded] += pa[shielded]
+        self._shielded |= shielded
+        if done.any():
+            steps = np.maximum(self._steps, 1)
+            values = {
+                "cost": self._cost.copy(),
+                "unsafe_physics_steps": self._unsafe.copy(),
+                "intervention_rate": self._intervened / steps,
+                "intervention_pa": self._intervention_pa / steps,
+            }
+            masks = {key: done.copy() for key in values}
+            masks["intervention_rate"] = done & self._shielded
+            masks["intervention_pa"] = done & self._shielded
+            episode = info.setdefault("episode", {})
+            for key, v in values.items():
+                if masks[key].any():
+                    episode[key] = np.where(masks[key], v, 0).astype(v.dtype)
+                    episode[f"_{key}"] = masks[key]
+            info["_episode"] = np.asarray(info.get("_episode", done)) | done
+            self._clear(done)
+        return obs, rewards, terminated, truncated, info
