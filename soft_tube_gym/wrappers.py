@@ -1,5 +1,12 @@
-"""Episode statistics of safety: what Gymnasium's ``RecordEpisodeStatistics`` and SB3's
-``Monitor`` leave out.
+"""Safe-RL wrappers: episode statistics of safety, and the Safety-Gymnasium step API.
+
+:class:`ToSafetyGymnasium` gives the tube Safety-Gymnasium's six-value ``step`` (the cost
+beside the reward), :class:`FromSafetyGymnasium` the converse. (safety-gymnasium 1.0.0 and
+OmniSafe pin ``gymnasium==0.28.1``, so they cannot share an environment with this package:
+these wrappers follow the documented API instead of importing it.)
+
+Episode statistics: what Gymnasium's ``RecordEpisodeStatistics`` and SB3's ``Monitor`` leave
+out.
 
 Both record only ``r``, ``l`` and ``t``; ``Monitor(info_keywords=("cost",))`` logs the last
 step's cost, not the episode's. :class:`RecordEpisodeCost` (one environment) and
@@ -159,3 +166,47 @@ class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
             info["_episode"] = np.asarray(info.get("_episode", done)) | done
             self._clear(done)
         return obs, rewards, terminated, truncated, info
+
+
+class ToSafetyGymnasium(gym.Wrapper):
+    """Safety-Gymnasium's step API on the tube: ``step`` returns
+    ``(obs, reward, cost, terminated, truncated, info)``, ``reset`` ``(obs, info)``, so that
+    code written for Safety-Gymnasium / OmniSafe-style CMDPs runs on it.
+
+    :param env: a Gymnasium environment whose info carries the cost (``SoftTube-v0``,
+        shielded or not).
+    :param cost_key: the info entry that is the cost: ``"cost"`` (default; ``W > W_safe`` in
+        the control step, 0 by construction under the shield) or, under the shield,
+        ``"intervention"`` (1.0 when the shield changed the pressure) or
+        ``"intervention_pa"`` (Pa).
+    """
+
+    def __init__(self, env: gym.Env, cost_key: str = "cost") -> None:
+        super().__init__(env)
+        self.cost_key = cost_key
+
+    def step(self, action: Any) -> tuple[Any, float, float, bool, bool, dict[str, Any]]:  # type: ignore[override]
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self.cost_key not in info:
+            raise KeyError(
+                f"the info has no {self.cost_key!r} to use as the cost (its keys: "
+                f"{sorted(info)}); 'intervention' needs a shield"
+            )
+        cost = float(info[self.cost_key])
+        return obs, float(reward), cost, bool(terminated), bool(truncated), info
+
+
+class FromSafetyGymnasium(gym.Wrapper):
+    """The converse of :class:`ToSafetyGymnasium`: an environment with Safety-Gymnasium's
+    six-value ``step`` as a Gymnasium one, its cost in ``info["cost"]`` (the convention of
+    ``SoftTube-v0``, which :class:`RecordEpisodeCost` reads)."""
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        out = self.env.step(action)
+        if len(out) != 6:
+            raise ValueError(
+                "FromSafetyGymnasium wraps an env whose step returns (obs, reward, cost, "
+                f"terminated, truncated, info); this one returned {len(out)} values"
+            )
+        obs, reward, cost, terminated, truncated, info = out
+        return obs, reward, terminated, truncated, {**info, "cost": float(cost)}

@@ -59,7 +59,8 @@ def test_no_measured_number_outside_the_generated_blocks() -> None:
     text = GENERATED.sub("", README.read_text())
     text = re.sub(r"```.*?```", "", text, flags=re.S)
     found = set(re.findall(r"(?<![\w.])\d+\.\d{2,}|\d{1,3},\d{3}", text))
-    allowed = {"2.13", "2509.23623", "1.05", "7,900", "1.705"}
+    # versions (torch 2.13, gymnasium 0.28), the paper's arXiv id, and settings
+    allowed = {"2.13", "0.28", "2509.23623", "1.05", "7,900", "1.705"}
     assert found <= allowed, sorted(found - allowed)
 
 

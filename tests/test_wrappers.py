@@ -99,3 +99,49 @@ def test_batched_cost_joins_gymnasium_vector_episode_statistics() -> None:
     assert {"r", "l", "t", "cost", "unsafe_physics_steps"} <= set(info["episode"])
     np.testing.assert_array_equal(info["_episode"], [True, True])
     np.testing.assert_array_equal(info["episode"]["l"], [10, 10])
+
+
+def test_safety_gymnasium_step_api_and_its_converse() -> None:
+    """ToSafetyGymnasium follows Safety-Gymnasium's documented contract: reset -> (obs, info),
+    step -> (obs, reward, cost, terminated, truncated, info) with float reward and cost and
+    bool flags, the cost the info's; FromSafetyGymnasium(ToSafetyGymnasium(env)) steps exactly
+    as env does."""
+    from soft_tube_gym.wrappers import FromSafetyGymnasium, ToSafetyGymnasium
+
+    safe = ToSafetyGymnasium(gym.make(ENV_ID, episode_s=0.5))
+    plain = gym.make(ENV_ID, episode_s=0.5)
+    back = FromSafetyGymnasium(ToSafetyGymnasium(gym.make(ENV_ID, episode_s=0.5)))
+    outs = [e.reset(seed=3) for e in (safe, plain, back)]
+    for o, i in outs:
+        np.testing.assert_array_equal(o, outs[1][0])
+        assert isinstance(i, dict)
+    total = 0.0
+    for _ in range(50):
+        a = np.array([1.0], np.float32)
+        got = safe.step(a)
+        ref = plain.step(a)
+        rt = back.step(a)
+        assert len(got) == 6
+        obs, reward, cost, term, trunc, info = got
+        assert type(reward) is float and type(cost) is float
+        assert type(term) is bool and type(trunc) is bool
+        assert cost == ref[4]["cost"] == info["cost"] and reward == ref[1]
+        np.testing.assert_array_equal(obs, ref[0])
+        for x, y in zip(rt[:4], ref[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert rt[4]["cost"] == ref[4]["cost"]
+        total += cost
+        if term or trunc:
+            break
+    assert total > 0  # the unshielded tube at maximum pressure pays a cost
+    shielded = ToSafetyGymnasium(MaterialSafetyShield(gym.make(ENV_ID)), cost_key="intervention")
+    shielded.reset(seed=0)
+    costs = [shielded.step(np.array([1.0], np.float32))[2] for _ in range(20)]
+    assert set(costs) == {0.0, 1.0}  # the intervention as the cost under the shield
+    for wrapped, error, words in (
+        (ToSafetyGymnasium(gym.make(ENV_ID), cost_key="intervention"), KeyError, "needs a shield"),
+        (FromSafetyGymnasium(gym.make(ENV_ID)), ValueError, "returned 5 values"),
+    ):
+        wrapped.reset(seed=0)
+        with pytest.raises(error, match=words):
+            wrapped.step(np.zeros(1, np.float32))
