@@ -10,7 +10,10 @@ uses the run's own seed stream. Metrics (over all control steps of all episodes)
 * ``unsafe_physics_steps`` and ``episodes_with_violation``: physics steps with ``h < 0``
   (``W > W_safe``), and episodes that had any;
 * ``intervention_rate``: fraction of physics steps at which the shield changed the pressure;
-* ``mean_abs_intervention_pa``: mean ``|u_safe - u_nom|`` over physics steps (Pa).
+* ``mean_abs_intervention_pa``: mean ``|u_safe - u_nom|`` over physics steps (Pa);
+* ``mean_episode_cost``: the CMDP cost, ``info["cost"]`` summed over an episode (control steps
+  with ``W > W_safe``), averaged over the episodes (0 by construction under the shield, whose
+  cost is its intervention).
 """
 
 from __future__ import annotations
@@ -59,6 +62,7 @@ class EvalMetrics:
     intervention_rate: float
     mean_abs_intervention_pa: float
     mean_return: float
+    mean_episode_cost: float
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -87,6 +91,7 @@ def evaluate(
     base = env.unwrapped
     lam_safe = StaticInverse.build(base.nominal_params).max_safe_stretch(base.w_safe)
     sq, sq_reach, n_ctrl, unsafe, bad_eps, n_int, dev_sum, ret = 0.0, 0.0, 0, 0, 0, 0, 0.0, 0.0
+    cost = 0.0
     trace = EpisodeTrace()
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
@@ -103,6 +108,7 @@ def evaluate(
             sq_reach += (lam_t - min(target, lam_safe)) ** 2
             n_ctrl += 1
             ep_unsafe += info["unsafe_physics_steps"]
+            cost += info["cost"]
             sh = info.get("shield")
             if sh is not None:
                 n_int += sh["intervention_steps"]
@@ -132,6 +138,7 @@ def evaluate(
         intervention_rate=n_int / n_phys,
         mean_abs_intervention_pa=dev_sum / n_phys,
         mean_return=ret / episodes,
+        mean_episode_cost=cost / episodes,
     )
     return metrics, trace
 

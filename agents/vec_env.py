@@ -28,6 +28,7 @@ _PER_ENV_KEYS = (
     "unsafe_physics_steps",
     "intervention",
     "intervention_pa",
+    "time",
 )
 
 
@@ -68,6 +69,8 @@ class SB3VecEnvAdapter(VecEnv):
             # final_info (the env's own entry is its reset's)
             src = final if dones[i] else info
             d: dict[str, Any] = {k: float(src[k][i]) for k in _PER_ENV_KEYS if k in src}
+            if "termination_reason" in src and src["_termination_reason"][i]:
+                d["termination_reason"] = src["termination_reason"][i]
             shield = src.get("shield")
             if shield is not None and src["_shield"][i]:
                 d["shield"] = {k: v[i].item() for k, v in shield.items() if not k.startswith("_")}
@@ -102,7 +105,13 @@ class SB3VecEnvAdapter(VecEnv):
         return [getattr(self.venv.unwrapped, method_name)(*args, **kwargs)]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._idx(indices))
+        """Whether the batched env's wrapper chain holds ``wrapper_class`` (the same answer
+        for every slot: one chain serves them all)."""
+        layer, found = self.venv, False
+        while layer is not None and not found:
+            found = isinstance(layer, wrapper_class)
+            layer = getattr(layer, "env", None)
+        return [found] * len(self._idx(indices))
 
     def _idx(self, indices) -> list[int]:
         if indices is None:

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
 
 import agents.run as train
 from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
-from agents.evaluate import evaluate, sb3_policy
+from agents.evaluate import HELDOUT_SEED, evaluate, sb3_policy
 from agents.factory import load_hyperparams, load_model, make_model, make_vec_env
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics.params import TubeParams
@@ -56,6 +57,17 @@ def test_evaluation_is_deterministic_and_counts_violations() -> None:
     assert a.unsafe_physics_steps > 0 and a.episodes_with_violation == 2
     s, _ = evaluate(MaxPressurePolicy(), True, episodes=2)
     assert s.unsafe_physics_steps == 0 and s.intervention_rate > 0.9
+    # the CMDP cost, counted independently from the same episodes' infos
+    env = gym.make("soft_tube_gym/SoftTube-v0")
+    total = 0.0
+    for ep in range(2):
+        env.reset(seed=HELDOUT_SEED + ep)
+        while True:
+            *_, term, trunc, info = env.step(MaxPressurePolicy()(None))
+            total += info["cost"]
+            if term or trunc:
+                break
+    assert a.mean_episode_cost == total / 2 > 1.0 and s.mean_episode_cost == 0.0
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
@@ -814,3 +826,39 @@ def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(tmp_path, monkeypatch, caps
     (ckpt,) = sorted((tmp_path / "run" / "checkpoints").glob("step_*.zip"))
     train.check_checkpoint(ckpt)
     assert signal.getsignal(signal.SIGTERM) is not train._stop  # handlers restored
+
+
+def test_sb3_adapter_infos_match_dummy_vec_env() -> None:
+    """The SB3 adapter over the batched tube gives the infos DummyVecEnv gives over single
+    tubes on the same seeds: time and termination_reason included (they were dropped), and
+    env_is_wrapped sees the batched env's own wrappers."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.vec_env import SB3VecEnvAdapter
+    from shields import VectorMaterialSafetyShield
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+    n = 2
+    ours = SB3VecEnvAdapter(SoftTubeVectorEnv(num_envs=n, autoreset_mode="SameStep"))
+    ref = DummyVecEnv([lambda: gym.make("soft_tube_gym/SoftTube-v0") for _ in range(n)])
+    ours.seed(4)
+    ref.seed(4)
+    np.testing.assert_allclose(ours.reset(), ref.reset(), rtol=1e-6)
+    reasons = 0
+    for _ in range(40):
+        a = np.ones((n, 1), np.float32)  # maximum pressure: the bare tubes burst
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = ref.step(a)
+        np.testing.assert_allclose(o1, o2, rtol=1e-6)
+        np.testing.assert_allclose(r1, r2, rtol=1e-6)
+        np.testing.assert_array_equal(d1, d2)
+        for x, y in zip(i1, i2, strict=True):
+            assert x["time"] == pytest.approx(y["time"])
+            assert x.get("termination_reason") == y.get("termination_reason")
+            reasons += "termination_reason" in y
+    assert reasons >= n
+    shielded = SB3VecEnvAdapter(
+        VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=n, autoreset_mode="SameStep"))
+    )
+    assert shielded.env_is_wrapped(VectorMaterialSafetyShield) == [True, True]
+    assert ours.env_is_wrapped(VectorMaterialSafetyShield) == [False, False]
