@@ -43,7 +43,8 @@ class SB3VecEnvAdapter(VecEnv):
         if mode != AutoresetMode.SAME_STEP:
             raise ValueError(
                 f"SB3VecEnvAdapter needs autoreset_mode=SAME_STEP, got {mode!r}; create the env "
-                "with gym.make_vec(..., vector_kwargs={'autoreset_mode': 'SameStep'}) or "
+                "with gym.make_vec(..., vectorization_mode='vector_entry_point', "
+                "autoreset_mode='SameStep') or "
                 "SoftTubeVectorEnv(..., autoreset_mode=AutoresetMode.SAME_STEP)"
             )
         self.venv = env
@@ -95,14 +96,31 @@ class SB3VecEnvAdapter(VecEnv):
         self._seed = seed
         return [None if seed is None else seed + i for i in range(self.num_envs)]
 
+    #: Single-env attribute names and the batched env's per-tube arrays that hold them.
+    _PER_TUBE = {"state": "states"}
+
+    def _per_slot(self, value: Any, indices) -> list[Any]:
+        """``value`` for each slot: row ``i`` of a per-tube array (first axis ``num_envs``),
+        else the same (shared) value in every slot, as ``DummyVecEnv`` would list it."""
+        idx = self._idx(indices)
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == self.num_envs:
+            return [value[i].copy() for i in idx]
+        return [value for _ in idx]
+
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self.venv.unwrapped, attr_name)] * len(self._idx(indices))
+        """The attribute of each slot's tube (``state`` reads the batched ``states``)."""
+        base = self.venv.unwrapped
+        if attr_name == "target":
+            return self._per_slot(base._current_targets().astype(np.float64), indices)
+        return self._per_slot(getattr(base, self._PER_TUBE.get(attr_name, attr_name)), indices)
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
         setattr(self.venv.unwrapped, attr_name, value)
 
     def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        return [getattr(self.venv.unwrapped, method_name)(*args, **kwargs)]
+        """The method, run once on the batched env (one call serves every tube), its result
+        listed per slot as :meth:`get_attr` lists values."""
+        return self._per_slot(getattr(self.venv.unwrapped, method_name)(*args, **kwargs), indices)
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         """Whether the batched env's wrapper chain holds ``wrapper_class`` (the same answer

@@ -862,3 +862,30 @@ def test_sb3_adapter_infos_match_dummy_vec_env() -> None:
     )
     assert shielded.env_is_wrapped(VectorMaterialSafetyShield) == [True, True]
     assert ours.env_is_wrapped(VectorMaterialSafetyShield) == [False, False]
+
+
+def test_sb3_adapter_get_attr_and_env_method_per_slot() -> None:
+    """get_attr and env_method list one entry per slot, as DummyVecEnv does over single tubes
+    on the same seeds: shared values in every slot, a tube's own state and target in its own
+    (get_attr copied the batched attribute into every slot; env_method returned one result)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.vec_env import SB3VecEnvAdapter
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+    n = 3
+    ours = SB3VecEnvAdapter(SoftTubeVectorEnv(num_envs=n, autoreset_mode="SameStep"))
+    ref = DummyVecEnv([lambda: gym.make("soft_tube_gym/SoftTube-v0") for _ in range(n)])
+    for env in (ours, ref):
+        env.seed(7)
+        env.reset()
+        for _ in range(5):
+            env.step(np.full((n, 1), 0.5, np.float32))
+    for name in ("w_safe", "substeps", "pressure_range", "max_episode_steps"):
+        assert ours.get_attr(name) == ref.get_attr(name), name
+    for name in ("state", "target"):
+        for x, y in zip(ours.get_attr(name), ref.get_attr(name), strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-9)
+    assert ours.get_attr("w_safe", indices=[1, 2]) == ref.get_attr("w_safe", indices=[1, 2])
+    assert ours.env_method("close", indices=[0, 2]) == ref.env_method("close", indices=[0, 2])
+    assert ours.env_method("close") == ref.env_method("close") == [None] * n
