@@ -54,7 +54,6 @@ from agents.factory import (
 )
 from agents.progress import TrainingProgress, planned_steps
 from agents.tune_pid import tuned_pid
-from soft_tube_gym.cli import program as entry_point_name
 from soft_tube_gym.envs.config import SoftTubeConfig
 
 
@@ -174,10 +173,11 @@ def program() -> str:
     """The command the user ran: ``soft-tube-train``, ``python -m agents.run`` or (from a
     checkout, and by default) ``python train.py``; errors and hints start with it."""
     launched = Path(sys.argv[0] if sys.argv else "")
+    if launched.name == "soft-tube-train":
+        return "soft-tube-train"
     if launched.name == "run.py" and launched.parent.name == "agents":
         return "python -m agents.run"
-    name = entry_point_name("soft-tube-train", "agents.run")
-    return name if name == "soft-tube-train" else "python train.py"
+    return "python train.py"
 
 
 def _prog() -> str:

@@ -159,8 +159,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     * ``physics_dt_s`` (``1e-4``): the RK4 step, s.
     * ``control_period_s`` (``0.01``): time per action, s (a whole multiple of
       ``physics_dt_s``).
-    * ``episode_s`` (``3.0``): the episode's length, s: the only source of the horizon
-      (``episode_s / control_period_s`` control steps, 300 by default). The environment
+    * ``episode_s`` (``3.0``): the episode's length, s, a whole number of control periods:
+      the only source of the horizon (``episode_s / control_period_s`` control steps, 300 by
+      default). The environment
       truncates there itself and the termination penalty counts the steps left to it; the
       registration sets no ``max_episode_steps`` of its own. (A ``max_episode_steps`` passed
       to ``gym.make`` adds Gymnasium's ``TimeLimit`` on top, which can only end episodes
