@@ -42,11 +42,15 @@ class SafetyMonitor(BaseCallback):
     and ``rollout/ep_intervention_pa_mean`` (from ``info["intervention"]`` and
     ``info["intervention_pa"]``). Works with any SB3 model on ``SoftTube-v0`` (shielded or not).
 
-    :param substeps: physics steps per control step of the environment.
+    :param substeps: physics steps per control step of the environment; ``None`` reads it
+        from the training env's ``substeps`` attribute when training starts (as rl-zoo3 builds
+        the callback from a name in its config, with no arguments).
     :param log_every: control steps (summed over environments) between history samples.
     """
 
-    def __init__(self, substeps: int, log_every: int = 1000, verbose: int = 0) -> None:
+    def __init__(
+        self, substeps: int | None = None, log_every: int = 1000, verbose: int = 0
+    ) -> None:
         super().__init__(verbose)
         self.substeps = substeps
         self.log_every = log_every
@@ -58,6 +62,8 @@ class SafetyMonitor(BaseCallback):
         self._next_log = 0
 
     def _on_training_start(self) -> None:
+        if self.substeps is None:
+            self.substeps = int(self.training_env.get_attr("substeps", [0])[0])
         if self._ret is None:  # not restored from a checkpoint
             n = self.training_env.num_envs
             self._ret, self._sq, self._len = np.zeros(n), np.zeros(n), np.zeros(n)

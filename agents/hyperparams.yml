@@ -1,6 +1,8 @@
 # Default hyperparameters for SoftTube-v0, in the style of rl-baselines3-zoo.
 # Keys are passed to the SB3 constructor; `n_envs` is the number of batched tubes and
 # `policy_kwargs` is evaluated from this YAML as a plain mapping (no Python code is run).
+# agents/zoo/*.yml (rl-zoo3) are generated from this file: run `python -m agents.rl_zoo` after
+# editing it (tests/test_rl_zoo.py fails while they differ).
 # Chosen by short searches on the tuning targets (seeds 0-2), see the README section "Agents and results".
 ppo:
   n_envs: 8

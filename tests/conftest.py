@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 import os
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -18,3 +20,16 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def require_extra(module: str, extra: str) -> ModuleType:
+    """Import ``module`` of the optional extra ``extra``, or skip the calling test module.
+
+    Where ``SOFT_TUBE_REQUIRE_EXTRAS`` is set (``.ci/run`` sets it, having installed every
+    extra) a missing module fails instead: CI never passes by skipping.
+    """
+    if os.environ.get("SOFT_TUBE_REQUIRE_EXTRAS"):
+        return importlib.import_module(module)
+    return pytest.importorskip(
+        module, reason=f"the {extra} extra (pip install -e '.[{extra}]') is not installed"
+    )

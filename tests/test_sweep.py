@@ -6,8 +6,9 @@ import csv
 
 import pytest
 import yaml
+from conftest import require_extra
 
-pytest.importorskip("ray", reason="the sweep extra (pip install -e '.[sweep]') is not installed")
+require_extra("ray", "sweep")
 
 from agents import sweep  # noqa: E402
 
