@@ -101,7 +101,8 @@ class SafetyMonitor(BaseCallback):
             if sh is not None:
                 h.intervention_steps += int(sh["intervention_steps"])
                 h.h_min = min(h.h_min, float(sh["h_min"]))
-            self._ret[i] += float(rewards[i])
+            # the true reward (PPOLagrangian trains on a penalised one, and keeps this one)
+            self._ret[i] += float(info.get("unpenalized_reward", rewards[i]))
             self._sq[i] += float(info.get("tracking_error", 0.0)) ** 2
             self._len[i] += 1
             ep = self._ep[i]

@@ -73,7 +73,14 @@ def live_state(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:
 
 
 #: Model attributes that change during a rollout or an update (besides the parameters).
-_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "ep_info_buffer", "ep_success_buffer")
+_COUNTERS = (
+    "num_timesteps",
+    "_n_updates",
+    "_episode_num",
+    "ep_info_buffer",
+    "ep_success_buffer",
+    "lagrange_multiplier",  # PPOLagrangian's (updated after each rollout's gradient steps)
+)
 
 
 def take_snapshot(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,8 +38,12 @@ def shield_keys() -> set[str]:
 class TrainConfig:
     """Everything one ``train.py`` run needs.
 
-    :param algo: ``ppo``, ``sac`` or ``td3``.
-    :param shield: train (and evaluate) with the material-safety shield.
+    :param algo: ``ppo``, ``sac``, ``td3``, or ``ppo-lag`` (PPO-Lagrangian, the constrained-RL
+        baseline: PPO on the bare tube with its episode cost as a constraint).
+    :param shield: train (and evaluate) with the material-safety shield; unset: on, except for
+        ppo-lag, which trains on the bare tube (under the shield its cost is 0).
+    :param cost_limit: ppo-lag only: the budget of the episode cost (control steps with a
+        violation per episode) that the Lagrange multiplier enforces; unset: 0.
     :param total_steps: training budget in control steps (summed over environments).
     :param seed: seed of the model and of the training environments.
     :param n_envs: batched tubes; ``None`` takes the algorithm's default from hyperparams.yml.
@@ -64,7 +69,8 @@ class TrainConfig:
     """
 
     algo: str = "ppo"
-    shield: bool = True
+    shield: bool | None = None
+    cost_limit: float | None = None
     total_steps: int = 300_000
     seed: int = 0
     n_envs: int | None = None
@@ -98,8 +104,28 @@ class TrainConfig:
             raise ConfigError(
                 f"n_envs={self.n_envs!r} and hyperparams.n_envs={given!r} disagree: give one"
             )
-        if self.store_executed_action and self.algo == "ppo":
-            raise ConfigError("store_executed_action applies to sac and td3 only, not ppo")
+        if self.store_executed_action and self.algo in ("ppo", "ppo-lag"):
+            raise ConfigError(f"store_executed_action applies to sac and td3 only, not {self.algo}")
+        lagrangian = self.algo == "ppo-lag"
+        if self.shield is None:
+            self.shield = not lagrangian
+        if not isinstance(self.shield, bool):
+            raise ConfigError(f"shield must be true or false, got {self.shield!r}")
+        if lagrangian and self.shield:
+            raise ConfigError(
+                "ppo-lag constrains the bare tube's cost (info['cost']), which the shield keeps "
+                "at 0: it trains without the shield (drop --shield / shield: true)"
+            )
+        if self.cost_limit is not None and not lagrangian:
+            raise ConfigError(
+                f"cost_limit applies to ppo-lag only, not {self.algo} (got {self.cost_limit!r})"
+            )
+        if lagrangian:
+            limit = 0.0 if self.cost_limit is None else self.cost_limit
+            ok = isinstance(limit, int | float) and not isinstance(limit, bool)
+            if not ok or not math.isfinite(limit) or limit < 0:
+                raise ConfigError(f"cost_limit must be a finite number >= 0, got {limit!r}")
+            self.cost_limit = float(limit)
         if not isinstance(self.intervention_penalty, int | float) or self.intervention_penalty < 0:
             raise ConfigError(
                 f"intervention_penalty must be a number >= 0, got {self.intervention_penalty!r}"
@@ -212,6 +238,12 @@ def _default(f: dataclasses.Field) -> Any:
     return f.default if f.default is not dataclasses.MISSING else f.default_factory()
 
 
+def _default_text(f: dataclasses.Field, meaning: str) -> str:
+    """`` (default: X)``, or nothing where the meaning says what unset means."""
+    value = _default(f)
+    return "" if value is None and "unset:" in meaning else f" (default: {value!s})"
+
+
 def config_reference() -> str:
     """Every key of a ``train.py`` config file, with its default and meaning (for ``--help``)."""
     import textwrap
@@ -219,7 +251,7 @@ def config_reference() -> str:
     meaning = _meanings()
     lines = ["config file keys (YAML; flags override the file):"]
     for f in dataclasses.fields(TrainConfig):
-        text = f"{f.name} (default {_default(f)!s}): {meaning.get(f.name, '')}"
+        text = f"{f.name}{_default_text(f, meaning.get(f.name, ''))}: {meaning.get(f.name, '')}"
         lines += textwrap.wrap(text, 96, initial_indent="  ", subsequent_indent="      ")
     lines += [
         "",
@@ -238,6 +270,7 @@ _FLAG_TYPES: dict[str, type] = {
     "str": str,
     "int": int,
     "int | None": int,
+    "float | None": float,
     "float": float,
     "Path": Path,
     "Path | None": Path,
@@ -252,8 +285,8 @@ def add_config_flags(ap: argparse.ArgumentParser) -> None:
     meaning = _meanings()
     for f in dataclasses.fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
-        text = f"{meaning[f.name]} (default: {_default(f)!s})".replace("%", "%%")
-        if f.type == "bool":
+        text = f"{meaning[f.name]}{_default_text(f, meaning[f.name])}".replace("%", "%%")
+        if f.type in ("bool", "bool | None"):
             ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=text)
         elif f.type in _FLAG_TYPES:
             choices = ALGOS if f.name == "algo" else None

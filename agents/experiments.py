@@ -3,6 +3,9 @@
 ``python -m agents.experiments --out results/experiments [--seeds 0 1 2] [--algos ppo sac td3]
 [--jobs 2] [--ablation]``
 
+``--algos ppo ppo-lag --cost-limits 0 10`` compares shielded PPO with PPO-Lagrangian (which
+trains on the bare tube) at each cost limit: the README's constrained-RL table.
+
 Each run is a ``train.py`` process (``python -m agents.run``; shielded, with the unshielded
 comparison), so the numbers are exactly what ``train.py`` reports. Finished runs (with a
 ``metrics.json``) are skipped, so an interrupted sweep resumes. Writes ``summary.csv``,
@@ -25,7 +28,7 @@ import numpy as np
 import yaml
 
 #: Training budgets in control steps (chosen to fit the 2-core machine; see the README).
-STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000}
+STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000, "ppo-lag": 300_000}
 #: The ablations: SAC/TD3 with the executed action in the replay buffer,
 #: and with an intervention penalty.
 ABLATIONS = {
@@ -77,6 +80,7 @@ SUMMARY_KEYS = (
     "train_violation_steps",
     "intervention_rate",
     "mean_abs_intervention_pa",
+    "mean_episode_cost",
     "train_wall_s",
 )
 #: The columns of ``summary.csv``.
@@ -189,31 +193,22 @@ def summarise(
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m agents.experiments",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    ap.add_argument("--out", type=Path, default=Path("results/experiments"))
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--ablation", action="store_true", help="also run the SAC/TD3 ablations")
-    ap.add_argument(
-        "--ablation-algos",
-        nargs="+",
-        default=["sac", "td3"],
-        help="which off-policy algorithms the ablations cover",
-    )
-    ap.add_argument("--eval-episodes", type=int, default=20)
-    ap.add_argument("--scale", type=float, default=1.0, help="multiply every training budget")
-    ap.add_argument("--json", type=Path, default=None, help="also write summary.json here")
-    args = ap.parse_args(argv)
-    commit = git_commit()  # of the code that runs, read before the runs start
+def plan(args: argparse.Namespace) -> list[tuple[str, Path, dict]]:
+    """The runs of ``args``: (group suffix, run folder, ``train.py`` config) each."""
     jobs: list[tuple[str, Path, dict]] = []
     for algo in args.algos:
         for seed in args.seeds:
+            if algo == "ppo-lag":  # trains on the bare tube: no shield, no comparison
+                for d in args.cost_limits:
+                    cfg = {
+                        "algo": algo,
+                        "seed": seed,
+                        "cost_limit": d,
+                        "total_steps": int(STEPS[algo] * args.scale),
+                        "eval_episodes": args.eval_episodes,
+                    }
+                    jobs.append((f" [cost limit {d:g}]", args.out / f"{algo}-d{d:g}-s{seed}", cfg))
+                continue
             base = {
                 "algo": algo,
                 "seed": seed,
@@ -231,6 +226,44 @@ def main(argv: list[str] | None = None) -> int:
                             {**base, **extra, "compare_unshielded": False},
                         )
                     )
+    return jobs
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m agents.experiments",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--out", type=Path, default=Path("results/experiments"))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--ablation", action="store_true", help="also run the SAC/TD3 ablations")
+    ap.add_argument(
+        "--ablation-algos",
+        nargs="+",
+        default=["sac", "td3"],
+        help="which off-policy algorithms the ablations cover",
+    )
+    ap.add_argument(
+        "--cost-limits",
+        type=float,
+        nargs="+",
+        default=[0.0],
+        help="ppo-lag: one run per seed at each cost limit (episode cost, control steps)",
+    )
+    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--scale", type=float, default=1.0, help="multiply every training budget")
+    ap.add_argument("--json", type=Path, default=None, help="also write summary.json here")
+    args = ap.parse_args(argv)
+    commit = git_commit()  # of the code that runs, read before the runs start
+    bad = sorted(set(args.algos) - set(STEPS))
+    if bad:
+        ap.error(f"unknown --algos {bad}; choose from {sorted(STEPS)}")
+    if any(not d >= 0 for d in args.cost_limits):
+        ap.error(f"--cost-limits must be numbers >= 0, got {args.cost_limits}")
+    jobs = plan(args)
     with ThreadPoolExecutor(args.jobs) as pool:
         done = list(pool.map(lambda j: (j[0], run_one(j[1], j[2])), jobs))
     groups: dict[str, list[Path]] = {}
@@ -243,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         "budgets": {a: int(STEPS[a] * args.scale) for a in args.algos},
         "eval_episodes": args.eval_episodes,
         "jobs": args.jobs,
+        **({"cost_limits": args.cost_limits} if "ppo-lag" in args.algos else {}),
     }
     summarise(groups, args.out, args.json, meta)
     return 0

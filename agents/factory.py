@@ -17,11 +17,21 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.keys import check_keys
+from agents.lagrangian import PPOLagrangian
 from agents.vec_env import SB3VecEnvAdapter, StatefulVecMonitor
 from shields.wrapper import VectorMaterialSafetyShield
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
-ALGOS = ("ppo", "sac", "td3")
+ALGOS = ("ppo", "sac", "td3", "ppo-lag")
+#: How results name each algorithm (``ppo-lag``: :class:`agents.lagrangian.PPOLagrangian`).
+LABELS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3", "ppo-lag": "PPO-Lagrangian"}
+#: The SB3 class of each algorithm.
+CLASSES: dict[str, type[BaseAlgorithm]] = {
+    "ppo": PPO,
+    "sac": SAC,
+    "td3": TD3,
+    "ppo-lag": PPOLagrangian,
+}
 
 
 def load_hyperparams(algo: str, path: Path | None = None) -> dict[str, Any]:
@@ -84,6 +94,8 @@ class TD3Executed(_ExecutedActionMixin, TD3):
     """TD3 storing the shield's executed action."""
 
 
+#: Constructor arguments of ppo-lag that train.py sets itself from the config.
+SET_BY_CONFIG = {"cost_limit": "is the config's top-level cost_limit (--cost-limit)"}
 #: Keys of hyperparams.yml that are not SB3 constructor arguments.
 EXTRA_KEYS = ("policy", "n_envs", "action_noise_std")
 #: Constructor arguments that train.py sets itself, and where to set them instead.
@@ -103,6 +115,8 @@ _VALUES: dict[str, tuple[Any, str]] = {
     "learning_rate": (lambda v: _num(v) and v > 0, "a number > 0"),
     "clip_range": (lambda v: _num(v) and v > 0, "a number > 0"),
     "action_noise_std": (lambda v: _num(v) and v >= 0, "a number >= 0"),
+    "lagrange_lr": (lambda v: _num(v) and v > 0, "a number > 0"),
+    "lagrange_init": (lambda v: _num(v) and v >= 0, "a number >= 0"),
     "learning_starts": (lambda v: _int(v) and v >= 0, "an integer >= 0"),
     **{
         k: (lambda v: _int(v) and v >= 1, "an integer >= 1")
@@ -125,15 +139,17 @@ def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     closest valid one and all of them."""
     import inspect
 
-    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
-    if algo not in classes:
+    if algo not in CLASSES:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    params = inspect.signature(classes[algo].__init__).parameters
-    valid = {k for k in params if not k.startswith("_")} - {"self", "env"} - set(SET_BY_TRAIN)
-    valid |= set(EXTRA_KEYS)
-    if algo == "ppo":
+    params = set(inspect.signature(CLASSES[algo].__init__).parameters)
+    if algo == "ppo-lag":  # PPOLagrangian passes PPO's own arguments on as **kwargs
+        params |= set(inspect.signature(PPO.__init__).parameters)
+    valid = {k for k in params if not k.startswith("_")} - {"self", "env", "kwargs"}
+    valid = (valid - set(SET_BY_TRAIN) - set(SET_BY_CONFIG)) | set(EXTRA_KEYS)
+    if algo in ("ppo", "ppo-lag"):
         valid.discard("action_noise_std")  # PPO explores through its Gaussian policy
     hints = {k: f"is set by train.py ({why})" for k, why in SET_BY_TRAIN.items()}
+    hints.update(SET_BY_CONFIG)
     check_keys(f"hyperparams of {algo}", hyperparams, valid, hints)
     for key in hyperparams:
         if key in _VALUES and not _VALUES[key][0](hyperparams[key]):
@@ -156,10 +172,10 @@ def make_model(
     hp.pop("n_envs", None)
     policy = hp.pop("policy", "MlpPolicy")
     noise_std = hp.pop("action_noise_std", None)
-    if algo == "ppo":
+    if algo in ("ppo", "ppo-lag"):
         if store_executed_action:
-            raise ValueError("store_executed_action applies to sac and td3 only, not ppo")
-        cls: type[BaseAlgorithm] = PPO
+            raise ValueError(f"store_executed_action applies to sac and td3 only, not {algo}")
+        cls: type[BaseAlgorithm] = CLASSES[algo]
     elif algo == "sac":
         cls = SACExecuted if store_executed_action else SAC
     elif algo == "td3":
@@ -167,8 +183,8 @@ def make_model(
     else:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     if noise_std is not None:  # SAC or TD3 (check_hyperparams refuses it for PPO)
-        if algo == "ppo":
-            raise ValueError("hyperparams: action_noise_std applies to sac and td3, not ppo")
+        if algo in ("ppo", "ppo-lag"):
+            raise ValueError(f"hyperparams: action_noise_std applies to sac and td3, not {algo}")
         hp["action_noise"] = NormalActionNoise(np.zeros(1), np.full(1, float(noise_std)))
     model = cls(
         policy, env, seed=seed, tensorboard_log=tensorboard_log, device="cpu", verbose=0, **hp
@@ -190,12 +206,12 @@ def load_model(
     ``store_executed_action`` (SAC, TD3) loads the variant that stores the shield's executed
     action, as :func:`make_model` built it: a resumed run keeps the original's option.
     """
-    classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    classes = CLASSES
     if algo not in classes:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     if store_executed_action:
-        if algo == "ppo":
-            raise ValueError("store_executed_action applies to sac and td3 only, not ppo")
+        if algo in ("ppo", "ppo-lag"):
+            raise ValueError(f"store_executed_action applies to sac and td3 only, not {algo}")
         classes = {"sac": SACExecuted, "td3": TD3Executed}
     model = classes[algo].load(path, env=env, device="cpu")
     if store_executed_action:

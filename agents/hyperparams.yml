@@ -4,7 +4,7 @@
 # agents/zoo/*.yml (rl-zoo3) are generated from this file: run `python -m agents.rl_zoo` after
 # editing it (tests/test_rl_zoo.py fails while they differ).
 # Chosen by short searches on the tuning targets (seeds 0-2), see the README section "Agents and results".
-ppo:
+ppo: &ppo
   n_envs: 8
   policy: MlpPolicy
   n_steps: 256
@@ -19,6 +19,14 @@ ppo:
   policy_kwargs:
     net_arch: [64, 64]
     log_std_init: -0.5
+# PPO-Lagrangian (agents/lagrangian.py): PPO's settings, plus the multiplier's ascent step per
+# unit of episode cost and its start; the cost limit is the config's cost_limit (--cost-limit).
+# lagrange_lr: of 0.01 and 0.002 (seed 0, cost limit 10), 0.002 tracked better (RMSE vs reachable
+# 0.091 against 0.106) for about the same violations in training (1.17 M against 1.11 M).
+ppo-lag:
+  <<: *ppo
+  lagrange_lr: 0.002
+  lagrange_init: 0.0
 sac:
   n_envs: 1
   policy: MlpPolicy

@@ -31,8 +31,10 @@ from typing import Any
 import yaml
 
 from agents.config import TrainConfig
-from agents.factory import ALGOS, load_hyperparams
+from agents.factory import load_hyperparams
 
+#: The algorithms rl-zoo3 itself knows (it has no PPO-Lagrangian).
+ZOO_ALGOS = ("ppo", "sac", "td3")
 #: The environment ids each file configures.
 ENV_IDS = ("soft_tube_gym/SoftTubeShielded-v0", "soft_tube_gym/SoftTube-v0")
 #: Where the files ship, next to this module.
@@ -72,7 +74,7 @@ def write(folder: Path) -> list[Path]:
     """Write ``ppo.yml``, ``sac.yml`` and ``td3.yml`` into ``folder``; returns their paths."""
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
-    for algo in ALGOS:
+    for algo in ZOO_ALGOS:
         path = folder / f"{algo}.yml"
         path.write_text(zoo_file(algo))
         paths.append(path)
@@ -83,7 +85,7 @@ def stale(folder: Path = SHIPPED) -> list[str]:
     """The files of ``folder`` that are missing or differ from :func:`zoo_file`."""
     return [
         algo
-        for algo in ALGOS
+        for algo in ZOO_ALGOS
         if not (folder / f"{algo}.yml").is_file()
         or (folder / f"{algo}.yml").read_text() != zoo_file(algo)
     ]

@@ -46,6 +46,7 @@ from agents.checkpoint import (
 from agents.config import ConfigError, TrainConfig, parse_args, run_folder
 from agents.evaluate import evaluate, sb3_policy
 from agents.factory import (
+    LABELS,
     check_hyperparams,
     load_hyperparams,
     load_model,
@@ -57,10 +58,28 @@ from agents.tune_pid import tuned_pid
 from soft_tube_gym.envs.config import SoftTubeConfig
 
 
-def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingHistory, float]:
-    """Train one agent (shielded or not) into ``out``; returns model, history, wall time."""
+def hyperparams(cfg: TrainConfig) -> dict[str, Any]:
+    """The algorithm's defaults with the config's overrides (checked: unknown keys refused)."""
     hp = load_hyperparams(cfg.algo)
     hp.update(cfg.hyperparams)
+    check_hyperparams(cfg.algo, hp)
+    return hp
+
+
+def model_kwargs(cfg: TrainConfig, hp: dict[str, Any]) -> dict[str, Any]:
+    """The constructor arguments of the model: ``hp``, and ppo-lag's ``cost_limit``."""
+    extra = {"cost_limit": cfg.cost_limit} if cfg.algo == "ppo-lag" else {}
+    return {**{k: v for k, v in hp.items() if k != "n_envs"}, **extra}
+
+
+def label_of(cfg: TrainConfig, shield: bool) -> str:
+    """The name of a trained agent in the results (``PPO shielded``)."""
+    return f"{LABELS[cfg.algo]} {'shielded' if shield else 'unshielded'}"
+
+
+def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingHistory, float]:
+    """Train one agent (shielded or not) into ``out``; returns model, history, wall time."""
+    hp = hyperparams(cfg)
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
     env = make_vec_env(
         n_envs,
@@ -93,14 +112,14 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
             cfg.algo,
             env,
             cfg.seed,
-            hp,
+            model_kwargs(cfg, hp),
             tensorboard_log=str(out / "tb"),
             store_executed_action=cfg.store_executed_action,
             pressure_range=env_cfg.pressure_range_pa,
         )
         reset = True
     remaining = cfg.total_steps - model.num_timesteps
-    label = f"{cfg.algo.upper()} {'shielded' if shield else 'unshielded'}"
+    label = label_of(cfg, shield)
     if remaining <= 0:
         print(
             f"[train] {label}: the checkpoint is at {model.num_timesteps:,} steps, at or beyond "
@@ -203,9 +222,7 @@ def preflight(cfg: TrainConfig) -> None:
     env_cfg = SoftTubeConfig(**cfg.env)
     inverse = StaticInverse.build(env_cfg.params)
     tuned_pid(env_cfg, inverse)
-    hp = load_hyperparams(cfg.algo)
-    hp.update(cfg.hyperparams)
-    check_hyperparams(cfg.algo, hp)
+    hp = hyperparams(cfg)
     kwargs = {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty}
     env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None)
     try:
@@ -213,7 +230,7 @@ def preflight(cfg: TrainConfig) -> None:
             cfg.algo,
             env,
             cfg.seed,
-            {k: v for k, v in hp.items() if k != "n_envs"},
+            model_kwargs(cfg, hp),
             store_executed_action=cfg.store_executed_action,
             pressure_range=env_cfg.pressure_range_pa,
         )
@@ -253,7 +270,7 @@ def evaluate_all(
     m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
     metrics[label] = with_training(label, m)
     if other is not None:
-        ol = f"{cfg.algo.upper()} unshielded"
+        ol = label_of(cfg, False)
         metrics[ol] = with_training(ol, evaluate(sb3_policy(other), shield=False, **kw)[0])
     pid = tuned_pid(SoftTubeConfig(**cfg.env))
     metrics["PID + feedforward, shielded"] = evaluate(pid, True, reset_policy=pid.reset, **kw)[
@@ -362,7 +379,7 @@ def run(argv: list[str] | None = None) -> int:
 
     # 3. train the agent, and the same agent without the shield for comparison --------------
     # (a checkpoint under OUT/unshielded/ resumes the comparison: the main run is complete)
-    label = f"{cfg.algo.upper()} {'shielded' if cfg.shield else 'unshielded'}"
+    label = label_of(cfg, cfg.shield)
     comparison = cfg.shield and cfg.compare_unshielded
     # (a comparison checkpoint resumes only into its own run folder, checked above)
     resume_comparison = comparison and cfg.resume is not None and _is_comparison(cfg.resume)
@@ -377,7 +394,7 @@ def run(argv: list[str] | None = None) -> int:
         walls = {label: wall}
         other = None
         if comparison:
-            olabel = f"{cfg.algo.upper()} unshielded"
+            olabel = label_of(cfg, False)
             folder = out / "unshielded"
             if finished and not missing_finished_files(folder):
                 print(f"[train] {olabel} (comparison): complete in {folder}, kept")

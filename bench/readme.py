@@ -204,6 +204,56 @@ def agents() -> str:
     return "\n".join(lines) + "\n"
 
 
+def constrained() -> str:
+    """Shielded PPO against PPO-Lagrangian on the bare tube (``constrained.json``)."""
+    d = _load("constrained.json")
+    rows = d["rows"]
+    lag = [n for n in rows if n.startswith("PPO-Lagrangian")]
+    shielded, bare = "PPO shielded", "PPO unshielded"
+    limits = ", ".join(f"{c:g}" for c in d.get("cost_limits", []))
+    lines = [
+        f"Produced by `{d['command']}` at commit {d['commit']} "
+        f"(`docs/results/constrained.json`): {d['budgets']['ppo']:,} control steps each; seeds "
+        f"{', '.join(map(str, d['seeds']))}; PPO-Lagrangian at cost limits {limits} (episode "
+        f"cost: control steps with a violation per 300-step episode); {d['eval_episodes']} "
+        f"held-out episodes; {d['jobs']} runs sharing the 2 cores.",
+        "",
+        render_table(rows).rstrip("\n"),
+        "",
+    ]
+
+    def mean_std(name: str, key: str, fmt: str) -> str:
+        v = rows[name][key]
+        spread = f" ± {sample_std(v):{fmt}}" if len(v) > 1 else ""
+        return f"{np.mean(v):{fmt}}{spread}"
+
+    train_s = sum(rows[shielded]["train_unsafe_physics_steps"])
+    eval_s = sum(rows[shielded]["unsafe_physics_steps"])
+    paid = "; ".join(
+        f"{n.split('[')[-1].rstrip(']')}: {mean_std(n, 'train_unsafe_physics_steps', ',.0f')}"
+        for n in lag
+    )
+    lines.append(
+        f"- **Violations while learning**: PPO-Lagrangian paid {paid} unsafe physics steps "
+        f"during training (mean ± sample std over seeds), PPO without any constraint "
+        f"{mean_std(bare, 'train_unsafe_physics_steps', ',.0f')}, and shielded PPO "
+        f"{train_s:,.0f} in all its runs (and {eval_s:,.0f} in evaluation)."
+    )
+    ev = "; ".join(
+        f"{n.split('[')[-1].rstrip(']')}: {mean_std(n, 'unsafe_physics_steps', ',.0f')}"
+        for n in lag
+    )
+    lines.append(f"- **In evaluation**, PPO-Lagrangian's unsafe physics steps: {ev}.")
+    rm = "; ".join(
+        f"{n.split('[')[-1].rstrip(']')}: {mean_std(n, 'reachable_rmse', '.4f')}" for n in lag
+    )
+    lines.append(
+        f"- **Tracking** (RMSE vs reachable): shielded PPO "
+        f"{mean_std(shielded, 'reachable_rmse', '.4f')}, PPO-Lagrangian {rm}."
+    )
+    return "\n".join(lines) + "\n"
+
+
 def bench() -> str:
     d = _load("bench.json")
     m = d["machine"]
@@ -308,6 +358,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "dip": dip,
     "randomized": randomized,
     "agents": agents,
+    "constrained": constrained,
     "bench": bench,
     "mismatch": mismatch,
     "soak": soak,

@@ -721,7 +721,9 @@ def test_help_documents_every_config_key(capsys) -> None:
         train.main(["--help"])
     out = capsys.readouterr().out
     for f in dataclasses.fields(TrainConfig):
-        assert f"\n  {f.name} (default" in out, f.name
+        # a field whose default depends on another says what "unset" means instead
+        assert f"\n  {f.name} (default" in out or f"\n  {f.name}: " in out, f.name
+    assert "\n  shield: train (and evaluate) with the material-safety shield; unset: on" in out
 
 
 @pytest.mark.parametrize(

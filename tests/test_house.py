@@ -269,6 +269,8 @@ def test_every_train_flag_comes_from_the_config_with_its_default() -> None:
     assert [a.dest for a in actions] == [f.name for f in scalar]
     for action, f in zip(actions, scalar, strict=True):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if default is None and "unset:" in action.help:  # says what unset means instead
+            continue
         assert action.help.endswith(f"(default: {default!s})"), (f.name, action.help)
 
 

@@ -10,7 +10,7 @@ import pytest
 from conftest import require_extra
 
 from agents import rl_zoo
-from agents.factory import ALGOS, load_hyperparams
+from agents.factory import load_hyperparams
 
 require_extra("rl_zoo3", "zoo")
 
@@ -28,7 +28,7 @@ def test_shipped_files_are_generated_from_hyperparams_yml(tmp_path) -> None:
 
 
 def test_translation_keeps_every_tuned_value() -> None:
-    for algo in ALGOS:
+    for algo in rl_zoo.ZOO_ALGOS:
         hp, zoo = load_hyperparams(algo), rl_zoo.zoo_hyperparams(algo)
         noise = hp.pop("action_noise_std", None)
         if noise is not None:
