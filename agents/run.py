@@ -1,6 +1,6 @@
 """Train and evaluate an agent on SoftTube-v0 under the material-safety shield.
 
-    python train.py [--config FILE] [--algo ppo|sac|td3] [--no-shield] [--total-steps N]
+    python train.py [--config FILE] [--algo ppo|sac|td3|ppo-lag] [--no-shield] [--total-steps N]
                     [--seed S] [--n-envs N] [--out DIR] [--force] [--resume CKPT] ...
 
 The same run is ``soft-tube-train ...`` once the package is installed, and

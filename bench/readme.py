@@ -229,28 +229,24 @@ def constrained() -> str:
 
     train_s = sum(rows[shielded]["train_unsafe_physics_steps"])
     eval_s = sum(rows[shielded]["unsafe_physics_steps"])
-    paid = "; ".join(
-        f"{n.split('[')[-1].rstrip(']')}: {mean_std(n, 'train_unsafe_physics_steps', ',.0f')}"
-        for n in lag
-    )
-    lines.append(
-        f"- **Violations while learning**: PPO-Lagrangian paid {paid} unsafe physics steps "
-        f"during training (mean ± sample std over seeds), PPO without any constraint "
+
+    def per_limit(key: str, fmt: str) -> str:
+        return " and ".join(
+            f"{mean_std(n, key, fmt)} ({n.split('[')[-1].rstrip(']')})" for n in lag
+        )
+
+    lines += [
+        f"- **Violations while learning**: PPO-Lagrangian paid "
+        f"{per_limit('train_unsafe_physics_steps', ',.0f')} unsafe physics steps during "
+        f"training (mean ± sample std over seeds), PPO without a constraint "
         f"{mean_std(bare, 'train_unsafe_physics_steps', ',.0f')}, and shielded PPO "
-        f"{train_s:,.0f} in all its runs (and {eval_s:,.0f} in evaluation)."
-    )
-    ev = "; ".join(
-        f"{n.split('[')[-1].rstrip(']')}: {mean_std(n, 'unsafe_physics_steps', ',.0f')}"
-        for n in lag
-    )
-    lines.append(f"- **In evaluation**, PPO-Lagrangian's unsafe physics steps: {ev}.")
-    rm = "; ".join(
-        f"{n.split('[')[-1].rstrip(']')}: {mean_std(n, 'reachable_rmse', '.4f')}" for n in lag
-    )
-    lines.append(
+        f"{train_s:,.0f} in all its runs ({eval_s:,.0f} in evaluation).",
+        f"- **In evaluation**, PPO-Lagrangian's unsafe physics steps: "
+        f"{per_limit('unsafe_physics_steps', ',.0f')}.",
         f"- **Tracking** (RMSE vs reachable): shielded PPO "
-        f"{mean_std(shielded, 'reachable_rmse', '.4f')}, PPO-Lagrangian {rm}."
-    )
+        f"{mean_std(shielded, 'reachable_rmse', '.4f')}, PPO-Lagrangian "
+        f"{per_limit('reachable_rmse', '.4f')}.",
+    ]
     return "\n".join(lines) + "\n"
 
 

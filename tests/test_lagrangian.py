@@ -226,4 +226,4 @@ def test_experiments_compare_shielded_ppo_with_ppo_lag_and_render_the_table(
     text = readme.constrained()
     assert "| PPO-Lagrangian unshielded [cost limit 5] | 1 |" in text
     paid = rows["PPO-Lagrangian unshielded [cost limit 5]"]["train_unsafe_physics_steps"][0]
-    assert f"cost limit 5: {paid:,.0f} unsafe physics steps during training" in text
+    assert f"paid {paid:,.0f} (cost limit 5) unsafe physics steps during training" in text
