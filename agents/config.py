@@ -53,7 +53,7 @@ class TrainConfig:
         evaluate again; the run's own ``config.yaml`` supplies every other option.
     :param eval_episodes: held-out episodes for the evaluation.
     :param compare_unshielded: also train the same agent without the shield (for the
-        violation comparison); only when ``shield`` is on.
+        violation comparison); only when ``shield`` is on (an unshielded run records false).
     :param store_executed_action: SAC/TD3: store the shield's executed action in the replay
         buffer instead of the policy's raw one.
     :param intervention_penalty: reward penalty per unit of normalised mean intervention.
@@ -116,6 +116,13 @@ class TrainConfig:
                 "ppo-lag constrains the bare tube's cost (info['cost']), which the shield keeps "
                 "at 0: it trains without the shield (drop --shield / shield: true)"
             )
+        if lagrangian and self.intervention_penalty:
+            raise ConfigError(
+                "intervention_penalty penalises the shield's intervention; ppo-lag trains "
+                "without the shield, so there is none (its constraint is cost_limit)"
+            )
+        if not self.shield:
+            self.compare_unshielded = False  # the run is the unshielded agent: nothing to pair
         if self.cost_limit is not None and not lagrangian:
             raise ConfigError(
                 f"cost_limit applies to ppo-lag only, not {self.algo} (got {self.cost_limit!r})"

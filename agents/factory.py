@@ -96,6 +96,8 @@ class TD3Executed(_ExecutedActionMixin, TD3):
 
 #: Constructor arguments of ppo-lag that train.py sets itself from the config.
 SET_BY_CONFIG = {"cost_limit": "is the config's top-level cost_limit (--cost-limit)"}
+#: PPOLagrangian's own constructor arguments.
+_LAGRANGE_KEYS = ("lagrange_lr", "lagrange_init", "cost_key")
 #: Keys of hyperparams.yml that are not SB3 constructor arguments.
 EXTRA_KEYS = ("policy", "n_envs", "action_noise_std")
 #: Constructor arguments that train.py sets itself, and where to set them instead.
@@ -150,6 +152,8 @@ def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
         valid.discard("action_noise_std")  # PPO explores through its Gaussian policy
     hints = {k: f"is set by train.py ({why})" for k, why in SET_BY_TRAIN.items()}
     hints.update(SET_BY_CONFIG)
+    if algo != "ppo-lag":
+        hints.update({k: "applies to ppo-lag only (--algo ppo-lag)" for k in _LAGRANGE_KEYS})
     check_keys(f"hyperparams of {algo}", hyperparams, valid, hints)
     for key in hyperparams:
         if key in _VALUES and not _VALUES[key][0](hyperparams[key]):

@@ -8,7 +8,7 @@ limit (``cost_limit``, in the same unit). Its Lagrangian relaxation
 
 1. **PPO on the penalised reward** for the current multiplier ``lambda``: every transition of
    a rollout gets ``r~ = (r - lambda c) / (1 + lambda)``.
-2. **Projected gradient ascent in lambda** after each rollout:
+2. **Projected gradient ascent in lambda** at the end of each rollout:
    ``lambda <- max(0, lambda + lagrange_lr (J^_C - d))``, with ``J^_C`` the mean cost of the
    episodes that ended during the rollout (``lambda`` is kept if none ended).
 
@@ -144,14 +144,16 @@ class PPOLagrangian(PPO):
         self.env = self._penalised(self.env)
 
     def collect_rollouts(self, env: VecEnv, *args: Any, **kwargs: Any) -> bool:
+        """Collect a rollout with the current multiplier, then take the multiplier's step from
+        its episodes (logged with the rollout; the rollout's rewards keep the old multiplier,
+        so the PPO update that follows is the one for the multiplier they were collected
+        with)."""
         assert isinstance(env, CostPenalty), "PPOLagrangian trains through its CostPenalty"
         env.multiplier = self.lagrange_multiplier
-        return super().collect_rollouts(env, *args, **kwargs)
-
-    def train(self) -> None:
-        super().train()
-        assert isinstance(self.env, CostPenalty)
-        self.update_multiplier(self.env.pop_episode_costs())
+        complete = super().collect_rollouts(env, *args, **kwargs)
+        if complete:
+            self.update_multiplier(env.pop_episode_costs())
+        return complete
 
     def update_multiplier(self, episode_costs: list[float]) -> float:
         """One ascent step from the costs of the episodes of a rollout; returns the multiplier.

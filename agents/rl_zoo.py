@@ -2,8 +2,9 @@
 
 rl-zoo3 (``pip install "soft-tube-gym[zoo]"``) reads one hyperparameter file per algorithm,
 keyed by environment id. This module builds those files from the project's own defaults
-(``agents/hyperparams.yml`` and :class:`agents.config.TrainConfig`'s budget), so that
-``rl_zoo3.train`` trains with the same settings as ``train.py``::
+(``agents/hyperparams.yml``, and the budgets of the README's results,
+``agents.experiments.STEPS``), so that ``rl_zoo3.train`` trains with the same settings as
+``train.py``::
 
     python -m rl_zoo3.train --algo ppo --env soft_tube_gym/SoftTubeShielded-v0 \\
         --gym-packages soft_tube_gym --conf-file agents/zoo/ppo.yml
@@ -12,7 +13,8 @@ The files ship in ``agents/zoo/`` (``ppo.yml``, ``sac.yml``, ``td3.yml``); each 
 ``soft_tube_gym/SoftTubeShielded-v0`` and the bare ``soft_tube_gym/SoftTube-v0``. Both log the
 episode cost through :class:`agents.callbacks.SafetyMonitor` (``rollout/ep_cost_mean`` and,
 shielded, the intervention). The translation: ``action_noise_std`` becomes rl-zoo3's
-``noise_type: normal`` and ``noise_std``; ``n_timesteps`` is ``TrainConfig.total_steps``.
+``noise_type: normal`` and ``noise_std``; ``n_timesteps`` is the results' budget (PPO 300,000,
+SAC and TD3 50,000 control steps).
 
 Commands::
 
@@ -30,7 +32,7 @@ from typing import Any
 
 import yaml
 
-from agents.config import TrainConfig
+from agents.experiments import STEPS
 from agents.factory import load_hyperparams
 
 #: The algorithms rl-zoo3 itself knows (it has no PPO-Lagrangian).
@@ -53,7 +55,7 @@ def zoo_hyperparams(algo: str) -> dict[str, Any]:
     :param algo: ``ppo``, ``sac`` or ``td3``.
     """
     hp = load_hyperparams(algo)
-    out: dict[str, Any] = {"n_timesteps": TrainConfig().total_steps}
+    out: dict[str, Any] = {"n_timesteps": STEPS[algo]}
     for key, value in hp.items():
         if key == "action_noise_std":
             out["noise_type"] = "normal"
@@ -107,9 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         bad = stale(args.out)
         if bad:
+            again = "" if args.out == SHIPPED else f" --out {args.out}"
             print(
                 f"stale rl-zoo3 files in {args.out}: {', '.join(bad)}; "
-                "run `python -m agents.rl_zoo`",
+                f"run `python -m agents.rl_zoo{again}`",
                 file=sys.stderr,
             )
             return 1

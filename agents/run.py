@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -53,9 +54,13 @@ from agents.factory import (
     make_model,
     make_vec_env,
 )
+from agents.lagrangian import PPOLagrangian
 from agents.progress import TrainingProgress, planned_steps
 from agents.tune_pid import tuned_pid
 from soft_tube_gym.envs.config import SoftTubeConfig
+
+#: ppo-lag's metrics report the mean cost of this many last training episodes.
+LAST_EPISODES = 100
 
 
 def hyperparams(cfg: TrainConfig) -> dict[str, Any]:
@@ -226,7 +231,7 @@ def preflight(cfg: TrainConfig) -> None:
     kwargs = {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty}
     env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None)
     try:
-        make_model(
+        model = make_model(
             cfg.algo,
             env,
             cfg.seed,
@@ -240,6 +245,14 @@ def preflight(cfg: TrainConfig) -> None:
             f"hyperparams: {cfg.algo} cannot be built with {cfg.hyperparams}: "
             f"{type(e).__name__}: {first}"
         ) from None
+    else:
+        if isinstance(model, PPOLagrangian):  # its cost must be in the env's info: one step
+            venv = model.get_env()
+            venv.reset()
+            try:
+                venv.step(np.zeros((1, *venv.action_space.shape), venv.action_space.dtype))
+            except KeyError as e:
+                raise ConfigError(f"hyperparams.cost_key: {e.args[0]}") from None
     finally:
         env.close()
 
@@ -269,6 +282,13 @@ def evaluate_all(
 
     m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
     metrics[label] = with_training(label, m)
+    if isinstance(model, PPOLagrangian):  # was the constraint met while training?
+        last = runs[label].episode_costs[-LAST_EPISODES:]
+        metrics[label].update(
+            cost_limit=model.cost_limit,
+            final_multiplier=model.lagrange_multiplier,
+            train_last_episode_cost_mean=float(np.mean(last)) if last else None,
+        )
     if other is not None:
         ol = label_of(cfg, False)
         metrics[ol] = with_training(ol, evaluate(sb3_policy(other), shield=False, **kw)[0])
@@ -387,6 +407,13 @@ def run(argv: list[str] | None = None) -> int:
         if resume_comparison or finished:
             print(f"[train] {label}: complete in {out}, kept")
             model, history, wall = load_finished(cfg.algo, out)
+            if finished and cfg.total_steps > model.num_timesteps:
+                print(
+                    f"[train] note: --total-steps {cfg.total_steps:,} is not trained: resuming "
+                    f"a finished run's model.zip evaluates it again ({model.num_timesteps:,} "
+                    "steps). To train further, resume one of its checkpoints "
+                    f"({out / 'checkpoints'}, one every --checkpoint-freq steps)"
+                )
         else:
             print(f"[train] {label}: {cfg.total_steps} steps, seed {cfg.seed} -> {out}")
             model, history, wall = train_one(cfg, cfg.shield, out)
@@ -447,6 +474,19 @@ def run(argv: list[str] | None = None) -> int:
             f"{name:<32s} {r['tracking_rmse']:7.4f} {r['reachable_rmse']:10.4f} "
             f"{r['unsafe_physics_steps']:11d} {r.get('train_unsafe_physics_steps', 0):12d} "
             f"{r['intervention_rate']:7.3f}"
+        )
+    lag = metrics[label]
+    if "cost_limit" in lag:
+        last = lag["train_last_episode_cost_mean"]
+        if last is None:
+            verdict = "no training episode ended"
+        else:
+            met = "met" if last <= lag["cost_limit"] else "NOT met"
+            verdict = f"mean episode cost of the last {LAST_EPISODES} training episodes {last:.2f}"
+            verdict += f" against the limit {lag['cost_limit']:g} ({met})"
+        print(
+            f"{label}: {verdict}; multiplier {lag['final_multiplier']:.3f}; mean episode "
+            f"cost in evaluation {lag['mean_episode_cost']:.2f}"
         )
     print(f"[done] results in {out}")
     return 0

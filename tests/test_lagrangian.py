@@ -104,7 +104,7 @@ def test_learning_raises_the_multiplier_and_logs_the_true_return(tmp_path) -> No
     assert isinstance(again.get_env(), CostPenalty)
 
 
-def test_train_py_ppo_lag_runs_unshielded_with_its_cost_limit(tmp_path) -> None:
+def test_train_py_ppo_lag_runs_unshielded_with_its_cost_limit(tmp_path, capsys) -> None:
     cfg = parse_args(["--algo", "ppo-lag"])
     assert cfg.shield is False and cfg.cost_limit == 0.0
     assert parse_args(["--algo", "ppo-lag", "--cost-limit", "7"]).cost_limit == 7.0
@@ -140,13 +140,69 @@ def test_train_py_ppo_lag_runs_unshielded_with_its_cost_limit(tmp_path) -> None:
         )
     )
     assert train.main(["--config", str(conf), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
     metrics = json.loads((out / "metrics.json").read_text())
     assert "PPO-Lagrangian unshielded" in metrics and "PPO-Lagrangian shielded" not in metrics
     assert not (out / "unshielded").exists()  # no comparison: it is the unshielded agent
+    assert yaml.safe_load((out / "config.yaml").read_text())["compare_unshielded"] is False
     model = load_model("ppo-lag", out / "model.zip")
     assert model.cost_limit == 2.0 and model.lagrange_lr == 0.05
     m = metrics["PPO-Lagrangian unshielded"]
     assert m["intervention_rate"] == 0.0 and m["train_unsafe_physics_steps"] > 0
+    history = json.loads((out / "history.json").read_text())
+    assert m["cost_limit"] == 2.0 and m["final_multiplier"] == model.lagrange_multiplier
+    assert m["train_last_episode_cost_mean"] == pytest.approx(
+        np.mean(history["episode_costs"][-100:])
+    )
+    met = "met" if m["train_last_episode_cost_mean"] <= 2.0 else "NOT met"
+    assert f"against the limit 2 ({met}); multiplier {model.lagrange_multiplier:.3f}" in printed
+    # asking a finished run for more steps says that it only evaluates again
+    assert (
+        train.main(["--out", str(out), "--resume", str(out / "model.zip"), "--total-steps", "999"])
+        == 0
+    )
+    assert "--total-steps 999 is not trained" in capsys.readouterr().out
+
+
+def test_a_bad_cost_key_or_an_intervention_penalty_is_refused_before_anything_is_written(
+    tmp_path, capsys
+) -> None:
+    """A cost_key missing from the info used to fail after the run folder was written; an
+    intervention penalty on the bare tube was accepted and did nothing."""
+    for extra, words in (
+        (
+            {"hyperparams": {"cost_key": "bogus"}},
+            "hyperparams.cost_key: PPOLagrangian: the environment's info has no 'bogus' entry",
+        ),
+        ({"intervention_penalty": 1.0}, "ppo-lag trains without the shield, so there is none"),
+    ):
+        conf = tmp_path / "cfg.yml"
+        conf.write_text(yaml.safe_dump({"algo": "ppo-lag", "total_steps": 64, **extra}))
+        out = tmp_path / "run"
+        assert train.main(["--config", str(conf), "--out", str(out)]) == 2
+        assert words in capsys.readouterr().err
+        assert not out.exists()
+    with pytest.raises(ConfigError, match="'lagrange_lr' applies to ppo-lag only"):
+        check_hyperparams("ppo", {"lagrange_lr": 0.1})
+
+
+def test_the_multiplier_steps_at_each_rollout_end_before_the_logs_are_written(monkeypatch):
+    """lagrangian/* used to be recorded in train(), after SB3 had dumped the rollout's logs:
+    one rollout late, and the last update never logged."""
+    env = make_vec_env(2, False, SHORT)
+    model = PPOLagrangian("MlpPolicy", env, lagrange_lr=0.05, seed=0, device="cpu", **TINY)
+    steps: list[tuple[int, int]] = []
+    real_update, real_dump = model.update_multiplier, model.dump_logs
+    monkeypatch.setattr(
+        model,
+        "update_multiplier",
+        lambda c: steps.append(("update", model.num_timesteps)) or real_update(c),
+    )
+    monkeypatch.setattr(
+        model, "dump_logs", lambda i=0: steps.append(("dump", model.num_timesteps)) or real_dump(i)
+    )
+    model.learn(192)  # three rollouts of 2 x 32
+    assert steps == [(k, n) for n in (64, 128, 192) for k in ("update", "dump")]
 
 
 def test_resumed_ppo_lag_run_equals_an_uninterrupted_one(tmp_path) -> None:
@@ -227,3 +283,13 @@ def test_experiments_compare_shielded_ppo_with_ppo_lag_and_render_the_table(
     assert "| PPO-Lagrangian unshielded [cost limit 5] | 1 |" in text
     paid = rows["PPO-Lagrangian unshielded [cost limit 5]"]["train_unsafe_physics_steps"][0]
     assert f"paid {paid:,.0f} (cost limit 5) unsafe physics steps during training" in text
+
+
+def test_cost_key_unsafe_physics_steps_constrains_physics_steps() -> None:
+    """The README's cost_key: unsafe_physics_steps counts physics steps, not control steps."""
+    env = CostPenalty(make_vec_env(1, False, SHORT), cost_key="unsafe_physics_steps")
+    env.reset()
+    for _ in range(10):
+        *_, infos = env.step(np.ones((1, 1), np.float32))
+    (cost,) = env.pop_episode_costs()
+    assert cost > 10  # many unsafe physics steps per control step at full pressure

@@ -17,12 +17,13 @@ require_extra("rl_zoo3", "zoo")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_shipped_files_are_generated_from_hyperparams_yml(tmp_path) -> None:
+def test_shipped_files_are_generated_from_hyperparams_yml(tmp_path, capsys) -> None:
     assert rl_zoo.stale() == []
     assert rl_zoo.main(["--check"]) == 0
     (tmp_path / "ppo.yml").write_text("soft_tube_gym/SoftTube-v0: {}\n")
     assert rl_zoo.stale(tmp_path) == ["ppo", "sac", "td3"]  # edited by hand / missing
     assert rl_zoo.main(["--check", "--out", str(tmp_path)]) == 1
+    assert f"run `python -m agents.rl_zoo --out {tmp_path}`" in capsys.readouterr().err
     rl_zoo.main(["--out", str(tmp_path)])
     assert rl_zoo.stale(tmp_path) == []
 
@@ -33,7 +34,7 @@ def test_translation_keeps_every_tuned_value() -> None:
         noise = hp.pop("action_noise_std", None)
         if noise is not None:
             assert (zoo.pop("noise_type"), zoo.pop("noise_std")) == ("normal", noise)
-        assert zoo.pop("n_timesteps") == 300_000
+        assert zoo.pop("n_timesteps") == {"ppo": 300_000, "sac": 50_000, "td3": 50_000}[algo]
         assert zoo.pop("callback") == "agents.callbacks.SafetyMonitor"
         assert zoo == hp
 

@@ -3,7 +3,7 @@
 # python -m rl_zoo3.train --algo td3 --env soft_tube_gym/SoftTubeShielded-v0 \
 #     --gym-packages soft_tube_gym --conf-file agents/zoo/td3.yml
 soft_tube_gym/SoftTubeShielded-v0:
-  n_timesteps: 300000
+  n_timesteps: 50000
   n_envs: 1
   policy: MlpPolicy
   learning_rate: 0.001
@@ -22,7 +22,7 @@ soft_tube_gym/SoftTubeShielded-v0:
     - 64
   callback: agents.callbacks.SafetyMonitor
 soft_tube_gym/SoftTube-v0:
-  n_timesteps: 300000
+  n_timesteps: 50000
   n_envs: 1
   policy: MlpPolicy
   learning_rate: 0.001
