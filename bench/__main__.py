@@ -13,6 +13,9 @@ Prints a table and writes one JSON object (medians over repeats, after warm-up):
 * ``ppo_steps_per_s_tube`` / ``ppo_steps_per_s_pendulum``: SB3 PPO training throughput on
   the shielded batched tube and on ``Pendulum-v1`` (SB3 ``DummyVecEnv``), same settings and
   number of environments.
+* ``render_ms``: one ``rgb_array`` frame of shielded ``SoftTube-v0`` (``env.render()``, over
+  a 300-step episode); ``render_full_ms``: the same figure drawn in full each frame (what
+  the renderer does without its cached background); ``render_speedup``.
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -207,6 +210,42 @@ def bench_ppo(quick: bool) -> dict[str, float]:
     }
 
 
+def bench_render(quick: bool) -> dict[str, float]:
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+    from shields import MaterialSafetyShield
+
+    steps = 100 if quick else 300
+    rng = np.random.default_rng(0)
+    env = MaterialSafetyShield(gym.make("soft_tube_gym/SoftTube-v0", render_mode="rgb_array"))
+    env.reset(seed=0)
+    env.render()  # builds the figure once
+    fast, full = [], []
+    renderer = env.unwrapped._renderer
+    canvas = renderer.fig.canvas
+    for _ in range(steps):
+        env.step(rng.uniform(-1, 1, size=1).astype(np.float32))
+        t0 = time.perf_counter()
+        env.render()
+        fast.append(time.perf_counter() - t0)
+        for artist in renderer._animated:  # the baseline: every artist, a full draw
+            artist.set_animated(False)
+        t0 = time.perf_counter()
+        canvas.draw()
+        np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        full.append(time.perf_counter() - t0)
+        for artist in renderer._animated:
+            artist.set_animated(True)
+    env.close()
+    out = {
+        "render_ms": statistics.median(fast) * 1e3,
+        "render_full_ms": statistics.median(full) * 1e3,
+    }
+    out["render_speedup"] = out["render_full_ms"] / out["render_ms"]
+    return out
+
+
 def machine() -> dict[str, Any]:
     import numba
 
@@ -231,13 +270,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("paper", "env", "vector", "ppo"),
-        default=["paper", "env", "vector", "ppo"],
+        choices=("paper", "env", "vector", "ppo", "render"),
+        default=["paper", "env", "vector", "ppo", "render"],
     )
     args = ap.parse_args(argv)
     command = command_line("python -m bench", argv)
     results: dict[str, Any] = {"command": command, "machine": machine(), "quick": args.quick}
-    benches = {"paper": bench_paper, "env": bench_env, "vector": bench_vector, "ppo": bench_ppo}
+    benches = {
+        "paper": bench_paper,
+        "env": bench_env,
+        "vector": bench_vector,
+        "ppo": bench_ppo,
+        "render": bench_render,
+    }
     for name in args.only:
         print(f"[bench] {name} ...", flush=True)
         results.update(benches[name](args.quick))

@@ -203,7 +203,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
       initial state and the targets can be given to ``reset``).
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+    #: ``render_fps`` is the control rate, so that a recorded video plays in real time (each
+    #: instance sets its own from ``control_period_s``: 100 by default).
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 100}
 
     def __init__(
         self,
@@ -250,6 +252,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             action_rate_penalty=action_rate_penalty,
         )
         self.render_mode = render_mode
+        self.metadata = {
+            **type(self).metadata,
+            "render_fps": max(1, round(1.0 / self.config.control_period_s)),
+        }
         self.observation_space = task.observation_space()
         self.action_space = task.action_space()
         self._integrator: SubstepIntegrator = hold_integrator
@@ -305,8 +311,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         )  # fmt: skip
         info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
         info["unsafe_physics_steps"] = 0
-        if self.render_mode == "human":
-            self.render()
+        if self.render_mode is not None:
+            self._shown = (0.0, 0.0, self.w_safe - w, False, False)
+            if self.render_mode == "human":
+                self.render()
         return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -363,6 +371,14 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             info.update(res.extras)
         if self.render_mode is not None:
             self._trail.append((float(s[0]), float(s[1])))
+            ex = res.extras or {}  # a safety filter reports its intervention here
+            self._shown = (
+                u_cmd,
+                res.pressure_mean,
+                info["h"],
+                "intervention" in ex,
+                bool(ex.get("intervention", 0.0)),
+            )
             if self.render_mode == "human":
                 self.render()
         terminated = code != 0
@@ -434,18 +450,50 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         return info
 
     def render(self) -> np.ndarray | None:
+        """The current frame (``rgb_array``: an ``(450, 800, 3)`` uint8 array; ``human``: drawn
+        in a window, returns ``None``). See ``soft_tube_gym.envs.render`` for what it shows."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode to make()")
             return None
-        from soft_tube_gym.envs.render import TubeRenderer
+        frame = self.render_frame()
+        return None if self.render_mode == "human" else frame
 
+    def render_frame(self, title: str | None = None) -> np.ndarray:
+        """Draw the current state and return it as an array, whatever the render mode (the
+        ``human`` window is updated too). ``title``: a line above the figure, set the first
+        time the renderer is built."""
+        from soft_tube_gym.envs.render import FrameData, TubeRenderer
+
+        r = self._renderer
+        if r is not None and (
+            r.material != self.params.material or r.geometry != self.params.geometry
+        ):
+            r.close()  # a randomized episode: its own material's safe set
+            self._renderer = None
         if self._renderer is None:
             self._renderer = TubeRenderer(
-                self.params.material, self.w_safe, human=self.render_mode == "human"
+                self.params.material,
+                self.params.geometry,
+                self.w_safe,
+                self.config.pressure_range_pa,
+                human=self.render_mode == "human",
+                title=title,
             )
-        return self._renderer.draw(
-            self.state, self.target, self._trail, self._k * self.config.control_period_s
+        nominal, applied, h, shielded, intervening = getattr(
+            self, "_shown", (0.0, 0.0, self.w_safe, False, False)
         )
+        data = FrameData(
+            lam_t=float(self.state[0]),
+            lam_z=float(self.state[1]),
+            time_s=self._k * self.config.control_period_s,
+            target=self.target,
+            pressure_applied_pa=applied,
+            pressure_nominal_pa=nominal,
+            h_j_m3=h,
+            shielded=shielded,
+            intervening=intervening,
+        )
+        return self._renderer.draw(data, np.asarray(self._trail))
 
     def close(self) -> None:
         if self._renderer is not None:
