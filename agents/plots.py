@@ -18,63 +18,101 @@ def _smooth(y: list[float], k: int = 10) -> np.ndarray:
     return np.convolve(y, np.ones(k) / k, mode="valid")
 
 
+#: Episodes in the moving mean of the learning curves.
+SMOOTH_EPISODES = 10
+#: The margin's definition, on every axis that shows it.
+H_LABEL = r"margin $h = W_{safe} - W$"
+
+
 def plot_learning(path: Path, runs: dict[str, TrainingHistory]) -> None:
-    """Episode return and episode tracking RMSE against training steps."""
-    fig = Figure(figsize=(10, 3.8))
+    """Episode return and episode tracking RMSE against training steps (moving means)."""
+    fig = Figure(figsize=(10, 4.2))
     axs = fig.subplots(1, 2)
+    windows = set()
     for label, h in runs.items():
         if not h.episode_returns:
             continue
         x = np.asarray(h.episode_end_steps)
-        k = min(10, len(x))
+        k = min(SMOOTH_EPISODES, len(x))
+        windows.add(k)
         axs[0].plot(x[k - 1 :], _smooth(h.episode_returns, k), label=label)
         axs[1].plot(x[k - 1 :], _smooth(h.episode_rmse, k), label=label)
-    axs[0].set_ylabel("episode return (smoothed)")
-    axs[1].set_ylabel(r"episode RMSE of $\lambda_\theta$ (smoothed)")
+    k = max(windows) if windows else SMOOTH_EPISODES
+    axs[0].set_ylabel("episode return")
+    axs[1].set_ylabel(r"episode RMSE of $\lambda_\theta$ against the target")
+    axs[0].set_title("Return per episode")
+    axs[1].set_title("Tracking error per episode")
+    fig.suptitle(f"Learning curves (moving mean over {k} episodes)", fontsize=11)
     for ax in axs:
-        ax.set_xlabel("training steps (control steps)")
+        ax.set_xlabel("training steps (control steps, all tubes)")
         ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-        else:
+        if not ax.get_legend_handles_labels()[0]:
             ax.text(0.5, 0.5, "no episode finished yet", ha="center", transform=ax.transAxes)
-    fig.tight_layout()
+    handles, labels = axs[0].get_legend_handles_labels()
+    if handles:  # below the axes: it never covers a curve
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=120)
 
 
 def plot_violations(path: Path, runs: dict[str, TrainingHistory]) -> None:
-    """Cumulative physics steps with ``h < 0`` over training, per run."""
-    fig = Figure(figsize=(6, 3.8))
+    """Cumulative unsafe physics steps (``h < 0``) over training, per run, on a symmetric log
+    scale so that a run with none (the shielded one) shows as a visible zero line."""
+    fig = Figure(figsize=(6.5, 4.4))
     ax = fig.subplots()
     for label, h in runs.items():
-        ax.plot(h.log_steps, h.cumulative_unsafe_physics_steps, label=label)
-    ax.set_xlabel("training steps (control steps)")
-    ax.set_ylabel("cumulative physics steps with h < 0")
+        y = np.asarray(h.cumulative_unsafe_physics_steps, dtype=float)
+        (line,) = ax.plot(h.log_steps, y, label=label, lw=2 if y.size and y[-1] == 0 else 1.5)
+        if y.size and y[-1] == 0:
+            ax.annotate(
+                f"{label}: 0 in every physics step",
+                (h.log_steps[-1], 0.0),
+                xytext=(-6, 8),
+                textcoords="offset points",
+                ha="right",
+                fontsize=8,
+                color=line.get_color(),
+            )
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_ylim(bottom=-0.5)
+    ax.set_xlabel("training steps (control steps, all tubes)")
+    ax.set_ylabel(f"cumulative physics steps with h < 0\n({H_LABEL})")
     ax.set_title("Safety violations during training")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=len(runs), fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.savefig(path, dpi=120)
 
 
-def plot_episode(path: Path, trace: EpisodeTrace, title: str) -> None:
-    """Target and ``lam_t``; nominal and safe pressure; ``h`` with the barrier."""
-    fig = Figure(figsize=(7, 7))
+def plot_episode(
+    path: Path, trace: EpisodeTrace, title: str, max_safe_stretch: float | None = None
+) -> None:
+    """Target and ``lam_t`` (with the largest safely reachable stretch); nominal and applied
+    pressure; the margin ``h`` with the barrier ``h = 0``. Legends sit right of the axes."""
+    fig = Figure(figsize=(8.5, 7))
     axs = fig.subplots(3, 1, sharex=True)
     t = np.asarray(trace.t)
     axs[0].step(t, trace.target, "k--", where="post", lw=1, label=r"target $\lambda_\theta^*$")
     axs[0].plot(t, trace.lam_t, "C0", label=r"$\lambda_\theta$")
-    axs[0].set_ylabel("stretch (-)")
+    if max_safe_stretch is not None:
+        axs[0].axhline(
+            max_safe_stretch,
+            color="C3",
+            ls=":",
+            lw=1.2,
+            label=f"largest safely reachable\n$\\lambda_\\theta$ = {max_safe_stretch:.3f}",
+        )
+    axs[0].set_ylabel("circumferential stretch (-)")
     axs[1].plot(t, np.asarray(trace.u_nom) / 1000, "--", color="0.4", label=r"$u^{nom}$ (policy)")
     axs[1].plot(t, np.asarray(trace.u_safe) / 1000, "C3", label=r"$u^{safe}$ (applied, mean)")
     axs[1].set_ylabel("pressure (kPa)")
-    axs[2].plot(t, np.asarray(trace.h) / 1000, "C2", label="h(s)")
-    axs[2].axhline(0, color="k", ls="--", lw=1, label="barrier")
-    axs[2].set_ylabel(r"h (kJ/m$^3$)")
+    axs[2].plot(t, np.asarray(trace.h) / 1000, "C2", label="h")
+    axs[2].axhline(0, color="k", ls="--", lw=1, label="barrier h = 0")
+    axs[2].set_ylabel(f"{H_LABEL}\n(kJ/m$^3$)")
     axs[2].set_xlabel("time (s)")
     for ax in axs:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right")
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     axs[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

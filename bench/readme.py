@@ -296,9 +296,17 @@ def bench() -> str:
             f"**{d['ppo_tube_vs_pendulum']:.2f}**",
             ">= 0.8",
         ),
+        (
+            "one `rgb_array` frame of the shielded tube (`render_ms`; drawn in full: "
+            "`render_full_ms`)",
+            f"**{d['render_ms']:.1f} ms** ({d['render_full_ms']:.0f} ms in full, "
+            f"{d['render_speedup']:.0f}x)",
+            "<= 10 ms",
+        ),
     ]
     targets = {
         "ratio to the C loop": d["paper_vs_native_ratio"] < 2,
+        "render": d["render_ms"] <= 10,
         "speed-up over CVXPY": d["cvxpy_vs_paper_speedup"] >= 3000,
         "ratio": d["env_vs_pendulum_ratio"] <= 2,
         "batched": v["8192"] >= 10e6,

@@ -1,7 +1,7 @@
 """Reproduce the paper's simulation study.
 
 ``python -m shields.paper --out DIR [--form correct|paper] [--no-sampled-data] [--force]
-[--json FILE]``
+[--json FILE] [--figures DIR]``
 
 ``--form`` picks the HOCBF constraint (the correct one, or the paper's printed one) and
 ``--no-sampled-data`` switches the sampled-data check off, for either form: the same two
@@ -13,7 +13,9 @@ row per ``dt``: the state before the step and the input applied over it), ``DIR/
 ``DIR/summary.json`` and the figures ``safe_set.png``, ``run.png``, ``trajectory.png`` (and
 ``form_comparison.png`` with ``--form paper``), then prints a short summary. ``--json FILE``
 also writes the summary to ``FILE`` (the README's numbers come from
-``docs/results/paper.json``).
+``docs/results/paper.json``). ``--figures DIR`` copies the figures the README shows into
+``DIR``: ``safe_set.png``, ``run.png`` and ``trajectory.png`` from a ``--form correct`` run,
+``form_comparison.png`` from a ``--form paper`` one.
 """
 
 from __future__ import annotations
@@ -50,6 +52,11 @@ OUTPUTS = (
 )
 #: Written with ``--form paper`` only.
 PAPER_FORM_OUTPUTS = ("form_comparison.png",)
+#: What ``--figures`` copies from a run of each form.
+README_FIGURES = {
+    "correct": ("safe_set.png", "run.png", "trajectory.png"),
+    "paper": PAPER_FORM_OUTPUTS,
+}
 
 
 def write_trajectory_csv(path: Path, t: np.ndarray, run: ShieldedRun) -> None:
@@ -118,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
     ap.add_argument("--json", type=Path, help="also write the summary to this file")
+    ap.add_argument(
+        "--figures", type=Path, help="copy the figures the README shows into this folder"
+    )
     args = ap.parse_args(argv)
 
     out: Path = args.out
@@ -170,6 +180,13 @@ def main(argv: list[str] | None = None) -> int:
         for name in PAPER_FORM_OUTPUTS:
             (out / name).unlink(missing_ok=True)
     print(f"  wrote {', '.join(sorted(written))} to {out}")
+    if args.figures is not None:
+        import shutil
+
+        args.figures.mkdir(parents=True, exist_ok=True)
+        for name in README_FIGURES[args.form]:
+            shutil.copyfile(out / name, args.figures / name)
+        print(f"  copied {', '.join(README_FIGURES[args.form])} to {args.figures}")
     return 0
 
 

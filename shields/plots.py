@@ -11,6 +11,8 @@ from matplotlib.figure import Figure
 from shields.shield import ShieldedRun
 from soft_tube_gym.physics.materials import StrainEnergy
 
+#: The margin's definition, on every axis that shows it.
+H_LABEL = r"margin $h = W_{safe} - W$"
 LAM_T_RANGE = (0.6, 2.6)
 LAM_Z_RANGE = (0.6, 1.6)
 
@@ -26,8 +28,15 @@ def _safe_set_axes(ax: Axes, material: StrainEnergy, w_safe: float) -> None:
     ax.plot([], [], "k-", label=r"boundary $W = W_{safe}$")
     ax.set_xlabel(r"$\lambda_\theta$ (circumferential stretch)")
     ax.set_ylabel(r"$\lambda_z$ (axial stretch)")
-    ax.text(1.2, 1.3, "safe\n$h \\geq 0$", ha="center", va="center", fontsize=9)
-    ax.text(2.35, 1.45, "unsafe\n$h < 0$", ha="center", va="center", fontsize=9)
+    ax.text(1.2, 1.3, "safe\n$W \\leq W_{safe}$", ha="center", va="center", fontsize=9)
+    ax.text(2.35, 1.45, "unsafe\n$W > W_{safe}$", ha="center", va="center", fontsize=9)
+
+
+def _legend_below(fig: Figure, ax: Axes) -> None:
+    """The legend under the axes, where it covers no data."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
 
 
 def plot_safe_set(path: Path, material: StrainEnergy, w_safe: float) -> None:
@@ -36,14 +45,13 @@ def plot_safe_set(path: Path, material: StrainEnergy, w_safe: float) -> None:
     ax = fig.subplots()
     _safe_set_axes(ax, material, w_safe)
     ax.set_title(f"Material-safe set, $W_{{safe}}$ = {w_safe / 1000:g} kJ/m$^3$")
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
+    _legend_below(fig, ax)
     fig.savefig(path, dpi=130)
 
 
 def plot_run(path: Path, t: np.ndarray, run: ShieldedRun, title: str) -> None:
     """Four panels: stretches, stretch rates, nominal vs safe pressure, ``h`` with barrier."""
-    fig = Figure(figsize=(6.5, 8.5))
+    fig = Figure(figsize=(8, 8.5))
     axs = fig.subplots(4, 1, sharex=True)
     s = run.states[:-1]
     axs[0].plot(t, s[:, 0], label=r"$\lambda_\theta$")
@@ -55,12 +63,12 @@ def plot_run(path: Path, t: np.ndarray, run: ShieldedRun, title: str) -> None:
     axs[2].plot(t, run.u_nom / 1000, "--", color="0.4", label=r"$u^{nom}$")
     axs[2].plot(t, run.u_safe / 1000, color="C3", label=r"$u^{safe}$")
     axs[2].set_ylabel("pressure (kPa)")
-    axs[3].plot(t, run.h[:-1] / 1000, color="C2", label=r"$h(s)$")
-    axs[3].axhline(0.0, color="k", ls="--", lw=1, label="barrier $h = 0$")
-    axs[3].set_ylabel(r"$h$ (kJ/m$^3$)")
+    axs[3].plot(t, run.h[:-1] / 1000, color="C2", label="h")
+    axs[3].axhline(0.0, color="k", ls="--", lw=1, label="barrier h = 0")
+    axs[3].set_ylabel(f"{H_LABEL}\n(kJ/m$^3$)")
     axs[3].set_xlabel("time (s)")
-    for ax in axs:
-        ax.legend(loc="upper right", fontsize=8)
+    for ax in axs:  # right of the axes: a legend never covers a curve
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
         ax.grid(alpha=0.3)
     axs[0].set_title(title)
     fig.tight_layout()
@@ -80,26 +88,26 @@ def plot_trajectory(
         ax.plot(s[0, 0], s[0, 1], "o", color=f"C{i}", ms=7, mec="k")
         ax.plot(s[-1, 0], s[-1, 1], "*", color=f"C{i}", ms=12, mec="k")
     ax.set_title("Trajectory over the safe set (o start, * end)")
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
+    _legend_below(fig, ax)
     fig.savefig(path, dpi=130)
 
 
 def plot_form_comparison(path: Path, t: np.ndarray, runs: dict[str, ShieldedRun]) -> None:
     """``h`` near the boundary under each form: the paper's literal one leaves the safe set."""
-    fig = Figure(figsize=(10, 3.8))
+    fig = Figure(figsize=(10, 4.6))
     axs = fig.subplots(1, 2)
     for i, (label, run) in enumerate(runs.items()):
         axs[0].plot(t, run.h[:-1], color=f"C{i}", label=f"{label} (min h = {run.h.min():.3g})")
         axs[1].plot(t, run.u_safe / 1000, color=f"C{i}", label=label)
     axs[0].axhline(0.0, color="k", ls="--", lw=1)
     axs[0].set_ylim(-1.5 * max(1.0, -min(r.h.min() for r in runs.values())), 300)
-    axs[0].set_ylabel(r"$h$ (J/m$^3$), zoom on the barrier")
-    axs[1].set_ylabel(r"$u^{safe}$ (kPa)")
+    axs[0].set_ylabel(f"{H_LABEL} (J/m$^3$),\nzoom on the barrier")
+    axs[1].set_ylabel(r"applied pressure $u^{safe}$ (kPa)")
     for ax in axs:
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
     axs[0].set_title("The paper's printed constraint lets h < 0")
+    axs[1].set_title("The pressure each form applies")
     fig.tight_layout()
     fig.savefig(path, dpi=130)

@@ -1,0 +1,205 @@
+"""Videos of the tube: the paper's scenario, and a trained agent with and without the shield.
+
+``python -m agents.videos --out DIR [--run results/main] [--episode 0] [--no-mp4]``
+
+Writes into ``DIR``:
+
+* ``paper.mp4`` / ``paper.gif``: the paper's 1 s scenario under the HOCBF-QP
+  (``shields.scenario.run_paper_scenario``), one frame per control period of 10 ms;
+* ``agent.mp4`` / ``agent.gif``: held-out episode ``--episode`` (seed ``100000 + episode``,
+  the evaluation's) of the run's agent under the shield, beside the same agent's unshielded
+  twin (``RUN/model.zip`` and ``RUN/unshielded/model.zip``, as ``train.py`` writes them) on the
+  same targets;
+* ``agent_frame.png``: one frame of that episode.
+
+MP4s play in real time (100 frames per second: the control rate); GIFs at 25 frames per
+second, every fourth frame, since browsers slow faster GIFs down, and the agent's at half
+size. MP4 needs the ``video`` extra (``pip install -e ".[video]"``: imageio with its ffmpeg);
+``--no-mp4`` writes only the GIFs (Pillow, which matplotlib brings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+#: Frames per second of the MP4s (the control rate: real time) and of the GIFs.
+MP4_FPS = 100
+GIF_FPS = 25
+
+
+def check_writer() -> None:
+    """Refuse, before any work, an MP4 request without the ``video`` extra."""
+    try:
+        import imageio.v2  # noqa: F401
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        raise SystemExit(
+            "agents.videos: MP4 needs the video extra: pip install -e '.[video]' "
+            "(imageio and imageio-ffmpeg), or pass --no-mp4 for the GIFs only"
+        ) from None
+
+
+def write_mp4(path: Path, frames: list[np.ndarray], fps: int = MP4_FPS) -> None:
+    """H.264 MP4 of ``frames`` (imageio with imageio-ffmpeg)."""
+    import imageio.v2 as imageio
+
+    with imageio.get_writer(
+        path, fps=fps, codec="libx264", macro_block_size=2, quality=7, pixelformat="yuv420p"
+    ) as writer:
+        for frame in frames:
+            writer.append_data(frame)
+
+
+def write_gif(path: Path, frames: list[np.ndarray], scale: float = 1.0) -> None:
+    """GIF at :data:`GIF_FPS` (every ``MP4_FPS / GIF_FPS``-th frame), scaled by ``scale``."""
+    from PIL import Image
+
+    from soft_tube_gym.envs.render import save_gif
+
+    step = MP4_FPS // GIF_FPS
+    picked = frames[::step]
+    if scale != 1.0:
+        h, w = picked[0].shape[:2]
+        size = (round(w * scale), round(h * scale))
+        picked = [np.asarray(Image.fromarray(f).resize(size, Image.LANCZOS)) for f in picked]
+    save_gif(picked, str(path), fps=GIF_FPS)
+
+
+def paper_frames() -> list[np.ndarray]:
+    """The paper's scenario, one frame per 10 ms (every 100th RK4 step of 0.1 ms)."""
+    from shields.scenario import DT_S, run_paper_scenario
+    from soft_tube_gym.envs.render import FrameData, TubeRenderer
+    from soft_tube_gym.physics.params import TubeParams
+
+    params = TubeParams()
+    run = run_paper_scenario(params)
+    every = round(0.01 / DT_S)
+    renderer = TubeRenderer(
+        params.material,
+        params.geometry,
+        7900.0,
+        (-10e3, 10e3),
+        title="The paper's scenario: u_nom = 10 sin(2 pi t) kPa for t < 0.5 s, under the "
+        "HOCBF-QP shield",
+    )
+    frames = []
+    for i in range(0, len(run.u_nom) + 1, every):
+        k = min(i, len(run.u_nom) - 1)  # the input applied over the step from state i
+        data = FrameData(
+            lam_t=float(run.states[i, 0]),
+            lam_z=float(run.states[i, 1]),
+            time_s=i * DT_S,
+            target=None,
+            pressure_applied_pa=float(run.u_safe[k]),
+            pressure_nominal_pa=float(run.u_nom[k]),
+            h_j_m3=float(run.h[i]),
+            shielded=True,
+            intervening=bool(abs(run.u_safe[k] - run.u_nom[k]) > 1e-6),
+        )
+        frames.append(renderer.draw(data, run.states[: i + 1 : 10, :2]))
+    renderer.close()
+    return frames
+
+
+def _load_run(run: Path) -> tuple[str, dict[str, Any], dict[str, Any], Path, Path]:
+    """The run's algorithm, env and shield settings, and its two models; refused early."""
+    config = run / "config.yaml"
+    shielded, unshielded = run / "model.zip", run / "unshielded" / "model.zip"
+    missing = [str(p) for p in (config, shielded, unshielded) if not p.is_file()]
+    if missing:
+        raise SystemExit(
+            f"agents.videos: {run} is not a finished train.py run with its unshielded "
+            f"comparison (missing {', '.join(missing)}); run the main job first "
+            "(bash scripts/venv-run python train.py) or pass --run DIR"
+        )
+    cfg = yaml.safe_load(config.read_text()) or {}
+    return (
+        cfg.get("algo", "ppo"),
+        cfg.get("env") or {},
+        cfg.get("shield_kwargs") or {},
+        (shielded),
+        unshielded,
+    )
+
+
+def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
+    """Held-out episode ``episode`` of the run's agent, shielded (left) and not (right)."""
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+    from agents.evaluate import HELDOUT_SEED
+    from agents.factory import LABELS, load_model
+    from shields import MaterialSafetyShield
+
+    algo, env_kwargs, shield_kwargs, shielded_zip, unshielded_zip = _load_run(run)
+    label = LABELS.get(algo, algo.upper())
+    sides = []
+    for zip_file, shield in ((shielded_zip, True), (unshielded_zip, False)):
+        env = gym.make("soft_tube_gym/SoftTube-v0", render_mode="rgb_array", **env_kwargs)
+        if shield:
+            env = MaterialSafetyShield(env, **shield_kwargs)
+        sides.append((load_model(algo, zip_file), env, shield))
+    frames_by_side: list[list[np.ndarray]] = []
+    for model, env, shield in sides:
+        obs, _ = env.reset(seed=HELDOUT_SEED + episode)
+        title = f"{label} {'shielded' if shield else 'unshielded'}, held-out episode {episode}"
+        frames = [env.unwrapped.render_frame(title=title)]
+        while True:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, term, trunc, _ = env.step(action)
+            frames.append(env.unwrapped.render_frame())
+            if term or trunc:
+                break
+        env.close()
+        frames_by_side.append(frames)
+    n = max(len(f) for f in frames_by_side)
+    padded = [f + [f[-1]] * (n - len(f)) for f in frames_by_side]  # an ended episode holds
+    return [np.concatenate(pair, axis=1) for pair in zip(*padded, strict=True)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m agents.videos",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--out", type=Path, required=True, help="folder for the videos")
+    ap.add_argument(
+        "--run", type=Path, default=Path("results/main"), help="a finished train.py run"
+    )
+    ap.add_argument("--episode", type=int, default=0, help="which held-out episode (0-19)")
+    ap.add_argument("--no-mp4", action="store_true", help="write the GIFs only")
+    args = ap.parse_args(argv)
+    if args.episode < 0:
+        ap.error(f"--episode must be >= 0, got {args.episode}")
+    if not args.no_mp4:
+        check_writer()
+    _load_run(args.run)  # a missing model costs one line, before the paper's frames
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    print("[videos] the paper's scenario ...", flush=True)
+    frames = paper_frames()
+    write_gif(args.out / "paper.gif", frames)
+    if not args.no_mp4:
+        write_mp4(args.out / "paper.mp4", frames)
+    print(f"[videos] {args.run}: held-out episode {args.episode}, shielded and not ...", flush=True)
+    frames = agent_frames(args.run, args.episode)
+    write_gif(args.out / "agent.gif", frames, scale=0.5)
+    if not args.no_mp4:
+        write_mp4(args.out / "agent.mp4", frames)
+    from PIL import Image
+
+    Image.fromarray(frames[len(frames) // 2]).save(args.out / "agent_frame.png")
+    written = sorted(p.name for p in args.out.iterdir() if p.suffix in (".gif", ".mp4", ".png"))
+    print(f"[videos] wrote {', '.join(written)} to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
