@@ -1,21 +1,23 @@
 """Videos of the tube: the paper's scenario, and a trained agent with and without the shield.
 
-``python -m agents.videos --out DIR [--run results/main] [--episode 0] [--no-mp4]``
+``python -m agents.videos --out DIR [--run results/main] [--episode 0] [--no-mp4] [--force]``
 
 Writes into ``DIR``:
 
 * ``paper.mp4`` / ``paper.gif``: the paper's 1 s scenario under the HOCBF-QP
-  (``shields.scenario.run_paper_scenario``), one frame per control period of 10 ms;
+  (``shields.scenario.run_paper_scenario``), shown 4x slower than real time (the shield acts
+  for 0.4 s: a frame every 2.5 ms of the run);
 * ``agent.mp4`` / ``agent.gif``: held-out episode ``--episode`` (seed ``100000 + episode``,
   the evaluation's) of the run's agent under the shield, beside the same agent's unshielded
   twin (``RUN/model.zip`` and ``RUN/unshielded/model.zip``, as ``train.py`` writes them) on the
   same targets;
 * ``agent_frame.png``: one frame of that episode.
 
-MP4s play in real time (100 frames per second: the control rate); GIFs at 25 frames per
-second, every fourth frame, since browsers slow faster GIFs down, and the agent's at half
-size. MP4 needs the ``video`` extra (``pip install -e ".[video]"``: imageio with its ffmpeg);
-``--no-mp4`` writes only the GIFs (Pillow, which matplotlib brings).
+MP4s play at 100 frames per second (the agent's in real time: the control rate); GIFs at 25
+frames per second, every fourth frame, since browsers slow faster GIFs down. A folder that
+holds earlier videos is refused unless ``--force``. MP4 needs the ``video`` extra
+(``pip install -e ".[video]"``: imageio with its ffmpeg); ``--no-mp4`` writes only the GIFs
+(Pillow, which matplotlib brings).
 """
 
 from __future__ import annotations
@@ -31,6 +33,10 @@ import yaml
 #: Frames per second of the MP4s (the control rate: real time) and of the GIFs.
 MP4_FPS = 100
 GIF_FPS = 25
+#: The paper's scenario is shown this many times slower than real time.
+PAPER_SLOWDOWN = 4
+#: What the command writes.
+OUTPUTS = ("paper.mp4", "paper.gif", "agent.mp4", "agent.gif", "agent_frame.png")
 
 
 def check_writer() -> None:
@@ -39,9 +45,9 @@ def check_writer() -> None:
         import imageio.v2  # noqa: F401
         import imageio_ffmpeg  # noqa: F401
     except ImportError:
-        raise SystemExit(
-            "agents.videos: MP4 needs the video extra: pip install -e '.[video]' "
-            "(imageio and imageio-ffmpeg), or pass --no-mp4 for the GIFs only"
+        raise VideoError(
+            "MP4 needs the video extra: pip install -e '.[video]' (imageio and "
+            "imageio-ffmpeg), or pass --no-mp4 for the GIFs only"
         ) from None
 
 
@@ -72,21 +78,23 @@ def write_gif(path: Path, frames: list[np.ndarray], scale: float = 1.0) -> None:
 
 
 def paper_frames() -> list[np.ndarray]:
-    """The paper's scenario, one frame per 10 ms (every 100th RK4 step of 0.1 ms)."""
+    """The paper's scenario, :data:`PAPER_SLOWDOWN` times slower than real time at
+    :data:`MP4_FPS` (a frame every 25th RK4 step of 0.1 ms)."""
     from shields.scenario import DT_S, run_paper_scenario
     from soft_tube_gym.envs.render import FrameData, TubeRenderer
     from soft_tube_gym.physics.params import TubeParams
 
     params = TubeParams()
     run = run_paper_scenario(params)
-    every = round(0.01 / DT_S)
+    every = round(1.0 / (MP4_FPS * PAPER_SLOWDOWN * DT_S))
     renderer = TubeRenderer(
         params.material,
         params.geometry,
         7900.0,
         (-10e3, 10e3),
         title="The paper's scenario: u_nom = 10 sin(2 pi t) kPa for t < 0.5 s, under the "
-        "HOCBF-QP shield",
+        f"HOCBF-QP shield ({PAPER_SLOWDOWN}x slow motion)",
+        show_target=False,
     )
     frames = []
     for i in range(0, len(run.u_nom) + 1, every):
@@ -102,30 +110,27 @@ def paper_frames() -> list[np.ndarray]:
             shielded=True,
             intervening=bool(abs(run.u_safe[k] - run.u_nom[k]) > 1e-6),
         )
-        frames.append(renderer.draw(data, run.states[: i + 1 : 10, :2]))
+        frames.append(renderer.draw(data, run.states[: i + 1 : 5, :2]))
     renderer.close()
     return frames
 
 
-def _load_run(run: Path) -> tuple[str, dict[str, Any], dict[str, Any], Path, Path]:
-    """The run's algorithm, env and shield settings, and its two models; refused early."""
+class VideoError(ValueError):
+    """A bad request, refused before any work."""
+
+
+def _load_run(run: Path) -> tuple[dict[str, Any], Path, Path]:
+    """The run's config and its two models; refused (:class:`VideoError`) if any is missing."""
     config = run / "config.yaml"
     shielded, unshielded = run / "model.zip", run / "unshielded" / "model.zip"
     missing = [str(p) for p in (config, shielded, unshielded) if not p.is_file()]
     if missing:
-        raise SystemExit(
-            f"agents.videos: {run} is not a finished train.py run with its unshielded "
-            f"comparison (missing {', '.join(missing)}); run the main job first "
-            "(bash scripts/venv-run python train.py) or pass --run DIR"
+        raise VideoError(
+            f"{run} is not a finished train.py run with its unshielded comparison (missing "
+            f"{', '.join(missing)}); run the main job first (bash scripts/venv-run python "
+            "train.py) or pass --run DIR"
         )
-    cfg = yaml.safe_load(config.read_text()) or {}
-    return (
-        cfg.get("algo", "ppo"),
-        cfg.get("env") or {},
-        cfg.get("shield_kwargs") or {},
-        (shielded),
-        unshielded,
-    )
+    return yaml.safe_load(config.read_text()) or {}, shielded, unshielded
 
 
 def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
@@ -137,7 +142,12 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
     from agents.factory import LABELS, load_model
     from shields import MaterialSafetyShield
 
-    algo, env_kwargs, shield_kwargs, shielded_zip, unshielded_zip = _load_run(run)
+    cfg, shielded_zip, unshielded_zip = _load_run(run)
+    algo, env_kwargs, shield_kwargs = (
+        cfg.get("algo", "ppo"),
+        cfg.get("env") or {},
+        (cfg.get("shield_kwargs") or {}),
+    )
     label = LABELS.get(algo, algo.upper())
     sides = []
     for zip_file, shield in ((shielded_zip, True), (unshielded_zip, False)):
@@ -173,30 +183,56 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--run", type=Path, default=Path("results/main"), help="a finished train.py run"
     )
-    ap.add_argument("--episode", type=int, default=0, help="which held-out episode (0-19)")
+    ap.add_argument(
+        "--episode",
+        type=int,
+        default=0,
+        help="which held-out episode (0 to the run's eval_episodes - 1)",
+    )
     ap.add_argument("--no-mp4", action="store_true", help="write the GIFs only")
+    ap.add_argument("--force", action="store_true", help="overwrite earlier videos in --out")
     args = ap.parse_args(argv)
-    if args.episode < 0:
-        ap.error(f"--episode must be >= 0, got {args.episode}")
-    if not args.no_mp4:
-        check_writer()
-    _load_run(args.run)  # a missing model costs one line, before the paper's frames
+    try:  # everything checked before any work
+        if not args.no_mp4:
+            check_writer()
+        cfg, _, _ = _load_run(args.run)
+        n = int(cfg.get("eval_episodes", 20))
+        if not 0 <= args.episode < n:
+            raise VideoError(
+                f"--episode must be one of the run's {n} held-out episodes (0 to {n - 1}), "
+                f"got {args.episode}"
+            )
+        earlier = [name for name in OUTPUTS if (args.out / name).exists()]
+        if earlier and not args.force:
+            raise VideoError(
+                f"{args.out} already holds {', '.join(earlier)}; pass --force to overwrite"
+            )
+    except VideoError as e:
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUTS:  # with --force: nothing of an earlier run is left beside the new one
+        (args.out / name).unlink(missing_ok=True)
 
+    written = []
     print("[videos] the paper's scenario ...", flush=True)
     frames = paper_frames()
     write_gif(args.out / "paper.gif", frames)
+    written.append("paper.gif")
     if not args.no_mp4:
         write_mp4(args.out / "paper.mp4", frames)
+        written.append("paper.mp4")
     print(f"[videos] {args.run}: held-out episode {args.episode}, shielded and not ...", flush=True)
     frames = agent_frames(args.run, args.episode)
-    write_gif(args.out / "agent.gif", frames, scale=0.5)
+    write_gif(args.out / "agent.gif", frames)
+    written.append("agent.gif")
     if not args.no_mp4:
         write_mp4(args.out / "agent.mp4", frames)
+        written.append("agent.mp4")
     from PIL import Image
 
     Image.fromarray(frames[len(frames) // 2]).save(args.out / "agent_frame.png")
-    written = sorted(p.name for p in args.out.iterdir() if p.suffix in (".gif", ".mp4", ".png"))
+    written.append("agent_frame.png")
     print(f"[videos] wrote {', '.join(written)} to {args.out}")
     return 0
 

@@ -23,7 +23,7 @@ def _safe_set_axes(ax: Axes, material: StrainEnergy, w_safe: float) -> None:
     ax.contourf(lt, lz, np.where(ratio <= 1, 1.0, np.nan), levels=[0.5, 1.5], colors=["#cfe8cf"])
     ax.contourf(lt, lz, np.where(ratio > 1, 1.0, np.nan), levels=[0.5, 1.5], colors=["#f4cccc"])
     cs = ax.contour(lt, lz, ratio, levels=[0.25, 0.5, 0.75], colors="0.6", linewidths=0.6)
-    ax.clabel(cs, fmt=lambda v: f"W/Ws={v:g}", fontsize=7)
+    ax.clabel(cs, fmt=lambda v: f"W/W_safe = {v:g}", fontsize=7)
     ax.contour(lt, lz, ratio, levels=[1.0], colors="k", linewidths=1.6)
     ax.plot([], [], "k-", label=r"boundary $W = W_{safe}$")
     ax.set_xlabel(r"$\lambda_\theta$ (circumferential stretch)")
@@ -97,7 +97,9 @@ def plot_form_comparison(path: Path, t: np.ndarray, runs: dict[str, ShieldedRun]
     fig = Figure(figsize=(10, 4.6))
     axs = fig.subplots(1, 2)
     for i, (label, run) in enumerate(runs.items()):
-        axs[0].plot(t, run.h[:-1], color=f"C{i}", label=f"{label} (min h = {run.h.min():.3g})")
+        axs[0].plot(
+            t, run.h[:-1], color=f"C{i}", label=f"{label} (min h = {run.h.min():.3g} J/m$^3$)"
+        )
         axs[1].plot(t, run.u_safe / 1000, color=f"C{i}", label=label)
     axs[0].axhline(0.0, color="k", ls="--", lw=1)
     axs[0].set_ylim(-1.5 * max(1.0, -min(r.h.min() for r in runs.values())), 300)

@@ -90,14 +90,15 @@ def test_the_shield_panel_shows_the_env_s_own_pressures_margin_and_intervention(
         assert applied.get_height() == pytest.approx(info["pressure_mean"] / 1e3)
         assert r._h_text.get_text() == f"{info['h']:,.1f}"
         flag = r._flag.get_text()
-        assert flag == ("INTERVENING" if info["intervention"] else "idle")
-        seen[flag] += 1
+        assert flag == ("shield: INTERVENING" if info["intervention"] else "shield: idle")
+        seen[flag.split()[-1]] += 1
     assert seen["INTERVENING"] > 0 and seen["idle"] > 0
     for env, _, info in _episode(False, 0.7, steps=5):
         r = env.unwrapped._renderer
-        assert not r._bars[0].get_visible()  # no nominal pressure without a shield
+        # without a shield the applied pressure is the nominal one: both bars, equal
+        assert r._bars[0].get_height() == pytest.approx(info["pressure_command"] / 1e3)
         assert r._bars[1].get_height() == pytest.approx(info["pressure_mean"] / 1e3)
-        assert r._flag.get_text() in ("off", "UNSAFE")
+        assert r._flag.get_text() in ("no shield", "no shield: UNSAFE")
 
 
 def test_blitted_frames_match_a_full_redraw() -> None:
@@ -122,6 +123,26 @@ def test_blitted_frames_match_a_full_redraw() -> None:
         assert differ < 2e-4, differ  # anti-aliased edges may composite a shade apart
 
 
+def test_a_new_episode_starts_from_the_default_axes() -> None:
+    """The axes widened by a runaway episode used to stay wide for every later episode."""
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()
+    r = env.unwrapped._renderer
+    default = (r.ax_set.get_xlim(), r.ax_set.get_ylim(), r.ax_tube.get_xlim())
+    tube_box = r.ax_tube.get_position().bounds
+    while True:
+        *_, term, trunc, _ = env.step(np.array([0.8], np.float32))
+        env.render()
+        if term or trunc:
+            break
+    assert r.ax_set.get_xlim()[1] > default[0][1]  # widened to keep the state in view
+    assert r.ax_tube.get_position().bounds == tube_box  # the panel itself never moves
+    env.reset(seed=1)
+    env.render()
+    assert (r.ax_set.get_xlim(), r.ax_set.get_ylim(), r.ax_tube.get_xlim()) == default
+
+
 def test_render_fps_is_the_control_rate_so_videos_play_in_real_time() -> None:
     assert gym.make(ENV_ID).metadata["render_fps"] == 100
     env = gym.make(ENV_ID, control_period_s=0.02)
@@ -140,6 +161,7 @@ def test_a_randomized_episode_draws_its_own_material_s_safe_set() -> None:
     assert second is not first and second.material == env.unwrapped.params.material
 
 
+@pytest.mark.filterwarnings("ignore:render_mode='human'")
 def test_human_mode_returns_none() -> None:
     """Gymnasium's API: ``human`` draws and returns None (it used to return an array)."""
     env = gym.make(ENV_ID, render_mode="human")
@@ -147,6 +169,17 @@ def test_human_mode_returns_none() -> None:
     env.step(np.array([0.5], np.float32))
     assert env.render() is None
     env.close()
+
+
+def test_human_mode_warns_when_no_window_can_open(monkeypatch) -> None:
+    """With a non-interactive backend (Agg) the window never appeared, and nothing said so."""
+    import matplotlib.pyplot as plt
+
+    monkeypatch.setattr(plt, "get_backend", lambda: "agg")
+    monkeypatch.setattr(matplotlib, "get_backend", lambda: "agg")
+    p = TubeParams()
+    with pytest.warns(UserWarning, match="backend 'agg' cannot open a window"):
+        TubeRenderer(p.material, p.geometry, 7900.0, (-2000.0, 8000.0), human=True).close()
 
 
 @pytest.mark.skipif(not os.environ.get("DISPLAY"), reason="no display for a window")

@@ -18,6 +18,7 @@ the undeformed one.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,8 @@ from soft_tube_gym.physics.params import TubeGeometry
 
 #: Colour key range of ``W / W_safe`` (the wall saturates at the top colour beyond it).
 RATIO_MAX = 1.5
+#: matplotlib backends that draw no window.
+_NON_INTERACTIVE = ("agg", "pdf", "ps", "svg", "cairo", "pgf", "template")
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class TubeRenderer:
     :param human: draw into a window instead of an array.
     :param title: a line above the figure (for example which policy acts).
     :param dpi: pixels per inch of the 8 x 4.5 inch figure (100: 800 x 450 pixels).
+    :param show_target: whether the frames have a target (its legend entries).
     """
 
     def __init__(
@@ -77,6 +81,7 @@ class TubeRenderer:
         human: bool = False,
         title: str | None = None,
         dpi: int = 100,
+        show_target: bool = True,
     ) -> None:
         import matplotlib
 
@@ -87,6 +92,14 @@ class TubeRenderer:
         if human:
             import matplotlib.pyplot as plt
 
+            backend = str(matplotlib.get_backend())
+            if backend.lower() in _NON_INTERACTIVE:
+                warnings.warn(
+                    f"render_mode='human': matplotlib's backend {backend!r} cannot open a "
+                    "window, so frames are drawn but not shown (unset MPLBACKEND, or set an "
+                    "interactive one such as TkAgg, on a machine with a display)",
+                    stacklevel=3,
+                )
             self._plt = plt
             plt.ion()
             self.fig = plt.figure(figsize=(8, 4.5), dpi=dpi)
@@ -96,11 +109,17 @@ class TubeRenderer:
 
             self.fig = Figure(figsize=(8, 4.5), dpi=dpi)
             FigureCanvasAgg(self.fig)
-        # stretch ranges the axes show; widened (never narrowed) to keep the state in view
-        self._lt_range = [0.8, 2.2]
-        self._lz_range = [0.8, 1.4]
         self._title = title
-        self._build()
+        self.show_target = show_target
+        self.reset_view()
+
+    def reset_view(self) -> None:
+        """Back to the default stretch ranges (a new episode): they widen during an episode
+        to keep the state in view, and never narrow within one."""
+        ranges = ([0.8, 2.2], [0.8, 1.4])
+        if getattr(self, "_lt_range", None) != ranges[0] or self._lz_range != ranges[1]:
+            self._lt_range, self._lz_range = ranges
+            self._build()
 
     # --- layout (static) -----------------------------------------------------------------------
     def _build(self) -> None:
@@ -125,9 +144,14 @@ class TubeRenderer:
         ax = self.ax_tube
         lt_hi, lz_hi = self._lt_range[1], self._lz_range[1]
         r_hi = lt_hi * rm + t / 2
-        ax.set_xlim(-1.08 * r_hi, 1.08 * r_hi)
-        ax.set_ylim(-0.03 * z * lz_hi, 1.03 * z * lz_hi)
-        ax.set_aspect("equal", adjustable="box", anchor="S")
+        # equal scale in a box of fixed size (so the layout never jumps): the limits fill it
+        box = ax.get_position()
+        w_in, h_in = box.width * fig.get_figwidth(), box.height * fig.get_figheight()
+        mm_per_in = max(2.16 * r_hi / w_in, 1.06 * z * lz_hi / h_in)
+        half = mm_per_in * w_in / 2
+        bottom = -0.03 * z * lz_hi
+        ax.set_xlim(-half, half)
+        ax.set_ylim(bottom, bottom + mm_per_in * h_in)
         ax.set_title("the tube, to scale", fontsize=9)
         ax.set_xlabel("radius (mm)", fontsize=8)
         ax.set_ylabel("axial position (mm)", fontsize=8)
@@ -143,7 +167,7 @@ class TubeRenderer:
         ]  # fmt: skip
         ax.axvline(0.0, color="0.7", lw=0.5, zorder=0)
         self._wall = [
-            ax.add_patch(Rectangle((0, 0), 1, 1, ec="k", lw=0.6, animated=True, zorder=2))
+            ax.add_patch(Rectangle((0, 0), 1, 1, ec="none", animated=True, zorder=2))
             for _ in (0, 1)
         ]
         self._target_lines = [
@@ -156,7 +180,11 @@ class TubeRenderer:
         ax.legend(
             handles=[
                 Line2D([], [], color="0.4", ls="--", lw=0.8, label="undeformed"),
-                Line2D([], [], color="b", ls=":", lw=1.2, label="target radius"),
+                *(
+                    [Line2D([], [], color="b", ls=":", lw=1.2, label="target radius")]
+                    if self.show_target
+                    else []
+                ),
             ],
             loc="upper center",
             bbox_to_anchor=(0.5, -0.13),
@@ -193,7 +221,11 @@ class TubeRenderer:
             handles=[
                 Line2D([], [], color="k", lw=1.0, label=r"$W = W_{safe}$"),
                 Line2D([], [], color="C0", lw=1.0, label="trail"),
-                Line2D([], [], color="b", ls=":", lw=1.2, label="target"),
+                *(
+                    [Line2D([], [], color="b", ls=":", lw=1.2, label="target")]
+                    if self.show_target
+                    else []
+                ),
             ],
             loc="lower center",
             bbox_to_anchor=(0.5, 1.06),
@@ -218,17 +250,10 @@ class TubeRenderer:
             ax.add_patch(Rectangle((0.65, 0), 0.7, 0, fc="C0", ec="k", animated=True)),
         ]
         # per-frame text is short and plain: glyphs are the costliest part of a frame
-        self.fig.text(0.74, 0.025, "margin h = W_safe - W (J/m³):", ha="right", fontsize=8)
-        self._h_text = self.fig.text(0.745, 0.025, "", ha="left", fontsize=8, animated=True)
-        self._flag = self.fig.text(
-            0.99,
-            0.955 if not self._title else 0.905,
-            "",
-            ha="right",
-            fontsize=8,
-            weight="bold",
-            animated=True,
-        )
+        self.fig.text(0.66, 0.025, "margin h = W_safe - W (J/m³):", ha="right", fontsize=8)
+        self._h_text = self.fig.text(0.665, 0.025, "", ha="left", fontsize=8, animated=True)
+        self._flag = self.fig.text(0.99, 0.025, "", ha="right", fontsize=8, weight="bold",
+                                   animated=True)  # fmt: skip
         self._animated = [
             *self._wall,
             *self._outline,
@@ -306,13 +331,12 @@ class TubeRenderer:
         nominal, applied = frame.pressure_nominal_pa / 1e3, frame.pressure_applied_pa / 1e3
         self._bars[0].set_height(nominal)
         self._bars[1].set_height(applied)
-        self._bars[0].set_visible(frame.shielded)
         self._h_text.set_text(f"{frame.h_j_m3:,.1f}")
         if frame.shielded:
-            self._flag.set_text("INTERVENING" if frame.intervening else "idle")
+            self._flag.set_text("shield: INTERVENING" if frame.intervening else "shield: idle")
             self._flag.set_color("C3" if frame.intervening else "0.35")
         else:
-            self._flag.set_text("UNSAFE" if ratio > 1 else "off")
+            self._flag.set_text("no shield: UNSAFE" if ratio > 1 else "no shield")
             self._flag.set_color("C3" if ratio > 1 else "0.35")
         canvas = self.fig.canvas
         canvas.restore_region(self._background)

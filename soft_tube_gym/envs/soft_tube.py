@@ -141,6 +141,16 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     ``|u_safe - u_nom|`` over the control step, Pa). Under the shield ``cost`` is 0 by
     construction; the intervention is the cost of safety.
 
+    ## Rendering
+
+    ``render_mode="rgb_array"``: ``render()`` returns an ``(450, 800, 3)`` uint8 frame;
+    ``"human"``: a window, and ``render()`` returns ``None``. A frame shows the tube to scale
+    (mean radius ``lam_t R_m``, wall ``t / (lam_t lam_z)``, length ``lam_z Z``; the wall
+    coloured by ``W / W_safe``) over its undeformed outline, the state on the
+    ``(lam_t, lam_z)`` plane with ``W = W_safe``, the trail and the target, the nominal and
+    applied pressure, the margin ``h`` and, under a safety filter, whether it intervened.
+    ``metadata["render_fps"]`` is the control rate, so recorded frames play in real time.
+
     ## Arguments
 
     Every argument is a keyword of ``gym.make("soft_tube_gym/SoftTube-v0", ...)`` (and of
@@ -201,6 +211,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     * v0: initial version (the horizon is ``episode_s``, truncated by the environment; the
       initial state and the targets can be given to ``reset``).
+      Rendering redrawn to scale with the shield shown, ``render_fps`` the control rate,
+      ``human`` returning ``None`` (the dynamics, spaces and rewards are unchanged).
     """
 
     #: ``render_fps`` is the control rate, so that a recorded video plays in real time (each
@@ -313,6 +325,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         info["unsafe_physics_steps"] = 0
         if self.render_mode is not None:
             self._shown = (0.0, 0.0, self.w_safe - w, False, False)
+            if self._renderer is not None:
+                self._renderer.reset_view()  # a new episode starts from the default axes
             if self.render_mode == "human":
                 self.render()
         return obs, info
