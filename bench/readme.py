@@ -250,6 +250,31 @@ def constrained() -> str:
     return "\n".join(lines) + "\n"
 
 
+def materials() -> str:
+    """Each model fitted to Treloar's data (``materials.json``)."""
+    d = _load("materials.json")
+    modes = d["modes"]
+    lines = [
+        f"Produced by `{d['command']}` (`docs/results/materials.json`): all of Treloar's tests "
+        "fitted jointly, relative residuals, `W_safe` at a uniaxial stretch of 2.",
+        "",
+        "| model | parameters (SI, ± standard error) | relative RMS error: "
+        + " / ".join(m.replace("_", " ") for m in modes)
+        + " | `W_safe` (J/m^3) |",
+        "|---|---|---|---|",
+    ]
+    for model, r in d["rows"].items():
+        params = ", ".join(
+            f"{k} = {v:.4g} ± {r['standard_errors'][k]:.2g}"
+            if k == "jm"
+            else f"{k} = {v:,.0f} ± {r['standard_errors'][k]:,.0f} Pa"
+            for k, v in r["parameters"].items()
+        )
+        errors = " / ".join(f"{100 * r['fit']['rms_relative_error'][m]:.1f} %" for m in modes)
+        lines.append(f"| {model} | {params} | {errors} | {r['w_safe_j_m3']:,.0f} |")
+    return "\n".join(lines) + "\n"
+
+
 def bench() -> str:
     d = _load("bench.json")
     m = d["machine"]
@@ -363,6 +388,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "randomized": randomized,
     "agents": agents,
     "constrained": constrained,
+    "materials": materials,
     "bench": bench,
     "mismatch": mismatch,
     "soak": soak,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
@@ -26,6 +28,35 @@ def _pair(name: str, value: Any) -> tuple[float, float]:
     if not lo < hi:
         raise ValueError(f"{name} must have low < high, got {value!r}")
     return lo, hi
+
+
+#: The paper's critical strain energy, J/m^3 (its Fig. 2a: W of the silicone at a stretch of 2).
+DEFAULT_W_SAFE_J_M3 = 7900.0
+
+
+@functools.lru_cache(maxsize=64)
+def _rk4_check(params: TubeParams, dt: float, w_safe: float, high: float) -> Any:
+    from soft_tube_gym.physics.stability import check_rk4
+
+    return check_rk4(params, dt, w_safe, high)
+
+
+def _check_integrator(
+    params: TubeParams, dt: float, w_safe: float, high: float, period: float
+) -> None:
+    """Refuse a physics step at which RK4 is unstable for this tube (a stiff material, little
+    damping), naming a step that works; see :mod:`soft_tube_gym.physics.stability`."""
+    check = _rk4_check(params, dt, w_safe, high)
+    if check.stable:
+        return
+    n = math.ceil(period / check.stable_dt_s)
+    raise ValueError(
+        f"physics_dt_s={dt!r} s is too long for RK4 on this tube: its fastest mode "
+        f"({check.fastest_per_s:.4g} 1/s, at rest or on the safe-set boundary) grows by "
+        f"{check.amplification:.4g} per step. Use physics_dt_s <= {check.stable_dt_s:.3g} s "
+        f"(for example control_period_s / {n} = {period / n:.3g} s), or more damping "
+        "(damping_pa_s)"
+    )
 
 
 def make_material(material: str | StrainEnergy, material_params: dict | None) -> StrainEnergy:
@@ -62,10 +93,11 @@ class SoftTubeConfig:
 
     material: str | StrainEnergy = "neo_hookean"
     material_params: dict | None = None
+    material_file: str | None = None
     geometry: TubeGeometry | dict | None = None
     damping_pa_s: float | None = None
     density_kg_m3: float | None = None
-    w_safe_j_m3: float = 7900.0
+    w_safe_j_m3: float | None = None
     physics_dt_s: float = 1e-4
     control_period_s: float = 0.01
     episode_s: float = 3.0
@@ -91,7 +123,23 @@ class SoftTubeConfig:
             geometry = TubeGeometry(**geometry)
         elif not isinstance(geometry, TubeGeometry):
             raise ValueError(f"geometry must be a TubeGeometry or dict, got {geometry!r}")
-        material = make_material(self.material, self.material_params)
+        if self.material_file is not None:
+            object.__setattr__(self, "material_file", str(self.material_file))
+            if self.material != "neo_hookean" or self.material_params is not None:
+                raise ValueError(
+                    "give material_file or material / material_params, not both (the file "
+                    f"{self.material_file!r} names its own model and parameters)"
+                )
+            from soft_tube_gym.materials.file import read_material_file
+
+            fitted = read_material_file(self.material_file)
+            material = fitted.material
+            if self.w_safe_j_m3 is None:  # the file's W_safe, unless one is given
+                object.__setattr__(self, "w_safe_j_m3", fitted.w_safe_j_m3)
+        else:
+            material = make_material(self.material, self.material_params)
+        if self.w_safe_j_m3 is None:
+            object.__setattr__(self, "w_safe_j_m3", DEFAULT_W_SAFE_J_M3)
         kw: dict[str, Any] = {"geometry": geometry, "material": material}
         if self.damping_pa_s is not None:
             kw["damping_pa_s"] = self.damping_pa_s
@@ -124,6 +172,8 @@ class SoftTubeConfig:
         object.__setattr__(
             self, "pressure_range_pa", _pair("pressure_range_pa", self.pressure_range_pa)
         )
+        _check_integrator(self.params, self.physics_dt_s, self.w_safe_j_m3,
+                          self.pressure_range_pa[1], self.control_period_s)  # fmt: skip
         if self.reference not in ("piecewise", "sine"):
             raise ValueError(f"reference must be 'piecewise' or 'sine', got {self.reference!r}")
         for name in ("obs_noise_std", "action_rate_penalty"):

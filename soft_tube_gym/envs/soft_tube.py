@@ -165,7 +165,12 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     * ``geometry`` (``None``: the paper's tube): a ``TubeGeometry`` or a dict of its fields, m.
     * ``damping_pa_s`` (``None``: calibrated): viscous damping, Pa s.
     * ``density_kg_m3`` (``None``: the paper's): wall density, kg/m^3.
-    * ``w_safe_j_m3`` (``7900.0``): the critical strain energy, J/m^3.
+    * ``material_file`` (``None``): a ``material.yml`` written by
+      ``python -m soft_tube_gym.materials.fit`` (instead of ``material`` and
+      ``material_params``); the tube's material and, unless ``w_safe_j_m3`` is given, its
+      ``W_safe`` come from it.
+    * ``w_safe_j_m3`` (``None``: ``7900.0``, the paper's, or the material file's): the critical
+      strain energy, J/m^3.
     * ``physics_dt_s`` (``1e-4``): the RK4 step, s.
     * ``control_period_s`` (``0.01``): time per action, s (a whole multiple of
       ``physics_dt_s``).
@@ -225,10 +230,11 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         *,
         material: str | StrainEnergy = "neo_hookean",
         material_params: Mapping[str, float] | None = None,
+        material_file: str | None = None,
         geometry: TubeGeometry | Mapping[str, float] | None = None,
         damping_pa_s: float | None = None,
         density_kg_m3: float | None = None,
-        w_safe_j_m3: float = 7900.0,
+        w_safe_j_m3: float | None = None,
         physics_dt_s: float = 1e-4,
         control_period_s: float = 0.01,
         episode_s: float = 3.0,
@@ -248,6 +254,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self.config = SoftTubeConfig(
             material=material,
             material_params=material_params,
+            material_file=material_file,
             geometry=geometry,
             damping_pa_s=damping_pa_s,
             density_kg_m3=density_kg_m3,

@@ -1,0 +1,140 @@
+"""Tensile-test data: a CSV of ``mode, stretch, nominal_stress_<unit>`` rows.
+
+The columns: ``mode`` (``uniaxial``, ``equibiaxial`` or ``pure_shear``), ``stretch`` (the
+stretch in the loaded direction, dimensionless) and the nominal (first Piola-Kirchhoff) stress
+in a column whose name carries its unit: ``nominal_stress_pa``, ``nominal_stress_kpa`` or
+``nominal_stress_mpa``. Lines starting with ``#`` are comments. Any subset of the modes may be
+given; within a mode the stretches must increase and the stresses be finite and ``>= 0``.
+A bad file raises :class:`DataError` naming the line.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+MODES = ("uniaxial", "equibiaxial", "pure_shear")
+#: Stress column names and their factor to Pa.
+UNITS = {"nominal_stress_pa": 1.0, "nominal_stress_kpa": 1e3, "nominal_stress_mpa": 1e6}
+
+
+class DataError(ValueError):
+    """A tensile-data file that cannot be used; the message names the file and the line."""
+
+
+@dataclass(frozen=True)
+class TensileData:
+    """Tensile tests by mode: ``stretch`` (dimensionless) and ``stress_pa`` (nominal, Pa).
+
+    :param modes: mode name -> ``(stretch, stress_pa)`` arrays, increasing in stretch.
+    :param source: where the data came from (a path, or a description).
+    :param sha256: the SHA-256 of the file's bytes (empty if not from a file).
+    """
+
+    modes: dict[str, tuple[NDArray, NDArray]]
+    source: str = ""
+    sha256: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.modes:
+            raise DataError(f"{self.source or 'tensile data'}: no data rows")
+        for mode in self.modes:
+            if mode not in MODES:
+                raise DataError(f"unknown mode {mode!r}; modes are {list(MODES)}")
+
+    @property
+    def n_points(self) -> int:
+        return sum(len(s) for s, _ in self.modes.values())
+
+
+def load_csv(path: str | Path) -> TensileData:
+    """Read and validate a tensile-data CSV (see the module docstring)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: no such file")
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: not a UTF-8 text file") from None
+    return parse(text, str(path), hashlib.sha256(raw).hexdigest())
+
+
+def parse(text: str, source: str = "<text>", sha256: str = "") -> TensileData:
+    """Parse the text of a tensile-data CSV; ``source`` names it in errors."""
+    lines = [(i + 1, line) for i, line in enumerate(text.splitlines())]
+    body = [(n, line) for n, line in lines if line.strip() and not line.lstrip().startswith("#")]
+    if not body:
+        raise DataError(f"{source}: no header line (mode,stretch,nominal_stress_<unit>)")
+    n_head, head = body[0]
+    header = [h.strip() for h in next(csv.reader([head]))]
+    missing = [c for c in ("mode", "stretch") if c not in header]
+    stress_cols = [h for h in header if h.startswith("nominal_stress")]
+    if missing:
+        raise DataError(f"{source}, line {n_head}: missing column(s) {missing} in {header}")
+    if len(stress_cols) != 1:
+        raise DataError(
+            f"{source}, line {n_head}: need exactly one stress column, one of "
+            f"{list(UNITS)}; got {stress_cols or header}"
+        )
+    if stress_cols[0] not in UNITS:
+        raise DataError(
+            f"{source}, line {n_head}: unknown stress unit in {stress_cols[0]!r}; use one of "
+            f"{list(UNITS)}"
+        )
+    factor = UNITS[stress_cols[0]]
+    i_mode, i_stretch, i_stress = (header.index(c) for c in ("mode", "stretch", stress_cols[0]))
+    rows: dict[str, list[tuple[float, float]]] = {}
+    for n, line in body[1:]:
+        cells = [c.strip() for c in next(csv.reader([line]))]
+        if len(cells) != len(header):
+            raise DataError(
+                f"{source}, line {n}: {len(cells)} fields, the header has {len(header)}"
+            )
+        mode = cells[i_mode]
+        if mode not in MODES:
+            raise DataError(f"{source}, line {n}: unknown mode {mode!r}; modes are {list(MODES)}")
+        try:
+            stretch, stress = float(cells[i_stretch]), float(cells[i_stress])
+        except ValueError:
+            raise DataError(
+                f"{source}, line {n}: stretch and stress must be numbers: {line!r}"
+            ) from None
+        if not (math.isfinite(stretch) and math.isfinite(stress)):
+            raise DataError(f"{source}, line {n}: stretch and stress must be finite: {line!r}")
+        if stretch <= 0:
+            raise DataError(f"{source}, line {n}: a stretch must be > 0, got {stretch}")
+        if stress < 0:
+            raise DataError(
+                f"{source}, line {n}: a nominal stress must be >= 0 (tension tests), got {stress}"
+            )
+        previous = rows.get(mode)
+        if previous and stretch <= previous[-1][0]:
+            raise DataError(
+                f"{source}, line {n}: {mode} stretches must increase, got {stretch} after "
+                f"{previous[-1][0]}"
+            )
+        rows.setdefault(mode, []).append((stretch, stress * factor))
+    if not rows:
+        raise DataError(f"{source}: no data rows after the header")
+    modes = {
+        m: (np.array([r[0] for r in rows[m]]), np.array([r[1] for r in rows[m]]))
+        for m in MODES
+        if m in rows
+    }
+    return TensileData(modes, source, sha256)
+
+
+def treloar() -> TensileData:
+    """Treloar's 1944 vulcanised-rubber data (uniaxial, equibiaxial, pure shear), shipped as
+    ``soft_tube_gym/materials/data/treloar_1944.csv`` with its citation."""
+    path = resources.files("soft_tube_gym.materials").joinpath("data/treloar_1944.csv")
+    raw = path.read_bytes()
+    return parse(raw.decode("utf-8"), "treloar_1944.csv", hashlib.sha256(raw).hexdigest())

@@ -1,0 +1,261 @@
+"""Bring your own material (soft_tube_gym.materials): data, stresses, fits, W_safe."""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+
+import numpy as np
+import pytest
+import yaml
+from conftest import require_extra
+
+from soft_tube_gym.materials import data as D
+from soft_tube_gym.materials import fit as F
+from soft_tube_gym.materials import stress as S
+from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean
+
+TRELOAR = "data/treloar_1944.csv"
+MATERIALS = [
+    NeoHookean(mu_pa=3.8e5),
+    MooneyRivlin(c1_pa=1.8e5, c2_pa=2.0e4),
+    Gent(mu_pa=3.3e5, jm=60.0),
+]
+
+
+@pytest.mark.parametrize("material", MATERIALS, ids=lambda m: type(m).__name__)
+@pytest.mark.parametrize("mode", ["uniaxial", "equibiaxial", "pure_shear"])
+def test_stress_is_the_work_conjugate_of_w_along_each_path(material, mode) -> None:
+    """P from the closed forms against the complex-step derivative of W along the path:
+    dW/dlam = k P, k the number of loaded directions."""
+    lam = np.array([1.05, 1.3, 2.0, 3.5, 5.0])
+    h = 1e-30
+    dw = np.imag(S.energy(material, mode, lam + 1j * h)) / h
+    np.testing.assert_allclose(dw, S.LOADED[mode] * S.nominal_stress(material, mode, lam),
+                               rtol=1e-12)  # fmt: skip
+    # and the paths are incompressible
+    l1, l2, l3 = S.principal_stretches(mode, lam)
+    np.testing.assert_allclose(l1 * l2 * l3, 1.0, rtol=1e-14)
+
+
+H = "mode,stretch,nominal_stress_pa\n"
+GOOD = """# a comment
+mode,stretch,nominal_stress_kpa
+uniaxial,1.0,0
+uniaxial,1.5,2.5
+pure_shear,1.2,1.0
+"""
+
+
+def test_a_good_file_is_read_in_pa_by_mode(tmp_path) -> None:
+    path = tmp_path / "d.csv"
+    path.write_text(GOOD)
+    d = D.load_csv(path)
+    assert list(d.modes) == ["uniaxial", "pure_shear"] and d.n_points == 3
+    np.testing.assert_array_equal(d.modes["uniaxial"][1], [0.0, 2500.0])
+    assert len(d.sha256) == 64
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("mode,nominal_stress_pa\nuniaxial,1\n", "line 1: missing column(s) ['stretch']"),
+        ("mode,stretch\nuniaxial,1\n", "line 1: need exactly one stress column"),
+        ("mode,stretch,nominal_stress_psi\n", "unknown stress unit in 'nominal_stress_psi'"),
+        (H + "biaxial,1.1,3\n", "line 2: unknown mode 'biaxial'"),
+        (H + "uniaxial,1.2,3\nuniaxial,1.1,4\n", "line 3: uniaxial stretches must increase"),
+        (H + "uniaxial,nan,3\n", "line 2: stretch and stress must be finite"),
+        (H + "uniaxial,1.2,-3\n", "line 2: a nominal stress must be >= 0"),
+        (H + "uniaxial,1.2\n", "line 2: 2 fields, the header has 3"),
+        (H + "uniaxial,abc,1\n", "line 2: stretch and stress must be numbers"),
+        ("# only comments\n", "no header line"),
+        (H + "", "no data rows after the header"),
+    ],
+)  # fmt: skip
+def test_bad_files_are_refused_naming_the_line(text: str, words: str) -> None:
+    with pytest.raises(D.DataError) as e:
+        D.parse(text, "f.csv")
+    assert words in str(e.value) and str(e.value).startswith("f.csv")
+
+
+def _synthetic(material, modes=("uniaxial", "equibiaxial", "pure_shear")) -> D.TensileData:
+    lam = np.linspace(1.0, 3.0, 15)
+    return D.TensileData({m: (lam, S.nominal_stress(material, m, lam)) for m in modes}, "synth")
+
+
+@pytest.mark.parametrize(
+    ("model", "material", "want"),
+    [
+        ("neo-hookean", NeoHookean(mu_pa=3.8e5), {"mu": 3.8e5}),
+        ("mooney-rivlin", MooneyRivlin(c1_pa=1.8e5, c2_pa=2.0e4), {"c10": 1.8e5, "c01": 2.0e4}),
+        ("gent", Gent(mu_pa=3.3e5, jm=40.0), {"mu": 3.3e5, "jm": 40.0}),
+    ],
+)
+@pytest.mark.parametrize("residuals", ["relative", "absolute"])
+def test_the_fit_recovers_the_parameters_of_exact_data(model, material, want, residuals) -> None:
+    result = F.fit(_synthetic(material), model, residuals)
+    for k, v in want.items():
+        assert result.parameters[k] == pytest.approx(v, rel=1e-6), k
+    assert max(result.rms_relative_error.values()) < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("model", "modes", "residuals"),
+    [
+        ("neo-hookean", ("uniaxial",), "absolute"),
+        ("neo-hookean", ("uniaxial", "equibiaxial"), "absolute"),
+        ("neo-hookean", ("uniaxial", "equibiaxial"), "relative"),
+        ("mooney-rivlin", ("uniaxial", "equibiaxial"), "relative"),
+    ],
+)
+def test_fits_to_treloar_agree_with_felupe(model, modes, residuals) -> None:
+    """An independent implementation: FElupe's Hyperelastic(...).optimize (incompressible) on
+    the same data; it never calls this package.
+
+    FElupe 11.3 pairs its predictions with the data in a different order when both biaxial and
+    planar-shear data are given, so the cross-check uses Treloar's uniaxial and equibiaxial
+    tests. Its fits are unbounded: the cases are those whose optimum lies inside our physical
+    bounds (a Mooney-Rivlin fit of absolute residuals, or of the uniaxial test alone, wants
+    ``c01 < 0``, which our fit refuses), so both solve the same problem.
+    """
+    fem = require_extra("felupe", "dev")
+    full = D.treloar()
+    data = D.TensileData({m: full.modes[m] for m in modes}, "treloar subset")
+    ours = F.fit(data, model, residuals)
+    cases = {}
+    for key, mode in (("ux", "uniaxial"), ("bx", "equibiaxial")):
+        if mode in modes:
+            lam, p = full.modes[mode]
+            keep = p > 0 if residuals == "relative" else np.ones_like(p, bool)
+            cases[key] = [lam[keep], p[keep] / 1e6]  # MPa
+    if model == "neo-hookean":
+        umat = fem.Hyperelastic(fem.neo_hooke, mu=0.3)
+        names = {"mu": "mu"}
+    else:
+        umat = fem.Hyperelastic(fem.mooney_rivlin, C10=0.2, C01=0.01)
+        names = {"c10": "C10", "c01": "C01"}
+    fitted, res = umat.optimize(incompressible=True, relative=residuals == "relative", **cases)
+    assert res.success and res.nfev > 1  # the reference ran and converged
+    theirs = {k: float(np.asarray(fitted.kwargs[v])) * 1e6 for k, v in names.items()}  # Pa
+    assert all(v > 0 for v in theirs.values()), theirs  # inside our bounds: the same problem
+    for name, value in theirs.items():
+        assert ours.parameters[name] == pytest.approx(value, rel=1e-6), name
+
+
+def test_w_safe_rules() -> None:
+    nh = NeoHookean(mu_pa=1000.0)
+    # uniaxial at 2: I1 = 4 + 2 / 2 = 5, W = mu / 2 (5 - 3) = mu
+    w = F.w_safe_at(nh, 2.0)
+    assert w.w_safe_j_m3 == pytest.approx(1000.0) and (w.stretch, w.mode) == (2.0, "uniaxial")
+    with pytest.raises(ValueError, match="stretch > 1"):
+        F.w_safe_at(nh, 0.9)
+    # data that follows the model to 2.0, then stiffens by 30 %: the first departure > 10 %
+    lam = np.array([1.0, 1.5, 2.0, 2.5, 3.0])
+    p = S.nominal_stress(nh, "uniaxial", lam) * np.array([1, 1, 1.05, 1.3, 1.5])
+    data = D.TensileData({"uniaxial": (lam, p)}, "kink")
+    w = F.w_safe_divergence(nh, data, 0.1)
+    assert w.stretch == 2.5 and w.w_safe_j_m3 == pytest.approx(float(S.energy(nh, "uniaxial", 2.5)))
+    with pytest.raises(ValueError, match="never departs"):
+        F.w_safe_divergence(nh, data, 0.9)
+
+
+def test_the_command_writes_material_plots_and_refuses_to_overwrite(tmp_path, capsys) -> None:
+    csv = tmp_path / "d.csv"
+    nh = NeoHookean(mu_pa=5.0e3)
+    lam = np.linspace(1.0, 2.5, 10)
+    rows = "\n".join(f"uniaxial,{x},{S.nominal_stress(nh, 'uniaxial', x)}" for x in lam)
+    csv.write_text(H + "" + rows + "\n")
+    out = tmp_path / "out"
+    assert F.main(["--data", str(csv), "--model", "neo-hookean", "--out", str(out)]) == 0
+    record = yaml.safe_load((out / "material.yml").read_text())
+    assert record["model"] == "neo-hookean"
+    assert record["parameters"]["mu"] == pytest.approx(5.0e3, rel=1e-6)
+    assert record["w_safe_j_m3"] == pytest.approx(5.0e3, rel=1e-6)  # W at uniaxial 2 = mu
+    assert record["w_safe"]["stretch"] == 2.0 and len(record["data"]["sha256"]) == 64
+    assert {p.name for p in out.iterdir()} == set(F.OUTPUTS)
+    assert F.main(["--data", str(csv), "--model", "gent", "--out", str(out)]) == 2
+    assert "pass --force" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    bad.write_text(H + "uniaxial,1.0,-1\n")
+    assert F.main(["--data", str(bad), "--model", "gent", "--out", str(tmp_path / "o2")]) == 2
+    assert "line 2: a nominal stress must be >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "o2").exists()
+    assert math.isfinite(record["standard_errors"]["mu"])
+
+
+def test_env_and_shield_from_a_fitted_material_file_stay_safe(tmp_path) -> None:
+    """The whole path: Treloar's data -> fit -> material.yml -> env and shield (which takes
+    W_safe from the file) -> a shielded episode at full pressure with no unsafe physics step,
+    where the same tube unshielded leaves the safe set."""
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+    from shields import MaterialSafetyShield
+
+    csv = tmp_path / "treloar.csv"
+    csv.write_text(resources.files("soft_tube_gym.materials").joinpath(TRELOAR).read_text())
+    out = tmp_path / "fit"
+    assert F.main(["--data", str(csv), "--model", "mooney-rivlin", "--out", str(out)]) == 0
+    record = yaml.safe_load((out / "material.yml").read_text())
+    kw = {"material_file": str(out / "material.yml"), "pressure_range_pa": (-50e3, 300e3)}
+    env = gym.make("soft_tube_gym/SoftTube-v0", **kw)
+    assert env.unwrapped.w_safe == record["w_safe_j_m3"]
+    assert env.unwrapped.params.material == MooneyRivlin(
+        c1_pa=record["parameters"]["c10"], c2_pa=record["parameters"]["c01"]
+    )
+    results = {}
+    for shielded in (True, False):
+        e = gym.make("soft_tube_gym/SoftTube-v0", **kw)
+        if shielded:
+            e = MaterialSafetyShield(e)
+        e.reset(seed=0)
+        unsafe, intervened = 0, 0
+        for _ in range(100):
+            *_, term, trunc, info = e.step(np.array([1.0], np.float32))
+            unsafe += info["unsafe_physics_steps"]
+            intervened += int(info.get("intervention", 0.0) > 0)
+            if term or trunc:
+                break
+        results[shielded] = (unsafe, intervened)
+    assert results[True][0] == 0 and results[True][1] > 0  # safe, and the shield had to act
+    assert results[False][0] > 0  # without it the same pressure leaves the safe set
+    with pytest.raises(ValueError, match="give material_file or material"):
+        gym.make("soft_tube_gym/SoftTube-v0", material="gent", **kw)
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        ("model: ogden\nparameters: {}\nw_safe_j_m3: 1\n", "model must be one of"),
+        ("model: gent\nparameters: {mu: 1.0}\nw_safe_j_m3: 1\n", "parameters must be exactly"),
+        ("model: neo-hookean\nparameters: {mu: -3}\nw_safe_j_m3: 1\n", "mu_pa"),
+        ("model: neo-hookean\nparameters: {mu: 3}\nw_safe_j_m3: 0\n", "w_safe_j_m3 must be"),
+        ("model: neo-hookean\nparameters: {mu: 3}\n", "has no w_safe_j_m3"),
+        ("[1, 2]\n", "must hold a mapping"),
+    ],
+)
+def test_a_bad_material_file_is_refused_naming_the_key(tmp_path, content, words) -> None:
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+
+    path = tmp_path / "material.yml"
+    path.write_text(content)
+    with pytest.raises(ValueError, match=words):
+        gym.make("soft_tube_gym/SoftTube-v0", material_file=str(path))
+
+
+def test_the_treloar_command_fits_every_model_and_writes_the_readme_record(tmp_path) -> None:
+    import json
+
+    from soft_tube_gym.materials import treloar
+
+    argv = ["--out", str(tmp_path / "t"), "--json", str(tmp_path / "m.json")]
+    assert treloar.main([*argv, "--figures", str(tmp_path / "f")]) == 0
+    doc = json.loads((tmp_path / "m.json").read_text())
+    assert set(doc["rows"]) == set(F.MODELS) and doc["modes"] == list(D.MODES)
+    assert (tmp_path / "f" / "treloar_fit.png").is_file()
+    for model, row in doc["rows"].items():
+        again = F.fit(D.treloar(), model, "relative")  # the record is that fit's
+        assert row["parameters"] == pytest.approx(again.parameters, rel=1e-9)
+        assert (tmp_path / "t" / model / "material.yml").is_file()
