@@ -259,3 +259,25 @@ def test_the_treloar_command_fits_every_model_and_writes_the_readme_record(tmp_p
         again = F.fit(D.treloar(), model, "relative")  # the record is that fit's
         assert row["parameters"] == pytest.approx(again.parameters, rel=1e-9)
         assert (tmp_path / "t" / model / "material.yml").is_file()
+
+
+def test_review_edges_of_the_fit_command(tmp_path, capsys) -> None:
+    """A new-user review found: W_safe = inf written for a Gent past its locking stretch, a
+    traceback for --out naming a file, a byte-order mark refused, and W_safe extrapolated
+    without a word."""
+    gent = Gent(mu_pa=2.0e4, jm=1.7)  # locks before a uniaxial stretch of 2
+    lam = np.linspace(1.0, 1.5, 8)
+    rows = "\n".join(f"uniaxial,{x},{S.nominal_stress(gent, 'uniaxial', x)}" for x in lam)
+    csv = tmp_path / "short.csv"
+    csv.write_bytes(("\ufeffmode,stretch,nominal_stress_pa\n" + rows + "\n").encode("utf-8"))
+    assert list(D.load_csv(csv).modes) == ["uniaxial"]  # the BOM is dropped
+    out = tmp_path / "o"
+    assert F.main(["--data", str(csv), "--model", "gent", "--out", str(out)]) == 2
+    assert "past the model's limiting stretch" in capsys.readouterr().err
+    assert not out.exists()
+    assert F.main(["--data", str(csv), "--model", "neo-hookean", "--out", str(out)]) == 0
+    assert "W_safe is extrapolated" in capsys.readouterr().out
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    assert F.main(["--data", str(csv), "--model", "neo-hookean", "--out", str(afile)]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err

@@ -53,9 +53,8 @@ def _check_integrator(
     raise ValueError(
         f"physics_dt_s={dt!r} s is too long for RK4 on this tube: its fastest mode "
         f"({check.fastest_per_s:.4g} 1/s, at rest or on the safe-set boundary) grows by "
-        f"{check.amplification:.4g} per step. Use physics_dt_s <= {check.stable_dt_s:.3g} s "
-        f"(for example control_period_s / {n} = {period / n:.3g} s), or more damping "
-        "(damping_pa_s)"
+        f"{check.amplification:.4g} per step. Use physics_dt_s <= {check.stable_dt_s:.3g} s, "
+        f"for example control_period_s / {n} = {period / n!r} s"
     )
 
 

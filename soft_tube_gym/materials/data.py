@@ -61,7 +61,7 @@ def load_csv(path: str | Path) -> TensileData:
         raise DataError(f"{path}: no such file")
     raw = path.read_bytes()
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a byte-order mark (Excel's "CSV UTF-8") is dropped
     except UnicodeDecodeError:
         raise DataError(f"{path}: not a UTF-8 text file") from None
     return parse(text, str(path), hashlib.sha256(raw).hexdigest())

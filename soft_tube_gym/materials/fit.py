@@ -157,7 +157,7 @@ def fit(
     if residuals not in ("relative", "absolute"):
         raise ValueError(f"residuals must be 'relative' or 'absolute', got {residuals!r}")
     if not isinstance(starts, int) or starts < 1:
-        raise ValueError(f"starts must be a positive integer, got {starts!r}")
+        raise ValueError(f"--starts must be a positive integer, got {starts!r}")
     spec = MODELS[model]
     mu0 = modulus_estimate(data)
     # parameters are fitted in units of mu0 (Gent's jm in units of the data's I1 - 3)
@@ -213,6 +213,12 @@ def w_safe_at(material: StrainEnergy, stretch: float) -> WSafe:
     if not (math.isfinite(stretch) and stretch > 1):
         raise ValueError(f"--w-safe-at must be a stretch > 1, got {stretch!r}")
     w = float(stress.energy(material, "uniaxial", stretch))
+    if not (math.isfinite(w) and w > 0):
+        raise ValueError(
+            f"W of the fitted {type(material).__name__} in uniaxial tension at stretch "
+            f"{stretch:g} is {w!r} (past the model's limiting stretch): give a smaller "
+            "--w-safe-at, or --divergence TOL"
+        )
     return WSafe(w, float(stretch), "uniaxial", f"W in uniaxial tension at stretch {stretch:g}")
 
 
@@ -281,7 +287,7 @@ def plot_fit(path: Path, result: FitResult, w_safe: WSafe, data: TensileData) ->
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     axr.axhline(0, color="k", lw=0.8)
-    axr.set_ylabel("residual (%)")
+    axr.set_ylabel("relative error (%)")
     axr.set_xlabel("stretch in the loaded direction (-)")
     axr.grid(alpha=0.3)
     fig.tight_layout()
@@ -292,15 +298,31 @@ def plot_safe_set(path: Path, material: StrainEnergy, w_safe: float, title: str)
     """The safe set ``W(lam_t, lam_z) <= W_safe`` for the fitted material (Fig. 2b)."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(5.5, 4.4))
+    fig = Figure(figsize=(5.5, 5.2))
     ax = fig.subplots()
-    lt, lz = np.meshgrid(np.linspace(0.5, 3.0, 300), np.linspace(0.5, 2.0, 240))
+    lt, lz = np.meshgrid(np.linspace(0.5, 3.0, 300), np.linspace(0.5, 2.5, 240))
     with np.errstate(all="ignore"):
         ratio = material.energy(lt, lz) / w_safe
     ratio = np.where(np.isfinite(ratio), ratio, 1e9)
     ax.contourf(lt, lz, ratio, levels=[0, 1, np.inf], colors=["#cfe8cf", "#f4cccc"])
     ax.contour(lt, lz, ratio, levels=[1.0], colors="k", linewidths=1.5)
     ax.plot([1], [1], "ko", ms=5)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    ax.legend(
+        handles=[
+            Patch(color="#cfe8cf", label=r"safe, $W \leq W_{safe}$"),
+            Patch(color="#f4cccc", label=r"unsafe, $W > W_{safe}$"),
+            Line2D([], [], color="k", lw=1.5, label=r"boundary $W = W_{safe}$"),
+            Line2D([], [], color="k", marker="o", ls="", ms=5, label="rest (1, 1)"),
+        ],
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.15),
+        ncol=2,
+        fontsize=8,
+        frameon=False,
+    )
     ax.set_xlabel(r"$\lambda_\theta$ (circumferential stretch)")
     ax.set_ylabel(r"$\lambda_z$ (axial stretch)")
     ax.set_title(title, fontsize=10)
@@ -336,6 +358,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:  # everything that can be wrong is found before anything is written
         data = load_csv(args.data)
+        if args.out.exists() and not args.out.is_dir():
+            raise ValueError(f"--out {args.out} is a file, not a folder")
         earlier = [n for n in OUTPUTS if (args.out / n).exists()]
         if earlier and not args.force:
             raise ValueError(f"{args.out} already holds {', '.join(earlier)}; pass --force")
@@ -351,13 +375,24 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{result.model} fit to {data.source} ({data.n_points} points, {result.residuals}):")
     for k, v in result.parameters.items():
         unit = "" if k == "jm" else " Pa"
-        print(f"  {k:4s} = {v:.6g}{unit} ± {result.standard_errors[k]:.3g}")
+        at_bound = (
+            "  (at its bound: the data want it <= 0)"
+            if v < 1e-9 * max(result.parameters.values())
+            else ""
+        )
+        print(f"  {k:4s} = {v:.6g}{unit} ± {result.standard_errors[k]:.3g}{at_bound}")
     for mode, e in result.rms_relative_error.items():
         print(f"  RMS relative error, {mode}: {100 * e:.1f} %")
     print(
         f"  W_safe = {w_safe.w_safe_j_m3:.6g} J/m^3 at stretch {w_safe.stretch:g} "
         f"({w_safe.mode}; {w_safe.rule})"
     )
+    covered = data.modes.get(w_safe.mode)
+    if covered is None or w_safe.stretch > covered[0].max():
+        print(
+            f"  note: W_safe is extrapolated: the data have no {w_safe.mode} point at stretch "
+            f"{w_safe.stretch:g} or beyond"
+        )
     print(f"  wrote {', '.join(OUTPUTS)} to {args.out}")
     return 0
 
