@@ -260,8 +260,8 @@ def materials() -> str:
         "",
         "| model | parameters (SI, ± standard error) | relative RMS error: "
         + " / ".join(m.replace("_", " ") for m in modes)
-        + " | `W_safe` (J/m^3) |",
-        "|---|---|---|---|",
+        + " | `W_safe` (J/m^3) | at rest in the default tube: `lam_t`, pressure |",
+        "|---|---|---|---|---|",
     ]
     for model, r in d["rows"].items():
         params = ", ".join(
@@ -271,7 +271,9 @@ def materials() -> str:
             for k, v in r["parameters"].items()
         )
         errors = " / ".join(f"{100 * r['fit']['rms_relative_error'][m]:.1f} %" for m in modes)
-        lines.append(f"| {model} | {params} | {errors} | {r['w_safe_j_m3']:,.0f} |")
+        reach = r["reach_in_default_tube"]
+        at = f"{reach['lam_t']:.3f}, {reach['pressure_pa'] / 1e3:.1f} kPa"
+        lines.append(f"| {model} | {params} | {errors} | {r['w_safe_j_m3']:,.0f} | {at} |")
     return "\n".join(lines) + "\n"
 
 

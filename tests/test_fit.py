@@ -281,3 +281,22 @@ def test_review_edges_of_the_fit_command(tmp_path, capsys) -> None:
     afile.write_text("x")
     assert F.main(["--data", str(csv), "--model", "neo-hookean", "--out", str(afile)]) == 2
     assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_the_reach_on_the_safe_boundary_matches_the_static_inverse() -> None:
+    """The equilibrium where W = W_safe, by root finding, against agents' StaticInverse table
+    (a different construction: interpolation on a grid of lam_t)."""
+    from agents.baselines import StaticInverse
+    from soft_tube_gym.materials.equilibrium import safe_reach
+    from soft_tube_gym.physics.params import TubeParams
+
+    for material, w_safe in ((None, 7900.0), (Gent(mu_pa=3.3e5, jm=109.0), 3.3e5)):
+        params = TubeParams() if material is None else TubeParams(material=material)
+        reach = safe_reach(params, w_safe)
+        inverse = StaticInverse.build(params)
+        want = inverse.max_safe_stretch(w_safe)
+        assert not reach.limited
+        assert reach.lam_t == pytest.approx(want, rel=1e-5)
+        assert reach.pressure_pa == pytest.approx(inverse.pressure(want), rel=1e-4)
+        w = float(params.material.energy(reach.lam_t, reach.lam_z))
+        assert w == pytest.approx(w_safe, rel=1e-9)

@@ -247,6 +247,10 @@ def w_safe_divergence(material: StrainEnergy, data: TensileData, tol: float) -> 
 
 def material_record(result: FitResult, w_safe: WSafe, data: TensileData) -> dict[str, Any]:
     """The content of ``material.yml``."""
+    from soft_tube_gym.materials.equilibrium import safe_reach
+    from soft_tube_gym.physics.params import TubeParams
+
+    reach = safe_reach(TubeParams(material=result.material), w_safe.w_safe_j_m3)
     return {
         "model": result.model,
         "parameters": result.parameters,
@@ -261,6 +265,14 @@ def material_record(result: FitResult, w_safe: WSafe, data: TensileData) -> dict
             "rms_relative_error": result.rms_relative_error,
         },
         "data": {"source": data.source, "sha256": data.sha256, "points": data.n_points},
+        # the static equilibrium on the safe boundary in the paper's tube (the default
+        # geometry): pressure_range_pa must reach this pressure for the shield to matter
+        "reach_in_default_tube": {
+            "lam_t": reach.lam_t,
+            "lam_z": reach.lam_z,
+            "pressure_pa": reach.pressure_pa,
+            "limit_point_first": reach.limited,
+        },
     }
 
 
@@ -371,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     except (DataError, ValueError) as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    write_outputs(args.out, result, w_safe, data)
+    record = write_outputs(args.out, result, w_safe, data)
     print(f"{result.model} fit to {data.source} ({data.n_points} points, {result.residuals}):")
     for k, v in result.parameters.items():
         unit = "" if k == "jm" else " Pa"
@@ -386,6 +398,12 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  W_safe = {w_safe.w_safe_j_m3:.6g} J/m^3 at stretch {w_safe.stretch:g} "
         f"({w_safe.mode}; {w_safe.rule})"
+    )
+    reach = record["reach_in_default_tube"]
+    print(
+        f"  in the default tube, W_safe is reached at rest at lam_t = {reach['lam_t']:.4g} "
+        f"with {reach['pressure_pa'] / 1e3:.4g} kPa: pressure_range_pa must reach it"
+        + (" (the limit point comes first)" if reach["limit_point_first"] else "")
     )
     covered = data.modes.get(w_safe.mode)
     if covered is None or w_safe.stretch > covered[0].max():

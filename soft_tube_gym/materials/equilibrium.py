@@ -1,0 +1,97 @@
+"""Where the tube's static equilibrium meets ``W = W_safe``: the largest safely reachable
+stretch, and the pressure it takes.
+
+At rest under a pressure ``u`` the elastic and pressure forces balance in both directions,
+``Fe(lam) = Fext(lam) u`` (``docs/model.md`` section 3). Eliminating ``u`` leaves one equation
+in ``lam_z`` for each ``lam_t``; along that curve ``W`` grows with ``lam_t`` up to the limit
+point, and the safe boundary is one root in ``lam_t``. A material's fitted ``W_safe`` is only
+useful if ``pressure_range_pa`` reaches this pressure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from soft_tube_gym.physics.dynamics import elastic_force, pressure_force
+from soft_tube_gym.physics.params import TubeParams
+
+
+@dataclass(frozen=True)
+class Reach:
+    """The equilibrium on the safe boundary: stretches and pressure (Pa).
+
+    ``limited`` is true when the equilibrium curve folds back (the limit point) before it
+    reaches ``W_safe``: then ``lam_t`` is the limit point's and no pressure reaches ``W_safe``
+    at rest.
+    """
+
+    lam_t: float
+    lam_z: float
+    pressure_pa: float
+    limited: bool
+
+
+def _axial(params: TubeParams, lt: float, lz: float) -> float:
+    lam = np.array([lt, lz])
+    fe, fx = elastic_force(params, lam), pressure_force(params, lam)
+    return float(fe[0] * fx[1] - fe[1] * fx[0])
+
+
+def equilibrium(
+    params: TubeParams, lam_t: float, guess: float | None = None
+) -> tuple[float, float]:
+    """``(lam_z, u)`` of the static equilibrium at circumferential stretch ``lam_t``
+    (``guess``: a nearby ``lam_z``, to search around first)."""
+    if guess is not None:
+        a, b = guess / 1.15, guess * 1.15
+        fa, fb = _axial(params, lam_t, a), _axial(params, lam_t, b)
+        if np.isfinite(fa) and np.isfinite(fb) and fa * fb <= 0:
+            lz = brentq(lambda z: _axial(params, lam_t, z), a, b, xtol=1e-14)
+            lam = np.array([lam_t, lz])
+            return lz, float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
+    grid = np.linspace(0.3, 3.0, 271)
+    values = [_axial(params, lam_t, z) for z in grid]
+    for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:], strict=True):
+        if np.isfinite(fa) and np.isfinite(fb) and fa * fb <= 0:
+            lz = brentq(lambda z: _axial(params, lam_t, z), a, b, xtol=1e-14)
+            lam = np.array([lam_t, lz])
+            return lz, float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
+    raise ValueError(f"no static equilibrium found at lam_t = {lam_t}")
+
+
+def safe_reach(params: TubeParams, w_safe: float, lam_t_max: float = 4.0) -> Reach:
+    """The equilibrium where ``W = W_safe`` (or the limit point, if that comes first)."""
+
+    guess = [1.0]
+
+    def solve(lt: float) -> tuple[float, float]:
+        lz, u = equilibrium(params, lt, guess[0])
+        guess[0] = lz
+        return lz, u
+
+    def excess(lt: float) -> float:
+        lz, _ = solve(lt)
+        return float(params.material.energy(lt, lz)) - w_safe
+
+    grid = np.linspace(1.0 + 1e-6, lam_t_max, 120)
+    previous_u, previous_excess = -np.inf, excess(grid[0])
+    for a, b in zip(grid[:-1], grid[1:], strict=True):
+        try:
+            lz_b, u = solve(b)
+        except ValueError:
+            u = -np.inf
+        if u < previous_u:  # past the limit point: the pressure would fall
+            lz, u_a = equilibrium(params, a)
+            return Reach(float(a), lz, u_a, True)
+        previous_u = u
+        e_b = float(params.material.energy(b, lz_b)) - w_safe if np.isfinite(u) else np.inf
+        if previous_excess <= 0 < e_b:
+            lt = brentq(excess, a, b, xtol=1e-13)
+            lz, u = equilibrium(params, lt)
+            return Reach(float(lt), lz, u, False)
+        previous_excess = e_b
+    lz, u = equilibrium(params, grid[-1])
+    return Reach(float(grid[-1]), lz, u, True)
