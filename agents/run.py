@@ -77,6 +77,31 @@ def model_kwargs(cfg: TrainConfig, hp: dict[str, Any]) -> dict[str, Any]:
     return {**{k: v for k, v in hp.items() if k != "n_envs"}, **extra}
 
 
+#: The copy of ``env.material_file`` a run keeps (``OUT/material.yml``).
+MATERIAL_COPY = "material.yml"
+
+
+def _material_changed(cfg: TrainConfig, run_dir: Path) -> str | None:
+    """Why a resumed run cannot continue on its ``material_file`` (changed since the run
+    started, or gone), or None."""
+    material_file = cfg.env.get("material_file")
+    kept = run_dir / MATERIAL_COPY
+    if material_file is None or not kept.is_file():
+        return None
+    path = Path(material_file)
+    if not path.is_file():
+        return (
+            f"the run's material_file {material_file!r} is gone; the run kept a copy from "
+            f"its start: copy {kept} back to {material_file!r} to continue"
+        )
+    if path.read_bytes() != kept.read_bytes():
+        return (
+            f"the run's material_file {material_file!r} has changed since the run started; "
+            f"copy the run's own copy {kept} back to continue, or start a new run"
+        )
+    return None
+
+
 def label_of(cfg: TrainConfig, shield: bool) -> str:
     """The name of a trained agent in the results (``PPO shielded``)."""
     return f"{LABELS[cfg.algo]} {'shielded' if shield else 'unshielded'}"
@@ -371,6 +396,11 @@ def run(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
+    if cfg.resume is not None and run_dir is not None:
+        changed = _material_changed(cfg, run_dir)
+        if changed:
+            print(f"{_prog()}: error: {changed}", file=sys.stderr)
+            return 2
     if not own_folder and out.exists() and any(out.iterdir()):
         if not cfg.force:
             hint = "pass --force to overwrite" + (
@@ -396,6 +426,10 @@ def run(argv: list[str] | None = None) -> int:
     # folder keeps the original and adds config.resumed.yaml
     config_name = "config.resumed.yaml" if (out / "config.yaml").is_file() else "config.yaml"
     (out / config_name).write_text(yaml.safe_dump(cfg.to_yaml_dict(), sort_keys=False))
+    material_file = cfg.env.get("material_file")
+    if material_file is not None and not (out / MATERIAL_COPY).is_file():
+        # the material the run trains on, kept with it: a resume refuses a changed file
+        shutil.copyfile(material_file, out / MATERIAL_COPY)
 
     # 3. train the agent, and the same agent without the shield for comparison --------------
     # (a checkpoint under OUT/unshielded/ resumes the comparison: the main run is complete)

@@ -300,3 +300,39 @@ def test_the_reach_on_the_safe_boundary_matches_the_static_inverse() -> None:
         assert reach.pressure_pa == pytest.approx(inverse.pressure(want), rel=1e-4)
         w = float(params.material.energy(reach.lam_t, reach.lam_z))
         assert w == pytest.approx(w_safe, rel=1e-9)
+
+
+def test_a_run_keeps_its_material_and_a_resume_refuses_a_changed_file(tmp_path, capsys) -> None:
+    """The run's config records only the file's path: re-fitting into the same file used to
+    change, silently, the material a resumed run trains on."""
+    import agents.run as train
+
+    material = tmp_path / "material.yml"
+    material.write_text("model: neo-hookean\nparameters: {mu: 14090.0}\nw_safe_j_m3: 7900.0\n")
+    conf = tmp_path / "cfg.yml"
+    conf.write_text(
+        yaml.safe_dump(
+            {
+                "total_steps": 128,
+                "n_envs": 2,
+                "checkpoint_freq": 64,
+                "eval_episodes": 1,
+                "progress": False,
+                "compare_unshielded": False,
+                "hyperparams": {"n_steps": 32, "batch_size": 32, "n_epochs": 1},
+                "env": {"material_file": str(material), "episode_s": 0.3},
+            }
+        )
+    )
+    run = tmp_path / "run"
+    assert train.main(["--config", str(conf), "--out", str(run)]) == 0
+    assert (run / "material.yml").read_bytes() == material.read_bytes()  # kept with the run
+    ckpt = sorted((run / "checkpoints").glob("step_*.zip"))[0]
+    original = material.read_bytes()
+    material.write_text(original.decode().replace("14090.0", "20000.0"))  # re-fitted
+    resumed = tmp_path / "resumed"
+    assert train.main(["--out", str(resumed), "--resume", str(ckpt)]) == 2
+    assert "has changed since the run started" in capsys.readouterr().err
+    assert not resumed.exists()
+    material.write_bytes(original)  # as the message says: its copy back
+    assert train.main(["--out", str(resumed), "--resume", str(ckpt), "--no-progress"]) == 0
