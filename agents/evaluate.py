@@ -48,6 +48,8 @@ class EpisodeTrace:
     u_nom: list[float] = field(default_factory=list)
     u_safe: list[float] = field(default_factory=list)
     h: list[float] = field(default_factory=list)
+    #: the largest safely reachable ``lam_t`` (the reachable RMSE's clamp)
+    max_safe_stretch: float | None = None
 
 
 @dataclass
@@ -92,7 +94,7 @@ def evaluate(
     lam_safe = StaticInverse.build(base.nominal_params).max_safe_stretch(base.w_safe)
     sq, sq_reach, n_ctrl, unsafe, bad_eps, n_int, dev_sum, ret = 0.0, 0.0, 0, 0, 0, 0, 0.0, 0.0
     cost = 0.0
-    trace = EpisodeTrace()
+    trace = EpisodeTrace(max_safe_stretch=lam_safe)
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
         if reset_policy is not None:

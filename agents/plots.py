@@ -84,11 +84,11 @@ def plot_violations(path: Path, runs: dict[str, TrainingHistory]) -> None:
     fig.savefig(path, dpi=120)
 
 
-def plot_episode(
-    path: Path, trace: EpisodeTrace, title: str, max_safe_stretch: float | None = None
-) -> None:
-    """Target and ``lam_t`` (with the largest safely reachable stretch); nominal and applied
-    pressure; the margin ``h`` with the barrier ``h = 0``. Legends sit right of the axes."""
+def plot_episode(path: Path, trace: EpisodeTrace, title: str) -> None:
+    """Target and ``lam_t`` (with the largest safely reachable stretch, from the trace);
+    nominal and applied pressure; the margin ``h`` with the barrier ``h = 0``. Legends sit
+    right of the axes."""
+    max_safe_stretch = trace.max_safe_stretch
     fig = Figure(figsize=(8.5, 7))
     axs = fig.subplots(3, 1, sharex=True)
     t = np.asarray(trace.t)

@@ -498,11 +498,7 @@ def run(argv: list[str] | None = None) -> int:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     plots.plot_learning(out / "learning.png", runs)
     plots.plot_violations(out / "violations.png", runs)
-    env_cfg = SoftTubeConfig(**cfg.env)
-    reach = StaticInverse.build(env_cfg.params).max_safe_stretch(env_cfg.w_safe_j_m3)
-    plots.plot_episode(
-        out / "eval_episode.png", trace, f"{label}: held-out episode 0", max_safe_stretch=reach
-    )
+    plots.plot_episode(out / "eval_episode.png", trace, f"{label}: held-out episode 0")
     print(
         f"{'policy':<32s} {'RMSE':>7s} {'reach.RMSE':>10s} {'unsafe eval':>11s} "
         f"{'unsafe train':>12s} {'interv.':>7s}"

@@ -223,20 +223,14 @@ def bench_render(quick: bool) -> dict[str, float]:
     env.render()  # builds the figure once
     fast, full = [], []
     renderer = env.unwrapped._renderer
-    canvas = renderer.fig.canvas
     for _ in range(steps):
         env.step(rng.uniform(-1, 1, size=1).astype(np.float32))
         t0 = time.perf_counter()
         env.render()
         fast.append(time.perf_counter() - t0)
-        for artist in renderer._animated:  # the baseline: every artist, a full draw
-            artist.set_animated(False)
         t0 = time.perf_counter()
-        canvas.draw()
-        np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        renderer.draw_full()  # the baseline: every artist, a full draw
         full.append(time.perf_counter() - t0)
-        for artist in renderer._animated:
-            artist.set_animated(True)
     env.close()
     out = {
         "render_ms": statistics.median(fast) * 1e3,

@@ -113,12 +113,8 @@ def test_blitted_frames_match_a_full_redraw() -> None:
         FrameData(1.9, 1.1, 2.0, 1.3, 7000.0, 7000.0, -900.0, False, False),
     ):
         fast = r.draw(data, trail)
-        for artist in r._animated:
-            artist.set_animated(False)
-        r.fig.canvas.draw()
-        full = np.asarray(r.fig.canvas.buffer_rgba())[..., :3].copy()
-        for artist in r._animated:
-            artist.set_animated(True)
+        full = r.draw_full()
+        assert all(a.get_animated() for a in r._animated)  # the fast path is restored
         differ = np.any(fast != full, axis=2).mean()
         assert differ < 2e-4, differ  # anti-aliased edges may composite a shade apart
 

@@ -347,6 +347,19 @@ class TubeRenderer:
             canvas.flush_events()
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
+    def draw_full(self) -> np.ndarray:
+        """The last frame again, every artist in one full matplotlib draw, in z-order: the
+        plain reference that the blitted :meth:`draw` is tested and benchmarked against (the
+        cached background is not touched)."""
+        for artist in self._animated:
+            artist.set_animated(False)
+        try:
+            self.fig.canvas.draw()
+            return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        finally:
+            for artist in self._animated:
+                artist.set_animated(True)
+
     def close(self) -> None:
         if self.human:
             self._plt.close(self.fig)

@@ -279,6 +279,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self.action_space = task.action_space()
         self._integrator: SubstepIntegrator = hold_integrator
         self._renderer: Any = None
+        #: what the next frame shows besides the state: nominal and applied pressure (Pa),
+        #: h (J/m^3), shielded, intervening (set by reset and step when rendering)
+        self._shown = (0.0, 0.0, float(self.config.w_safe_j_m3), False, False)
         self.params: TubeParams = self.config.params
         self._packed = self.params.packed()
         self.state = S0.copy()
@@ -500,9 +503,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
                 human=self.render_mode == "human",
                 title=title,
             )
-        nominal, applied, h, shielded, intervening = getattr(
-            self, "_shown", (0.0, 0.0, self.w_safe, False, False)
-        )
+        nominal, applied, h, shielded, intervening = self._shown
         data = FrameData(
             lam_t=float(self.state[0]),
             lam_z=float(self.state[1]),

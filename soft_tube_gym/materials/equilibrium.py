@@ -45,20 +45,25 @@ def equilibrium(
 ) -> tuple[float, float]:
     """``(lam_z, u)`` of the static equilibrium at circumferential stretch ``lam_t``
     (``guess``: a nearby ``lam_z``, to search around first)."""
-    if guess is not None:
-        a, b = guess / 1.15, guess * 1.15
-        fa, fb = _axial(params, lam_t, a), _axial(params, lam_t, b)
-        if np.isfinite(fa) and np.isfinite(fb) and fa * fb <= 0:
-            lz = brentq(lambda z: _axial(params, lam_t, z), a, b, xtol=1e-14)
-            lam = np.array([lam_t, lz])
-            return lz, float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
+
+    def axial(z: float) -> float:
+        return _axial(params, lam_t, z)
+
+    def solved(lo: float, hi: float) -> tuple[float, float]:
+        lz = brentq(axial, lo, hi, xtol=1e-14)
+        lam = np.array([lam_t, lz])
+        return lz, float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
+
+    def bracketed(fa: float, fb: float) -> bool:
+        return bool(np.isfinite(fa) and np.isfinite(fb) and fa * fb <= 0)
+
+    if guess is not None and bracketed(axial(guess / 1.15), axial(guess * 1.15)):
+        return solved(guess / 1.15, guess * 1.15)
     grid = np.linspace(0.3, 3.0, 271)
-    values = [_axial(params, lam_t, z) for z in grid]
-    for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:], strict=True):
-        if np.isfinite(fa) and np.isfinite(fb) and fa * fb <= 0:
-            lz = brentq(lambda z: _axial(params, lam_t, z), a, b, xtol=1e-14)
-            lam = np.array([lam_t, lz])
-            return lz, float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
+    values = [axial(z) for z in grid]
+    for lo, hi, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:], strict=True):
+        if bracketed(fa, fb):
+            return solved(lo, hi)
     raise ValueError(f"no static equilibrium found at lam_t = {lam_t}")
 
 

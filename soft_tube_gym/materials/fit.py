@@ -48,8 +48,8 @@ class ModelSpec:
 
     names: tuple[str, ...]
     build: Callable[..., StrainEnergy]
-    #: (low, high) per parameter, in units of the small-strain modulus estimate (None: the
-    #: data sets it, see :func:`_bounds`)
+    #: (low, high) per parameter, in units of its scale (the small-strain modulus estimate;
+    #: Gent's jm: the data's largest I1 - 3, so its low bound 1 keeps W finite on the data)
     bounds: tuple[tuple[float, float], ...]
     #: start values in units of the modulus estimate (Gent's jm: of the data's I1 - 3)
     start: tuple[float, ...]
@@ -98,8 +98,9 @@ class FitResult:
 
 
 def modulus_estimate(data: TensileData) -> float:
-    """A small-strain shear modulus (Pa) from the data's first loaded points: in each mode
-    ``P ~ k mu (lam - 1)`` with ``k = 3, 4, 4`` (uniaxial, pure shear... equibiaxial 6)."""
+    """A small-strain shear modulus (Pa) from the data's first loaded points: near
+    ``lam = 1`` every mode's ``P ~ k mu (lam - 1)``, with ``k = 3`` (uniaxial), ``6``
+    (equibiaxial) and ``4`` (pure shear); the median over modes."""
     slopes = {"uniaxial": 3.0, "equibiaxial": 6.0, "pure_shear": 4.0}
     estimates = []
     for mode, (lam, p) in data.modes.items():
@@ -164,8 +165,8 @@ def fit(
     scale = np.array([mu0 if n != "jm" else max(_i1_max(data) - 3.0, 1e-6) for n in spec.names])
     low = np.array([b[0] for b in spec.bounds], float)
     high = np.array([b[1] for b in spec.bounds], float)
-    if model == "gent":
-        low[1] = 1.0 + 1e-9  # jm above the data's largest I1 - 3 (W is infinite beyond it)
+    if model == "gent":  # strictly above: W is infinite at I1 - 3 = jm
+        low[1] = 1.0 + 1e-9
     fun = _residual_function(data, spec, scale, residuals == "relative")
     rng = np.random.default_rng(seed)
     best = None

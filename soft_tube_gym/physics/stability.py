@@ -89,6 +89,8 @@ def check_rk4(
     # a mode that grows in the physics itself (an inflation instability, Re > 0) grows in any
     # integrator: only the decaying and oscillating ones say whether dt is small enough
     lam = lam[lam.real <= 1e-9 * np.abs(lam).max()]
+    if lam.size == 0:  # every mode grows in the physics: no step limit to report
+        return Rk4Check(0.0, 0.0, float("inf"))
     amp = float(np.max(np.abs(rk4_amplification(dt * lam))))
     # the largest stable step: bisection on the step scale (|R| is not monotone in general,
     # but along each ray from 0 it first stays below 1 and then leaves)
