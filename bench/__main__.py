@@ -78,6 +78,7 @@ def bench_paper(quick: bool) -> dict[str, float]:
     out: dict[str, float] = {"paper_scenario_s": ours, "paper_substep_ns": ours / u_nom.size * 1e9}
     if native.available():
         p = params.packed()
+        check_native_agrees(shield, p, u_nom)
         nat = _median_time(
             lambda: native.shielded_run(p, W_SAFE_J_M3, ALPHA, ALPHA, S0, u_nom, DT_S), 30, 3
         )
@@ -86,6 +87,25 @@ def bench_paper(quick: bool) -> dict[str, float]:
     out.update(bench_cvxpy(params, u_nom, 1000 if quick else u_nom.size))
     out["cvxpy_vs_paper_speedup"] = out["paper_scenario_cvxpy_s"] / ours
     return out
+
+
+def check_native_agrees(shield, p: np.ndarray, u_nom: np.ndarray) -> None:
+    """Refuse to time a C loop whose trajectory is not the shield's: a baseline that computes
+    something else (a stale parameter layout, say) would make the ratio meaningless."""
+    from bench import native
+    from shields.scenario import ALPHA, DT_S, S0, W_SAFE_J_M3
+
+    ours = shield.run(S0, u_nom)
+    traj, u, _ = native.shielded_run(p, W_SAFE_J_M3, ALPHA, ALPHA, S0, u_nom, DT_S)
+    # the two agree to round-off (stretches ~1e-9 apart, pressures ~0.004 Pa in 6 kPa: the
+    # order of the arithmetic differs); a wrong parameter is orders of magnitude beyond this
+    d_lam = float(np.max(np.abs(traj[:, :2] - ours.states[:, :2])))
+    d_u = float(np.max(np.abs(u - ours.u_safe)))
+    if not (d_lam < 1e-7 and d_u < 1e-5 * float(np.max(np.abs(ours.u_safe)))):
+        raise RuntimeError(
+            f"the native baseline computes another trajectory than the shield: stretches "
+            f"{d_lam:.3g} apart, pressures {d_u:.3g} Pa apart"
+        )
 
 
 def bench_cvxpy(params, u_nom: np.ndarray, steps: int) -> dict[str, float]:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from soft_tube_gym.physics.kernels import P_AT
+
 SOURCE = Path(__file__).resolve().parent / "native" / "shielded_loop.c"
 _LIB: ctypes.CDLL | None = None
 
@@ -27,8 +29,10 @@ def load() -> ctypes.CDLL:
         if cc is None:
             raise RuntimeError("no C compiler (cc or gcc) on PATH for the native baseline")
         out = Path(tempfile.mkdtemp(prefix="soft_tube_bench_")) / "libshielded.so"
+        layout = f"-DP_AT_INDEX={P_AT}"  # the packed vector's layout, from the kernels
         subprocess.run(
-            [cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(SOURCE), "-lm"], check=True
+            [cc, "-O2", layout, "-shared", "-fPIC", "-o", str(out), str(SOURCE), "-lm"],
+            check=True,
         )
         lib = ctypes.CDLL(str(out))
         d = ctypes.POINTER(ctypes.c_double)

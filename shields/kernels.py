@@ -50,12 +50,9 @@ from soft_tube_gym.physics._numba_cache import invalidate_if_stale
 from soft_tube_gym.physics.kernels import (
     P_AT,
     P_AZ,
-    P_C0,
-    P_C1,
     P_ETA,
     P_IMT,
     P_IMZ,
-    P_KIND,
     P_RI,
     P_Z,
     State,
@@ -200,7 +197,7 @@ def barrier_terms(
             lam, dlam, gx = lt, dlt, fxt
         else:
             lam, dlam, gx = lz, dlz, fxz
-        w, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
+        w, gt, gz = energy_grad(p, lt, lz)
         if i == 0:
             drift_acc = -(eta * at * dlt + at * lt * gt) * imt
         else:
@@ -211,7 +208,7 @@ def barrier_terms(
         lf2 = -drift_acc
         lglf = -gx
     else:
-        w, gt, gz, htt, htz, hzz = energy_grad_hess(p[P_KIND], p[P_C0], p[P_C1], lt, lz)
+        w, gt, gz, htt, htz, hzz = energy_grad_hess(p, lt, lz)
         h = B[j, B_LEVEL] - w
         hd = -(gt * dlt + gz * dlz)
         # drift part of lam'': -M^-1 (Fv + Fe)
@@ -718,11 +715,7 @@ def shielded_hold(
         if not h >= h_min:  # NaN-safe: a NaN h is kept, never dropped by min()
             h_min = h if not math.isnan(h_min) else h_min
         # with a matched model, the barrier evaluation already gave the plant's W
-        w = (
-            r.next.w
-            if same
-            else energy_grad(p_plant[P_KIND], p_plant[P_C0], p_plant[P_C1], s.lt, s.lz)[0]
-        )
+        w = r.next.w if same else energy_grad(p_plant, s.lt, s.lz)[0]
         w_max = max(w_max, w)
         if w > w_safe:
             n_unsafe += 1

@@ -23,15 +23,19 @@ from soft_tube_gym.physics import (
     Gent,
     MooneyRivlin,
     NeoHookean,
+    Ogden,
     TubeParams,
     invariants,
     state_derivative,
 )
 
+OGDEN_1972 = Ogden(mu_pa=(630e3, 1.2e3, -10e3), alpha=(1.3, 5.0, -2.0))
 PARAMS = {
     "neo_hookean": TubeParams(),
     "mooney_rivlin": TubeParams(material=MooneyRivlin(c1_pa=3000.0, c2_pa=950.0)),
     "gent": TubeParams(material=Gent(mu_pa=7900.0, jm=6.0)),
+    # Ogden's 1972 three-term ratios (Treloar's rubber) at the default modulus
+    "ogden": TubeParams(material=OGDEN_1972.with_shear_modulus(7900.0)),
 }
 CS = 1e-30  # complex step: exact first derivatives
 FD = 1e-7  # time step (s) of the central difference of h' along the flow (error ~1e-12 rel.)

@@ -23,7 +23,7 @@ from shields.kernels import State, barrier_margin, next_margin
 from shields.qp import FAILURE
 from shields.shield import default_bounds_pa, pressure_scale_pa
 from soft_tube_gym.physics import TubeParams, rk4_step, state_derivative
-from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean
+from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean, Ogden
 from soft_tube_gym.physics.params import TubeGeometry
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
@@ -89,16 +89,23 @@ def unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt) -> bool:
 
 @st.composite
 def tubes(draw) -> TubeParams:
-    """All three materials, moduli from 1 kPa to 1 MPa, light to heavy damping."""
+    """All four materials, moduli from 1 kPa to 1 MPa, light to heavy damping; Ogden with 1 to
+    3 terms of random exponents, each of the sign that keeps it stable."""
     mu = 10.0 ** draw(st.floats(3.0, 6.0))
-    kind = draw(st.sampled_from(["neo_hookean", "mooney_rivlin", "gent"]))
+    kind = draw(st.sampled_from(["neo_hookean", "mooney_rivlin", "gent", "ogden"]))
     if kind == "neo_hookean":
         material = NeoHookean(mu_pa=mu)
     elif kind == "mooney_rivlin":
         f = draw(st.floats(0.0, 0.9))
         material = MooneyRivlin(c1_pa=0.5 * mu * (1 - f), c2_pa=0.5 * mu * f)
-    else:
+    elif kind == "gent":
         material = Gent(mu_pa=mu, jm=draw(st.floats(0.5, 50.0)))
+    else:
+        n = draw(st.integers(1, 3))
+        alpha = [draw(st.floats(0.5, 6.0)) * draw(st.sampled_from([1.0, -1.0])) for _ in range(n)]
+        weight = [draw(st.floats(0.05, 1.0)) for _ in range(n)]
+        mu_i = [w / a for w, a in zip(weight, alpha, strict=True)]  # mu_i alpha_i = w > 0
+        material = Ogden(mu_pa=mu_i, alpha=alpha).with_shear_modulus(mu)
     eta_scale = 10.0 ** draw(st.floats(-3.0, 0.0))  # eta / mu in s
     geometry = TubeGeometry() if draw(st.booleans()) else TubeGeometry(5e-3, 6.5e-3, 0.03)
     return TubeParams(geometry=geometry, material=material, damping_pa_s=mu * eta_scale)

@@ -5,13 +5,24 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from soft_tube_gym.physics import Gent, MooneyRivlin, NeoHookean, StrainEnergy, invariants
+from soft_tube_gym.physics import (
+    Gent,
+    MooneyRivlin,
+    NeoHookean,
+    Ogden,
+    StrainEnergy,
+    TubeParams,
+    invariants,
+)
 from soft_tube_gym.physics import kernels as K
 
 MODELS: list[StrainEnergy] = [
     NeoHookean(mu_pa=7900.0),
     MooneyRivlin(c1_pa=3000.0, c2_pa=800.0),
     Gent(mu_pa=7900.0, jm=8.0),
+    # Ogden's 1972 three-term constants for Treloar's rubber, scaled to the default modulus
+    Ogden(mu_pa=(630e3, 1.2e3, -10e3), alpha=(1.3, 5.0, -2.0)).with_shear_modulus(7900.0),
+    Ogden(mu_pa=(7900.0,), alpha=(2.0,)),
 ]
 H = 1e-30  # complex-step size: no subtractive cancellation, so derivatives are exact to ~1e-15
 
@@ -67,14 +78,12 @@ def test_compiled_energy_grad_hess_equal_reference(
 ) -> None:
     lam = _random_stretches(rng, 100, model)
     w, g, h = model.derivatives(lam[:, 0], lam[:, 1])
-    c0, c1 = model.coefficients
+    p = TubeParams(material=model).packed()
     for i, (a, b) in enumerate(lam):
-        out = K.energy_grad_hess(float(model.kind), c0, c1, a, b)
+        out = K.energy_grad_hess(p, a, b)
         ref = (w[i], g[i, 0], g[i, 1], h[i, 0, 0], h[i, 0, 1], h[i, 1, 1])
         np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-9)
-        np.testing.assert_allclose(
-            K.energy_grad(float(model.kind), c0, c1, a, b), ref[:3], rtol=1e-12, atol=1e-9
-        )
+        np.testing.assert_allclose(K.energy_grad(p, a, b), ref[:3], rtol=1e-12, atol=1e-9)
 
 
 def test_neo_hookean_matches_spec_formulas(rng: np.random.Generator) -> None:
@@ -102,11 +111,49 @@ def test_models_share_small_strain_modulus() -> None:
     assert MooneyRivlin(3000.0, 950.0).with_shear_modulus(3950.0).shear_modulus_pa == 3950.0
 
 
+def test_ogden_reduces_to_neo_hookean_and_mooney_rivlin(rng: np.random.Generator) -> None:
+    """Ogden with alpha = 2 is Neo-Hookean; with (2, -2) it is Mooney-Rivlin with
+    ``C1 = mu_1/2`` and ``C2 = -mu_2/2`` (an independent closed form of the same W)."""
+    a, b = rng.uniform(0.7, 2.0, size=(2, 50))
+    nh = NeoHookean(mu_pa=7900.0)
+    og = Ogden(mu_pa=(7900.0,), alpha=(2.0,))
+    for x, y in zip(og.derivatives(a, b), nh.derivatives(a, b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-9)
+    mr = Ogden(mu_pa=(6000.0, -1900.0), alpha=(2.0, -2.0))
+    ref = MooneyRivlin(c1_pa=3000.0, c2_pa=950.0)
+    for x, y in zip(mr.derivatives(a, b), ref.derivatives(a, b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-11, atol=1e-8)
+    assert mr.shear_modulus_pa == pytest.approx(ref.shear_modulus_pa)
+    scaled = mr.with_shear_modulus(3950.0)
+    assert scaled.shear_modulus_pa == pytest.approx(3950.0) and scaled.alpha == mr.alpha
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: type(m).__name__)
+def test_kirchhoff_stresses_match_complex_step(
+    model: StrainEnergy, rng: np.random.Generator
+) -> None:
+    """``l_i dW/dl_i`` of the principal-stretch form, against complex steps of ``W``; and
+    ``principal_energy`` agrees with the tube form at ``l3 = 1/(l1 l2)``."""
+    lam = _random_stretches(rng, 100, model)
+    l1, l2 = lam[:, 0], lam[:, 1]
+    l3 = 1.0 / (l1 * l2)
+    tau = model.kirchhoff(l1, l2, l3)
+    w = model.principal_energy
+    steps = [
+        np.imag(w(l1 + 1j * H, l2, l3)) / H * l1,
+        np.imag(w(l1, l2 + 1j * H, l3)) / H * l2,
+        np.imag(w(l1, l2, l3 + 1j * H)) / H * l3,
+    ]
+    for t, ref in zip(tau, steps, strict=True):
+        np.testing.assert_allclose(t, ref, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(w(l1, l2, l3), model.energy(l1, l2), rtol=1e-12, atol=1e-9)
+
+
 def test_gent_beyond_its_limit_is_infinite_not_silent() -> None:
     g = Gent(mu_pa=7900.0, jm=1.0)
     assert np.isinf(g.energy(3.0, 1.0))
     assert np.isnan(g.gradient(3.0, 1.0)).all()
-    out = K.energy_grad_hess(float(g.kind), 7900.0, 1.0, 3.0, 1.0)
+    out = K.energy_grad_hess(TubeParams(material=g).packed(), 3.0, 1.0)
     assert np.isinf(out[0]) and np.isnan(out[1:]).all()
 
 
@@ -120,6 +167,12 @@ def test_gent_beyond_its_limit_is_infinite_not_silent() -> None:
         (lambda: MooneyRivlin(c1_pa=float("inf"), c2_pa=1.0), "c1_pa"),
         (lambda: Gent(mu_pa=1.0, jm=0.0), "jm"),
         (lambda: NeoHookean(mu_pa="soft"), "mu_pa"),
+        (lambda: Ogden(mu_pa=(1.0,), alpha=(-2.0,)), "stability"),
+        (lambda: Ogden(mu_pa=(1.0, 2.0), alpha=(2.0,)), "as many terms"),
+        (lambda: Ogden(mu_pa=(), alpha=()), "1 to 4 terms"),
+        (lambda: Ogden(mu_pa=(1.0,) * 5, alpha=(2.0,) * 5), "1 to 4 terms"),
+        (lambda: Ogden(mu_pa=(1.0,), alpha=(float("nan"),)), r"alpha\[0\]"),
+        (lambda: Ogden(mu_pa=(1.0,), alpha=(0.0,)), "stability"),
     ],
 )
 def test_bad_material_parameters_raise(factory, field: str) -> None:

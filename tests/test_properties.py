@@ -15,6 +15,7 @@ MATERIALS = st.sampled_from(
         ("neo_hookean", {}),
         ("mooney_rivlin", {"c1_pa": 5000.0, "c2_pa": 1500.0}),
         ("gent", {"mu_pa": 14000.0, "jm": 4.0}),
+        ("ogden", {"mu_pa": [10000.0, -200.0], "alpha": [1.5, -3.0]}),
     ]
 )
 
@@ -93,13 +94,21 @@ def test_shielded_step_keeps_c1_and_c2_invariant_for_random_models(
     """Forward invariance of the shielded physics across materials, parameters and gains: from
     a state in C1 and C2 the next RK4 state is in C1 and C2 (sampled-data check on)."""
     from shields import HOCBFShield, MaterialBarrier
-    from soft_tube_gym.physics import Gent, MooneyRivlin, NeoHookean, TubeGeometry, TubeParams
+    from soft_tube_gym.physics import (
+        Gent,
+        MooneyRivlin,
+        NeoHookean,
+        Ogden,
+        TubeGeometry,
+        TubeParams,
+    )
     from soft_tube_gym.physics.dynamics import rk4_step
 
     model = {
         "neo_hookean": NeoHookean(mu),
         "mooney_rivlin": MooneyRivlin(0.4 * mu, 0.1 * mu),
         "gent": Gent(mu, 6.0),
+        "ogden": Ogden((0.9 * mu, 0.02 * mu, -0.05 * mu), (1.3, 5.0, -2.0)),
     }[material]
     g = TubeGeometry()
     params = TubeParams(

@@ -9,7 +9,12 @@
  */
 #include <math.h>
 
-enum { P_KIND, P_C0, P_C1, P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z };
+/* The packed layout: kind, the material's coefficients (P_C0 = mu here), then the tube from
+ * P_AT, which bench/native.py passes from soft_tube_gym.physics.kernels.P_AT. */
+#ifndef P_AT_INDEX
+#error "compile with -DP_AT_INDEX=<soft_tube_gym.physics.kernels.P_AT> (bench/native.py does)"
+#endif
+enum { P_KIND, P_C0, P_AT = P_AT_INDEX, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z };
 
 static void accel(const double *p, double lt, double lz, double dlt, double dlz, double u,
                   double *at, double *az) {

@@ -11,7 +11,7 @@ from typing import Any, Literal
 import numpy as np
 
 from soft_tube_gym.envs.task import STRETCH_LIMITS
-from soft_tube_gym.physics.materials import MATERIALS, StrainEnergy
+from soft_tube_gym.physics.materials import MATERIALS, OGDEN_1972, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 from soft_tube_gym.physics.validation import real
 
@@ -59,17 +59,24 @@ def _check_integrator(
 
 
 def make_material(material: str | StrainEnergy, material_params: dict | None) -> StrainEnergy:
-    """A strain-energy model from a name (``neo_hookean``, ``mooney_rivlin``, ``gent``)."""
+    """A strain-energy model from a name (``neo_hookean``, ``mooney_rivlin``, ``gent``,
+    ``ogden``)."""
     if isinstance(material, StrainEnergy):
         if material_params:
             raise ValueError("material_params must be empty when material is a model object")
         return material
     if material not in MATERIALS:
         raise ValueError(f"material must be one of {sorted(MATERIALS)}, got {material!r}")
-    defaults: dict[str, dict[str, float]] = {
+    defaults: dict[str, dict[str, Any]] = {
         "neo_hookean": {"mu_pa": CALIBRATED_MU_PA},
         "mooney_rivlin": {"c1_pa": 0.4 * CALIBRATED_MU_PA, "c2_pa": 0.1 * CALIBRATED_MU_PA},
         "gent": {"mu_pa": CALIBRATED_MU_PA, "jm": 10.0},
+        # Ogden's 1972 three-term fit of Treloar's rubber (Proc. R. Soc. A 326, 565), its
+        # ratios kept and scaled to the calibrated small-strain modulus
+        "ogden": {
+            "mu_pa": list(OGDEN_1972.with_shear_modulus(CALIBRATED_MU_PA).mu_pa),
+            "alpha": list(OGDEN_1972.alpha),
+        },
     }
     if material_params is not None and not isinstance(material_params, Mapping):
         raise ValueError(

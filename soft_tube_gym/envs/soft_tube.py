@@ -157,11 +157,12 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     ``gym.make_vec``); each is validated, and a bad value raises ``ValueError`` naming it.
 
     * ``render_mode`` (``None``): ``"rgb_array"`` or ``"human"``.
-    * ``material`` (``"neo_hookean"``): ``"neo_hookean"``, ``"mooney_rivlin"``, ``"gent"``, or
-      a :class:`~soft_tube_gym.physics.materials.StrainEnergy` object.
+    * ``material`` (``"neo_hookean"``): ``"neo_hookean"``, ``"mooney_rivlin"``, ``"gent"``,
+      ``"ogden"``, or a :class:`~soft_tube_gym.physics.materials.StrainEnergy` object.
     * ``material_params`` (``None``: the calibrated constants): the model's constants in Pa
       (``{"mu_pa": ...}``; Mooney-Rivlin ``c1_pa``, ``c2_pa``; Gent ``mu_pa`` and the
-      dimensionless ``jm``).
+      dimensionless ``jm``; Ogden lists ``mu_pa`` and ``alpha``, by default Ogden's 1972
+      ratios at the calibrated modulus).
     * ``geometry`` (``None``: the paper's tube): a ``TubeGeometry`` or a dict of its fields, m.
     * ``damping_pa_s`` (``None``: calibrated): viscous damping, Pa s.
     * ``density_kg_m3`` (``None``: the paper's): wall density, kg/m^3.

@@ -1,18 +1,27 @@
-"""Nominal stress of the homogeneous tension tests, derived once from ``W(I1, I2)``.
+"""Nominal stress of the homogeneous tension tests, derived once from ``W``.
 
-Each test stretches an incompressible block along direction 1 with stretch ``lam``:
+Each test stretches an incompressible block along direction 1 with stretch ``lam``; direction
+3 is traction-free:
 
-============  ===================================  ==========================================
-mode          principal stretches                  nominal stress ``P`` (Pa)
-============  ===================================  ==========================================
-uniaxial      ``lam, lam^-1/2, lam^-1/2``          ``2 (lam - lam^-2) (W1 + W2 / lam)``
-equibiaxial   ``lam, lam, lam^-2``                 ``2 (lam - lam^-5) (W1 + lam^2 W2)``
-pure_shear    ``lam, 1, lam^-1``                   ``2 (lam - lam^-3) (W1 + W2)``
-============  ===================================  ==========================================
+============  ===================================
+mode          principal stretches ``l1, l2, l3``
+============  ===================================
+uniaxial      ``lam, lam^-1/2, lam^-1/2``
+equibiaxial   ``lam, lam, lam^-2``
+pure_shear    ``lam, 1, lam^-1``
+============  ===================================
 
-with ``W1 = dW/dI1`` and ``W2 = dW/dI2`` (Pa). Each follows from the incompressible Cauchy
-stress difference ``sigma_i - sigma_j = 2 (lam_i^2 - lam_j^2) (W1 + lam_k^2 W2)`` with the
-unloaded direction traction-free, and ``P = sigma_1 / lam``. Work conjugacy gives an
+With ``tau_i = l_i dW/dl_i`` (Pa; :meth:`~soft_tube_gym.physics.materials.StrainEnergy.kirchhoff`,
+``W`` taken as a function of three independent stretches) the incompressible Cauchy stress is
+``sigma_i = tau_i - p``; the free direction fixes ``p = tau_3``, so the nominal (first
+Piola-Kirchhoff) stress is
+
+    ``P = (tau_1 - tau_3) / lam``
+
+for every model and mode. For a model ``W(I1, I2)`` this is the familiar
+``2 (l1^2 - l3^2) (W1 + l2^2 W2) / lam``: uniaxial ``2 (lam - lam^-2) (W1 + W2 / lam)``,
+equibiaxial ``2 (lam - lam^-5) (W1 + lam^2 W2)``, pure shear ``2 (lam - lam^-3) (W1 + W2)``;
+for Ogden, ``sum_i mu_i (l1^alpha_i - l3^alpha_i) / lam``. Work conjugacy gives an
 independent check that the tests use: along each path ``dW/dlam = P`` (uniaxial, pure shear)
 and ``dW/dlam = 2 P`` (equibiaxial: two loaded directions).
 """
@@ -48,17 +57,11 @@ def invariants(mode: str, lam: ArrayLike) -> tuple[NDArray, NDArray]:
 
 def energy(material: StrainEnergy, mode: str, lam: ArrayLike) -> NDArray:
     """The strain energy ``W`` (J/m^3) along the path of ``mode``."""
-    return material.energy_invariants(*invariants(mode, lam))
+    return material.principal_energy(*principal_stretches(mode, lam))
 
 
 def nominal_stress(material: StrainEnergy, mode: str, lam: ArrayLike) -> NDArray:
     """The nominal (first Piola-Kirchhoff) stress ``P`` (Pa) of ``mode`` at stretch ``lam``."""
     x = np.asarray(lam)
-    w1, w2 = material.partials(*invariants(mode, x))[:2]
-    if mode == "uniaxial":
-        return 2 * (x - x**-2.0) * (w1 + w2 / x)
-    if mode == "equibiaxial":
-        return 2 * (x - x**-5.0) * (w1 + x**2 * w2)
-    if mode == "pure_shear":
-        return 2 * (x - x**-3.0) * (w1 + w2)
-    raise ValueError(f"unknown mode {mode!r}; modes are {list(LOADED)}")
+    tau1, _, tau3 = material.kirchhoff(*principal_stretches(mode, x))
+    return (tau1 - tau3) / x

@@ -2,7 +2,7 @@
 
 * :mod:`~soft_tube_gym.physics.params`: frozen, validated parameter dataclasses.
 * :mod:`~soft_tube_gym.physics.materials`: strain-energy models (Neo-Hookean, Mooney-Rivlin,
-  Gent) with gradient and Hessian.
+  Gent, Ogden) with gradient and Hessian.
 * :mod:`~soft_tube_gym.physics.dynamics`: the NumPy reference dynamics and RK4.
 * :mod:`~soft_tube_gym.physics.kernels`: compiled kernels for hot loops.
 """
@@ -24,6 +24,7 @@ from soft_tube_gym.physics.materials import (
     Gent,
     MooneyRivlin,
     NeoHookean,
+    Ogden,
     StrainEnergy,
     invariants,
 )
@@ -34,6 +35,7 @@ __all__ = [
     "Gent",
     "MooneyRivlin",
     "NeoHookean",
+    "Ogden",
     "StrainEnergy",
     "TubeGeometry",
     "TubeParams",

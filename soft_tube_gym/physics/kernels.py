@@ -32,14 +32,28 @@ import numpy as np
 
 from soft_tube_gym.physics import materials as _materials
 from soft_tube_gym.physics._numba_cache import invalidate_if_stale
-from soft_tube_gym.physics.materials import KIND_GENT, KIND_MOONEY_RIVLIN
+from soft_tube_gym.physics.materials import (
+    KIND_GENT,
+    KIND_MOONEY_RIVLIN,
+    KIND_OGDEN,
+    MAX_OGDEN_TERMS,
+    N_COEFFICIENTS,
+)
 
 # the material kind codes are frozen into the compiled code: a change to materials.py must
 # drop this module's cache (numba only watches this file)
 invalidate_if_stale(__file__, [_materials.__file__])
 
-P_KIND, P_C0, P_C1, P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z, P_IMT, P_IMZ = range(12)
-P_SIZE = 12
+#: ``P_KIND``: the material's kind code; ``P_C0 ...``: its :data:`N_COEFFICIENTS` coefficients
+#: (:attr:`~soft_tube_gym.physics.materials.StrainEnergy.coefficients`, zero-padded; ``P_C0`` and
+#: ``P_C1`` are the two of the invariant models); then the tube's geometry, damping and masses.
+P_KIND, P_C0, P_C1 = 0, 1, 2
+P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z, P_IMT, P_IMZ = range(
+    1 + N_COEFFICIENTS, 10 + N_COEFFICIENTS
+)
+P_SIZE = 10 + N_COEFFICIENTS
+if MAX_OGDEN_TERMS != 4:  # pragma: no cover - a guard for whoever changes the constant
+    raise ImportError("kernels._ogden is unrolled over 4 Ogden terms; unroll it to the new count")
 
 # error_model="numpy": IEEE division (inf/nan, detected downstream) without a zero check per
 # division, which the default "python" model adds to every one.
@@ -75,10 +89,73 @@ def _i2_terms(a: float, b: float, ia: float, ib: float) -> tuple[float, float, f
 
 
 @_jit_inline
-def energy_grad_hess(
-    kind: float, c0: float, c1: float, a: float, b: float
+def _ogden_term(
+    m: float, al: float, a: float, b: float, ia: float, ib: float
 ) -> tuple[float, float, float, float, float, float]:
-    """``(W, dW/dlam_t, dW/dlam_z, H_tt, H_tz, H_zz)`` of the model ``kind`` at ``(a, b)``."""
+    """One Ogden term's ``(W, dW/dlam_t, dW/dlam_z, H_tt, H_tz, H_zz)``; 0 when ``m = 0``."""
+    if m == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    pa = a**al
+    pb = b**al
+    pr = 1.0 / (pa * pb)
+    return (
+        m / al * (pa + pb + pr - 3.0),
+        m * (pa - pr) * ia,
+        m * (pb - pr) * ib,
+        m * ((al - 1.0) * pa + (al + 1.0) * pr) * ia * ia,
+        m * al * pr * ia * ib,
+        m * ((al - 1.0) * pb + (al + 1.0) * pr) * ib * ib,
+    )
+
+
+@_jit_inline
+def _ogden(
+    c0: float,
+    c1: float,
+    c2: float,
+    c3: float,
+    c4: float,
+    c5: float,
+    c6: float,
+    c7: float,
+    a: float,
+    b: float,
+) -> tuple[float, float, float, float, float, float]:
+    """Ogden's ``(W, dW/dlam_t, dW/dlam_z, H_tt, H_tz, H_zz)`` from the terms
+    ``(mu_i, alpha_i) = (c_{2i}, c_{2i+1})``; a term with ``mu_i = 0`` is absent.
+
+    Per term, with ``pa = a^alpha``, ``pb = b^alpha`` and ``pr = (a b)^-alpha``:
+    ``dW/da = mu (pa - pr)/a``, ``d2W/da2 = mu ((alpha - 1) pa + (alpha + 1) pr)/a^2`` and
+    ``d2W/da db = mu alpha pr/(a b)``. Unrolled over the terms and given scalars, not the
+    parameter array: of the forms measured (a loop over the array, a separate compiled
+    function), this one slows the other models' kernels least (the paper's shielded scenario,
+    Neo-Hookean, takes about 73 ns per physics step against 62 ns with no Ogden branch).
+    """
+    ia = 1.0 / a
+    ib = 1.0 / b
+    t0 = _ogden_term(c0, c1, a, b, ia, ib)
+    t1 = _ogden_term(c2, c3, a, b, ia, ib)
+    t2 = _ogden_term(c4, c5, a, b, ia, ib)
+    t3 = _ogden_term(c6, c7, a, b, ia, ib)
+    return (
+        t0[0] + t1[0] + t2[0] + t3[0],
+        t0[1] + t1[1] + t2[1] + t3[1],
+        t0[2] + t1[2] + t2[2] + t3[2],
+        t0[3] + t1[3] + t2[3] + t3[3],
+        t0[4] + t1[4] + t2[4] + t3[4],
+        t0[5] + t1[5] + t2[5] + t3[5],
+    )
+
+
+@_jit_inline
+def energy_grad_hess(
+    p: np.ndarray, a: float, b: float
+) -> tuple[float, float, float, float, float, float]:
+    """``(W, dW/dlam_t, dW/dlam_z, H_tt, H_tz, H_zz)`` of the packed material ``p`` at
+    ``(a, b)``."""
+    kind = p[P_KIND]
+    c0 = p[P_C0]
+    c1 = p[P_C1]
     ia, ib, iab2, i1, d1t, d1z = _i1_terms(a, b)
     ia2 = ia * ia
     ib2 = ib * ib
@@ -113,16 +190,20 @@ def energy_grad_hess(
             w1 * h1tz + w11 * d1t * d1z,
             w1 * h1zz + w11 * d1z * d1z,
         )
+    if kind == KIND_OGDEN:
+        return _ogden(c0, c1, p[P_C0 + 2], p[P_C0 + 3], p[P_C0 + 4], p[P_C0 + 5],
+                      p[P_C0 + 6], p[P_C0 + 7], a, b)  # fmt: skip
     # Neo-Hookean
     w1 = 0.5 * c0
     return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z, w1 * h1tt, w1 * h1tz, w1 * h1zz)
 
 
 @_jit_inline
-def energy_grad(
-    kind: float, c0: float, c1: float, a: float, b: float
-) -> tuple[float, float, float]:
+def energy_grad(p: np.ndarray, a: float, b: float) -> tuple[float, float, float]:
     """``(W, dW/dlam_t, dW/dlam_z)``: the part of :func:`energy_grad_hess` the dynamics need."""
+    kind = p[P_KIND]
+    c0 = p[P_C0]
+    c1 = p[P_C1]
     ia, ib, iab2, i1, d1t, d1z = _i1_terms(a, b)
     if kind == KIND_MOONEY_RIVLIN:
         i2, d2t, d2z = _i2_terms(a, b, ia, ib)
@@ -133,6 +214,10 @@ def energy_grad(
             return (math.inf, math.nan, math.nan)
         w1 = 0.5 * c0 / room
         return (-0.5 * c0 * c1 * math.log1p(-(i1 - 3.0) / c1), w1 * d1t, w1 * d1z)
+    if kind == KIND_OGDEN:
+        w, gt, gz, _, _, _ = _ogden(c0, c1, p[P_C0 + 2], p[P_C0 + 3], p[P_C0 + 4],
+                                    p[P_C0 + 5], p[P_C0 + 6], p[P_C0 + 7], a, b)  # fmt: skip
+        return w, gt, gz
     w1 = 0.5 * c0
     return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z)
 
@@ -168,13 +253,13 @@ HOLD_DTYPE = np.dtype(HOLD_FIELDS)
 @_jit
 def strain_energy(p: np.ndarray, a: float, b: float) -> float:
     """``W`` in J/m^3 at stretches ``(a, b)`` for the packed parameters ``p``."""
-    return energy_grad(p[P_KIND], p[P_C0], p[P_C1], a, b)[0]
+    return energy_grad(p, a, b)[0]
 
 
 @_jit_inline
 def acceleration(p: np.ndarray, s: State, u: float) -> tuple[float, float]:
     """``lam'' = M^-1 (Fext u - Fv - Fe)`` in 1/s^2 at the state ``s`` under ``u`` (Pa)."""
-    _, gt, gz = energy_grad(p[P_KIND], p[P_C0], p[P_C1], s.lt, s.lz)
+    _, gt, gz = energy_grad(p, s.lt, s.lz)
     at = p[P_AT]
     az = p[P_AZ]
     eta = p[P_ETA]

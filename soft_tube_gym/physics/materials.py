@@ -23,13 +23,23 @@ Models
 * :class:`Gent` ``W = -mu Jm/2 ln(1 - (I1 - 3)/Jm)``; ``W -> inf`` as ``I1 - 3 -> Jm`` (the
   limiting chain extensibility, which models the approach to failure). Beyond the limit ``W`` is
   ``inf`` and its derivatives ``nan``: such a state is physically invalid.
+* :class:`Ogden` ``W = sum_i mu_i/alpha_i (l1^alpha_i + l2^alpha_i + l3^alpha_i - 3)`` with
+  ``N <= MAX_OGDEN_TERMS`` terms, a function of the principal stretches rather than of
+  ``(I1, I2)``; small-strain shear modulus ``mu = 1/2 sum_i mu_i alpha_i``. Every term must
+  satisfy ``mu_i alpha_i > 0`` (Ogden's stability condition).
+
+The first three are :class:`InvariantStrainEnergy` models (``W(I1, I2)``); every model also
+gives ``W`` and the Kirchhoff stresses ``l_i dW/dl_i`` as functions of three principal
+stretches (:meth:`StrainEnergy.principal_energy`, :meth:`StrainEnergy.kirchhoff`), from which
+:mod:`soft_tube_gym.materials.stress` derives the tension tests' stresses once for all models.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,6 +50,12 @@ from soft_tube_gym.physics.validation import real
 KIND_NEO_HOOKEAN = 0
 KIND_MOONEY_RIVLIN = 1
 KIND_GENT = 2
+KIND_OGDEN = 3
+
+#: Most terms an :class:`Ogden` model may have (the compiled kernels reserve a slot per term).
+MAX_OGDEN_TERMS = 4
+#: Material coefficients in the packed parameter vector: ``2 * MAX_OGDEN_TERMS``.
+N_COEFFICIENTS = 2 * MAX_OGDEN_TERMS
 
 
 def invariants(lam_t: ArrayLike, lam_z: ArrayLike) -> tuple[NDArray, NDArray]:
@@ -66,10 +82,11 @@ def _invariant_derivatives(a: NDArray, b: NDArray) -> tuple[NDArray, ...]:
 
 
 class StrainEnergy(ABC):
-    """Interface of an incompressible strain-energy model ``W(I1, I2)`` in J/m^3.
+    """Interface of an incompressible, isotropic strain-energy model in J/m^3.
 
-    Subclasses give ``W`` and its partial derivatives in the invariants; this class turns them
-    into ``W``, gradient and Hessian in ``(lam_t, lam_z)``.
+    A model gives ``W`` with its gradient and Hessian in the tube's ``(lam_t, lam_z)``
+    (:meth:`derivatives`), and ``W`` and the Kirchhoff stresses of three principal stretches
+    (:meth:`principal_energy`, :meth:`kirchhoff`) for the tension tests.
     """
 
     #: Kind code read by the compiled kernels.
@@ -77,13 +94,53 @@ class StrainEnergy(ABC):
 
     @property
     @abstractmethod
-    def coefficients(self) -> tuple[float, float]:
-        """The two numbers the compiled kernels need for this model."""
+    def coefficients(self) -> tuple[float, ...]:
+        """The numbers the compiled kernels need for this model (at most
+        :data:`N_COEFFICIENTS`; the packed vector pads the rest with zeros)."""
 
     @property
     @abstractmethod
     def shear_modulus_pa(self) -> float:
         """Small-strain shear modulus in Pa."""
+
+    @abstractmethod
+    def with_shear_modulus(self, mu_pa: float) -> StrainEnergy:
+        """A copy whose small-strain shear modulus is ``mu_pa`` (other ratios kept)."""
+
+    @abstractmethod
+    def derivatives(self, lam_t: ArrayLike, lam_z: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
+        """``(W, gradient, Hessian)`` at ``(lam_t, lam_z)``: J/m^3, Pa ``(..., 2)`` and Pa
+        ``(..., 2, 2)``."""
+
+    @abstractmethod
+    def principal_energy(self, l1: ArrayLike, l2: ArrayLike, l3: ArrayLike) -> NDArray:
+        """``W`` (J/m^3) at principal stretches with ``l1 l2 l3 = 1``."""
+
+    @abstractmethod
+    def kirchhoff(
+        self, l1: ArrayLike, l2: ArrayLike, l3: ArrayLike
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """``l_i dW/dl_i`` (Pa) for ``i = 1, 2, 3``, ``W`` taken as a function of three
+        independent stretches: the Kirchhoff stresses up to the common pressure."""
+
+    def energy(self, lam_t: ArrayLike, lam_z: ArrayLike) -> NDArray:
+        """Strain energy density ``W`` in J/m^3 at stretches ``(lam_t, lam_z)``."""
+        a = np.asarray(lam_t)
+        b = np.asarray(lam_z)
+        return self.principal_energy(a, b, 1.0 / (a * b))
+
+    def gradient(self, lam_t: ArrayLike, lam_z: ArrayLike) -> NDArray:
+        """``[dW/dlam_t, dW/dlam_z]`` in Pa, shape ``(..., 2)``."""
+        return self.derivatives(lam_t, lam_z)[1]
+
+    def hessian(self, lam_t: ArrayLike, lam_z: ArrayLike) -> NDArray:
+        """Hessian of ``W`` in ``(lam_t, lam_z)`` in Pa, shape ``(..., 2, 2)``."""
+        return self.derivatives(lam_t, lam_z)[2]
+
+
+class InvariantStrainEnergy(StrainEnergy):
+    """A model ``W(I1, I2)``: subclasses give ``W`` and its partial derivatives in the
+    invariants; this class turns them into everything :class:`StrainEnergy` promises."""
 
     @abstractmethod
     def energy_invariants(self, i1: NDArray, i2: NDArray) -> NDArray:
@@ -93,22 +150,25 @@ class StrainEnergy(ABC):
     def partials(self, i1: NDArray, i2: NDArray) -> tuple[NDArray, ...]:
         """``(W_1, W_2, W_11, W_12, W_22)``: partial derivatives in the invariants, Pa."""
 
-    @abstractmethod
-    def with_shear_modulus(self, mu_pa: float) -> StrainEnergy:
-        """A copy whose small-strain shear modulus is ``mu_pa`` (other ratios kept)."""
-
     def energy(self, lam_t: ArrayLike, lam_z: ArrayLike) -> NDArray:
-        """Strain energy density ``W`` in J/m^3 at stretches ``(lam_t, lam_z)``."""
         i1, i2 = invariants(lam_t, lam_z)
         return self.energy_invariants(i1, i2)
 
-    def gradient(self, lam_t: ArrayLike, lam_z: ArrayLike) -> NDArray:
-        """``[dW/dlam_t, dW/dlam_z]`` in Pa, shape ``(..., 2)``."""
-        return self.derivatives(lam_t, lam_z)[1]
+    def principal_energy(self, l1: ArrayLike, l2: ArrayLike, l3: ArrayLike) -> NDArray:
+        x, y, z = (np.asarray(v) ** 2 for v in (l1, l2, l3))
+        return self.energy_invariants(x + y + z, x * y + y * z + z * x)
 
-    def hessian(self, lam_t: ArrayLike, lam_z: ArrayLike) -> NDArray:
-        """Hessian of ``W`` in ``(lam_t, lam_z)`` in Pa, shape ``(..., 2, 2)``."""
-        return self.derivatives(lam_t, lam_z)[2]
+    def kirchhoff(
+        self, l1: ArrayLike, l2: ArrayLike, l3: ArrayLike
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        # l_i dI1/dl_i = 2 l_i^2 and l_i dI2/dl_i = 2 l_i^2 (l_j^2 + l_k^2)
+        x, y, z = (np.asarray(v) ** 2 for v in (l1, l2, l3))
+        w1, w2 = self.partials(x + y + z, x * y + y * z + z * x)[:2]
+        return (
+            2 * x * (w1 + w2 * (y + z)),
+            2 * y * (w1 + w2 * (z + x)),
+            2 * z * (w1 + w2 * (x + y)),
+        )
 
     def derivatives(self, lam_t: ArrayLike, lam_z: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
         """``(W, gradient, Hessian)`` at once, sharing the invariant computations."""
@@ -130,7 +190,7 @@ class StrainEnergy(ABC):
 
 
 @dataclass(frozen=True)
-class NeoHookean(StrainEnergy):
+class NeoHookean(InvariantStrainEnergy):
     """Incompressible Neo-Hookean solid, ``W = mu/2 (I1 - 3)`` (the paper's model).
 
     :param mu_pa: shear modulus in Pa.
@@ -162,7 +222,7 @@ class NeoHookean(StrainEnergy):
 
 
 @dataclass(frozen=True)
-class MooneyRivlin(StrainEnergy):
+class MooneyRivlin(InvariantStrainEnergy):
     """Two-term Mooney-Rivlin solid, ``W = C1 (I1 - 3) + C2 (I2 - 3)``.
 
     :param c1_pa: first coefficient in Pa (> 0).
@@ -199,7 +259,7 @@ class MooneyRivlin(StrainEnergy):
 
 
 @dataclass(frozen=True)
-class Gent(StrainEnergy):
+class Gent(InvariantStrainEnergy):
     """Gent solid, ``W = -mu Jm/2 ln(1 - (I1 - 3)/Jm)``.
 
     :param mu_pa: small-strain shear modulus in Pa.
@@ -245,8 +305,107 @@ class Gent(StrainEnergy):
         return Gent(mu_pa=mu_pa, jm=self.jm)
 
 
+def _terms(name: str, value: Any) -> tuple[float, ...]:
+    if isinstance(value, str) or not isinstance(value, Sequence):
+        value = (value,)
+    if not 1 <= len(value) <= MAX_OGDEN_TERMS:
+        raise ValueError(
+            f"Ogden.{name} must have 1 to {MAX_OGDEN_TERMS} terms, got {len(value)}: {value!r}"
+        )
+    return tuple(real(f"Ogden.{name}[{i}]", v) for i, v in enumerate(value))
+
+
+@dataclass(frozen=True)
+class Ogden(StrainEnergy):
+    """N-term Ogden solid, ``W = sum_i mu_i/alpha_i (l1^alpha_i + l2^alpha_i + l3^alpha_i - 3)``.
+
+    In the tube's stretches ``l1, l2, l3 = lam_t, lam_z, 1/(lam_t lam_z)``. Small-strain shear
+    modulus ``mu = 1/2 sum_i mu_i alpha_i`` (Ogden 1972, Proc. R. Soc. Lond. A 326, 565).
+
+    :param mu_pa: the ``mu_i`` in Pa, one per term (1 to :data:`MAX_OGDEN_TERMS` terms).
+    :param alpha: the exponents ``alpha_i`` (dimensionless, nonzero), as many as ``mu_pa``.
+        Every term must satisfy ``mu_i alpha_i > 0``: Ogden's condition for a stable material
+        (each term's shear modulus positive), which also makes ``W >= 0``.
+    """
+
+    mu_pa: tuple[float, ...]
+    alpha: tuple[float, ...]
+    kind: ClassVar[int] = KIND_OGDEN
+
+    def __post_init__(self) -> None:
+        mu = _terms("mu_pa", self.mu_pa)
+        alpha = _terms("alpha", self.alpha)
+        if len(mu) != len(alpha):
+            raise ValueError(
+                f"Ogden.mu_pa and Ogden.alpha must have as many terms, got {len(mu)} and "
+                f"{len(alpha)}"
+            )
+        for i, (m, a) in enumerate(zip(mu, alpha, strict=True)):
+            if not m * a > 0.0:
+                raise ValueError(
+                    f"Ogden term {i} must satisfy mu_i alpha_i > 0 (stability), got "
+                    f"mu_pa[{i}]={m!r}, alpha[{i}]={a!r}"
+                )
+        object.__setattr__(self, "mu_pa", mu)
+        object.__setattr__(self, "alpha", alpha)
+
+    @property
+    def coefficients(self) -> tuple[float, ...]:
+        """``(mu_1, alpha_1, mu_2, alpha_2, ...)``; the kernels stop at the first ``mu = 0``."""
+        return tuple(x for pair in zip(self.mu_pa, self.alpha, strict=True) for x in pair)
+
+    @property
+    def shear_modulus_pa(self) -> float:
+        return 0.5 * sum(m * a for m, a in zip(self.mu_pa, self.alpha, strict=True))
+
+    def with_shear_modulus(self, mu_pa: float) -> Ogden:
+        s = mu_pa / self.shear_modulus_pa
+        return Ogden(mu_pa=tuple(m * s for m in self.mu_pa), alpha=self.alpha)
+
+    def principal_energy(self, l1: ArrayLike, l2: ArrayLike, l3: ArrayLike) -> NDArray:
+        x, y, z = (np.asarray(v) for v in (l1, l2, l3))
+        return sum(
+            m / a * (x**a + y**a + z**a - 3.0) for m, a in zip(self.mu_pa, self.alpha, strict=True)
+        )
+
+    def kirchhoff(
+        self, l1: ArrayLike, l2: ArrayLike, l3: ArrayLike
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        terms = list(zip(self.mu_pa, self.alpha, strict=True))
+        return tuple(  # type: ignore[return-value]
+            sum(m * np.asarray(v) ** a for m, a in terms) for v in (l1, l2, l3)
+        )
+
+    def derivatives(self, lam_t: ArrayLike, lam_z: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
+        """``(W, gradient, Hessian)``; per term, with ``pa = a^alpha``, ``pb = b^alpha`` and
+        ``pr = (a b)^-alpha``: ``dW/da = mu (pa - pr)/a``, ``d2W/da2 = mu ((alpha - 1) pa +
+        (alpha + 1) pr)/a^2``, ``d2W/da db = mu alpha pr/(a b)`` (and ``b`` alike)."""
+        a = np.asarray(lam_t)
+        b = np.asarray(lam_z)
+        w = gt = gz = htt = htz = hzz = np.zeros(np.broadcast(a, b).shape, dtype=(a * b).dtype)
+        for m, al in zip(self.mu_pa, self.alpha, strict=True):
+            pa = a**al
+            pb = b**al
+            pr = 1.0 / (pa * pb)
+            w = w + m / al * (pa + pb + pr - 3.0)
+            gt = gt + m * (pa - pr) / a
+            gz = gz + m * (pb - pr) / b
+            htt = htt + m * ((al - 1.0) * pa + (al + 1.0) * pr) / (a * a)
+            htz = htz + m * al * pr / (a * b)
+            hzz = hzz + m * ((al - 1.0) * pb + (al + 1.0) * pr) / (b * b)
+        grad = np.stack([gt, gz], axis=-1)
+        hess = np.stack([np.stack([htt, htz], -1), np.stack([htz, hzz], -1)], -2)
+        return w, grad, hess
+
+
+#: Ogden's three-term fit of Treloar's 1944 rubber (R. W. Ogden, Proc. R. Soc. Lond. A 326
+#: (1972) 565-584): ``mu_i`` = 0.63, 0.0012, -0.01 MPa with ``alpha_i`` = 1.3, 5.0, -2.0
+#: (shear modulus 0.4225 MPa).
+OGDEN_1972 = Ogden(mu_pa=(630e3, 1.2e3, -10e3), alpha=(1.3, 5.0, -2.0))
+
 MATERIALS: dict[str, type[StrainEnergy]] = {
     "neo_hookean": NeoHookean,
     "mooney_rivlin": MooneyRivlin,
     "gent": Gent,
+    "ogden": Ogden,
 }

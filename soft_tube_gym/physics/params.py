@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from soft_tube_gym.physics.materials import NeoHookean, StrainEnergy
+from soft_tube_gym.physics.materials import N_COEFFICIENTS, NeoHookean, StrainEnergy
 from soft_tube_gym.physics.validation import real
 
 #: The calibration result, as data: written by ``python -m shields.calibrate --write``.
@@ -145,18 +145,20 @@ class TubeParams:
         """The parameters as the flat float64 vector the compiled kernels read.
 
         Layout (see :data:`soft_tube_gym.physics.kernels.P_*` for the indices): material kind
-        code, two material coefficients, projected areas ``A_t, A_z`` (m^2), mass diagonal
-        ``m_t, m_z`` (kg*m), ``eta`` (Pa*s), ``Ri`` (m), ``Z`` (m), inverse masses
-        ``1/m_t, 1/m_z`` (1/(kg*m)).
+        code, the material's coefficients zero-padded to
+        :data:`~soft_tube_gym.physics.materials.N_COEFFICIENTS`, projected areas ``A_t, A_z``
+        (m^2), mass diagonal ``m_t, m_z`` (kg*m), ``eta`` (Pa*s), ``Ri`` (m), ``Z`` (m),
+        inverse masses ``1/m_t, 1/m_z`` (1/(kg*m)).
         """
         a_t, a_z = self.geometry.projected_areas_m2
         m_t, m_z = self.mass_diag_kg_m
-        c0, c1 = self.material.coefficients
+        coefficients = self.material.coefficients
+        pad = [0.0] * (N_COEFFICIENTS - len(coefficients))
         return np.array(
             [
                 float(self.material.kind),
-                c0,
-                c1,
+                *coefficients,
+                *pad,
                 a_t,
                 a_z,
                 m_t,
