@@ -89,6 +89,18 @@ class StaticInverse:
             return float(self.lam_t[-1])
         return float(np.interp(w_safe, self.energy_j_m3, self.lam_t))
 
+    def max_reachable_stretch(self, w_safe: float, max_pressure_pa: float) -> float:
+        """The largest ``lam_t`` held at equilibrium inside the safe set ``W <= W_safe`` by a
+        pressure of at most ``max_pressure_pa`` (Pa): :meth:`max_safe_stretch`, or less when
+        the pressure range ends before the safe set does (a stiff material under the default
+        range)."""
+        by_pressure = (
+            float(self.lam_t[-1])
+            if max_pressure_pa >= self.pressure_pa[-1]
+            else float(np.interp(max_pressure_pa, self.pressure_pa, self.lam_t))
+        )
+        return min(self.max_safe_stretch(w_safe), by_pressure)
+
 
 class PIDPolicy:
     """PID on the circumferential stretch with static-inverse feedforward.

@@ -6,7 +6,8 @@ uses the run's own seed stream. Metrics (over all control steps of all episodes)
 
 * ``tracking_rmse``: RMSE of ``lam_t - lam_t*``;
 * ``reachable_rmse``: RMSE against the nearest safely reachable target
-  ``min(lam_t*, lam_t_safe_max)`` (the largest ``lam_t`` whose equilibrium is in the safe set);
+  ``min(lam_t*, lam_t_reach)``: ``lam_t_reach`` is the largest ``lam_t`` whose equilibrium is
+  in the safe set and needs no more than the top of ``pressure_range_pa``;
 * ``unsafe_physics_steps`` and ``episodes_with_violation``: physics steps with ``h < 0``
   (``W > W_safe``), and episodes that had any;
 * ``intervention_rate``: fraction of physics steps at which the shield changed the pressure;
@@ -91,7 +92,9 @@ def evaluate(
     """Run ``policy`` on the held-out episodes; returns metrics and the first episode's trace."""
     env = make_eval_env(shield, env_kwargs, shield_kwargs)
     base = env.unwrapped
-    lam_safe = StaticInverse.build(base.nominal_params).max_safe_stretch(base.w_safe)
+    lam_safe = StaticInverse.build(base.nominal_params).max_reachable_stretch(
+        base.w_safe, base.pressure_range[1]
+    )
     sq, sq_reach, n_ctrl, unsafe, bad_eps, n_int, dev_sum, ret = 0.0, 0.0, 0, 0, 0, 0, 0.0, 0.0
     cost = 0.0
     trace = EpisodeTrace(max_safe_stretch=lam_safe)

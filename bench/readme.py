@@ -264,17 +264,40 @@ def materials() -> str:
         "|---|---|---|---|---|",
     ]
     for model, r in d["rows"].items():
-        params = ", ".join(
-            f"{k} = {v:.4g} ± {r['standard_errors'][k]:.2g}"
-            if k == "jm"
-            else f"{k} = {v:,.0f} ± {r['standard_errors'][k]:,.0f} Pa"
-            for k, v in r["parameters"].items()
-        )
         errors = " / ".join(f"{100 * r['fit']['rms_relative_error'][m]:.1f} %" for m in modes)
         reach = r["reach_in_default_tube"]
         at = f"{reach['lam_t']:.3f}, {reach['pressure_pa'] / 1e3:.1f} kPa"
+        params = _material_parameters(r["parameters"], r["standard_errors"])
         lines.append(f"| {model} | {params} | {errors} | {r['w_safe_j_m3']:,.0f} | {at} |")
+    for name, r in d.get("published", {}).items():
+        errors = " / ".join(f"{100 * r['rms_relative_error'][m]:.1f} %" for m in modes)
+        reach = r["reach_in_default_tube"]
+        at = f"{reach['lam_t']:.3f}, {reach['pressure_pa'] / 1e3:.1f} kPa"
+        params = _material_parameters(r["parameters"], None)
+        lines.append(
+            f"| {name}, published ({r['source']}) | {params} | {errors} | "
+            f"{r['w_safe_j_m3']:,.0f} | {at} |"
+        )
     return "\n".join(lines) + "\n"
+
+
+def _material_parameters(values: dict, errors: dict | None) -> str:
+    """A fit's parameters for the table: Pa to the unit, ``jm``/``alpha`` to 4 figures."""
+
+    def one(k: str, v: float, e: float | None) -> str:
+        if k in ("jm", "alpha"):
+            return f"{v:.4g}" + ("" if e is None else f" ± {e:.2g}")
+        return f"{v:,.0f}" + ("" if e is None else f" ± {e:,.0f}") + " Pa"
+
+    if "alpha" in values:  # Ogden: a term per mu_i, alpha_i
+        return "; ".join(
+            f"mu{i + 1} = {one('mu', m, None if errors is None else errors['mu'][i])}, "
+            f"alpha{i + 1} = {one('alpha', a, None if errors is None else errors['alpha'][i])}"
+            for i, (m, a) in enumerate(zip(values["mu"], values["alpha"], strict=True))
+        )
+    return ", ".join(
+        f"{k} = {one(k, v, None if errors is None else errors[k])}" for k, v in values.items()
+    )
 
 
 def bench() -> str:

@@ -23,21 +23,35 @@ TINY = {
 }
 
 
+def _held_stretch(p: TubeParams, u: float) -> float:
+    """``lam_t`` after 6 s at the pressure ``u`` (Pa), heavily damped to settle."""
+    traj = PK.rollout(
+        p.replace(damping_pa_s=500.0).packed(), np.array([1.0, 1.0, 0, 0]), np.full(60_000, u), 1e-4
+    )
+    return float(traj[-1, 0])
+
+
 def test_static_inverse_holds_the_stretch() -> None:
     p = TubeParams()
     inv = StaticInverse.build(p)
     for lam_t in (1.2, 1.5, 1.65):
-        u = inv.pressure(lam_t)
-        traj = PK.rollout(
-            p.replace(damping_pa_s=500.0).packed(),
-            np.array([1.0, 1.0, 0, 0]),
-            np.full(60_000, u),
-            1e-4,
-        )
-        assert traj[-1, 0] == pytest.approx(lam_t, abs=2e-4)
+        assert _held_stretch(p, inv.pressure(lam_t)) == pytest.approx(lam_t, abs=2e-4)
     lam_safe = inv.max_safe_stretch(7900.0)
     i = np.searchsorted(inv.lam_t, lam_safe)
     assert inv.energy_j_m3[i - 1] <= 7900.0 <= inv.energy_j_m3[i]
+
+
+def test_the_reachable_target_respects_the_pressure_range() -> None:
+    """The reachable RMSE's clamp: the safe set's edge when the pressure range reaches it (the
+    default tube: unchanged), else the equilibrium at the top pressure, held there by it."""
+    p = TubeParams()
+    inv = StaticInverse.build(p)
+    lam_safe = inv.max_safe_stretch(7900.0)
+    assert inv.max_reachable_stretch(7900.0, 8000.0) == lam_safe
+    top = 0.5 * inv.pressure(lam_safe)
+    lam = inv.max_reachable_stretch(7900.0, top)
+    assert 1.0 < lam < lam_safe and inv.pressure(lam) == pytest.approx(top, rel=1e-3)
+    assert _held_stretch(p, top) == pytest.approx(lam, abs=2e-4)
 
 
 def test_pid_tracks_a_reachable_target_better_than_zero_gains() -> None:

@@ -13,13 +13,14 @@ from conftest import require_extra
 from soft_tube_gym.materials import data as D
 from soft_tube_gym.materials import fit as F
 from soft_tube_gym.materials import stress as S
-from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean
+from soft_tube_gym.physics.materials import OGDEN_1972, Gent, MooneyRivlin, NeoHookean, Ogden
 
 TRELOAR = "data/treloar_1944.csv"
 MATERIALS = [
     NeoHookean(mu_pa=3.8e5),
     MooneyRivlin(c1_pa=1.8e5, c2_pa=2.0e4),
     Gent(mu_pa=3.3e5, jm=60.0),
+    OGDEN_1972,
 ]
 
 
@@ -36,6 +37,26 @@ def test_stress_is_the_work_conjugate_of_w_along_each_path(material, mode) -> No
     # and the paths are incompressible
     l1, l2, l3 = S.principal_stretches(mode, lam)
     np.testing.assert_allclose(l1 * l2 * l3, 1.0, rtol=1e-14)
+
+
+@pytest.mark.parametrize("mode", ["uniaxial", "equibiaxial", "pure_shear"])
+def test_the_general_stress_formula_matches_the_textbook_closed_forms(mode) -> None:
+    """P = (tau_1 - tau_3)/lam against the closed forms written out per mode: through the
+    invariants (Mooney-Rivlin) and Ogden's sum over terms of mu_i (l1^alpha_i - l3^alpha_i)/lam."""
+    lam = np.linspace(1.0, 5.0, 9)
+    c1, c2 = 1.8e5, 2.0e4
+    mr = {
+        "uniaxial": 2 * (lam - lam**-2) * (c1 + c2 / lam),
+        "equibiaxial": 2 * (lam - lam**-5) * (c1 + lam**2 * c2),
+        "pure_shear": 2 * (lam - lam**-3) * (c1 + c2),
+    }[mode]
+    got = S.nominal_stress(MooneyRivlin(c1_pa=c1, c2_pa=c2), mode, lam)
+    np.testing.assert_allclose(got, mr, rtol=1e-13, atol=1e-8)
+    l3 = {"uniaxial": lam**-0.5, "equibiaxial": lam**-2.0, "pure_shear": 1 / lam}[mode]
+    og = sum(
+        m * (lam**a - l3**a) / lam for m, a in zip(OGDEN_1972.mu_pa, OGDEN_1972.alpha, strict=True)
+    )
+    np.testing.assert_allclose(S.nominal_stress(OGDEN_1972, mode, lam), og, rtol=1e-13, atol=1e-8)
 
 
 H = "mode,stretch,nominal_stress_pa\n"
@@ -99,6 +120,75 @@ def test_the_fit_recovers_the_parameters_of_exact_data(model, material, want, re
     assert max(result.rms_relative_error.values()) < 1e-6
 
 
+@pytest.mark.parametrize("residuals", ["relative", "absolute"])
+def test_the_ogden_fit_recovers_the_terms_of_exact_data(residuals) -> None:
+    """Two terms of opposite sign (the terms come back sorted by decreasing alpha); several
+    starts per sign pattern find the zero-residual optimum."""
+    material = Ogden(mu_pa=(4.0e5, -3.0e4), alpha=(1.6, -2.5))
+    result = F.fit(_synthetic(material), "ogden", residuals, terms=2)
+    assert result.parameters["mu"] == pytest.approx([4.0e5, -3.0e4], rel=1e-5)
+    assert result.parameters["alpha"] == pytest.approx([1.6, -2.5], rel=1e-5)
+    assert max(result.rms_relative_error.values()) < 1e-6
+    assert result.starts == 8 * 3 and result.extra["terms"] == 2
+    assert all(e >= 0 and math.isfinite(e) for e in result.standard_errors["mu"])
+
+
+def test_the_ogden_fit_agrees_with_felupe() -> None:
+    """FElupe's own Ogden model and optimiser, independent of this package. It writes the
+    terms as ``2 mu_i'/alpha_i^2 (...)``, so ``mu_i' = mu_i alpha_i / 2``, and differentiates
+    through ``eigvalsh`` of ``C``, which perturbs repeated eigenvalues (uniaxial and
+    equibiaxial states have two): its stresses differ from the closed form by up to ~1e-4
+    (NH: 1e-15), hence the tolerances. Three terms on Treloar's uniaxial and equibiaxial
+    tests (FElupe 11.3 mispairs planar-shear data when biaxial data are given too):
+
+    * its stresses at our fitted constants are ours;
+    * its optimiser, started there, stays there (our optimum is its optimum);
+    * started from Ogden's 1972 constants, it finds no fit that is better by our measure.
+    """
+    fem = require_extra("felupe", "dev")
+    full = D.treloar()
+    modes = ("uniaxial", "equibiaxial")
+    data = D.TensileData({m: full.modes[m] for m in modes}, "treloar subset")
+    ours = F.fit(data, "ogden", "relative", terms=3)
+    cases = {}
+    for key, mode in (("ux", "uniaxial"), ("bx", "equibiaxial")):
+        lam, p = full.modes[mode]
+        cases[key] = [lam[p > 0], p[p > 0] / 1e6]  # MPa
+
+    def felupe(mu, alpha):
+        mu, alpha = np.asarray(mu, float), np.asarray(alpha, float)
+        return fem.Hyperelastic(fem.ogden, mu=list(mu * alpha / 2 / 1e6), alpha=list(alpha))
+
+    def back(umat) -> Ogden:
+        alpha = np.asarray(umat.kwargs["alpha"], float)
+        return Ogden(mu_pa=tuple(np.asarray(umat.kwargs["mu"], float) * 2e6 / alpha), alpha=alpha)
+
+    def our_cost(material) -> float:
+        res = [
+            (S.nominal_stress(material, m, lam) - p * 1e6) / (p * 1e6)
+            for m, (lam, p) in zip(modes, cases.values(), strict=True)
+        ]
+        return 0.5 * float(np.sum(np.concatenate(res) ** 2))
+
+    umat = felupe(ours.parameters["mu"], ours.parameters["alpha"])
+    view = umat.view(incompressible=True, ux=cases["ux"][0], bx=cases["bx"][0], ps=None)
+    for case, mode, (lam, _) in zip(view.evaluate(), modes, cases.values(), strict=True):
+        mine = S.nominal_stress(ours.material, mode, lam) / 1e6
+        np.testing.assert_allclose(np.ravel(case[1]), mine, rtol=3e-4)  # (stretch, stress, ..)
+    fitted, res = umat.optimize(incompressible=True, relative=True, **cases)
+    assert res.success and res.nfev >= 1  # the reference ran
+    moved = back(fitted)
+    np.testing.assert_allclose(moved.alpha, ours.parameters["alpha"], rtol=1e-3)
+    np.testing.assert_allclose(moved.mu_pa, ours.parameters["mu"], rtol=1e-3)
+    assert our_cost(ours.material) == pytest.approx(ours.cost, rel=1e-12)
+    assert our_cost(moved) >= ours.cost * (1 - 1e-9)
+    fitted2, res2 = felupe(OGDEN_1972.mu_pa, OGDEN_1972.alpha).optimize(
+        incompressible=True, relative=True, **cases
+    )
+    assert res2.nfev > 1
+    assert our_cost(back(fitted2)) >= ours.cost * (1 - 1e-9)
+
+
 @pytest.mark.parametrize(
     ("model", "modes", "residuals"),
     [
@@ -153,10 +243,20 @@ def test_w_safe_rules() -> None:
     lam = np.array([1.0, 1.5, 2.0, 2.5, 3.0])
     p = S.nominal_stress(nh, "uniaxial", lam) * np.array([1, 1, 1.05, 1.3, 1.5])
     data = D.TensileData({"uniaxial": (lam, p)}, "kink")
-    w = F.w_safe_divergence(nh, data, 0.1)
+    w = F.w_safe_divergence(nh, data, 0.1, persist=2)
     assert w.stretch == 2.5 and w.w_safe_j_m3 == pytest.approx(float(S.energy(nh, "uniaxial", 2.5)))
     with pytest.raises(ValueError, match="never departs"):
-        F.w_safe_divergence(nh, data, 0.9)
+        F.w_safe_divergence(nh, data, 0.9, persist=2)
+    with pytest.raises(ValueError, match="at 3 consecutive points"):  # only 2 points depart
+        F.w_safe_divergence(nh, data, 0.1)
+    # one scattered point (the first loaded one, as in Treloar's uniaxial test) does not decide
+    lam2 = np.array([1.0, 1.2, 1.5, 2.0, 2.5, 3.0])
+    p2 = S.nominal_stress(nh, "uniaxial", lam2) * np.array([1, 0.5, 1, 1.3, 1.4, 1.5])
+    scatter = D.TensileData({"uniaxial": (lam2, p2)}, "scatter")
+    assert F.w_safe_divergence(nh, scatter, 0.1).stretch == 2.0
+    assert F.w_safe_divergence(nh, scatter, 0.1, persist=1).stretch == 1.2
+    with pytest.raises(ValueError, match="--persist"):
+        F.w_safe_divergence(nh, data, 0.1, persist=0)
 
 
 def test_the_command_writes_material_plots_and_refuses_to_overwrite(tmp_path, capsys) -> None:
@@ -183,7 +283,8 @@ def test_the_command_writes_material_plots_and_refuses_to_overwrite(tmp_path, ca
     assert math.isfinite(record["standard_errors"]["mu"])
 
 
-def test_env_and_shield_from_a_fitted_material_file_stay_safe(tmp_path) -> None:
+@pytest.mark.parametrize("model", ["mooney-rivlin", "ogden"])
+def test_env_and_shield_from_a_fitted_material_file_stay_safe(tmp_path, model) -> None:
     """The whole path: Treloar's data -> fit -> material.yml -> env and shield (which takes
     W_safe from the file) -> a shielded episode at full pressure with no unsafe physics step,
     where the same tube unshielded leaves the safe set."""
@@ -195,13 +296,16 @@ def test_env_and_shield_from_a_fitted_material_file_stay_safe(tmp_path) -> None:
     csv = tmp_path / "treloar.csv"
     csv.write_text(resources.files("soft_tube_gym.materials").joinpath(TRELOAR).read_text())
     out = tmp_path / "fit"
-    assert F.main(["--data", str(csv), "--model", "mooney-rivlin", "--out", str(out)]) == 0
+    assert F.main(["--data", str(csv), "--model", model, "--out", str(out)]) == 0
     record = yaml.safe_load((out / "material.yml").read_text())
     kw = {"material_file": str(out / "material.yml"), "pressure_range_pa": (-50e3, 300e3)}
     env = gym.make("soft_tube_gym/SoftTube-v0", **kw)
     assert env.unwrapped.w_safe == record["w_safe_j_m3"]
-    assert env.unwrapped.params.material == MooneyRivlin(
-        c1_pa=record["parameters"]["c10"], c2_pa=record["parameters"]["c01"]
+    r = record["parameters"]
+    assert env.unwrapped.params.material == (
+        MooneyRivlin(c1_pa=r["c10"], c2_pa=r["c01"])
+        if model == "mooney-rivlin"
+        else Ogden(mu_pa=r["mu"], alpha=r["alpha"])
     )
     results = {}
     for shielded in (True, False):
@@ -226,7 +330,11 @@ def test_env_and_shield_from_a_fitted_material_file_stay_safe(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("content", "words"),
     [
-        ("model: ogden\nparameters: {}\nw_safe_j_m3: 1\n", "model must be one of"),
+        ("model: yeoh\nparameters: {}\nw_safe_j_m3: 1\n", "model must be one of"),
+        ("model: ogden\nparameters: {mu: 1.0}\nw_safe_j_m3: 1\n", "exactly \\['mu', 'alpha'\\]"),
+        ("model: ogden\nparameters: {mu: 1.0, alpha: 2.0}\nw_safe_j_m3: 1\n", "list of finite"),
+        ("model: ogden\nparameters: {mu: [1.0], alpha: [-2.0]}\nw_safe_j_m3: 1\n", "stability"),
+        ("model: ogden\nparameters: {mu: [1.0, 2], alpha: [2.0]}\nw_safe_j_m3: 1\n", "as many"),
         ("model: gent\nparameters: {mu: 1.0}\nw_safe_j_m3: 1\n", "parameters must be exactly"),
         ("model: neo-hookean\nparameters: {mu: -3}\nw_safe_j_m3: 1\n", "mu_pa"),
         ("model: neo-hookean\nparameters: {mu: 3}\nw_safe_j_m3: 0\n", "w_safe_j_m3 must be"),
@@ -257,8 +365,16 @@ def test_the_treloar_command_fits_every_model_and_writes_the_readme_record(tmp_p
     assert (tmp_path / "f" / "treloar_fit.png").is_file()
     for model, row in doc["rows"].items():
         again = F.fit(D.treloar(), model, "relative")  # the record is that fit's
-        assert row["parameters"] == pytest.approx(again.parameters, rel=1e-9)
+        for k, v in again.parameters.items():
+            assert row["parameters"][k] == pytest.approx(v, rel=1e-9), (model, k)
         assert (tmp_path / "t" / model / "material.yml").is_file()
+    ref = doc["published"]["ogden-1972"]
+    assert ref["parameters"]["mu"] == list(OGDEN_1972.mu_pa)
+    assert ref["rms_relative_error"] == F.rms_relative_error(OGDEN_1972, D.treloar())
+    # the three-term fit is at least as close as the published constants in every mode here
+    # (they were fitted to absolute errors, ours to relative ones)
+    ours = doc["rows"]["ogden"]["fit"]["rms_relative_error"]
+    assert all(ours[m] <= ref["rms_relative_error"][m] for m in D.MODES)
 
 
 def test_review_edges_of_the_fit_command(tmp_path, capsys) -> None:

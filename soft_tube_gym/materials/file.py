@@ -1,7 +1,8 @@
 """``material.yml``: a fitted material as :mod:`soft_tube_gym.materials.fit` writes it.
 
-At least ``model`` (``neo-hookean``, ``mooney-rivlin`` or ``gent``), ``parameters`` in SI units
-(Neo-Hookean ``{mu}``, Mooney-Rivlin ``{c10, c01}``, Gent ``{mu, jm}``) and ``w_safe_j_m3``.
+At least ``model`` (``neo-hookean``, ``mooney-rivlin``, ``gent`` or ``ogden``), ``parameters`` in
+SI units (Neo-Hookean ``{mu}``, Mooney-Rivlin ``{c10, c01}``, Gent ``{mu, jm}``, Ogden
+``{mu: [...], alpha: [...]}``, one value per term) and ``w_safe_j_m3``.
 ``gym.make("soft_tube_gym/SoftTube-v0", material_file="DIR/material.yml")`` builds the tube from
 it, and the shield takes its ``W_safe``.
 """
@@ -15,14 +16,17 @@ from typing import Any
 
 import yaml
 
-from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean, StrainEnergy
+from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean, Ogden, StrainEnergy
 
 #: model name -> (parameter names, builder)
 BUILDERS: dict[str, tuple[tuple[str, ...], Any]] = {
     "neo-hookean": (("mu",), lambda mu: NeoHookean(mu_pa=mu)),
     "mooney-rivlin": (("c10", "c01"), lambda c10, c01: MooneyRivlin(c1_pa=c10, c2_pa=c01)),
     "gent": (("mu", "jm"), lambda mu, jm: Gent(mu_pa=mu, jm=jm)),
+    "ogden": (("mu", "alpha"), lambda mu, alpha: Ogden(mu_pa=tuple(mu), alpha=tuple(alpha))),
 }
+#: models whose parameters are lists, one value per term
+LISTS = {"ogden"}
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,10 @@ class MaterialFile:
     material: StrainEnergy
     w_safe_j_m3: float
     path: str
+
+
+def _finite(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
 
 
 def read_material_file(path: str | Path) -> MaterialFile:
@@ -58,10 +66,18 @@ def read_material_file(path: str | Path) -> MaterialFile:
         raise ValueError(
             f"{where}: {model} parameters must be exactly {list(names)} (SI units), got {params!r}"
         )
-    values = []
+    values: list[Any] = []
     for name in names:
         v = params[name]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        if model in LISTS:
+            if not isinstance(v, list) or not v or not all(_finite(x) for x in v):
+                raise ValueError(
+                    f"{where}: parameters.{name} must be a list of finite numbers (one per "
+                    f"term), got {v!r}"
+                )
+            values.append([float(x) for x in v])
+            continue
+        if not _finite(v):
             raise ValueError(f"{where}: parameters.{name} must be a finite number, got {v!r}")
         values.append(float(v))
     w = doc["w_safe_j_m3"]

@@ -4,10 +4,16 @@
 --divergence TOL] [--residuals relative|absolute] [--starts N] --out DIR [--force]``
 
 * ``--model``: ``neo-hookean`` (``W = mu/2 (I1 - 3)``), ``mooney-rivlin``
-  (``W = c10 (I1 - 3) + c01 (I2 - 3)``) or ``gent`` (``W = -mu jm/2 ln(1 - (I1 - 3)/jm)``).
+  (``W = c10 (I1 - 3) + c01 (I2 - 3)``), ``gent`` (``W = -mu jm/2 ln(1 - (I1 - 3)/jm)``) or
+  ``ogden`` with ``--terms N`` (1 to 4, default 3;
+  ``W = sum_i mu_i/alpha_i (l1^alpha_i + l2^alpha_i + l3^alpha_i - 3)``).
 * Fitting: :func:`scipy.optimize.least_squares` (trust-region reflective, within the physical
   bounds ``mu, c10 > 0``, ``c01 >= 0``, ``jm`` above the data's largest ``I1 - 3``) from
-  ``--starts`` log-uniform starts around the small-strain modulus, all modes jointly.
+  ``--starts`` log-uniform starts around the small-strain modulus, all modes jointly. Ogden is
+  fitted in each term's share of the shear modulus ``g_i = mu_i alpha_i / 2 > 0`` (Ogden's
+  stability condition, as a bound) and ``alpha_i``, ``0.01 <= |alpha_i| <= 20``; its terms are
+  interchangeable, so the fit runs ``--starts`` starts for each number of negative exponents
+  (0 to N) and keeps the best.
   Residuals: relative (``(P - P_data) / P_data`` over the points with ``P_data > 0``; the
   default, so that small stretches count) or absolute (Pa). Standard errors from the
   Jacobian at the optimum, ``sqrt(diag(s^2 (J^T J)^-1))`` with ``s^2`` the residual variance.
@@ -39,7 +45,7 @@ from soft_tube_gym.cli import parser
 from soft_tube_gym.materials import stress
 from soft_tube_gym.materials.data import DataError, TensileData, load_csv
 from soft_tube_gym.materials.file import BUILDERS
-from soft_tube_gym.physics.materials import StrainEnergy
+from soft_tube_gym.physics.materials import MAX_OGDEN_TERMS, Ogden, StrainEnergy
 
 
 @dataclass(frozen=True)
@@ -59,7 +65,18 @@ MODELS: dict[str, ModelSpec] = {
     "neo-hookean": ModelSpec(*BUILDERS["neo-hookean"], ((0, np.inf),), (1.0,)),
     "mooney-rivlin": ModelSpec(*BUILDERS["mooney-rivlin"], ((0, np.inf), (0, np.inf)), (0.4, 0.1)),
     "gent": ModelSpec(*BUILDERS["gent"], ((0, np.inf), (1, np.inf)), (1.0, 3.0)),
+    # fitted by _fit_ogden, in (g_i, alpha_i): see the module docstring
+    "ogden": ModelSpec(*BUILDERS["ogden"], (), ()),
 }
+
+#: Ogden's default number of terms (Ogden's 1972 fit of Treloar's data has three).
+OGDEN_TERMS = 3
+#: least_squares' stopping tolerances for Ogden, tighter than scipy's 1e-8: its optimum lies
+#: in a long, flat valley (a small negative exponent against a large modulus), where the
+#: defaults stop 1e-4 short in cost
+TOLERANCES = {"ftol": 1e-12, "xtol": 1e-12, "gtol": 1e-12}
+#: Bounds of ``|alpha_i|`` in the Ogden fit.
+OGDEN_ALPHA_BOUNDS = (0.01, 20.0)
 
 
 @dataclass(frozen=True)
@@ -77,8 +94,9 @@ class FitResult:
     """A fitted model.
 
     :param model: the model's name (a key of :data:`MODELS`).
-    :param parameters: the fitted parameters, SI (Pa; Gent's ``jm`` dimensionless).
-    :param standard_errors: their standard errors, same units.
+    :param parameters: the fitted parameters, SI (Pa; Gent's ``jm`` and Ogden's ``alpha``
+        dimensionless); Ogden's ``mu`` and ``alpha`` are lists, one value per term.
+    :param standard_errors: their standard errors, same units and shapes.
     :param material: the fitted strain energy.
     :param residuals: ``relative`` or ``absolute``.
     :param rms_relative_error: per mode, the RMS of ``(P - P_data) / P_data`` over ``P_data > 0``.
@@ -87,8 +105,8 @@ class FitResult:
     """
 
     model: str
-    parameters: dict[str, float]
-    standard_errors: dict[str, float]
+    parameters: dict[str, Any]
+    standard_errors: dict[str, Any]
     material: StrainEnergy
     residuals: str
     rms_relative_error: dict[str, float]
@@ -142,14 +160,17 @@ def fit(
     residuals: str = "relative",
     starts: int = 8,
     seed: int = 0,
+    terms: int = OGDEN_TERMS,
 ) -> FitResult:
     """Fit ``model`` to ``data`` (all its modes jointly); see the module docstring.
 
     :param data: the tensile tests.
-    :param model: ``neo-hookean``, ``mooney-rivlin`` or ``gent``.
+    :param model: ``neo-hookean``, ``mooney-rivlin``, ``gent`` or ``ogden``.
     :param residuals: ``relative`` or ``absolute``.
-    :param starts: least-squares runs from different starts (the best is kept).
+    :param starts: least-squares runs from different starts (the best is kept); for Ogden,
+        per number of negative exponents.
     :param seed: seed of the starts.
+    :param terms: Ogden's number of terms, 1 to 4 (ignored by the other models).
     """
     from scipy.optimize import least_squares
 
@@ -161,6 +182,8 @@ def fit(
         raise ValueError(f"--starts must be a positive integer, got {starts!r}")
     spec = MODELS[model]
     mu0 = modulus_estimate(data)
+    if model == "ogden":
+        return _fit_ogden(data, terms, residuals, starts, seed, mu0)
     # parameters are fitted in units of mu0 (Gent's jm in units of the data's I1 - 3)
     scale = np.array([mu0 if n != "jm" else max(_i1_max(data) - 3.0, 1e-6) for n in spec.names])
     low = np.array([b[0] for b in spec.bounds], float)
@@ -199,6 +222,99 @@ def fit(
     )
 
 
+def _ogden_from(x: NDArray, mu0: float) -> Ogden:
+    """The Ogden model of the fit's variables ``x = (g_1..g_N, alpha_1..alpha_N)``, ``g`` in
+    units of ``mu0``: ``mu_i = 2 g_i mu0 / alpha_i``."""
+    n = x.size // 2
+    g, alpha = x[:n], x[n:]
+    return Ogden(mu_pa=tuple(2 * g * mu0 / alpha), alpha=tuple(alpha))
+
+
+def _fit_ogden(
+    data: TensileData, terms: int, residuals: str, starts: int, seed: int, mu0: float
+) -> FitResult:
+    """The Ogden fit (see the module docstring); terms sorted by decreasing ``alpha``."""
+    from scipy.optimize import least_squares
+
+    if isinstance(terms, bool) or not isinstance(terms, int) or not 1 <= terms <= MAX_OGDEN_TERMS:
+        raise ValueError(f"--terms must be an integer from 1 to {MAX_OGDEN_TERMS}, got {terms!r}")
+    relative = residuals == "relative"
+    blocks = []
+    for mode, (lam, p) in data.modes.items():
+        keep = p > 0 if relative else np.ones_like(p, bool)
+        blocks.append((mode, lam[keep], p[keep]))
+
+    def fun(x: NDArray) -> NDArray:
+        material = _ogden_from(x, mu0)
+        out = []
+        for mode, lam, p in blocks:
+            model = stress.nominal_stress(material, mode, lam)
+            out.append((model - p) / p if relative else (model - p) / mu0)
+        return np.concatenate(out)
+
+    a_lo, a_hi = OGDEN_ALPHA_BOUNDS
+    rng = np.random.default_rng(seed)
+    best = None
+    for negative in range(terms + 1):
+        sign = np.array([1.0] * (terms - negative) + [-1.0] * negative)
+        low = np.concatenate([np.full(terms, 1e-9), np.where(sign > 0, a_lo, -a_hi)])
+        high = np.concatenate([np.full(terms, np.inf), np.where(sign > 0, a_hi, -a_lo)])
+        for k in range(starts):
+            if k == 0:  # spread exponents, equal shares of the modulus
+                size = np.linspace(2.0, 2.0 + 3.0 * (terms - 1), terms)
+                share = np.full(terms, 1.0 / terms)
+            else:
+                size = np.exp(rng.uniform(np.log(0.5), np.log(10.0), terms))
+                share = rng.uniform(0.05, 1.0, terms)
+                share /= share.sum()
+            x0 = np.clip(np.concatenate([share, sign * size]), low + 1e-9, high - 1e-9)
+            with np.errstate(all="ignore"):
+                res = least_squares(
+                    fun, x0, bounds=(low, high), method="trf", x_scale="jac", **TOLERANCES
+                )
+            if np.isfinite(res.cost) and (best is None or res.cost < best.cost):
+                best = res
+    if best is None:
+        raise ValueError("no Ogden fit converged to finite residuals")
+    n, p = best.fun.size, best.x.size
+    g, alpha = best.x[:terms], best.x[terms:]
+    mu = 2 * g * mu0 / alpha
+    # standard errors of (mu_i, alpha_i): the Jacobian in (g, alpha) times d(g, alpha)/d(mu,
+    # alpha), with g_i = mu_i alpha_i / (2 mu0)
+    t = np.eye(p)
+    t[:terms, :terms] = np.diag(alpha / (2 * mu0))
+    t[:terms, terms:] = np.diag(mu / (2 * mu0))
+    jac = best.jac @ t
+    s2 = 2 * best.cost / max(n - p, 1)
+    try:
+        errors = np.sqrt(np.clip(np.diag(s2 * np.linalg.inv(jac.T @ jac)), 0, None))
+    except np.linalg.LinAlgError:
+        errors = np.full(p, np.inf)
+    order = np.argsort(-alpha)
+    mu, alpha, g, errors_mu, errors_alpha = (
+        v[order] for v in (mu, alpha, g, errors[:terms], errors[terms:])
+    )
+    material = Ogden(mu_pa=tuple(mu), alpha=tuple(alpha))
+    size = np.abs(alpha)
+    at_bounds = np.flatnonzero(
+        (g < 1e-6) | (np.abs(size - a_lo) < 1e-6) | (np.abs(size - a_hi) < 1e-6)
+    )
+    return FitResult(
+        model="ogden",
+        parameters={"mu": [float(v) for v in mu], "alpha": [float(v) for v in alpha]},
+        standard_errors={
+            "mu": [float(v) for v in errors_mu],
+            "alpha": [float(v) for v in errors_alpha],
+        },
+        material=material,
+        residuals=residuals,
+        rms_relative_error=rms_relative_error(material, data),
+        cost=float(best.cost),
+        starts=starts * (terms + 1),
+        extra={"terms": terms, "terms_at_bounds": [int(i) for i in at_bounds]},
+    )
+
+
 def rms_relative_error(material: StrainEnergy, data: TensileData) -> dict[str, float]:
     """Per mode, the RMS of ``(P - P_data) / P_data`` over the points with ``P_data > 0``."""
     out = {}
@@ -223,26 +339,41 @@ def w_safe_at(material: StrainEnergy, stretch: float) -> WSafe:
     return WSafe(w, float(stretch), "uniaxial", f"W in uniaxial tension at stretch {stretch:g}")
 
 
-def w_safe_divergence(material: StrainEnergy, data: TensileData, tol: float) -> WSafe:
-    """``W_safe`` at the first data stretch where the model's stress departs from the data by
-    more than ``tol`` (relative), in that data's mode; over several modes the smallest."""
+def w_safe_divergence(
+    material: StrainEnergy, data: TensileData, tol: float, persist: int = 3
+) -> WSafe:
+    """``W_safe`` where the model's stress leaves the data: the first data stretch from which
+    it departs by more than ``tol`` (relative) at ``persist`` consecutive points, ``W`` in that
+    data's mode; over several modes the smallest.
+
+    Requiring a run of points keeps a single scattered point from deciding: a tensile test's
+    first points carry the largest relative error (Treloar's uniaxial stress at a stretch of
+    1.01 departs 60 % from every fitted model, though the fits follow the next points).
+    """
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"--divergence must be a relative tolerance > 0, got {tol!r}")
+    if isinstance(persist, bool) or not isinstance(persist, int) or persist < 1:
+        raise ValueError(f"--persist must be a positive number of points, got {persist!r}")
     found = []
     for mode, (lam, p) in data.modes.items():
         keep = p > 0
         rel = np.abs(stress.nominal_stress(material, mode, lam[keep]) - p[keep]) / p[keep]
-        over = np.flatnonzero(rel > tol)
-        if over.size:
-            at = float(lam[keep][over[0]])
-            found.append((float(stress.energy(material, mode, at)), at, mode))
+        over = rel > tol
+        for i in range(over.size - persist + 1):
+            if over[i : i + persist].all():
+                at = float(lam[keep][i])
+                found.append((float(stress.energy(material, mode, at)), at, mode))
+                break
     if not found:
         raise ValueError(
-            f"the fitted model never departs from the data by more than {tol:g} (relative): "
-            "give --w-safe-at STRETCH instead"
+            f"the fitted model never departs from the data by more than {tol:g} (relative) at "
+            f"{persist} consecutive points: give --w-safe-at STRETCH instead"
         )
     w, at, mode = min(found)
-    rule = f"first data stretch where the stress departs by more than {tol:g} (relative)"
+    rule = (
+        f"first data stretch from which the stress departs by more than {tol:g} (relative) "
+        f"at {persist} consecutive points"
+    )
     return WSafe(w, at, mode, rule)
 
 
@@ -255,7 +386,7 @@ def material_record(result: FitResult, w_safe: WSafe, data: TensileData) -> dict
     return {
         "model": result.model,
         "parameters": result.parameters,
-        "units": {k: ("1" if k == "jm" else "Pa") for k in result.parameters},
+        "units": {k: ("1" if k in ("jm", "alpha") else "Pa") for k in result.parameters},
         "standard_errors": result.standard_errors,
         "w_safe_j_m3": w_safe.w_safe_j_m3,
         "w_safe": {"stretch": w_safe.stretch, "mode": w_safe.mode, "rule": w_safe.rule},
@@ -295,7 +426,10 @@ def plot_fit(path: Path, result: FitResult, w_safe: WSafe, data: TensileData) ->
     at = stress.nominal_stress(result.material, w_safe.mode, w_safe.stretch) / 1e3
     ax.plot([w_safe.stretch], [at], "k*", ms=14, label=f"W_safe = {w_safe.w_safe_j_m3:,.0f} J/m³")
     ax.set_ylabel("nominal stress (kPa)")
-    params = ", ".join(f"{k} = {v:.4g}" for k, v in result.parameters.items())
+    params = ", ".join(
+        f"{k} = " + (f"[{', '.join(f'{x:.4g}' for x in v)}]" if isinstance(v, list) else f"{v:.4g}")
+        for k, v in result.parameters.items()
+    )
     ax.set_title(f"{result.model} fit ({result.residuals} residuals): {params} (SI)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
@@ -343,6 +477,28 @@ def plot_safe_set(path: Path, material: StrainEnergy, w_safe: float, title: str)
     fig.savefig(path, dpi=120)
 
 
+def parameter_lines(result: FitResult) -> list[str]:
+    """The fitted parameters with their standard errors, a line each (SI units)."""
+    if result.model == "ogden":
+        lines = []
+        for i, (m, a) in enumerate(
+            zip(result.parameters["mu"], result.parameters["alpha"], strict=True)
+        ):
+            em, ea = result.standard_errors["mu"][i], result.standard_errors["alpha"][i]
+            bound = "  (at a bound)" if i in result.extra.get("terms_at_bounds", []) else ""
+            lines.append(
+                f"term {i + 1}: mu = {m:.6g} Pa ± {em:.3g}, alpha = {a:.6g} ± {ea:.3g}{bound}"
+            )
+        return lines
+    lines = []
+    largest = max(result.parameters.values())
+    for k, v in result.parameters.items():
+        unit = "" if k == "jm" else " Pa"
+        at_bound = "  (at its bound: the data want it <= 0)" if v < 1e-9 * largest else ""
+        lines.append(f"{k:4s} = {v:.6g}{unit} ± {result.standard_errors[k]:.3g}{at_bound}")
+    return lines
+
+
 OUTPUTS = ("material.yml", "fit.png", "safe_set.png")
 
 
@@ -361,9 +517,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m soft_tube_gym.materials.fit", __doc__)
     ap.add_argument("--data", type=Path, required=True, help="tensile-data CSV")
     ap.add_argument("--model", choices=list(MODELS), required=True)
+    ap.add_argument(
+        "--terms",
+        type=int,
+        default=OGDEN_TERMS,
+        help=f"Ogden's number of terms, 1 to {MAX_OGDEN_TERMS} (default {OGDEN_TERMS})",
+    )
     how = ap.add_mutually_exclusive_group()
     how.add_argument("--w-safe-at", type=float, help="uniaxial stretch for W_safe (default 2.0)")
     how.add_argument("--divergence", type=float, help="relative stress tolerance for W_safe")
+    ap.add_argument(
+        "--persist",
+        type=int,
+        default=3,
+        help="with --divergence: consecutive points that must depart (default 3)",
+    )
     ap.add_argument("--residuals", choices=("relative", "absolute"), default="relative")
     ap.add_argument("--starts", type=int, default=8, help="least-squares starts (default 8)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
@@ -376,9 +544,11 @@ def main(argv: list[str] | None = None) -> int:
         earlier = [n for n in OUTPUTS if (args.out / n).exists()]
         if earlier and not args.force:
             raise ValueError(f"{args.out} already holds {', '.join(earlier)}; pass --force")
-        result = fit(data, args.model, args.residuals, args.starts)
+        if args.terms != OGDEN_TERMS and args.model != "ogden":
+            raise ValueError(f"--terms applies to --model ogden only, not {args.model}")
+        result = fit(data, args.model, args.residuals, args.starts, terms=args.terms)
         if args.divergence is not None:
-            w_safe = w_safe_divergence(result.material, data, args.divergence)
+            w_safe = w_safe_divergence(result.material, data, args.divergence, args.persist)
         else:
             w_safe = w_safe_at(result.material, 2.0 if args.w_safe_at is None else args.w_safe_at)
     except (DataError, ValueError) as e:
@@ -386,14 +556,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     record = write_outputs(args.out, result, w_safe, data)
     print(f"{result.model} fit to {data.source} ({data.n_points} points, {result.residuals}):")
-    for k, v in result.parameters.items():
-        unit = "" if k == "jm" else " Pa"
-        at_bound = (
-            "  (at its bound: the data want it <= 0)"
-            if v < 1e-9 * max(result.parameters.values())
-            else ""
-        )
-        print(f"  {k:4s} = {v:.6g}{unit} ± {result.standard_errors[k]:.3g}{at_bound}")
+    for line in parameter_lines(result):
+        print("  " + line)
     for mode, e in result.rms_relative_error.items():
         print(f"  RMS relative error, {mode}: {100 * e:.1f} %")
     print(

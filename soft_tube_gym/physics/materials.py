@@ -306,8 +306,10 @@ class Gent(InvariantStrainEnergy):
 
 
 def _terms(name: str, value: Any) -> tuple[float, ...]:
-    if isinstance(value, str) or not isinstance(value, Sequence):
+    """One number per Ogden term from a sequence or 1-D array (a bare number: one term)."""
+    if isinstance(value, str) or not (isinstance(value, Sequence) or np.ndim(value) == 1):
         value = (value,)
+    value = list(value)
     if not 1 <= len(value) <= MAX_OGDEN_TERMS:
         raise ValueError(
             f"Ogden.{name} must have 1 to {MAX_OGDEN_TERMS} terms, got {len(value)}: {value!r}"
