@@ -452,3 +452,57 @@ def test_a_run_keeps_its_material_and_a_resume_refuses_a_changed_file(tmp_path, 
     assert not resumed.exists()
     material.write_bytes(original)  # as the message says: its copy back
     assert train.main(["--out", str(resumed), "--resume", str(ckpt), "--no-progress"]) == 0
+
+
+def test_review_edges_of_the_ogden_fit(tmp_path, capsys) -> None:
+    """A new-user review found: W_safe past lam_t = 4 reported as a limit point at lam_t = 4
+    (the search ended there), standard errors of 0 from as many points as parameters, --terms
+    and --persist ignored where they do not apply, 0-based term numbers and the object's
+    names in a material file's errors, and mu_pa without alpha taking the default alpha."""
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+    from soft_tube_gym.materials.equilibrium import equilibrium, safe_reach
+    from soft_tube_gym.physics.params import TubeParams
+
+    w5 = F.w_safe_at(OGDEN_1972, 5.0).w_safe_j_m3
+    params = TubeParams(material=OGDEN_1972)
+    reach = safe_reach(params, w5)
+    assert reach.reached and not reach.limited and reach.lam_t > 4.0
+    lz, u = equilibrium(params, reach.lam_t)
+    assert float(OGDEN_1972.energy(reach.lam_t, lz)) == pytest.approx(w5, rel=1e-9)
+    assert u == pytest.approx(reach.pressure_pa, rel=1e-9)
+    never = safe_reach(params, 1e12)
+    assert not never.reached and not never.limited and never.lam_t == 10.0
+
+    csv = tmp_path / "three.csv"
+    og = Ogden(mu_pa=(2e4, 50.0), alpha=(1.8, 6.0))
+    lam = [1.0, 1.5, 2.0, 2.5]
+    csv.write_text(
+        H + "".join(f"uniaxial,{x},{S.nominal_stress(og, 'uniaxial', x)}\n" for x in lam)
+    )
+    out = tmp_path / "o"
+    argv = ["--data", str(csv), "--out", str(out)]
+    assert F.main([*argv, "--model", "ogden", "--terms", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "3 points fitted of 4" in printed and "standard errors are undetermined" in printed
+    record = yaml.safe_load((out / "material.yml").read_text())
+    assert record["standard_errors"]["mu"] == [math.inf, math.inf]
+    for extra, words in (
+        (["--model", "gent", "--terms", "3"], "--terms applies to --model ogden only"),
+        (["--model", "gent", "--persist", "2"], "--persist applies with --divergence"),
+    ):
+        assert F.main([*argv, "--force", *extra]) == 2
+        assert words in capsys.readouterr().err
+    bad = tmp_path / "bad.yml"
+    bad.write_text(
+        "model: ogden\nparameters: {mu: [1.0, 2.0], alpha: [2.0, -1.0]}\nw_safe_j_m3: 1\n"
+    )
+    with pytest.raises(ValueError, match=r"Ogden term 2 must satisfy"):
+        gym.make("soft_tube_gym/SoftTube-v0", material_file=str(bad))
+    bad.write_text("model: ogden\nparameters: {mu: [1, 1, 1, 1, 1], alpha: [2, 2, 2, 2, 2]}\n"
+                   "w_safe_j_m3: 1\n")  # fmt: skip
+    with pytest.raises(ValueError, match=r"parameters\.mu must have 1 to 4 terms"):
+        gym.make("soft_tube_gym/SoftTube-v0", material_file=str(bad))
+    with pytest.raises(ValueError, match="must give both mu_pa and alpha"):
+        gym.make("soft_tube_gym/SoftTube-v0", material="ogden", material_params={"mu_pa": [1e4]})

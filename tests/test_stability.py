@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from soft_tube_gym.physics.dynamics import rk4_step, state_derivative
-from soft_tube_gym.physics.materials import NeoHookean
+from soft_tube_gym.physics.materials import OGDEN_1972, NeoHookean
 from soft_tube_gym.physics.params import TubeParams
 from soft_tube_gym.physics.stability import check_rk4, jacobian, rk4_amplification
 
@@ -35,12 +35,16 @@ def test_jacobian_matches_central_differences() -> None:
         np.testing.assert_allclose(j[:, k], fd, rtol=1e-6, atol=1e-6 * np.abs(j).max())
 
 
+@pytest.mark.parametrize("model", ["neo_hookean", "ogden"])
 @pytest.mark.parametrize("stiffness", [1.0, 25.0, 1000.0])
-def test_the_verdict_is_what_rk4_does(stiffness: float) -> None:
+def test_the_verdict_is_what_rk4_does(stiffness: float, model: str) -> None:
     """At the step the check calls stable the tube settles from a kick; at 1.5 times its
-    stable step it blows up: the check predicts the integrator, not a bound on paper."""
+    stable step it blows up: the check predicts the integrator, not a bound on paper (for
+    Ogden, the 1972 constants' ratios at the same modulus)."""
     base = TubeParams()
-    p = dataclasses.replace(base, material=NeoHookean(mu_pa=base.material.mu_pa * stiffness))
+    mu = base.material.mu_pa * stiffness
+    material = NeoHookean(mu_pa=mu) if model == "neo_hookean" else OGDEN_1972.with_shear_modulus(mu)
+    p = dataclasses.replace(base, material=material)
     w_safe = 7900.0 * stiffness
     rest = [(np.array([1.0, 1.0, 0.0, 0.0]), 0.0)]  # the modes of the kicked state
     dt = check_rk4(p, 1e-4, w_safe, 8000.0 * stiffness, points=rest).stable_dt_s

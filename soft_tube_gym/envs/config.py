@@ -89,6 +89,11 @@ def make_material(material: str | StrainEnergy, material_params: dict | None) ->
             f"material_params has keys {unknown} that {material!r} does not take; its keys "
             f"are {sorted(defaults[material])}"
         )
+    if material == "ogden" and material_params and len(set(material_params)) == 1:
+        raise ValueError(
+            "material_params for 'ogden' must give both mu_pa and alpha (one value per term), "
+            f"got only {sorted(material_params)}"
+        )
     kwargs = {**defaults[material], **(material_params or {})}
     return MATERIALS[material](**kwargs)
 

@@ -25,13 +25,15 @@ class Reach:
 
     ``limited`` is true when the equilibrium curve folds back (the limit point) before it
     reaches ``W_safe``: then ``lam_t`` is the limit point's and no pressure reaches ``W_safe``
-    at rest.
+    at rest. ``reached`` is false when neither happens up to the search's largest ``lam_t``
+    (then ``lam_t`` and the pressure are that end's, a lower bound of the reach).
     """
 
     lam_t: float
     lam_z: float
     pressure_pa: float
     limited: bool
+    reached: bool = True
 
 
 def _axial(params: TubeParams, lt: float, lz: float) -> float:
@@ -67,8 +69,9 @@ def equilibrium(
     raise ValueError(f"no static equilibrium found at lam_t = {lam_t}")
 
 
-def safe_reach(params: TubeParams, w_safe: float, lam_t_max: float = 4.0) -> Reach:
-    """The equilibrium where ``W = W_safe`` (or the limit point, if that comes first)."""
+def safe_reach(params: TubeParams, w_safe: float, lam_t_max: float = 10.0) -> Reach:
+    """The equilibrium where ``W = W_safe`` (or the limit point, if that comes first), searched
+    for ``1 < lam_t <= lam_t_max``."""
 
     guess = [1.0]
 
@@ -81,7 +84,7 @@ def safe_reach(params: TubeParams, w_safe: float, lam_t_max: float = 4.0) -> Rea
         lz, _ = solve(lt)
         return float(params.material.energy(lt, lz)) - w_safe
 
-    grid = np.linspace(1.0 + 1e-6, lam_t_max, 120)
+    grid = np.linspace(1.0 + 1e-6, lam_t_max, 1 + int(round(40 * (lam_t_max - 1.0))))
     previous_u, previous_excess = -np.inf, excess(grid[0])
     for a, b in zip(grid[:-1], grid[1:], strict=True):
         try:
@@ -98,5 +101,4 @@ def safe_reach(params: TubeParams, w_safe: float, lam_t_max: float = 4.0) -> Rea
             lz, u = equilibrium(params, lt)
             return Reach(float(lt), lz, u, False)
         previous_excess = e_b
-    lz, u = equilibrium(params, grid[-1])
-    return Reach(float(grid[-1]), lz, u, True)
+    return Reach(float(grid[-1]), float(lz_b), float(u), False, reached=False)

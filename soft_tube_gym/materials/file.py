@@ -86,5 +86,10 @@ def read_material_file(path: str | Path) -> MaterialFile:
     try:
         material = build(*values)
     except ValueError as e:
-        raise ValueError(f"{where}: {e}") from None
+        message = str(e)
+        if model == "ogden":  # the object's names -> the file's keys
+            message = message.replace("Ogden.mu_pa", "parameters.mu").replace(
+                "Ogden.alpha", "parameters.alpha"
+            )
+        raise ValueError(f"{where}: {message}") from None
     return MaterialFile(material, float(w), str(path))

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import sys
+import textwrap
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -201,14 +202,7 @@ def fit(
             best = res
     assert best is not None
     values = best.x * scale
-    n, p = best.fun.size, values.size
-    s2 = 2 * best.cost / max(n - p, 1)
-    jac = best.jac / scale  # d residual / d parameter, physical units
-    try:
-        cov = s2 * np.linalg.inv(jac.T @ jac)
-        errors = np.sqrt(np.clip(np.diag(cov), 0, None))
-    except np.linalg.LinAlgError:
-        errors = np.full(p, np.inf)
+    errors = standard_errors(best.jac / scale, best.cost)  # d residual / d parameter, SI
     material = spec.build(*values)
     return FitResult(
         model=model,
@@ -219,7 +213,22 @@ def fit(
         rms_relative_error=rms_relative_error(material, data),
         cost=float(best.cost),
         starts=starts,
+        extra={"residual_count": int(best.fun.size)},
     )
+
+
+def standard_errors(jac: NDArray, cost: float) -> NDArray:
+    """``sqrt(diag(s^2 (J^T J)^-1))`` with ``s^2 = 2 cost / (n - p)``, the residual variance;
+    ``inf`` where the data do not determine them (no more residuals than parameters, or a
+    singular ``J^T J``)."""
+    n, p = jac.shape
+    if n <= p:
+        return np.full(p, np.inf)
+    try:
+        cov = (2 * cost / (n - p)) * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return np.full(p, np.inf)
+    return np.sqrt(np.clip(np.diag(cov), 0, None))
 
 
 def _ogden_from(x: NDArray, mu0: float) -> Ogden:
@@ -276,7 +285,7 @@ def _fit_ogden(
                 best = res
     if best is None:
         raise ValueError("no Ogden fit converged to finite residuals")
-    n, p = best.fun.size, best.x.size
+    p = best.x.size
     g, alpha = best.x[:terms], best.x[terms:]
     mu = 2 * g * mu0 / alpha
     # standard errors of (mu_i, alpha_i): the Jacobian in (g, alpha) times d(g, alpha)/d(mu,
@@ -284,12 +293,7 @@ def _fit_ogden(
     t = np.eye(p)
     t[:terms, :terms] = np.diag(alpha / (2 * mu0))
     t[:terms, terms:] = np.diag(mu / (2 * mu0))
-    jac = best.jac @ t
-    s2 = 2 * best.cost / max(n - p, 1)
-    try:
-        errors = np.sqrt(np.clip(np.diag(s2 * np.linalg.inv(jac.T @ jac)), 0, None))
-    except np.linalg.LinAlgError:
-        errors = np.full(p, np.inf)
+    errors = standard_errors(best.jac @ t, best.cost)
     order = np.argsort(-alpha)
     mu, alpha, g, errors_mu, errors_alpha = (
         v[order] for v in (mu, alpha, g, errors[:terms], errors[terms:])
@@ -311,7 +315,11 @@ def _fit_ogden(
         rms_relative_error=rms_relative_error(material, data),
         cost=float(best.cost),
         starts=starts * (terms + 1),
-        extra={"terms": terms, "terms_at_bounds": [int(i) for i in at_bounds]},
+        extra={
+            "terms": terms,
+            "terms_at_bounds": [int(i) for i in at_bounds],
+            "residual_count": int(best.fun.size),
+        },
     )
 
 
@@ -404,6 +412,7 @@ def material_record(result: FitResult, w_safe: WSafe, data: TensileData) -> dict
             "lam_z": reach.lam_z,
             "pressure_pa": reach.pressure_pa,
             "limit_point_first": reach.limited,
+            "reached": reach.reached,
         },
     }
 
@@ -430,7 +439,8 @@ def plot_fit(path: Path, result: FitResult, w_safe: WSafe, data: TensileData) ->
         f"{k} = " + (f"[{', '.join(f'{x:.4g}' for x in v)}]" if isinstance(v, list) else f"{v:.4g}")
         for k, v in result.parameters.items()
     )
-    ax.set_title(f"{result.model} fit ({result.residuals} residuals): {params} (SI)", fontsize=10)
+    title = f"{result.model} fit ({result.residuals} residuals): {params} (SI)"
+    ax.set_title("\n".join(textwrap.wrap(title, 90)), fontsize=9, loc="left")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     axr.axhline(0, color="k", lw=0.8)
@@ -485,7 +495,13 @@ def parameter_lines(result: FitResult) -> list[str]:
             zip(result.parameters["mu"], result.parameters["alpha"], strict=True)
         ):
             em, ea = result.standard_errors["mu"][i], result.standard_errors["alpha"][i]
-            bound = "  (at a bound)" if i in result.extra.get("terms_at_bounds", []) else ""
+            bound = ""
+            if i in result.extra.get("terms_at_bounds", []):
+                lo, hi = OGDEN_ALPHA_BOUNDS
+                bound = (
+                    f"  (at a bound: |alpha| = {lo:g} or {hi:g}, or a vanishing share of "
+                    "the modulus; fewer --terms may do)"
+                )
             lines.append(
                 f"term {i + 1}: mu = {m:.6g} Pa ± {em:.3g}, alpha = {a:.6g} ± {ea:.3g}{bound}"
             )
@@ -520,7 +536,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--terms",
         type=int,
-        default=OGDEN_TERMS,
         help=f"Ogden's number of terms, 1 to {MAX_OGDEN_TERMS} (default {OGDEN_TERMS})",
     )
     how = ap.add_mutually_exclusive_group()
@@ -529,7 +544,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--persist",
         type=int,
-        default=3,
         help="with --divergence: consecutive points that must depart (default 3)",
     )
     ap.add_argument("--residuals", choices=("relative", "absolute"), default="relative")
@@ -544,18 +558,31 @@ def main(argv: list[str] | None = None) -> int:
         earlier = [n for n in OUTPUTS if (args.out / n).exists()]
         if earlier and not args.force:
             raise ValueError(f"{args.out} already holds {', '.join(earlier)}; pass --force")
-        if args.terms != OGDEN_TERMS and args.model != "ogden":
+        if args.terms is not None and args.model != "ogden":
             raise ValueError(f"--terms applies to --model ogden only, not {args.model}")
-        result = fit(data, args.model, args.residuals, args.starts, terms=args.terms)
+        if args.persist is not None and args.divergence is None:
+            raise ValueError("--persist applies with --divergence TOL only")
+        terms = OGDEN_TERMS if args.terms is None else args.terms
+        result = fit(data, args.model, args.residuals, args.starts, terms=terms)
         if args.divergence is not None:
-            w_safe = w_safe_divergence(result.material, data, args.divergence, args.persist)
+            persist = 3 if args.persist is None else args.persist
+            w_safe = w_safe_divergence(result.material, data, args.divergence, persist)
         else:
             w_safe = w_safe_at(result.material, 2.0 if args.w_safe_at is None else args.w_safe_at)
     except (DataError, ValueError) as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
     record = write_outputs(args.out, result, w_safe, data)
-    print(f"{result.model} fit to {data.source} ({data.n_points} points, {result.residuals}):")
+    fitted = result.extra.get("residual_count", data.n_points)
+    print(
+        f"{result.model} fit to {data.source} ({fitted} points fitted of {data.n_points}, "
+        f"{result.residuals} residuals):"
+    )
+    if not all(np.all(np.isfinite(np.asarray(v, float))) for v in result.standard_errors.values()):
+        print(
+            "  note: some standard errors are undetermined (inf): the data have no more "
+            "fitted points than the model has parameters, or parameters that trade off exactly"
+        )
     for line in parameter_lines(result):
         print("  " + line)
     for mode, e in result.rms_relative_error.items():
@@ -565,11 +592,23 @@ def main(argv: list[str] | None = None) -> int:
         f"({w_safe.mode}; {w_safe.rule})"
     )
     reach = record["reach_in_default_tube"]
-    print(
-        f"  in the default tube, W_safe is reached at rest at lam_t = {reach['lam_t']:.4g} "
-        f"with {reach['pressure_pa'] / 1e3:.4g} kPa: pressure_range_pa must reach it"
-        + (" (the limit point comes first)" if reach["limit_point_first"] else "")
-    )
+    if not reach["reached"]:
+        print(
+            f"  in the default tube, W_safe is not reached at rest up to lam_t = "
+            f"{reach['lam_t']:.4g} ({reach['pressure_pa'] / 1e3:.4g} kPa): the shield will "
+            "hardly act on this tube"
+        )
+    elif reach["limit_point_first"]:
+        print(
+            f"  in the default tube, the static curve folds back (the limit point) at lam_t = "
+            f"{reach['lam_t']:.4g} and {reach['pressure_pa'] / 1e3:.4g} kPa before W reaches "
+            "W_safe: above that pressure the tube runs away until the shield stops it"
+        )
+    else:
+        print(
+            f"  in the default tube, W_safe is reached at rest at lam_t = {reach['lam_t']:.4g} "
+            f"with {reach['pressure_pa'] / 1e3:.4g} kPa: pressure_range_pa must reach it"
+        )
     covered = data.modes.get(w_safe.mode)
     if covered is None or w_safe.stretch > covered[0].max():
         print(

@@ -345,7 +345,7 @@ class Ogden(StrainEnergy):
         for i, (m, a) in enumerate(zip(mu, alpha, strict=True)):
             if not m * a > 0.0:
                 raise ValueError(
-                    f"Ogden term {i} must satisfy mu_i alpha_i > 0 (stability), got "
+                    f"Ogden term {i + 1} must satisfy mu_i alpha_i > 0 (stability), got "
                     f"mu_pa[{i}]={m!r}, alpha[{i}]={a!r}"
                 )
         object.__setattr__(self, "mu_pa", mu)
