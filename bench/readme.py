@@ -129,14 +129,19 @@ def _mean(rows: dict, name: str, key: str) -> float:
 
 def agents() -> str:
     d, mj = _load("experiments.json"), _load("main_job.json")
-    rows = d["rows"]
+    rows = dict(d["rows"])
     budgets = ", ".join(f"{a.upper()} {n:,}" for a, n in d["budgets"].items())
+    nmpc_row, nmpc_note = _nmpc_row(rows, d["eval_episodes"])
+    if nmpc_row is not None:  # the reference goes right under the PID
+        items = list(rows.items())
+        at = 1 + [k for k, _ in items].index("PID + feedforward, shielded")
+        rows = dict(items[:at] + [nmpc_row] + items[at:])
     lines = [
         f"Produced by `{d['command']}` at commit "
         f"{d['commit']} (`docs/results/experiments.json`): budgets {budgets} control steps; "
         f"seeds {', '.join(map(str, d['seeds']))}; each shielded run paired with the same agent "
         f"trained unshielded; {d['eval_episodes']} held-out episodes; wall times with "
-        f"{d['jobs']} runs sharing the 2 cores.",
+        f"{d['jobs']} runs sharing the 2 cores." + nmpc_note,
         "",
         render_table(rows).rstrip("\n"),
         "",
@@ -201,6 +206,78 @@ def agents() -> str:
             f"executed action stored, {ir[pen]:.3f} with the intervention penalty; tracking "
             f"RMSE {rm[base]:.4f} -> {rm[ex]:.4f} / {rm[pen]:.4f}."
         )
+    return "\n".join(lines) + "\n"
+
+
+#: the NMPC horizon shown in the agents table (the others are in the ``nmpc`` block)
+NMPC_TABLE_HORIZON = "nmpc-0.1s"
+
+
+def _nmpc_row(rows: dict, episodes: int) -> tuple[tuple[str, dict] | None, str]:
+    """The NMPC reference's row for the agents table, from ``nmpc.json`` when it covers the
+    same held-out episodes, and the sentence that names its source. Its PID row must equal the
+    experiments' (both deterministic): a difference means the two files describe different
+    environments, and the table would mix them."""
+    if not (RESULTS / "nmpc.json").is_file():
+        return None, ""
+    n = _load("nmpc.json")
+    if n["episodes"] != episodes or NMPC_TABLE_HORIZON not in n["rows"]:
+        return None, ""
+    pid = "PID + feedforward, shielded"
+    for key in ("tracking_rmse", "reachable_rmse"):
+        a, b = float(np.mean(rows[pid][key])), float(n["rows"]["pid"][key])
+        if abs(a - b) > 1e-9 * abs(a):
+            raise ValueError(
+                f"nmpc.json's PID {key} {b} differs from experiments.json's {a}: rerun the "
+                "command of the older file"
+            )
+    r = n["rows"][NMPC_TABLE_HORIZON]
+    row = {
+        k: [float(r[k])]
+        for k in ("tracking_rmse", "reachable_rmse", "unsafe_physics_steps", "intervention_rate")
+    }
+    name = f"NMPC reference, {r['horizon_s']:g} s ahead, shielded"
+    note = (
+        f" The NMPC row: `{n['command']}` at commit {n['commit']} (`docs/results/nmpc.json`), "
+        "the same held-out episodes."
+    )
+    return (name, row), note
+
+
+def nmpc() -> str:
+    """The NMPC at each horizon against the PID (``nmpc.json``)."""
+    n = _load("nmpc.json")
+    pid = n["rows"]["pid"]
+    lines = [
+        f"Produced by `{n['command']}` at commit {n['commit']} (`docs/results/nmpc.json`): "
+        f"{n['episodes']} held-out episodes under the default shield; times on this 2-core "
+        "machine, one process.",
+        "",
+        "| policy | tracking RMSE | RMSE vs reachable | unsafe physics steps | intervention rate "
+        "| ms per control step (solve) | IPOPT iterations per solve | failed solves |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| PID + feedforward | {pid['tracking_rmse']:.4f} | {pid['reachable_rmse']:.4f} | "
+        f"{pid['unsafe_physics_steps']} | {pid['intervention_rate']:.3f} | "
+        f"{pid['ms_per_control_step']:.2f} | - | - |",
+    ]
+    for name, r in n["rows"].items():
+        if name == "pid":
+            continue
+        lines.append(
+            f"| NMPC, {r['horizon_s']:g} s ({r['horizon_steps']} steps) ahead | "
+            f"{r['tracking_rmse']:.4f} | {r['reachable_rmse']:.4f} | "
+            f"{r['unsafe_physics_steps']} | {r['intervention_rate']:.3f} | "
+            f"{r['ms_per_control_step']:.1f} ({r['solve_ms_per_control_step']:.1f}) | "
+            f"{r['ipopt_iterations_per_solve']:.1f} | {r['failed_solves']} |"
+        )
+    best = min((k for k in n["rows"] if k != "pid"), key=lambda k: n["rows"][k]["reachable_rmse"])
+    b = n["rows"][best]
+    lines += [
+        "",
+        f"- Best NMPC ({b['horizon_s']:g} s ahead) against the PID: tracking RMSE "
+        f"{(b['tracking_rmse'] / pid['tracking_rmse'] - 1) * 100:+.2f} %, RMSE vs reachable "
+        f"{(b['reachable_rmse'] / pid['reachable_rmse'] - 1) * 100:+.2f} %.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -414,6 +491,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "agents": agents,
     "constrained": constrained,
     "materials": materials,
+    # "nmpc": nmpc,  (registered with docs/results/nmpc.json)
     "bench": bench,
     "mismatch": mismatch,
     "soak": soak,

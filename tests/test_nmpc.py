@@ -1,0 +1,110 @@
+"""The tracking NMPC (agents.nmpc): its model is the physics', it keeps W <= W_safe at its
+nodes, it is at least as good as the tuned PID, and its failures stay safe."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import require_extra
+
+from agents.baselines import PIDPolicy
+from agents.evaluate import evaluate
+from soft_tube_gym.physics import kernels as K
+from soft_tube_gym.physics.materials import OGDEN_1972, Gent, MooneyRivlin
+from soft_tube_gym.physics.params import TubeParams
+
+require_extra("casadi", "mpc")
+from agents import nmpc as N  # noqa: E402
+
+TUBES = {
+    "neo_hookean": TubeParams(),
+    "mooney_rivlin": TubeParams(material=MooneyRivlin(c1_pa=3000.0, c2_pa=950.0)),
+    "gent": TubeParams(material=Gent(mu_pa=7900.0, jm=6.0)),
+    "ogden": TubeParams(material=OGDEN_1972.with_shear_modulus(7900.0)),
+}
+
+
+@pytest.mark.parametrize("name", list(TUBES))
+def test_the_casadi_model_is_the_physics(name: str, rng: np.random.Generator) -> None:
+    """W from the material's own formulas on CasADi symbols, forces differentiated by CasADi,
+    RK4 at the physics step: one control period equals the compiled kernels' to round-off."""
+    p = TUBES[name]
+    step = N.casadi_step(p, 0.01, 100)
+    energy = N.casadi_energy(p)
+    for _ in range(5):
+        s = rng.uniform([0.95, 0.92, -1.0, -0.5], [1.5, 1.08, 1.0, 0.5])
+        u = float(rng.uniform(-2000.0, 5000.0))
+        ref = K.rollout(p.packed(), s, np.full(100, u), 1e-4)[-1]
+        np.testing.assert_allclose(np.asarray(step(s, u)).ravel(), ref, rtol=1e-12, atol=1e-12)
+        assert float(energy(s)) == pytest.approx(float(p.material.energy(s[0], s[1])), rel=1e-12)
+
+
+def test_the_plan_keeps_w_below_w_safe_at_its_nodes() -> None:
+    """From a state rushing toward the boundary, asked for an unreachable target: the planned
+    pressures, integrated by the physics kernels, keep W <= W_safe at every node (to the model's
+    integration error), and the plan is within the pressure bounds."""
+    p = TubeParams()
+    policy = N.NMPCPolicy(p, 7900.0, config=N.NMPCConfig(horizon_steps=10))
+    s0 = np.array([1.6, 0.95, 3.0, -0.2])
+    plan, ok = policy.plan(s0, 2.0)
+    assert ok and plan.shape == (10,)
+    assert np.all(plan >= -2000.0 - 1e-6) and np.all(plan <= 8000.0 + 1e-6)
+    s = s0
+    w_nodes = []
+    for u in plan:
+        s = K.rollout(p.packed(), s, np.full(100, u), 1e-4)[-1]
+        w_nodes.append(float(p.material.energy(s[0], s[1])))
+    assert max(w_nodes) <= 7900.0 * (1 + 1e-4)
+    assert max(w_nodes) > 7900.0 * 0.99  # it rides the boundary: the constraint is active
+
+
+def test_under_the_shield_it_is_safe_and_at_least_as_good_as_the_tuned_pid() -> None:
+    p = TubeParams()
+    pid = PIDPolicy(p, 4e4, 0.0, 0.0)
+    m_pid, _ = evaluate(pid, True, episodes=1, reset_policy=pid.reset)
+    policy = N.NMPCPolicy(p, 7900.0, config=N.NMPCConfig(horizon_steps=5))
+    m, _ = evaluate(policy, True, episodes=1, reset_policy=policy.reset)
+    assert m.unsafe_physics_steps == 0
+    assert policy.stats.solves == m.control_steps and policy.stats.failures == 0
+    assert m.reachable_rmse <= m_pid.reachable_rmse * (1 + 1e-3)
+    assert m.tracking_rmse <= m_pid.tracking_rmse * (1 + 1e-3)
+
+
+def test_failed_solves_are_counted_and_stay_safe_under_the_shield() -> None:
+    """IPOPT stopped after one iteration fails most solves; the policy then applies the last
+    plan's next input, counts the failure, and the shield keeps the tube safe."""
+    policy = N.NMPCPolicy(TubeParams(), 7900.0, config=N.NMPCConfig(horizon_steps=5, max_iter=1))
+    m, _ = evaluate(policy, True, episodes=1, reset_policy=policy.reset)
+    assert policy.stats.failures > 0
+    assert "Maximum_Iterations_Exceeded" in policy.stats.statuses
+    assert m.unsafe_physics_steps == 0 and np.isfinite(m.tracking_rmse)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        ({"horizon_steps": 0}, "horizon_steps"),
+        ({"substeps": 2.5}, "substeps"),
+        ({"rate_weight": -1.0}, "rate_weight >= 0"),
+        ({"tol": float("nan")}, "tol"),
+    ],
+)
+def test_bad_settings_are_refused_naming_them(kwargs, words) -> None:
+    with pytest.raises(ValueError, match=words):
+        N.NMPCConfig(**kwargs)
+
+
+def test_the_command_writes_the_metrics_with_the_pid_beside(tmp_path, capsys) -> None:
+    out = tmp_path / "nmpc.json"
+    assert N.main(["--episodes", "1", "--horizon-s", "0.03", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["rows"]) == {"pid", "nmpc-0.03s"}
+    row = doc["rows"]["nmpc-0.03s"]
+    for key in ("tracking_rmse", "reachable_rmse", "unsafe_physics_steps", "ms_per_control_step"):
+        assert key in row and key in doc["rows"]["pid"]
+    assert row["horizon_steps"] == 3 and row["unsafe_physics_steps"] == 0
+    assert "nmpc-0.03s" in capsys.readouterr().out
+    assert N.main(["--episodes", "1", "--horizon-s", "0.015", "--json", str(out)]) == 2
+    assert "whole number of control periods" in capsys.readouterr().err
