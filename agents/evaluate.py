@@ -75,9 +75,14 @@ def make_eval_env(
     shield: bool,
     env_kwargs: dict[str, Any] | None = None,
     shield_kwargs: dict[str, Any] | None = None,
+    shield_class: Callable[..., gym.Env] | None = None,
 ) -> gym.Env:
+    """The evaluation env: ``SoftTube-v0`` with ``env_kwargs``, wrapped (when ``shield``) in
+    ``shield_class`` (default :class:`~shields.wrapper.MaterialSafetyShield`; for example
+    :class:`~shields.predictive.PredictiveSafetyFilter`) with ``shield_kwargs``."""
     env = gym.make("soft_tube_gym/SoftTube-v0", **(env_kwargs or {}))
-    return MaterialSafetyShield(env, **(shield_kwargs or {})) if shield else env
+    wrapper = MaterialSafetyShield if shield_class is None else shield_class
+    return wrapper(env, **(shield_kwargs or {})) if shield else env
 
 
 def evaluate(
@@ -88,9 +93,11 @@ def evaluate(
     env_kwargs: dict[str, Any] | None = None,
     shield_kwargs: dict[str, Any] | None = None,
     reset_policy: Callable[[], None] | None = None,
+    shield_class: Callable[..., gym.Env] | None = None,
 ) -> tuple[EvalMetrics, EpisodeTrace]:
-    """Run ``policy`` on the held-out episodes; returns metrics and the first episode's trace."""
-    env = make_eval_env(shield, env_kwargs, shield_kwargs)
+    """Run ``policy`` on the held-out episodes; returns metrics and the first episode's trace
+    (``shield_class``: see :func:`make_eval_env`)."""
+    env = make_eval_env(shield, env_kwargs, shield_kwargs, shield_class)
     base = env.unwrapped
     lam_safe = StaticInverse.build(base.nominal_params).max_reachable_stretch(
         base.w_safe, base.pressure_range[1]

@@ -3,7 +3,8 @@
 ``python -m agents.nmpc --episodes N --json FILE [--horizon-s 0.1 0.2 ...] [--substeps 30]``
 
 At every control step it solves, with CasADi and IPOPT (multiple shooting, one shooting
-interval per control step),
+interval per control step; the core is :mod:`shields.ocp`, shared with the predictive safety
+filter),
 
     min   sum_{k=1..N} (lam_t,k - lam_t*)^2 + rho sum_{k=0..N-1} ((u_k - u_{k-1}) / span)^2
     s.t.  s_0 = the measured state,  s_{k+1} = F(s_k, u_k),
@@ -35,28 +36,15 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from shields.ocp import ShootingProblem, casadi
 from soft_tube_gym.cli import parser
 from soft_tube_gym.physics.params import TubeParams
-
-
-def _casadi() -> Any:
-    try:
-        import casadi
-    except ImportError as e:  # pragma: no cover - exercised only without the extra
-        raise ImportError(
-            "agents.nmpc needs CasADi: pip install -e '.[mpc]' (or pip install casadi)"
-        ) from e
-    try:  # numpy calls on CasADi symbols (W's formulas) keep the symbolic type, silently
-        casadi.GlobalOptions.setNumpyMode(-1)
-    except AttributeError:  # pragma: no cover - older CasADi
-        pass
-    return casadi
 
 
 @dataclass(frozen=True)
@@ -95,61 +83,6 @@ class NMPCConfig:
             )
 
 
-def casadi_dynamics(params: TubeParams, ca: Any | None = None) -> Any:
-    """``f(s, u)``: the state derivative (docs/model.md section 4) as a CasADi function, the
-    elastic force differentiated by CasADi from the material's ``W``."""
-    ca = ca or _casadi()
-    s = ca.SX.sym("s", 4)
-    u = ca.SX.sym("u")
-    lt, lz, dlt, dlz = s[0], s[1], s[2], s[3]
-    w = params.material.principal_energy(lt, lz, 1.0 / (lt * lz))
-    gt, gz = ca.gradient(w, lt), ca.gradient(w, lz)
-    at, az = params.geometry.projected_areas_m2
-    mt, mz = params.mass_diag_kg_m
-    ri, z, eta = params.geometry.inner_radius_m, params.geometry.length_m, params.damping_pa_s
-    fxt = 2.0 * math.pi * ri * z * lt * lz
-    fxz = math.pi * ri**2 * lt**2
-    ddt = (fxt * u - eta * at * dlt - at * lt * gt) / mt
-    ddz = (fxz * u - eta * az * dlz - az * lz * gz) / mz
-    return ca.Function("f", [s, u], [ca.vertcat(dlt, dlz, ddt, ddz)])
-
-
-def casadi_energy(params: TubeParams, ca: Any | None = None) -> Any:
-    """``W(s)`` (J/m^3) as a CasADi function of the state."""
-    ca = ca or _casadi()
-    s = ca.SX.sym("s", 4)
-    w = params.material.principal_energy(s[0], s[1], 1.0 / (s[0] * s[1]))
-    return ca.Function("W", [s], [w])
-
-
-def casadi_step(params: TubeParams, period_s: float, substeps: int, ca: Any | None = None) -> Any:
-    """``F(s, u)``: one control period of ``substeps`` RK4 steps with ``u`` (Pa) held."""
-    ca = ca or _casadi()
-    f = casadi_dynamics(params, ca)
-    s = ca.SX.sym("s", 4)
-    u = ca.SX.sym("u")
-    h = period_s / substeps
-    x = s
-    for _ in range(substeps):
-        k1 = f(x, u)
-        k2 = f(x + 0.5 * h * k1, u)
-        k3 = f(x + 0.5 * h * k2, u)
-        k4 = f(x + h * k3, u)
-        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("F", [s, u], [x])
-
-
-@dataclass
-class SolveStats:
-    """What the solves did: count, failures (not converged), IPOPT iterations, wall time."""
-
-    solves: int = 0
-    failures: int = 0
-    iterations: int = 0
-    seconds: float = 0.0
-    statuses: dict[str, int] = field(default_factory=dict)
-
-
 class NMPCPolicy:
     """The tracking NMPC as a policy: ``obs -> action`` in ``[-1, 1]`` (see the module).
 
@@ -169,120 +102,44 @@ class NMPCPolicy:
         config: NMPCConfig | None = None,
         extra_options: dict[str, Any] | None = None,
     ) -> None:
-        ca = _casadi()
         self.config = config = config or NMPCConfig()
-        self.lo, self.hi = (float(x) for x in pressure_range)
-        if not (math.isfinite(w_safe) and w_safe > 0):
-            raise ValueError(f"w_safe must be a finite number > 0 (J/m^3), got {w_safe!r}")
-        if not self.hi > self.lo:
-            raise ValueError(
-                f"pressure_range must be (low, high) with high > low, got {pressure_range!r}"
-            )
-        self.w_safe = float(w_safe)
-        self.period = float(control_period_s)
-        n = config.horizon_steps
-        span = self.hi - self.lo
-        step = casadi_step(params, self.period, config.substeps, ca)
-        energy = casadi_energy(params, ca)
-        # decision variables: states S (4, n+1), inputs as fractions of the span V (n,)
-        S = ca.SX.sym("S", 4, n + 1)
-        V = ca.SX.sym("V", n)
-        P = ca.SX.sym("P", 6)  # measured state (4), target, previous input fraction
-        u = self.lo + span * V
-        cost = 0
-        g = [S[:, 0] - P[:4]]
-        lbg, ubg = [0.0] * 4, [0.0] * 4
-        v_prev = P[5]
-        for k in range(n):
-            g.append(step(S[:, k], u[k]) - S[:, k + 1])
-            lbg += [0.0] * 4
-            ubg += [0.0] * 4
-            g.append(energy(S[:, k + 1]) / self.w_safe)
-            lbg.append(-ca.inf)
-            ubg.append(1.0)
-            cost += (S[0, k + 1] - P[4]) ** 2 + config.rate_weight * (V[k] - v_prev) ** 2
-            v_prev = V[k]
-        z = ca.vertcat(ca.reshape(S, -1, 1), V)
-        nlp = {"x": z, "f": cost, "g": ca.vertcat(*g), "p": P}
-        opts = {
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "print_time": False,
-            "ipopt.max_iter": config.max_iter,
-            "ipopt.tol": config.tol,
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.mu_init": 1e-3,
-            "ipopt.hessian_approximation": "limited-memory",
-            **(extra_options or {}),
-        }
-        self._solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
-        self._n = n
-        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._lbx = np.concatenate([np.full(4 * (n + 1), -np.inf), np.zeros(n)])
-        self._ubx = np.concatenate([np.full(4 * (n + 1), np.inf), np.ones(n)])
-        self.stats = SolveStats()
+        rho = config.rate_weight
+
+        def cost(S: Any, V: Any, P: Any) -> Any:  # P = (target, previous input fraction)
+            total, v_prev = 0, P[1]
+            for k in range(config.horizon_steps):
+                total += (S[0, k + 1] - P[0]) ** 2 + rho * (V[k] - v_prev) ** 2
+                v_prev = V[k]
+            return total
+
+        self.problem = ShootingProblem(
+            params,
+            w_safe,
+            pressure_range,
+            control_period_s,
+            config.horizon_steps,
+            config.substeps,
+            cost,
+            n_params=2,
+            max_iter=config.max_iter,
+            tol=config.tol,
+            extra_options=extra_options,
+        )
+        self.lo, self.hi = self.problem.lo, self.problem.hi
+        self.stats = self.problem.stats
         self.reset()
 
     def reset(self) -> None:
         """Forget the previous solution (at the start of an episode)."""
-        self._z: np.ndarray | None = None
-        self._lam_x: np.ndarray | None = None
-        self._lam_g: np.ndarray | None = None
+        self.problem.reset()
         self._v_prev = math.nan
         self.last_plan: np.ndarray | None = None
-
-    def _initial_guess(self, s0: np.ndarray) -> np.ndarray:
-        n = self._n
-        if self._z is None:
-            v0 = 0.0 if math.isnan(self._v_prev) else self._v_prev
-            return np.concatenate([np.tile(s0, n + 1), np.full(n, v0)])
-        states = self._z[: 4 * (n + 1)].reshape(n + 1, 4)
-        v = self._z[4 * (n + 1) :]
-        shifted = np.vstack([s0, states[2:], states[-1:]])
-        return np.concatenate([shifted.ravel(), v[1:], v[-1:]])
 
     def plan(self, state: np.ndarray, target: float) -> tuple[np.ndarray, bool]:
         """Solve from ``state`` toward ``target``; returns the planned pressures (Pa) and
         whether IPOPT converged."""
-        s0 = np.asarray(state, dtype=float)[:4]
         v_prev = self._v_prev if not math.isnan(self._v_prev) else 0.0
-        p = np.concatenate([s0, [float(target), v_prev]])
-        kw: dict[str, Any] = {
-            "x0": self._initial_guess(s0),
-            "p": p,
-            "lbx": self._lbx,
-            "ubx": self._ubx,
-            "lbg": self._lbg,
-            "ubg": self._ubg,
-        }
-        if self._lam_g is not None:
-            kw["lam_x0"] = self._lam_x
-            kw["lam_g0"] = self._lam_g
-        t = time.perf_counter()
-        sol = self._solver(**kw)
-        self.stats.seconds += time.perf_counter() - t
-        st = self._solver.stats()
-        status = str(st.get("return_status", "unknown"))
-        ok = bool(st.get("success", False))
-        self.stats.solves += 1
-        self.stats.iterations += int(st.get("iter_count", 0))
-        self.stats.statuses[status] = self.stats.statuses.get(status, 0) + 1
-        z = np.asarray(sol["x"]).ravel()
-        if ok and np.all(np.isfinite(z)):
-            self._z = z
-            self._lam_x = np.asarray(sol["lam_x"]).ravel()
-            self._lam_g = np.asarray(sol["lam_g"]).ravel()
-        else:
-            self.stats.failures += 1
-            ok = False
-            if self._z is not None:  # the previous plan, one step on
-                v = self._z[4 * (self._n + 1) :]
-                self._z = np.concatenate([self._z[: 4 * (self._n + 1)], v[1:], v[-1:]])
-            self._lam_x = self._lam_g = None
-        if self._z is None:  # no plan yet: hold the previous input (or the low end)
-            plan = np.full(self._n, self.lo + (self.hi - self.lo) * v_prev)
-        else:
-            plan = self.lo + (self.hi - self.lo) * self._z[4 * (self._n + 1) :]
+        plan, ok = self.problem.solve(state, np.array([float(target), v_prev]), v_prev)
         self.last_plan = plan
         return plan, ok
 
@@ -354,19 +211,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--substeps", type=int, default=30, help="model RK4 steps per control step")
     args = ap.parse_args(argv)
+    from agents.experiments import git_commit
+
+    commit = git_commit()  # the code that runs, before anything can change the tree
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
         NMPCConfig(substeps=args.substeps)  # validated before any work
-        _casadi()
+        casadi()
         doc = evaluate_nmpc(args.horizon_s, args.episodes, args.substeps)
     except (ValueError, ImportError) as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    from agents.experiments import git_commit
-
     doc["command"] = " ".join(["python -m agents.nmpc", *(argv or sys.argv[1:])])
-    doc["commit"] = git_commit()
+    doc["commit"] = commit
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(doc, indent=1) + "\n")
     for name, r in doc["rows"].items():

@@ -281,6 +281,66 @@ def nmpc() -> str:
     return "\n".join(lines) + "\n"
 
 
+def predictive() -> str:
+    """The predictive filter against the HOCBF-QP: the paper's scenario
+    (``paper_predictive.json``) and the held-out episodes (``compare_shields.json``)."""
+    pp, cs = _load("paper_predictive.json"), _load("compare_shields.json")
+    c = pp["comparison"]
+    h, p = c["hocbf"], c["predictive"]
+    lines = [
+        f"The paper's scenario: `{pp['command']}` (`docs/results/paper_predictive.json`; the "
+        f"filter re-solved every 1 ms over {p['horizon_s']:g} s, within the shield's default "
+        "bounds on this tube).",
+        "",
+        "| shield | peak safe pressure (kPa) | plateau (kPa) | int abs(u_safe - u_nom) dt (Pa s) | "
+        "min h (J/m^3) | wall time per physics step |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in (("HOCBF-QP", h), ("predictive filter + HOCBF-QP", p)):
+        lines.append(
+            f"| {name} | {r['peak_safe_pressure_pa'] / 1e3:.2f} | "
+            f"{r['plateau_pressure_pa'] / 1e3:.2f} | {r['total_abs_intervention_pa_s']:.1f} | "
+            f"{r['h_min_j_m3']:.2g} | {r['wall_s_per_physics_step'] * 1e6:,.1f} us |"
+        )
+    lines += [
+        "",
+        f"Under policies, on {cs['episodes']} held-out episodes: `{cs['command']}` at commit "
+        f"{cs['commit']} (`docs/results/compare_shields.json`; filter {cs['horizon_steps']} "
+        "control steps ahead).",
+        "",
+        "| policy, shield | tracking RMSE | RMSE vs reachable | intervention rate | "
+        "mean abs(u_safe - u_nom) (Pa) | unsafe physics steps | ms per control step | "
+        "failed solves |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in cs["rows"].items():
+        lines.append(
+            f"| {name} | {r['tracking_rmse']:.4f} | {r['reachable_rmse']:.4f} | "
+            f"{r['intervention_rate']:.3f} | {r['mean_abs_intervention_pa']:,.0f} | "
+            f"{r['unsafe_physics_steps']} | {r['ms_per_control_step']:.1f} | "
+            f"{r.get('failed_solves', '-')} |"
+        )
+    dev = p["total_abs_intervention_pa_s"] / h["total_abs_intervention_pa_s"] - 1
+    cost = p["wall_s_per_physics_step"] / h["wall_s_per_physics_step"]
+    which = "less" if dev < 0 else "more"
+    lines += [
+        "",
+        f"- On the paper's scenario the filter is **{which} conservative** than the QP alone: "
+        f"it changes the nominal pressure by {dev * 100:+.1f} % in total "
+        f"(int abs(u_safe - u_nom) dt), and costs {cost:,.0f} times its compute per physics step.",
+    ]
+    for policy in dict.fromkeys(n.rsplit(", ", 1)[0] for n in cs["rows"]):
+        a, b = cs["rows"][f"{policy}, HOCBF-QP"], cs["rows"][f"{policy}, predictive filter"]
+        lines.append(
+            f"- Under {policy}: intervention rate {a['intervention_rate']:.3f} -> "
+            f"{b['intervention_rate']:.3f}, mean abs(u_safe - u_nom) "
+            f"{a['mean_abs_intervention_pa']:,.0f} -> {b['mean_abs_intervention_pa']:,.0f} Pa, "
+            f"RMSE vs reachable {a['reachable_rmse']:.4f} -> {b['reachable_rmse']:.4f}, "
+            f"{a['ms_per_control_step']:.1f} -> {b['ms_per_control_step']:.1f} ms per control step."
+        )
+    return "\n".join(lines) + "\n"
+
+
 def constrained() -> str:
     """Shielded PPO against PPO-Lagrangian on the bare tube (``constrained.json``)."""
     d = _load("constrained.json")
@@ -491,7 +551,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "agents": agents,
     "constrained": constrained,
     "materials": materials,
-    # "nmpc": nmpc,  (registered with docs/results/nmpc.json)
+    "nmpc": nmpc,
+    "predictive": predictive,
     "bench": bench,
     "mismatch": mismatch,
     "soak": soak,

@@ -1,7 +1,14 @@
 """Reproduce the paper's simulation study.
 
-``python -m shields.paper --out DIR [--form correct|paper] [--no-sampled-data] [--force]
-[--json FILE] [--figures DIR]``
+``python -m shields.paper --out DIR [--form correct|paper] [--no-sampled-data]
+[--shield hocbf|predictive [--horizon-steps N]] [--force] [--json FILE] [--figures DIR]``
+
+``--shield predictive`` puts the predictive safety filter (:mod:`shields.predictive`, the
+``mpc`` extra) in front of the HOCBF-QP, re-solved at every physics step over ``N`` control
+periods of 0.01 s (default 10), within the shield's default pressure bounds on this tube; it
+writes the same files, and ``--json`` then holds both runs side by side (the HOCBF-QP alone
+and with the filter): peak and plateau of the safe pressure, ``int |u_safe - u_nom| dt``,
+minimum ``h`` and the wall time per physics step.
 
 ``--form`` picks the HOCBF constraint (the correct one, or the paper's printed one) and
 ``--no-sampled-data`` switches the sampled-data check off, for either form: the same two
@@ -23,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +40,9 @@ from shields.qp import FAILURE, Status
 from shields.scenario import (
     ALPHA,
     DT_S,
+    S0,
     W_SAFE_J_M3,
+    paper_shield,
     run_paper_scenario,
     scenario_features,
     time_grid,
@@ -105,6 +115,18 @@ def summarise(run: ShieldedRun, form: str, sampled_data: bool) -> dict[str, obje
     }
 
 
+def shield_measures(run: ShieldedRun) -> dict[str, float]:
+    """What a shield comparison reads off a run: peak and plateau of the safe pressure (Pa),
+    ``int |u_safe - u_nom| dt`` (Pa s) and the smallest ``h`` (J/m^3)."""
+    f = scenario_features(run)
+    return {
+        "peak_safe_pressure_pa": f.peak_safe_pressure_pa,
+        "plateau_pressure_pa": f.plateau_pressure_pa,
+        "total_abs_intervention_pa_s": float(np.sum(np.abs(run.u_safe - run.u_nom)) * DT_S),
+        "h_min_j_m3": f.h_min_j_m3,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog=program("soft-tube-paper", "shields.paper"),
@@ -122,6 +144,18 @@ def main(argv: list[str] | None = None) -> int:
         "--no-sampled-data",
         action="store_true",
         help="plain continuous-time HOCBF-QP, without the check of the next state",
+    )
+    ap.add_argument(
+        "--shield",
+        choices=("hocbf", "predictive"),
+        default="hocbf",
+        help="the HOCBF-QP alone (default), or with the predictive safety filter in front",
+    )
+    ap.add_argument(
+        "--horizon-steps",
+        type=int,
+        default=10,
+        help="--shield predictive: the filter's horizon in 0.01 s control periods (default 10)",
     )
     ap.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
     ap.add_argument("--json", type=Path, help="also write the summary to this file")
@@ -144,13 +178,44 @@ def main(argv: list[str] | None = None) -> int:
     sampled = not args.no_sampled_data
     params = TubeParams()
     t = time_grid()
+    start = time.perf_counter()
     run = run_paper_scenario(params, form=args.form, sampled_data=sampled)
+    hocbf_step_s = (time.perf_counter() - start) / t.size
+    comparison = None
+    if args.shield == "predictive":
+        if args.horizon_steps < 1:
+            print(f"error: --horizon-steps must be >= 1, got {args.horizon_steps}", file=sys.stderr)
+            return 2
+        from shields.predictive import run_open_loop
+
+        hocbf = run
+        bounds = default_bounds_pa(params)
+        run, stats, step_s = run_open_loop(
+            paper_shield(params, args.form, sampled), S0, hocbf.u_nom, bounds, args.horizon_steps
+        )
+        comparison = {
+            "hocbf": {**shield_measures(hocbf), "wall_s_per_physics_step": hocbf_step_s},
+            "predictive": {
+                **shield_measures(run),
+                "wall_s_per_physics_step": step_s,
+                "horizon_steps": args.horizon_steps,
+                "horizon_s": args.horizon_steps * 0.01,
+                "filter_bounds_pa": list(bounds),
+                "solves": stats.solves,
+                "failed_solves": stats.failures,
+                "ipopt_iterations_per_solve": stats.iterations / max(stats.solves, 1),
+            },
+        }
 
     write_trajectory_csv(out / "trajectory.csv", t, run)
-    (out / "params.json").write_text(
-        json.dumps(params_record(params, args.form, sampled), indent=2)
-    )
+    record = params_record(params, args.form, sampled)
+    if comparison is not None:
+        record["shield"] = "predictive"
+        record["horizon_steps"] = args.horizon_steps
+    (out / "params.json").write_text(json.dumps(record, indent=2))
     summary = summarise(run, args.form, sampled)
+    if comparison is not None:
+        summary["comparison"] = comparison
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     if args.json:
         command = " ".join(["python -m shields.paper", *(argv or sys.argv[1:])])
@@ -159,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
     plots.plot_safe_set(out / "safe_set.png", params.material, W_SAFE_J_M3)
     label = {"correct": "correct HOCBF", "paper": "paper's printed constraint"}[args.form]
+    if comparison is not None:
+        label += ", predictive filter in front"
     plots.plot_run(out / "run.png", t, run, f"Shielded run ({label})")
     runs = {label: run}
     if args.form == "paper":
@@ -167,6 +234,14 @@ def main(argv: list[str] | None = None) -> int:
     plots.plot_trajectory(out / "trajectory.png", params.material, W_SAFE_J_M3, runs)
 
     print(f"paper scenario, form={args.form}, sampled-data check={'on' if sampled else 'off'}")
+    if comparison is not None:
+        for name, c in comparison.items():
+            print(
+                f"  {name:10s}: peak {c['peak_safe_pressure_pa']:7.1f} Pa, plateau "
+                f"{c['plateau_pressure_pa']:7.1f} Pa, int |u_safe - u_nom| dt "
+                f"{c['total_abs_intervention_pa_s']:.2f} Pa s, min h {c['h_min_j_m3']:+.4g} "
+                f"J/m^3, {c['wall_s_per_physics_step'] * 1e6:.1f} us per physics step"
+            )
     print(f"  mu = {params.material.shear_modulus_pa:g} Pa, eta = {params.damping_pa_s:g} Pa*s")
     print(f"  peak safe pressure   {summary['peak_safe_pressure_pa']:9.1f} Pa")
     print(f"  plateau pressure     {summary['plateau_pressure_pa']:9.1f} Pa")

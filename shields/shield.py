@@ -201,13 +201,13 @@ class HOCBFShield:
         us, sl, hs = np.empty(n), np.empty(n), np.empty(n + 1)
         st = np.empty(n, dtype=np.int64)
         traj[0] = s0
-        hs[0] = self._h_min(s0)
+        hs[0] = self.h_min(s0)
         for k in range(n):
             traj[k + 1], res = self.step(traj[k], u_nom[k])
             us[k], st[k], sl[k] = res.u, int(res.status), res.slack
-            hs[k + 1] = self._h_min(traj[k + 1])
+            hs[k + 1] = self.h_min(traj[k + 1])
         return ShieldedRun(traj, u_nom, us, st, sl, hs)
 
-    def _h_min(self, s: NDArray) -> float:
+    def h_min(self, s: ArrayLike) -> float:
         """The smallest barrier value at ``s``; NaN at a state that is not physically valid."""
         return float(SK.h_min_at(self._p, self._B, np.ascontiguousarray(s, dtype=np.float64)))

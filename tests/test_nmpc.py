@@ -17,6 +17,7 @@ from soft_tube_gym.physics.params import TubeParams
 
 require_extra("casadi", "mpc")
 from agents import nmpc as N  # noqa: E402
+from shields import ocp  # noqa: E402
 
 TUBES = {
     "neo_hookean": TubeParams(),
@@ -31,8 +32,8 @@ def test_the_casadi_model_is_the_physics(name: str, rng: np.random.Generator) ->
     """W from the material's own formulas on CasADi symbols, forces differentiated by CasADi,
     RK4 at the physics step: one control period equals the compiled kernels' to round-off."""
     p = TUBES[name]
-    step = N.casadi_step(p, 0.01, 100)
-    energy = N.casadi_energy(p)
+    step = ocp.casadi_step(p, 0.01, 100)
+    energy = ocp.casadi_energy(p)
     for _ in range(5):
         s = rng.uniform([0.95, 0.92, -1.0, -0.5], [1.5, 1.08, 1.0, 0.5])
         u = float(rng.uniform(-2000.0, 5000.0))

@@ -1,0 +1,94 @@
+"""The predictive safety filter against the HOCBF-QP alone, under the same policies.
+
+``python -m agents.compare_shields --episodes N --json FILE [--model PPO.zip]
+[--horizon-steps 10]``
+
+Runs the tuned PID and, with ``--model``, a trained PPO agent on the first ``N`` held-out
+episodes twice: under :class:`~shields.wrapper.MaterialSafetyShield` and under
+:class:`~shields.predictive.PredictiveSafetyFilter` (the ``mpc`` extra), and writes
+:func:`agents.evaluate.evaluate`'s metrics (tracking and reachable RMSE, intervention rate,
+mean ``|u_safe - u_nom|``, unsafe physics steps) with the wall time per control step and the
+filter's failed solves.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from agents.evaluate import evaluate, sb3_policy
+from agents.tune_pid import tuned_pid
+from soft_tube_gym.cli import parser
+from soft_tube_gym.envs.config import SoftTubeConfig
+
+
+def compare(episodes: int, horizon_steps: int = 10, model: Path | None = None) -> dict[str, Any]:
+    """Both shields under each policy; see the module docstring."""
+    from shields.predictive import PredictiveSafetyFilter
+
+    policies: dict[str, tuple[Any, Any]] = {}
+    pid = tuned_pid(SoftTubeConfig())
+    policies["PID + feedforward"] = (pid, pid.reset)
+    if model is not None:
+        from stable_baselines3 import PPO
+
+        policies["PPO (--model)"] = (sb3_policy(PPO.load(model, device="cpu")), None)
+    rows: dict[str, Any] = {}
+    made: list[PredictiveSafetyFilter] = []
+
+    def predictive(env: Any, **kw: Any) -> PredictiveSafetyFilter:
+        made.append(PredictiveSafetyFilter(env, horizon_steps=horizon_steps, **kw))
+        return made[-1]
+
+    for name, (policy, reset) in policies.items():
+        for shield, cls in (("HOCBF-QP", None), ("predictive filter", predictive)):
+            t = time.perf_counter()
+            m, _ = evaluate(policy, True, episodes=episodes, reset_policy=reset, shield_class=cls)
+            row = {
+                **asdict(m),
+                "ms_per_control_step": 1e3 * (time.perf_counter() - t) / m.control_steps,
+            }
+            if cls is not None:
+                stats = made[-1].problem.stats
+                row["failed_solves"] = stats.failures
+                row["solve_ms_per_control_step"] = 1e3 * stats.seconds / max(stats.solves, 1)
+                row["horizon_steps"] = horizon_steps
+            rows[f"{name}, {shield}"] = row
+    return {"episodes": episodes, "horizon_steps": horizon_steps, "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = parser("python -m agents.compare_shields", __doc__)
+    ap.add_argument("--episodes", type=int, default=5, help="held-out episodes (default 5)")
+    ap.add_argument("--json", type=Path, required=True, help="write the metrics here")
+    ap.add_argument("--model", type=Path, help="a PPO model.zip (e.g. results/main/model.zip)")
+    ap.add_argument("--horizon-steps", type=int, default=10, help="the filter's horizon")
+    args = ap.parse_args(argv)
+    from agents.experiments import git_commit
+
+    commit = git_commit()
+    if args.episodes < 1 or args.horizon_steps < 1:
+        ap.error("--episodes and --horizon-steps must be >= 1")
+    if args.model is not None and not args.model.is_file():
+        ap.error(f"--model {str(args.model)!r} is not a file")
+    doc = compare(args.episodes, args.horizon_steps, args.model)
+    doc["command"] = " ".join(["python -m agents.compare_shields", *(argv or sys.argv[1:])])
+    doc["commit"] = commit
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(doc, indent=1) + "\n")
+    for name, r in doc["rows"].items():
+        print(
+            f"{name:40s} tracking {r['tracking_rmse']:.4f}, vs reachable "
+            f"{r['reachable_rmse']:.4f}, intervention rate {r['intervention_rate']:.3f}, "
+            f"unsafe {r['unsafe_physics_steps']}, {r['ms_per_control_step']:.1f} ms per step"
+        )
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
