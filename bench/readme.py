@@ -300,7 +300,7 @@ def predictive() -> str:
         lines.append(
             f"| {name} | {r['peak_safe_pressure_pa'] / 1e3:.2f} | "
             f"{r['plateau_pressure_pa'] / 1e3:.2f} | {r['total_abs_intervention_pa_s']:.1f} | "
-            f"{r['h_min_j_m3']:.2g} | {r['wall_s_per_physics_step'] * 1e6:,.1f} us |"
+            f"{r['h_min_j_m3']:.2g} | {r['wall_s_per_physics_step'] * 1e6:,.3g} us |"
         )
     lines += [
         "",
@@ -323,11 +323,16 @@ def predictive() -> str:
     dev = p["total_abs_intervention_pa_s"] / h["total_abs_intervention_pa_s"] - 1
     cost = p["wall_s_per_physics_step"] / h["wall_s_per_physics_step"]
     which = "less" if dev < 0 else "more"
+    peak = p["peak_safe_pressure_pa"] / h["peak_safe_pressure_pa"] - 1
     lines += [
         "",
         f"- On the paper's scenario the filter is **{which} conservative** than the QP alone: "
-        f"it changes the nominal pressure by {dev * 100:+.1f} % in total "
-        f"(int abs(u_safe - u_nom) dt), and costs {cost:,.0f} times its compute per physics step.",
+        f"its total change of the nominal pressure (int abs(u_safe - u_nom) dt) is "
+        f"{dev * 100:+.2f} % against the QP's, its peak safe pressure {peak * 100:+.1f} % "
+        "(it holds "
+        "each pressure over a whole control period in its model, so it brakes earlier than a "
+        f"QP that acts every physics step), and it costs {cost:,.0f} times the QP's compute "
+        "per physics step.",
     ]
     for policy in dict.fromkeys(n.rsplit(", ", 1)[0] for n in cs["rows"]):
         a, b = cs["rows"][f"{policy}, HOCBF-QP"], cs["rows"][f"{policy}, predictive filter"]

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -178,9 +179,12 @@ def main(argv: list[str] | None = None) -> int:
     sampled = not args.no_sampled_data
     params = TubeParams()
     t = time_grid()
-    start = time.perf_counter()
     run = run_paper_scenario(params, form=args.form, sampled_data=sampled)
-    hocbf_step_s = (time.perf_counter() - start) / t.size
+    hocbf_step_s = math.nan
+    if args.shield == "predictive":  # timed warm: the run above compiled and loaded the kernels
+        start = time.perf_counter()
+        run_paper_scenario(params, form=args.form, sampled_data=sampled)
+        hocbf_step_s = (time.perf_counter() - start) / t.size
     comparison = None
     if args.shield == "predictive":
         if args.horizon_steps < 1:

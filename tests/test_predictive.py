@@ -124,3 +124,23 @@ def test_the_paper_command_writes_both_runs(tmp_path) -> None:
     for name in ("hocbf", "predictive"):
         assert c[name]["h_min_j_m3"] >= 0 and c[name]["total_abs_intervention_pa_s"] > 0
     assert c["predictive"]["solves"] == 1000 and c["predictive"]["horizon_steps"] == 3
+
+
+def test_an_infeasible_horizon_is_a_reported_failure_not_an_unsafe_input() -> None:
+    """From a state outside the safe set (W(1.9, 1.0) is about 1.6 W_safe) no pressure brings
+    the tube back within one control period, so no safe sequence exists: IPOPT reports it, the
+    solve counts as failed, and the problem hands back a plan (the nominal held) rather than
+    raising."""
+    from shields.ocp import ShootingProblem
+    from soft_tube_gym.physics.params import TubeParams
+
+    def cost(S, V, P):
+        return (V[0] - P[0]) ** 2
+
+    problem = ShootingProblem(TubeParams(), 7900.0, (-2000.0, 8000.0), 0.01, 3, 30, cost, 1)
+    s0 = np.array([1.9, 1.0, 0.0, 0.0])
+    assert float(TubeParams().material.energy(1.9, 1.0)) > 1.5 * 7900.0
+    plan, ok = problem.solve(s0, np.array([0.5]), 0.5)
+    assert not ok and problem.stats.failures == 1
+    assert np.all(np.isfinite(plan)) and plan.shape == (3,)
+    assert "Infeasible_Problem_Detected" in problem.stats.statuses
