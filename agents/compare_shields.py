@@ -33,6 +33,8 @@ def compare(episodes: int, horizon_steps: int = 10, model: Path | None = None) -
     policies: dict[str, tuple[Any, Any]] = {}
     pid = tuned_pid(SoftTubeConfig())
     policies["PID + feedforward"] = (pid, pid.reset)
+    # untimed first: it compiles (or loads) the kernels, which the timing must not count
+    evaluate(pid, True, episodes=1, reset_policy=pid.reset)
     if model is not None:
         from stable_baselines3 import PPO
 
@@ -71,11 +73,19 @@ def main(argv: list[str] | None = None) -> int:
     from agents.experiments import git_commit
 
     commit = git_commit()
-    if args.episodes < 1 or args.horizon_steps < 1:
-        ap.error("--episodes and --horizon-steps must be >= 1")
+    if args.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.horizon_steps < 1:
+        ap.error(f"--horizon-steps must be >= 1, got {args.horizon_steps}")
+    if args.json.is_dir():
+        ap.error(f"--json {args.json} is a folder; give a file name")
     if args.model is not None and not args.model.is_file():
         ap.error(f"--model {str(args.model)!r} is not a file")
-    doc = compare(args.episodes, args.horizon_steps, args.model)
+    try:
+        doc = compare(args.episodes, args.horizon_steps, args.model)
+    except ValueError as e:  # e.g. a --model that is not an SB3 zip
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
     doc["command"] = " ".join(["python -m agents.compare_shields", *(argv or sys.argv[1:])])
     doc["commit"] = commit
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -165,13 +165,15 @@ def evaluate_nmpc(
     period = config.control_period_s
     configs = []
     for h in horizons_s:
-        n = round(h / period)
-        if not (math.isfinite(h) and n >= 1 and abs(n * period - h) < 1e-9):
+        n = round(h / period) if math.isfinite(h) else 0
+        if not (n >= 1 and abs(n * period - h) < 1e-9):
             raise ValueError(
                 f"--horizon-s {h!r} must be a positive whole number of control periods ({period} s)"
             )
         configs.append(NMPCConfig(horizon_steps=n, substeps=substeps))
     pid = tuned_pid(config)
+    # untimed first: it compiles (or loads) the kernels, which the timing must not count
+    evaluate(pid, True, episodes=1, env_kwargs=env_kwargs, reset_policy=pid.reset)
     t = time.perf_counter()
     m_pid, _ = evaluate(pid, True, episodes=episodes, env_kwargs=env_kwargs, reset_policy=pid.reset)
     rows: dict[str, Any] = {
@@ -218,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
         NMPCConfig(substeps=args.substeps)  # validated before any work
+        if args.json.is_dir():
+            raise ValueError(f"--json {args.json} is a folder; give a file name")
         casadi()
         doc = evaluate_nmpc(args.horizon_s, args.episodes, args.substeps)
     except (ValueError, ImportError) as e:
@@ -232,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:12s} tracking RMSE {r['tracking_rmse']:.4f}, vs reachable "
             f"{r['reachable_rmse']:.4f}, unsafe physics steps {r['unsafe_physics_steps']}, "
             f"{r['ms_per_control_step']:.1f} ms per control step"
+            + (f", {r['failed_solves']} failed solves" if "failed_solves" in r else "")
         )
     print(f"wrote {args.json}")
     return 0

@@ -332,7 +332,9 @@ def predictive() -> str:
         "(it holds "
         "each pressure over a whole control period in its model, so it brakes earlier than a "
         f"QP that acts every physics step), and it costs {cost:,.0f} times the QP's compute "
-        "per physics step.",
+        "per physics step. It first changes the nominal pressure at "
+        f"{p['changed_from_s']:.3f} s, the QP alone at {h['changed_from_s']:.3f} s (the "
+        "filter's own changes do not set the QP's status flags).",
     ]
     for policy in dict.fromkeys(n.rsplit(", ", 1)[0] for n in cs["rows"]):
         a, b = cs["rows"][f"{policy}, HOCBF-QP"], cs["rows"][f"{policy}, predictive filter"]

@@ -150,6 +150,7 @@ class ShootingProblem:
         ca = casadi()
         n = _positive_int("horizon_steps", horizon_steps)
         _positive_int("substeps", substeps)
+        _positive_int("max_iter", max_iter)
         self.lo, self.hi = (float(x) for x in pressure_range)
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.hi > self.lo):
             raise ValueError(

@@ -4,8 +4,10 @@
 [--shield hocbf|predictive [--horizon-steps N]] [--force] [--json FILE] [--figures DIR]``
 
 ``--shield predictive`` puts the predictive safety filter (:mod:`shields.predictive`, the
-``mpc`` extra) in front of the HOCBF-QP, re-solved at every physics step over ``N`` control
-periods of 0.01 s (default 10), within the shield's default pressure bounds on this tube; it
+``mpc`` extra) in front of the HOCBF-QP, re-solved every 1 ms (10 physics steps) over ``N``
+control periods of 0.01 s (default 10), within the shield's default pressure bounds on this
+tube (``status`` and the "shield active" times are the QP's; the times the filter changed the
+pressure are printed and in ``--json``); it
 writes the same files, and ``--json`` then holds both runs side by side (the HOCBF-QP alone
 and with the filter): peak and plateau of the safe pressure, ``int |u_safe - u_nom| dt``,
 minimum ``h`` and the wall time per physics step.
@@ -117,10 +119,14 @@ def summarise(run: ShieldedRun, form: str, sampled_data: bool) -> dict[str, obje
 
 
 def shield_measures(run: ShieldedRun) -> dict[str, float]:
-    """What a shield comparison reads off a run: peak and plateau of the safe pressure (Pa),
-    ``int |u_safe - u_nom| dt`` (Pa s) and the smallest ``h`` (J/m^3)."""
+    """What a shield comparison reads off a run: the first and last time (s) the applied
+    pressure differed from the nominal one (by either layer), peak and plateau of the safe
+    pressure (Pa), ``int |u_safe - u_nom| dt`` (Pa s) and the smallest ``h`` (J/m^3)."""
     f = scenario_features(run)
+    changed = np.flatnonzero(run.u_safe != run.u_nom) * DT_S
     return {
+        "changed_from_s": float(changed[0]) if changed.size else float("nan"),
+        "changed_until_s": float(changed[-1]) if changed.size else float("nan"),
         "peak_safe_pressure_pa": f.peak_safe_pressure_pa,
         "plateau_pressure_pa": f.plateau_pressure_pa,
         "total_abs_intervention_pa_s": float(np.sum(np.abs(run.u_safe - run.u_nom)) * DT_S),
@@ -165,6 +171,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
 
+    if args.shield != "predictive" and args.horizon_steps != 10:
+        print("error: --horizon-steps applies with --shield predictive only", file=sys.stderr)
+        return 2
+    if args.horizon_steps < 1:
+        print(f"error: --horizon-steps must be >= 1, got {args.horizon_steps}", file=sys.stderr)
+        return 2
     out: Path = args.out
     existing = [name for name in (*OUTPUTS, *PAPER_FORM_OUTPUTS) if (out / name).exists()]
     if existing and not args.force:
@@ -187,9 +199,6 @@ def main(argv: list[str] | None = None) -> int:
         hocbf_step_s = (time.perf_counter() - start) / t.size
     comparison = None
     if args.shield == "predictive":
-        if args.horizon_steps < 1:
-            print(f"error: --horizon-steps must be >= 1, got {args.horizon_steps}", file=sys.stderr)
-            return 2
         from shields.predictive import run_open_loop
 
         hocbf = run
@@ -244,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {name:10s}: peak {c['peak_safe_pressure_pa']:7.1f} Pa, plateau "
                 f"{c['plateau_pressure_pa']:7.1f} Pa, int |u_safe - u_nom| dt "
                 f"{c['total_abs_intervention_pa_s']:.2f} Pa s, min h {c['h_min_j_m3']:+.4g} "
-                f"J/m^3, {c['wall_s_per_physics_step'] * 1e6:.1f} us per physics step"
+                f"J/m^3, {c['wall_s_per_physics_step'] * 1e6:.1f} us per physics step; "
+                f"pressure changed from {c['changed_from_s']:.4f} s to {c['changed_until_s']:.4f} s"
             )
     print(f"  mu = {params.material.shear_modulus_pa:g} Pa, eta = {params.damping_pa_s:g} Pa*s")
     print(f"  peak safe pressure   {summary['peak_safe_pressure_pa']:9.1f} Pa")

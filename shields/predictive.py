@@ -20,8 +20,16 @@ of the nominal one is the nominal one (the solver's tolerance).
 
 ``info["shield"]`` has :class:`~shields.wrapper.MaterialSafetyShield`'s keys, measured against
 the policy's pressure (``u_nom``): the intervention is the whole change, the filter's and the
-QP's. ``info["predictive"]`` adds the filter's own: ``u_filtered`` (Pa), ``solved`` (bool),
-``solve_s`` (s), ``failures`` (so far).
+QP's. ``status`` and ``slack`` are the QP's alone: a change by the filter shows as
+``intervened`` with ``status`` inactive, and as ``info["predictive"]["u_filtered"] != u_nom``.
+``info["predictive"]`` adds the filter's own: ``u_filtered`` (Pa), ``solved`` (bool),
+``solve_s`` (s) and ``failures`` (failed solves over the wrapper's life, all episodes).
+
+Only ``form="correct"`` with ``sampled_data=True`` (the defaults) is accepted: without them
+the QP does not keep the guarantee, and the filter's held pressures can make it worse. The
+filter wraps a single environment (no batched form), and its solve (tens of ms on a laptop
+core at 10 steps ahead) is slower than the 10 ms control period: a tool for simulation, not
+for a real-time loop as it stands.
 
 Requires the optional extra ``mpc`` (CasADi with IPOPT).
 """
@@ -77,6 +85,21 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
         max_iter: int = 200,
         **shield_kwargs: Any,
     ) -> None:
+        if isinstance(env, gym.vector.VectorEnv):
+            raise TypeError(
+                "PredictiveSafetyFilter wraps a single environment; it has no batched form "
+                "(VectorMaterialSafetyShield is the batched HOCBF-QP, without the filter)"
+            )
+        for name in ("form", "sampled_data"):
+            default = {"form": "correct", "sampled_data": True}[name]
+            if name in shield_kwargs and shield_kwargs[name] != default:
+                raise ValueError(
+                    f"PredictiveSafetyFilter needs {name}={default!r}: its guarantee is the "
+                    "HOCBF-QP's with the correct form and the sampled-data check (docs/model.md "
+                    f"section 11); got {name}={shield_kwargs[name]!r}"
+                )
+        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+            raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
         super().__init__(env, **shield_kwargs)
         gym.utils.RecordConstructorArgs.__init__(
             self,

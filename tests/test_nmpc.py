@@ -107,5 +107,8 @@ def test_the_command_writes_the_metrics_with_the_pid_beside(tmp_path, capsys) ->
         assert key in row and key in doc["rows"]["pid"]
     assert row["horizon_steps"] == 3 and row["unsafe_physics_steps"] == 0
     assert "nmpc-0.03s" in capsys.readouterr().out
-    assert N.main(["--episodes", "1", "--horizon-s", "0.015", "--json", str(out)]) == 2
-    assert "whole number of control periods" in capsys.readouterr().err
+    for bad in ("0.015", "nan", "inf"):  # a review found nan and inf raised tracebacks
+        assert N.main(["--episodes", "1", "--horizon-s", bad, "--json", str(out)]) == 2
+        assert "whole number of control periods" in capsys.readouterr().err
+    assert N.main(["--episodes", "1", "--json", str(tmp_path)]) == 2  # before any episode
+    assert "is a folder" in capsys.readouterr().err

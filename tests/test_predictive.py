@@ -90,10 +90,42 @@ def test_a_failed_solve_falls_back_to_the_hocbf_qp_and_is_reported() -> None:
 
 
 def test_bad_arguments_are_refused() -> None:
+    """A new-user review found form="paper" / sampled_data=False accepted (and 36 times the
+    plain shield's violations with them), a vector env sent to the wrong class, and
+    max_iter=-1 reaching IPOPT."""
+    make = lambda: gym.make("soft_tube_gym/SoftTube-v0")  # noqa: E731
     with pytest.raises(ValueError, match="horizon_steps"):
-        PredictiveSafetyFilter(gym.make("soft_tube_gym/SoftTube-v0"), horizon_steps=0)
+        PredictiveSafetyFilter(make(), horizon_steps=0)
     with pytest.raises(ValueError, match="smoothing"):
-        PredictiveSafetyFilter(gym.make("soft_tube_gym/SoftTube-v0"), smoothing=-1.0)
+        PredictiveSafetyFilter(make(), smoothing=-1.0)
+    with pytest.raises(ValueError, match="max_iter must be a positive integer"):
+        PredictiveSafetyFilter(make(), max_iter=-1)
+    with pytest.raises(ValueError, match="needs form='correct'"):
+        PredictiveSafetyFilter(make(), form="paper")
+    with pytest.raises(ValueError, match="needs sampled_data=True"):
+        PredictiveSafetyFilter(make(), sampled_data=False)
+    vec = gym.make_vec("soft_tube_gym/SoftTube-v0", num_envs=2, vectorization_mode="sync")
+    with pytest.raises(TypeError, match="PredictiveSafetyFilter wraps a single environment"):
+        PredictiveSafetyFilter(vec)
+
+
+def test_review_edges_of_the_commands(tmp_path, capsys) -> None:
+    from agents import compare_shields
+    from shields import paper
+
+    out = tmp_path / "p"
+    assert paper.main(["--out", str(out), "--horizon-steps", "5"]) == 2
+    assert "applies with --shield predictive only" in capsys.readouterr().err
+    assert paper.main(["--out", str(out), "--shield", "predictive", "--horizon-steps", "0"]) == 2
+    assert "must be >= 1, got 0" in capsys.readouterr().err and not out.exists()
+    with pytest.raises(SystemExit):
+        compare_shields.main(["--episodes", "1", "--json", str(tmp_path)])
+    assert "is a folder" in capsys.readouterr().err
+    bad = tmp_path / "model.zip"
+    bad.write_text("not a zip")
+    argv = ["--episodes", "1", "--model", str(bad), "--json", str(tmp_path / "c.json")]
+    assert compare_shields.main(argv) == 2
+    assert "error:" in capsys.readouterr().err and not (tmp_path / "c.json").exists()
 
 
 def test_the_open_loop_run_passes_an_inactive_filter_through_and_stays_safe() -> None:
