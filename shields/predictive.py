@@ -48,6 +48,7 @@ from shields.ocp import ShootingProblem, SolveStats
 from shields.shield import HOCBFShield, ShieldedRun
 from shields.wrapper import MaterialSafetyShield
 from soft_tube_gym.envs.soft_tube import SubstepResult
+from soft_tube_gym.physics.params import TubeParams
 
 #: A filtered pressure within this fraction of the pressure range of the nominal one is the
 #: nominal one: the solver's tolerance, not a decision (IPOPT returns ``u_0`` within ~1e-7 of
@@ -55,11 +56,44 @@ from soft_tube_gym.envs.soft_tube import SubstepResult
 PASS_THROUGH = 1e-6
 
 
-def _filtered(problem: ShootingProblem, plan: np.ndarray, solved: bool, u_nom: float) -> float:
-    """The filter's pressure: ``u_0``, or the nominal when the solve failed or only rounded."""
+def filter_problem(
+    params: TubeParams,
+    w_safe: float,
+    bounds: tuple[float, float],
+    period_s: float,
+    horizon_steps: int,
+    substeps: int,
+    smoothing: float,
+    max_iter: int = 200,
+) -> ShootingProblem:
+    """The filter's problem: ``min ((u_0 - u_nom)/span)^2 + smoothing sum_{k>=1}
+    ((u_k - u_nom)/span)^2`` on the shooting core, ``u_nom`` its one parameter."""
+    if not (math.isfinite(smoothing) and smoothing >= 0):
+        raise ValueError(f"smoothing must be a finite number >= 0, got {smoothing!r}")
+
+    def cost(S: Any, V: Any, P: Any) -> Any:  # P = (nominal input fraction,)
+        total = (V[0] - P[0]) ** 2
+        for k in range(1, horizon_steps):
+            total += smoothing * (V[k] - P[0]) ** 2
+        return total
+
+    return ShootingProblem(
+        params, w_safe, bounds, period_s, horizon_steps, substeps, cost, 1, max_iter=max_iter
+    )
+
+
+def filter_pressure(
+    problem: ShootingProblem, state: np.ndarray, u_nom: float, shift: bool = True
+) -> tuple[float, bool]:
+    """One solve of the filter from ``state``: the filtered pressure (Pa) and whether the solve
+    converged. A failed solve, or a ``u_0`` within :data:`PASS_THROUGH` of the range of the
+    nominal pressure, gives the nominal pressure. ``shift``: see
+    :meth:`~shields.ocp.ShootingProblem.solve`."""
+    v = problem.to_fraction(u_nom)
+    plan, solved = problem.solve(state, np.array([v]), min(max(v, 0.0), 1.0), shift=shift)
     if not solved or abs(float(plan[0]) - u_nom) <= PASS_THROUGH * (problem.hi - problem.lo):
-        return float(u_nom)
-    return float(plan[0])
+        return float(u_nom), solved
+    return float(plan[0]), solved
 
 
 class PredictiveSafetyFilter(MaterialSafetyShield):
@@ -109,32 +143,20 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
             max_iter=max_iter,
             **shield_kwargs,
         )
-        if not (math.isfinite(smoothing) and smoothing >= 0):
-            raise ValueError(f"smoothing must be a finite number >= 0, got {smoothing!r}")
         base = env.unwrapped
         cfg = self.config
         # the QP's model of the plant (the nominal one for model_params="plant") and its
         # W_safe, robust margin included
         model = base.nominal_params if isinstance(cfg.model_params, str) else cfg.model_params
-        n = horizon_steps
-
-        def cost(S: Any, V: Any, P: Any) -> Any:  # P = (nominal input fraction,)
-            total = (V[0] - P[0]) ** 2
-            for k in range(1, n):
-                total += smoothing * (V[k] - P[0]) ** 2
-            return total
-
-        period = base.substeps * base.physics_dt
-        self.problem = ShootingProblem(
+        self.problem = filter_problem(
             model,
             self.barriers[0].w_safe_j_m3,
             self.input_bounds,
-            period,
+            base.substeps * base.physics_dt,
             horizon_steps,
             substeps,
-            cost,
-            n_params=1,
-            max_iter=max_iter,
+            smoothing,
+            max_iter,
         )
         self._one = np.zeros(1, dtype=SK.STATS_DTYPE)
 
@@ -148,9 +170,7 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
         cfg = self.config
         pr = self.problem
         t = time.perf_counter()
-        v_nom = pr.to_fraction(u_nom)
-        plan, solved = pr.solve(s, np.array([v_nom]), min(max(v_nom, 0.0), 1.0))
-        u_filtered = _filtered(pr, plan, solved, float(u_nom))
+        u_filtered, solved = filter_pressure(pr, s, float(u_nom))
         solve_s = time.perf_counter() - t
         if dt != self._bounds_dt:
             self._bounds = SK.bounds_record(*cfg.input_bounds, dt, cfg.sampled_data)
@@ -232,18 +252,10 @@ def run_open_loop(
     filter's pressure bounds (Pa; the QP keeps its own). Returns the run, the solves'
     statistics and the wall time per physics step (s).
     """
-    barrier = shield.barriers[0]
-    n = horizon_steps
-
-    def cost(S: Any, V: Any, P: Any) -> Any:
-        total = (V[0] - P[0]) ** 2
-        for k in range(1, n):
-            total += smoothing * (V[k] - P[0]) ** 2
-        return total
-
-    problem = ShootingProblem(
-        shield.params, barrier.w_safe_j_m3, bounds, period_s, n, substeps, cost, n_params=1
-    )
+    problem = filter_problem(
+        shield.params, shield.barriers[0].w_safe_j_m3, bounds, period_s, horizon_steps,
+        substeps, smoothing,
+    )  # fmt: skip
     u_nom = np.ascontiguousarray(u_nom, dtype=np.float64)
     steps = u_nom.shape[0]
     states = np.empty((steps + 1, 4))
@@ -254,12 +266,9 @@ def run_open_loop(
     t = time.perf_counter()
     correction = 0.0
     for k in range(steps):
-        if k % resolve_every == 0:
-            v = problem.to_fraction(float(u_nom[k]))
-            plan, solved = problem.solve(
-                states[k], np.array([v]), min(max(v, 0.0), 1.0), shift=False
-            )
-            correction = _filtered(problem, plan, solved, float(u_nom[k])) - float(u_nom[k])
+        if k % resolve_every == 0:  # re-solved within an interval: no shift
+            u_f, _ = filter_pressure(problem, states[k], float(u_nom[k]), shift=False)
+            correction = u_f - float(u_nom[k])
         states[k + 1], res = shield.step(states[k], float(u_nom[k]) + correction)
         u_safe[k], status[k], slack[k] = res.u, int(res.status), res.slack
         h[k + 1] = shield.h_min(states[k + 1])

@@ -137,19 +137,24 @@ def _i1_max(data: TensileData) -> float:
 
 
 def _residual_function(
-    data: TensileData, spec: ModelSpec, scale: NDArray, relative: bool
+    data: TensileData,
+    build: Callable[[NDArray], StrainEnergy],
+    stress_scale: float,
+    relative: bool,
 ) -> Callable[[NDArray], NDArray]:
+    """The residuals of the fit's variables ``x``: the model ``build(x)``'s stresses against
+    the data, relative (over ``P_data > 0``) or absolute in units of ``stress_scale`` (Pa)."""
     blocks = []
     for mode, (lam, p) in data.modes.items():
         keep = p > 0 if relative else np.ones_like(p, bool)
         blocks.append((mode, lam[keep], p[keep]))
 
     def residuals(x: NDArray) -> NDArray:
-        material = spec.build(*(x * scale))
+        material = build(x)
         out = []
         for mode, lam, p in blocks:
             model = stress.nominal_stress(material, mode, lam)
-            out.append((model - p) / p if relative else (model - p) / scale[0])
+            out.append((model - p) / p if relative else (model - p) / stress_scale)
         return np.concatenate(out)
 
     return residuals
@@ -191,7 +196,9 @@ def fit(
     high = np.array([b[1] for b in spec.bounds], float)
     if model == "gent":  # strictly above: W is infinite at I1 - 3 = jm
         low[1] = 1.0 + 1e-9
-    fun = _residual_function(data, spec, scale, residuals == "relative")
+    fun = _residual_function(
+        data, lambda x: spec.build(*(x * scale)), float(scale[0]), residuals == "relative"
+    )
     rng = np.random.default_rng(seed)
     best = None
     for k in range(starts):
@@ -247,19 +254,7 @@ def _fit_ogden(
 
     if isinstance(terms, bool) or not isinstance(terms, int) or not 1 <= terms <= MAX_OGDEN_TERMS:
         raise ValueError(f"--terms must be an integer from 1 to {MAX_OGDEN_TERMS}, got {terms!r}")
-    relative = residuals == "relative"
-    blocks = []
-    for mode, (lam, p) in data.modes.items():
-        keep = p > 0 if relative else np.ones_like(p, bool)
-        blocks.append((mode, lam[keep], p[keep]))
-
-    def fun(x: NDArray) -> NDArray:
-        material = _ogden_from(x, mu0)
-        out = []
-        for mode, lam, p in blocks:
-            model = stress.nominal_stress(material, mode, lam)
-            out.append((model - p) / p if relative else (model - p) / mu0)
-        return np.concatenate(out)
+    fun = _residual_function(data, lambda x: _ogden_from(x, mu0), mu0, residuals == "relative")
 
     a_lo, a_hi = OGDEN_ALPHA_BOUNDS
     rng = np.random.default_rng(seed)
