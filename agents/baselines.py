@@ -136,14 +136,25 @@ class PIDPolicy:
         self._last_target = math.nan
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        lam_t, dlam_t, target = float(obs[0]), float(obs[2]), float(obs[4])
+        integral = np.array([self.integral])
+        action = self.batch(np.asarray(obs, dtype=np.float64)[None, :], integral)
+        self.integral = float(integral[0])
+        return action[0].astype(np.float32)
+
+    def batch(self, obs: np.ndarray, integral: np.ndarray) -> np.ndarray:
+        """The law on a batch of tubes: ``obs`` of shape ``(n, 9)`` (``SoftTube-v0``'s
+        observation per tube), ``integral`` of shape ``(n,)`` (each tube's error integral, in
+        stretch * s), updated in place; returns the actions, shape ``(n, 1)`` in ``[-1, 1]``.
+        :meth:`__call__` is this law on one tube with :attr:`integral` as its state."""
+        lam_t, dlam_t, target = obs[:, 0], obs[:, 2], obs[:, 4]
         e = target - lam_t
-        u_ff = self.inverse.pressure(target)
-        u = u_ff + self.kp * e + self.ki * self.integral - self.kd * dlam_t
-        if self.lo < u < self.hi or (u >= self.hi and e < 0) or (u <= self.lo and e > 0):
-            self.integral += e * self.dt
-        u = min(max(u, self.lo), self.hi)
-        return np.array([2.0 * (u - self.lo) / (self.hi - self.lo) - 1.0], dtype=np.float32)
+        u_ff = np.interp(target, self.inverse.lam_t, self.inverse.pressure_pa)
+        u = u_ff + self.kp * e + self.ki * integral - self.kd * dlam_t
+        inside = (self.lo < u) & (u < self.hi)
+        unwinding = ((u >= self.hi) & (e < 0)) | ((u <= self.lo) & (e > 0))
+        integral += np.where(inside | unwinding, e * self.dt, 0.0)
+        u = np.minimum(np.maximum(u, self.lo), self.hi)
+        return (2.0 * (u - self.lo) / (self.hi - self.lo) - 1.0)[:, None]
 
 
 class MaxPressurePolicy:

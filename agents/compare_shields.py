@@ -81,6 +81,13 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--json {args.json} is a folder; give a file name")
     if args.model is not None and not args.model.is_file():
         ap.error(f"--model {str(args.model)!r} is not a file")
+    if args.model is not None:
+        from agents.residual import refuse_residual
+
+        try:
+            refuse_residual(args.model, "--model")
+        except ValueError as e:
+            ap.error(str(e))
     try:
         doc = compare(args.episodes, args.horizon_steps, args.model)
     except ValueError as e:  # e.g. a --model that is not an SB3 zip

@@ -14,7 +14,10 @@ import yaml
 from agents.factory import ALGOS
 from agents.keys import ConfigError, check_keys
 
-__all__ = ["ConfigError", "TrainConfig", "check_keys", "parse_args", "run_folder"]
+__all__ = ["ACTIONS", "ConfigError", "TrainConfig", "check_keys", "parse_args", "run_folder"]
+
+#: The agent's action parameterisations (TrainConfig.action).
+ACTIONS = ("absolute", "residual")
 
 
 def env_keys() -> set[str]:
@@ -57,6 +60,12 @@ class TrainConfig:
     :param store_executed_action: SAC/TD3: store the shield's executed action in the replay
         buffer instead of the policy's raw one.
     :param intervention_penalty: reward penalty per unit of normalised mean intervention.
+    :param action: the agent's action: ``absolute`` (the env's pressure action) or ``residual``
+        (a bounded correction added to the tuned PID's action, agents/residual.py; the task,
+        its reward and the shield are unchanged).
+    :param residual_scale: action residual only: the correction's bound as a fraction of the
+        action range's half-width (0.05: 0.25 kPa on the default [-2, 8] kPa; of 0.2, 0.1 and
+        0.05, PPO at seed 0 degraded the PID least at 0.05).
     :param checkpoint_freq: control steps between checkpoints.
     :param torch_threads: torch intra-op threads (1 is fastest for these small networks).
     :param progress: show a progress bar.
@@ -81,6 +90,8 @@ class TrainConfig:
     compare_unshielded: bool = True
     store_executed_action: bool = False
     intervention_penalty: float = 0.0
+    action: str = "absolute"
+    residual_scale: float = 0.05
     checkpoint_freq: int = 50_000
     torch_threads: int = 1
     progress: bool = True
@@ -136,6 +147,21 @@ class TrainConfig:
         if not isinstance(self.intervention_penalty, int | float) or self.intervention_penalty < 0:
             raise ConfigError(
                 f"intervention_penalty must be a number >= 0, got {self.intervention_penalty!r}"
+            )
+        if self.action not in ACTIONS:
+            raise ConfigError(f"action must be one of {list(ACTIONS)}, got {self.action!r}")
+        from agents.residual import check_scale
+
+        try:
+            self.residual_scale = check_scale(self.residual_scale)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+        default_scale = next(
+            f.default for f in dataclasses.fields(self) if f.name == "residual_scale"
+        )
+        if self.action != "residual" and self.residual_scale != default_scale:
+            raise ConfigError(
+                f"residual_scale applies to action: residual only (action is {self.action!r})"
             )
         for name in ("hyperparams", "env", "shield_kwargs"):
             if not isinstance(getattr(self, name), dict):
@@ -296,7 +322,7 @@ def add_config_flags(ap: argparse.ArgumentParser) -> None:
         if f.type in ("bool", "bool | None"):
             ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=text)
         elif f.type in _FLAG_TYPES:
-            choices = ALGOS if f.name == "algo" else None
+            choices = {"algo": ALGOS, "action": ACTIONS}.get(f.name)
             ap.add_argument(flag, type=_FLAG_TYPES[f.type], choices=choices, help=text)
         elif not f.type.startswith("dict"):
             raise TypeError(f"TrainConfig.{f.name}: no flag for the type {f.type!r}")

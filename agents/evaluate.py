@@ -12,6 +12,15 @@ uses the run's own seed stream. Metrics (over all control steps of all episodes)
   (``W > W_safe``), and episodes that had any;
 * ``intervention_rate``: fraction of physics steps at which the shield changed the pressure;
 * ``mean_abs_intervention_pa``: mean ``|u_safe - u_nom|`` over physics steps (Pa);
+* ``steady_state_error``: mean ``|lam_t - min(lam_t*, lam_t_reach)|`` over the control steps
+  at least ``settle_s`` (0.3 s by default, two time constants of the calibrated tube) after
+  the target last changed: the offset a controller settles to (NaN if no target is held that
+  long);
+* ``pressure_tv_pa_s``: action chatter, the total variation of the commanded pressure (the
+  policy's, before any shield), ``sum_k |u_k - u_(k-1)|`` over an episode divided by its
+  duration (Pa/s), averaged over the episodes: a target step of ``d`` Pa adds at least
+  ``d / episode_s``, so a smooth controller's value is the target changes' and a chattering
+  one's is far larger;
 * ``mean_episode_cost``: the CMDP cost, ``info["cost"]`` summed over an episode (control steps
   with ``W > W_safe``), averaged over the episodes (0 by construction under the shield, whose
   cost is its intervention).
@@ -19,6 +28,7 @@ uses the run's own seed stream. Metrics (over all control steps of all episodes)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -32,6 +42,9 @@ from shields.wrapper import MaterialSafetyShield
 
 HELDOUT_SEED = 100_000
 TUNING_SEED = 200_000
+#: Time after a target change from which the steady-state error counts (s): two time
+#: constants of the calibrated tube (about 0.15 s; see ``SoftTubeEnv``'s docstring).
+SETTLE_S = 0.3
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -66,6 +79,8 @@ class EvalMetrics:
     mean_abs_intervention_pa: float
     mean_return: float
     mean_episode_cost: float
+    steady_state_error: float
+    pressure_tv_pa_s: float
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -76,13 +91,17 @@ def make_eval_env(
     env_kwargs: dict[str, Any] | None = None,
     shield_kwargs: dict[str, Any] | None = None,
     shield_class: Callable[..., gym.Env] | None = None,
+    policy_wrapper: Callable[[gym.Env], gym.Env] | None = None,
 ) -> gym.Env:
     """The evaluation env: ``SoftTube-v0`` with ``env_kwargs``, wrapped (when ``shield``) in
     ``shield_class`` (default :class:`~shields.wrapper.MaterialSafetyShield`; for example
-    :class:`~shields.predictive.PredictiveSafetyFilter`) with ``shield_kwargs``."""
+    :class:`~shields.predictive.PredictiveSafetyFilter`) with ``shield_kwargs``, and outside
+    it in ``policy_wrapper`` (the agent's own action parameterisation, for example
+    :class:`agents.residual.ResidualPID`)."""
     env = gym.make("soft_tube_gym/SoftTube-v0", **(env_kwargs or {}))
     wrapper = MaterialSafetyShield if shield_class is None else shield_class
-    return wrapper(env, **(shield_kwargs or {})) if shield else env
+    env = wrapper(env, **(shield_kwargs or {})) if shield else env
+    return env if policy_wrapper is None else policy_wrapper(env)
 
 
 def evaluate(
@@ -94,22 +113,29 @@ def evaluate(
     shield_kwargs: dict[str, Any] | None = None,
     reset_policy: Callable[[], None] | None = None,
     shield_class: Callable[..., gym.Env] | None = None,
+    settle_s: float = SETTLE_S,
+    policy_wrapper: Callable[[gym.Env], gym.Env] | None = None,
 ) -> tuple[EvalMetrics, EpisodeTrace]:
     """Run ``policy`` on the held-out episodes; returns metrics and the first episode's trace
-    (``shield_class``: see :func:`make_eval_env`)."""
-    env = make_eval_env(shield, env_kwargs, shield_kwargs, shield_class)
+    (``shield_class``, ``policy_wrapper``: see :func:`make_eval_env`; ``settle_s``, s: where
+    the steady-state error starts counting after a target change). The metrics are of the
+    pressure the wrapped environment received (``info["pressure_command"]``)."""
+    if not (isinstance(settle_s, int | float) and math.isfinite(settle_s) and settle_s >= 0):
+        raise ValueError(f"settle_s must be a finite number of seconds >= 0, got {settle_s!r}")
+    env = make_eval_env(shield, env_kwargs, shield_kwargs, shield_class, policy_wrapper)
     base = env.unwrapped
     lam_safe = StaticInverse.build(base.nominal_params).max_reachable_stretch(
         base.w_safe, base.pressure_range[1]
     )
     sq, sq_reach, n_ctrl, unsafe, bad_eps, n_int, dev_sum, ret = 0.0, 0.0, 0, 0, 0, 0, 0.0, 0.0
-    cost = 0.0
+    cost, ss_sum, n_ss, tv_sum = 0.0, 0.0, 0, 0.0
+    settle_steps = math.ceil(settle_s / base.config.control_period_s - 1e-9)
     trace = EpisodeTrace(max_safe_stretch=lam_safe)
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
         if reset_policy is not None:
             reset_policy()
-        ep_unsafe = 0
+        ep_unsafe, since_change, last_target, last_u, ep_tv = 0, 0, info["target"], None, 0.0
         while True:
             obs, r, term, trunc, info = env.step(policy(obs))
             ret += r
@@ -117,7 +143,18 @@ def evaluate(
             target = info["target"]
             lam_t = target + e
             sq += e * e
-            sq_reach += (lam_t - min(target, lam_safe)) ** 2
+            reach_e = lam_t - min(target, lam_safe)
+            sq_reach += reach_e**2
+            # the step's error is measured against the target the next observation shows
+            since_change = 0 if target != last_target else since_change + 1
+            last_target = target
+            if since_change >= settle_steps:
+                ss_sum += abs(reach_e)
+                n_ss += 1
+            u = info["pressure_command"]
+            if last_u is not None:
+                ep_tv += abs(u - last_u)
+            last_u = u
             n_ctrl += 1
             ep_unsafe += info["unsafe_physics_steps"]
             cost += info["cost"]
@@ -137,6 +174,7 @@ def evaluate(
                 break
         unsafe += ep_unsafe
         bad_eps += int(ep_unsafe > 0)
+        tv_sum += ep_tv / max(info["time"], base.config.control_period_s)
     env.close()
     n_phys = n_ctrl * base.substeps
     metrics = EvalMetrics(
@@ -151,6 +189,8 @@ def evaluate(
         mean_abs_intervention_pa=dev_sum / n_phys,
         mean_return=ret / episodes,
         mean_episode_cost=cost / episodes,
+        steady_state_error=ss_sum / n_ss if n_ss else math.nan,
+        pressure_tv_pa_s=tv_sum / episodes,
     )
     return metrics, trace
 

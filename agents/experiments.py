@@ -29,11 +29,13 @@ import yaml
 
 #: Training budgets in control steps (chosen to fit the 2-core machine; see the README).
 STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000, "ppo-lag": 300_000}
-#: The ablations: SAC/TD3 with the executed action in the replay buffer,
-#: and with an intervention penalty.
-ABLATIONS = {
-    "executed_action": {"store_executed_action": True},
-    "intervention_penalty": {"intervention_penalty": 1.0},
+#: The ablations: SAC/TD3 with the executed action in the replay buffer, and with an
+#: intervention penalty; any agent with the residual action (a correction of the tuned PID's,
+#: agents/residual.py). Each: (config changes, the algorithms it applies to).
+ABLATIONS: dict[str, tuple[dict, tuple[str, ...]]] = {
+    "executed_action": ({"store_executed_action": True}, ("sac", "td3")),
+    "intervention_penalty": ({"intervention_penalty": 1.0}, ("sac", "td3")),
+    "residual": ({"action": "residual"}, ("ppo", "sac", "td3")),
 }
 
 
@@ -81,12 +83,16 @@ SUMMARY_KEYS = (
     "intervention_rate",
     "mean_abs_intervention_pa",
     "mean_episode_cost",
+    "steady_state_error",
+    "pressure_tv_pa_s",
     "train_wall_s",
 )
 #: The columns of ``summary.csv``.
 CSV_KEYS = (
     "tracking_rmse",
     "reachable_rmse",
+    "steady_state_error",
+    "pressure_tv_pa_s",
     "train_unsafe_physics_steps",
     "unsafe_physics_steps",
     "intervention_rate",
@@ -95,25 +101,29 @@ CSV_KEYS = (
 
 
 def render_table(rows: dict[str, dict[str, list[float]]]) -> str:
-    """The results table in Markdown: mean ± sample standard deviation (ddof=1) over seeds."""
+    """The results table in Markdown: mean ± sample standard deviation (ddof=1) over seeds
+    (``-`` where a row has no value, e.g. a file written before the metric existed)."""
     lines = [
-        "| policy | seeds | tracking RMSE | RMSE vs reachable | unsafe physics steps, "
-        "training | unsafe physics steps, evaluation | intervention rate | train wall (s) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| policy | seeds | tracking RMSE | RMSE vs reachable | steady-state error | pressure "
+        "TV (kPa/s) | unsafe physics steps, training | unsafe physics steps, evaluation | "
+        "intervention rate | train wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, d in rows.items():
 
-        def cell(k: str, fmt: str = ".4f", d: dict[str, list[float]] = d) -> str:
+        def cell(k: str, fmt: str = ".4f", d: dict[str, list[float]] = d, unit: float = 1.0) -> str:
             if k not in d:
                 return "-"
-            if len(d[k]) < 2:  # one seed (or a deterministic baseline): no spread to show
-                return f"{np.mean(d[k]):{fmt}}"
-            return f"{np.mean(d[k]):{fmt}} ± {sample_std(d[k]):{fmt}}"
+            v = [x / unit for x in d[k]]
+            if len(v) < 2:  # one seed (or a deterministic baseline): no spread to show
+                return f"{np.mean(v):{fmt}}"
+            return f"{np.mean(v):{fmt}} ± {sample_std(v):{fmt}}"
 
         seeds = len(d["tracking_rmse"]) if "train_wall_s" in d else "-"
         lines.append(
-            f"| {name} | {seeds} | {cell('tracking_rmse')} | "
-            f"{cell('reachable_rmse')} | {cell('train_unsafe_physics_steps', '.0f')} | "
+            f"| {name} | {seeds} | {cell('tracking_rmse')} | {cell('reachable_rmse')} | "
+            f"{cell('steady_state_error')} | {cell('pressure_tv_pa_s', '.1f', unit=1e3)} | "
+            f"{cell('train_unsafe_physics_steps', '.0f')} | "
             f"{cell('unsafe_physics_steps', '.0f')} | {cell('intervention_rate', '.3f')} "
             f"| {cell('train_wall_s', '.0f')} |"
         )
@@ -217,8 +227,10 @@ def plan(args: argparse.Namespace) -> list[tuple[str, Path, dict]]:
                 "compare_unshielded": True,
             }
             jobs.append(("", args.out / f"{algo}-s{seed}", base))
-            if args.ablation and algo in ("sac", "td3") and algo in args.ablation_algos:
-                for name, extra in ABLATIONS.items():
+            if args.ablation is not None and algo in args.ablation_algos:
+                for name, (extra, algos) in ABLATIONS.items():
+                    if algo not in algos or (args.ablation and name not in args.ablation):
+                        continue
                     jobs.append(
                         (
                             f" [{name}]",
@@ -239,12 +251,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--ablation", action="store_true", help="also run the SAC/TD3 ablations")
+    ap.add_argument(
+        "--ablation",
+        nargs="*",
+        choices=list(ABLATIONS),
+        default=None,
+        help="also run these ablations (alone: all of them): "
+        + "; ".join(f"{n}: {', '.join(a)}" for n, (_, a) in ABLATIONS.items()),
+    )
     ap.add_argument(
         "--ablation-algos",
         nargs="+",
-        default=["sac", "td3"],
-        help="which off-policy algorithms the ablations cover",
+        default=["ppo", "sac", "td3"],
+        help="which algorithms the ablations cover (each ablation applies to those it lists)",
     )
     ap.add_argument(
         "--cost-limits",

@@ -18,6 +18,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.keys import check_keys
 from agents.lagrangian import PPOLagrangian
+from agents.residual import VectorResidualPID
 from agents.vec_env import SB3VecEnvAdapter, StatefulVecMonitor
 from shields.wrapper import VectorMaterialSafetyShield
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
@@ -56,13 +57,18 @@ def make_vec_env(
     shield: bool,
     env_kwargs: dict[str, Any] | None = None,
     shield_kwargs: dict[str, Any] | None = None,
+    residual_scale: float | None = None,
 ) -> VecEnv:
-    """``n_envs`` batched tubes (shielded or not) as an SB3 ``VecEnv``."""
+    """``n_envs`` batched tubes (shielded or not) as an SB3 ``VecEnv``; with
+    ``residual_scale``, the agent's action corrects the tuned PID's
+    (:class:`agents.residual.VectorResidualPID`, outside the shield)."""
     venv = SoftTubeVectorEnv(
         num_envs=n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **(env_kwargs or {})
     )
     if shield:
         venv = VectorMaterialSafetyShield(venv, **(shield_kwargs or {}))
+    if residual_scale is not None:
+        venv = VectorResidualPID(venv, residual_scale)
     # VecMonitor: SB3's episode returns and lengths (rollout/ep_rew_mean, ep_len_mean)
     return StatefulVecMonitor(SB3VecEnvAdapter(venv))
 

@@ -18,6 +18,7 @@ SIGTERM in any phase stops with a checkpoint and prints the command that continu
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -56,6 +57,7 @@ from agents.factory import (
 )
 from agents.lagrangian import PPOLagrangian
 from agents.progress import TrainingProgress, planned_steps
+from agents.residual import ResidualPID
 from agents.tune_pid import tuned_pid
 from soft_tube_gym.envs.config import SoftTubeConfig
 
@@ -102,6 +104,17 @@ def _material_changed(cfg: TrainConfig, run_dir: Path) -> str | None:
     return None
 
 
+def residual_scale(cfg: TrainConfig) -> float | None:
+    """The bound of the agent's correction of the tuned PID, or None for an absolute action."""
+    return cfg.residual_scale if cfg.action == "residual" else None
+
+
+def policy_wrapper(cfg: TrainConfig) -> Any:
+    """The agent's action parameterisation for a single env (None: the env's own action)."""
+    scale = residual_scale(cfg)
+    return None if scale is None else functools.partial(ResidualPID, scale=scale)
+
+
 def label_of(cfg: TrainConfig, shield: bool) -> str:
     """The name of a trained agent in the results (``PPO shielded``)."""
     return f"{LABELS[cfg.algo]} {'shielded' if shield else 'unshielded'}"
@@ -116,6 +129,7 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
         shield,
         cfg.env,
         {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty} if shield else None,
+        residual_scale(cfg),
     )
     env.seed(cfg.seed)
     env_cfg = SoftTubeConfig(**cfg.env)
@@ -254,7 +268,7 @@ def preflight(cfg: TrainConfig) -> None:
     tuned_pid(env_cfg, inverse)
     hp = hyperparams(cfg)
     kwargs = {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty}
-    env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None)
+    env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None, residual_scale(cfg))
     try:
         model = make_model(
             cfg.algo,
@@ -305,7 +319,8 @@ def evaluate_all(
             "train_unsafe_physics_steps": h.unsafe_physics_steps,
         }
 
-    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw)
+    own = {"policy_wrapper": policy_wrapper(cfg)}  # the agent's action parameterisation
+    m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw, **own)
     metrics[label] = with_training(label, m)
     if isinstance(model, PPOLagrangian):  # was the constraint met while training?
         last = runs[label].episode_costs[-LAST_EPISODES:]
@@ -316,7 +331,7 @@ def evaluate_all(
         )
     if other is not None:
         ol = label_of(cfg, False)
-        metrics[ol] = with_training(ol, evaluate(sb3_policy(other), shield=False, **kw)[0])
+        metrics[ol] = with_training(ol, evaluate(sb3_policy(other), shield=False, **kw, **own)[0])
     pid = tuned_pid(SoftTubeConfig(**cfg.env))
     metrics["PID + feedforward, shielded"] = evaluate(pid, True, reset_policy=pid.reset, **kw)[
         0

@@ -140,6 +140,7 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
     import soft_tube_gym  # noqa: F401
     from agents.evaluate import HELDOUT_SEED
     from agents.factory import LABELS, load_model
+    from agents.residual import DEFAULT_SCALE, ResidualPID
     from shields import MaterialSafetyShield
 
     cfg, shielded_zip, unshielded_zip = _load_run(run)
@@ -154,6 +155,8 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
         env = gym.make("soft_tube_gym/SoftTube-v0", render_mode="rgb_array", **env_kwargs)
         if shield:
             env = MaterialSafetyShield(env, **shield_kwargs)
+        if cfg.get("action", "absolute") == "residual":  # the agent corrects the tuned PID
+            env = ResidualPID(env, cfg.get("residual_scale", DEFAULT_SCALE))
         sides.append((load_model(algo, zip_file), env, shield))
     frames_by_side: list[list[np.ndarray]] = []
     for model, env, shield in sides:

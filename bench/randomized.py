@@ -53,6 +53,13 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.model is not None and not args.model.is_file():
         ap.error(f"--model {str(args.model)!r} is not a file")
+    if args.model is not None:
+        from agents.residual import refuse_residual
+
+        try:
+            refuse_residual(args.model, "--model")
+        except ValueError as e:
+            ap.error(str(e))
     env_kwargs = {"randomize": RANDOMIZE}
     probe = make_eval_env(True, env_kwargs)
     margin = probe.config.modulus_uncertainty

@@ -253,7 +253,7 @@ def test_experiments_compare_shielded_ppo_with_ppo_lag_and_render_the_table(
         cost_limits=[0.0, 10.0],
         scale=1.0,
         eval_episodes=20,
-        ablation=False,
+        ablation=None,
         ablation_algos=[],
         out=tmp_path,
     )
