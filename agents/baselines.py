@@ -136,10 +136,15 @@ class PIDPolicy:
         self._last_target = math.nan
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.step64(obs).astype(np.float32)
+
+    def step64(self, obs: np.ndarray) -> np.ndarray:
+        """The action for one tube's observation in float64, shape ``(1,)``, advancing
+        :attr:`integral` (:meth:`__call__` returns it as float32, the action space's type)."""
         integral = np.array([self.integral])
         action = self.batch(np.asarray(obs, dtype=np.float64)[None, :], integral)
         self.integral = float(integral[0])
-        return action[0].astype(np.float32)
+        return action[0]
 
     def batch(self, obs: np.ndarray, integral: np.ndarray) -> np.ndarray:
         """The law on a batch of tubes: ``obs`` of shape ``(n, 9)`` (``SoftTube-v0``'s

@@ -96,7 +96,7 @@ class ResidualPID(gym.Wrapper):
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = _check_actions(action, 1)[0]
-        base = self.pid(self._obs).astype(np.float64)
+        base = self.pid.step64(self._obs)
         summed = np.clip(base + self.scale * a, -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(summed)
         self._obs = np.asarray(obs)

@@ -1,0 +1,252 @@
+"""The residual action (agents/residual.py) and the evaluation's steady-state and chatter
+metrics (agents/evaluate.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+from gymnasium.vector import AutoresetMode
+
+import agents.run as train
+from agents.baselines import MaxPressurePolicy, PIDPolicy
+from agents.evaluate import HELDOUT_SEED, SETTLE_S, evaluate
+from agents.factory import make_vec_env
+from agents.residual import ResidualPID, VectorResidualPID, refuse_residual, run_action
+from agents.tune_pid import tuned_pid
+from shields.wrapper import MaterialSafetyShield, VectorMaterialSafetyShield
+from soft_tube_gym.envs.config import SoftTubeConfig
+from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+SHORT = {"episode_s": 0.6}  # 60 control steps: several episodes end in a short test
+
+
+def _env(shield: bool = True, **kw) -> gym.Env:
+    env = gym.make("soft_tube_gym/SoftTube-v0", **{**SHORT, **kw})
+    return MaterialSafetyShield(env) if shield else env
+
+
+def _zero(obs: np.ndarray) -> np.ndarray:
+    return np.zeros(1, dtype=np.float32)
+
+
+def test_a_zero_residual_is_the_tuned_pid_exactly() -> None:
+    """The wrapper adds nothing of its own: with a zero correction, every metric of the
+    held-out evaluation is the PID's (to the last bit)."""
+    pid = tuned_pid(SoftTubeConfig())
+    m_pid, t_pid = evaluate(pid, True, episodes=3, reset_policy=pid.reset)
+    m_res, t_res = evaluate(_zero, True, episodes=3, policy_wrapper=ResidualPID)
+    assert m_res.as_dict() == m_pid.as_dict()
+    assert t_res.u_nom == t_pid.u_nom and t_res.lam_t == t_pid.lam_t
+
+
+def test_the_wrapper_only_adds_the_bounded_correction() -> None:
+    """Driven by random corrections, the wrapped env's observations, rewards and infos equal
+    the bare (shielded) env's driven by ``clip(pid(obs) + scale * a)`` computed here, and the
+    pressure received is within ``scale`` half-ranges of the PID's."""
+    scale = 0.3
+    wrapped, bare = ResidualPID(_env(), scale), _env()
+    pid = tuned_pid(SoftTubeConfig(**SHORT))
+    rng = np.random.default_rng(0)
+    obs_w, _ = wrapped.reset(seed=3)
+    obs_b, _ = bare.reset(seed=3)
+    pid.reset()
+    half = 0.5 * (8000.0 - (-2000.0))
+    for _ in range(60):
+        a = rng.uniform(-1.5, 1.5, size=1).astype(np.float32)  # out of range: clipped
+        base = pid.step64(obs_b)
+        residual = scale * np.clip(a.astype(np.float64), -1, 1)
+        summed = np.clip(base + residual, -1, 1).astype(np.float32)
+        ow, rw, tw, uw, iw = wrapped.step(a)
+        ob, rb, tb, ub, ib = bare.step(summed)
+        np.testing.assert_array_equal(ow, ob)
+        assert (rw, tw, uw) == (rb, tb, ub)
+        assert iw.keys() == ib.keys() and iw["pressure_command"] == ib["pressure_command"]
+        u_pid = -2000.0 + (float(base[0]) + 1.0) * half
+        assert abs(iw["pressure_command"] - u_pid) <= scale * half * (1 + 1e-6)
+        obs_b = ob
+        if tb or ub:
+            break
+    assert wrapped.action_space == gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP])
+def test_batched_equals_single_across_episode_ends(mode: AutoresetMode) -> None:
+    """VectorResidualPID on 3 tubes gives each tube what ResidualPID gives it alone, through
+    several automatic resets (each tube's PID integral restarts with its episode; an integral
+    gain makes that visible; 150 steps are 2.5 episodes)."""
+    n, steps = 3, 150
+    gains = {"kp": 4e4, "ki": 3e4, "kd": 100.0}
+    cfg = SoftTubeConfig(**SHORT)
+
+    def pid() -> PIDPolicy:
+        return PIDPolicy(cfg.params, **gains, pressure_range=cfg.pressure_range_pa)
+
+    # the bare tube: the shield's batched and single loops agree to round-off only, which the
+    # PID's feedback would mix into what this test checks
+    venv = VectorResidualPID(
+        SoftTubeVectorEnv(num_envs=n, autoreset_mode=mode, **SHORT), 0.4, pid()
+    )
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1, 1, size=(steps, n, 1)).astype(np.float32)
+    obs, _ = venv.reset(seed=[10, 11, 12])
+    got = [obs]
+    for k in range(steps):
+        got.append(venv.step(actions[k])[0])
+    got = np.array(got)
+    for i in range(n):
+        env = ResidualPID(_env(shield=False), 0.4, pid())
+        o, _ = env.reset(seed=10 + i)
+        expect, done = [o], False
+        for k in range(steps):
+            if done and mode == AutoresetMode.NEXT_STEP:  # this step resets, action ignored
+                o, _ = env.reset()
+                done = False
+            else:
+                o, _, term, trunc, _ = env.step(actions[k, i])
+                done = term or trunc
+                if done and mode == AutoresetMode.SAME_STEP:
+                    o, _ = env.reset()
+                    done = False
+            expect.append(o)
+        np.testing.assert_allclose(got[:, i], np.array(expect), rtol=0, atol=1e-6)
+
+
+def test_bad_actions_and_scales_are_refused_by_name() -> None:
+    env = ResidualPID(_env())
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(1))
+    env.reset(seed=0)
+    for bad in (np.array([np.nan]), np.zeros(2), np.array([np.inf])):
+        with pytest.raises(ValueError, match="residual action must be 1 finite"):
+            env.step(bad)
+    for scale in (0.0, -0.1, 2.5, math.nan, True, "0.1"):
+        with pytest.raises(ValueError, match="residual_scale must be a number in"):
+            ResidualPID(_env(), scale)
+    venv = SoftTubeVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.DISABLED)
+    with pytest.raises(ValueError, match="SAME_STEP or NEXT_STEP"):
+        VectorResidualPID(venv)
+
+
+def test_make_vec_env_puts_the_residual_outside_the_shield() -> None:
+    venv = make_vec_env(2, True, SHORT, residual_scale=0.1)
+    layer = venv.venv.venv  # StatefulVecMonitor -> SB3VecEnvAdapter -> VectorResidualPID
+    assert isinstance(layer, VectorResidualPID) and layer.scale == 0.1
+    assert isinstance(layer.env, VectorMaterialSafetyShield)
+
+
+def _run(tmp_path, **cfg) -> dict:
+    cfg_file = tmp_path / "cfg.yml"
+    base = {"total_steps": 128, "n_envs": 2, "hyperparams": {"n_steps": 32, "batch_size": 32}}
+    cfg_file.write_text(yaml.safe_dump({**base, **cfg}))
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg_file), "--out", str(out), "--no-progress"]) == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_a_residual_run_trains_and_is_evaluated_through_the_pid(tmp_path) -> None:
+    """train.py with action: residual evaluates the agent through the PID: a tiny correction
+    (0.001 of the half-range, 5 Pa) stays within a hair of the PID, which an absolute agent
+    trained as briefly is nowhere near; the run folder says how to read its model."""
+    metrics = _run(tmp_path, action="residual", residual_scale=0.001, compare_unshielded=True)
+    agent, pid = metrics["PPO shielded"], metrics["PID + feedforward, shielded"]
+    assert agent["unsafe_physics_steps"] == 0
+    assert agent["reachable_rmse"] == pytest.approx(pid["reachable_rmse"], rel=1e-3)
+    assert agent["steady_state_error"] == pytest.approx(pid["steady_state_error"], abs=1e-3)
+    assert metrics["PPO unshielded"]["unsafe_physics_steps"] > 0  # the PID leaves the safe set
+    assert run_action(tmp_path / "run" / "model.zip") == ("residual", 0.001)
+    assert run_action(tmp_path / "run" / "unshielded" / "model.zip") == ("residual", 0.001)
+    with pytest.raises(ValueError, match="action: residual"):
+        refuse_residual(tmp_path / "run" / "model.zip", "--model")
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        ({"action": "relative"}, ["action must be one of", "'residual'"]),
+        ({"residual_scale": 0.1}, ["residual_scale applies to action: residual only"]),
+        ({"action": "residual", "residual_scale": 3.0}, ["residual_scale must be a number in"]),
+    ],
+)
+def test_bad_action_settings_are_one_line_before_anything_is_written(
+    tmp_path, capsys, extra: dict, words: list
+) -> None:
+    cfg_file = tmp_path / "cfg.yml"
+    cfg_file.write_text(yaml.safe_dump({"total_steps": 64, **extra}))
+    out = tmp_path / "run"
+    assert train.main(["--config", str(cfg_file), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("train.py: error:") and err.count("\n") == 1, err
+    for word in words:
+        assert word in err, (word, err)
+    assert not out.exists()
+
+
+def _reference_metrics(policy, episodes: int, settle_s: float) -> tuple[float, float]:
+    """Steady-state error and pressure TV by a second bookkeeping: whole episodes recorded
+    first, then the settled steps found from the recorded times of the target changes."""
+    env = _env(shield=False)
+    lam_reach = evaluate(policy, False, episodes=1, env_kwargs=SHORT)[1].max_safe_stretch
+    errs, tvs = [], []
+    for ep in range(episodes):
+        env.reset(seed=HELDOUT_SEED + ep)
+        rec = []
+        while True:
+            _, _, term, trunc, info = env.step(policy(None))
+            rec.append(
+                (info["time"], info["target"], info["tracking_error"], info["pressure_command"])
+            )
+            if term or trunc:
+                break
+        t, tgt, e, u = (np.array(c) for c in zip(*rec, strict=True))
+        changes = [0.0] + [t[k] for k in range(1, len(t)) if tgt[k] != tgt[k - 1]]
+        last_change = np.array([max(c for c in changes if c <= tk + 1e-12) for tk in t])
+        settled = t - last_change >= settle_s - 1e-9
+        reach = tgt + e - np.minimum(tgt, lam_reach)
+        errs.extend(np.abs(reach[settled]))
+        tvs.append(np.sum(np.abs(np.diff(u))) / t[-1])
+    return float(np.mean(errs)), float(np.mean(tvs))
+
+
+def test_steady_state_error_and_chatter_against_a_second_bookkeeping() -> None:
+    """A bang-bang policy (full range every step) chatters at 10 kPa per 10 ms; a constant
+    one does not chatter at all; both metrics agree with an independent count."""
+    flip = {"a": 1.0}
+
+    def bang_bang(obs) -> np.ndarray:
+        flip["a"] = -flip["a"]
+        return np.array([flip["a"]], dtype=np.float32)
+
+    m, _ = evaluate(bang_bang, False, episodes=2, env_kwargs=SHORT)
+    # 59 changes of 10 kPa in a 0.6 s episode
+    assert m.pressure_tv_pa_s == pytest.approx(59 * 10_000.0 / 0.6, rel=1e-9)
+    flip["a"] = 1.0
+    ss, tv = _reference_metrics(bang_bang, 2, SETTLE_S)
+    assert m.steady_state_error == pytest.approx(ss, rel=1e-9) and tv == pytest.approx(
+        m.pressure_tv_pa_s, rel=1e-9
+    )
+    m_max, _ = evaluate(MaxPressurePolicy(), False, episodes=2, env_kwargs=SHORT)
+    assert m_max.pressure_tv_pa_s == 0.0
+    for settle in (0.0, 0.1):
+        got, _ = evaluate(MaxPressurePolicy(), False, episodes=2, env_kwargs=SHORT, settle_s=settle)
+        ss, _ = _reference_metrics(MaxPressurePolicy(), 2, settle)
+        assert got.steady_state_error == pytest.approx(ss, rel=1e-9)
+    never, _ = evaluate(MaxPressurePolicy(), False, episodes=1, env_kwargs=SHORT, settle_s=5.0)
+    assert math.isnan(never.steady_state_error)
+    for bad in (-1.0, math.inf, "0.3"):
+        with pytest.raises(ValueError, match="settle_s must be"):
+            evaluate(MaxPressurePolicy(), False, episodes=1, settle_s=bad)
+
+
+def test_the_pid_settles_and_the_first_steps_after_a_change_are_not_steady_state() -> None:
+    """The tuned PID's settled error is small against its RMSE, which the first steps after
+    each target change dominate."""
+    pid = tuned_pid(SoftTubeConfig())
+    m, _ = evaluate(pid, True, episodes=5, reset_policy=pid.reset)
+    assert m.steady_state_error < 0.05 * m.reachable_rmse
+    m0, _ = evaluate(pid, True, episodes=5, reset_policy=pid.reset, settle_s=0.0)
+    assert m0.steady_state_error > 5 * m.steady_state_error
