@@ -186,6 +186,14 @@ def agents() -> str:
             f"- {what}: the best shielded agent, {best}, at {b:.4f} ± {spread:.4f} "
             f"{verdict} the tuned PID's {p:.4f} ({(b / p - 1) * 100:+.1f} %)."
         )
+    if all("steady_state_error" in rows[n] for n in (pid, *shielded)):
+        for name in [n for n in shielded if " [" not in n or n.endswith("[residual]")]:
+            lines.append(
+                f"- {name}: steady-state error {_mean(rows, name, 'steady_state_error'):.4f} "
+                f"and pressure TV {_mean(rows, name, 'pressure_tv_pa_s') / 1e3:.1f} kPa/s, "
+                f"against the PID's {_mean(rows, pid, 'steady_state_error'):.4f} and "
+                f"{_mean(rows, pid, 'pressure_tv_pa_s') / 1e3:.1f} kPa/s."
+            )
     main = next(k for k in mj["metrics"] if k.endswith("shielded") and "PID" not in k)
     m, p = mj["metrics"][main], mj["metrics"][pid]
     lines.append(
@@ -232,16 +240,48 @@ def _nmpc_row(rows: dict, episodes: int) -> tuple[tuple[str, dict] | None, str]:
                 "command of the older file"
             )
     r = n["rows"][NMPC_TABLE_HORIZON]
-    row = {
-        k: [float(r[k])]
-        for k in ("tracking_rmse", "reachable_rmse", "unsafe_physics_steps", "intervention_rate")
-    }
+    keys = ("tracking_rmse", "reachable_rmse", "unsafe_physics_steps", "intervention_rate")
+    keys += tuple(k for k in ("steady_state_error", "pressure_tv_pa_s") if k in r)
+    row = {k: [float(r[k])] for k in keys}
     name = f"NMPC reference, {r['horizon_s']:g} s ahead, shielded"
     note = (
         f" The NMPC row: `{n['command']}` at commit {n['commit']} (`docs/results/nmpc.json`), "
         "the same held-out episodes."
     )
     return (name, row), note
+
+
+def diagnosis() -> str:
+    """Where the tracking error comes from, by time since the target changed
+    (``diagnosis.json``)."""
+    d = _load("diagnosis.json")
+    names = list(d["rows"])
+    lines = [
+        f"Produced by `{d['command']}` at commit {d['commit']} (`docs/results/diagnosis.json`): "
+        f"{d['episodes']} held-out episodes under the default shield. Each cell: the share of "
+        "the policy's squared error against the reachable target, the RMS error in those "
+        "steps, and how many of them had the pressure at the end of its range or changed by "
+        "the shield.",
+        "",
+        "| control steps since the target changed | steps | "
+        + " | ".join(f"{n}: share, rms, at a bound or shielded" for n in names)
+        + " |",
+        "|---|---|" + "---|" * len(names),
+    ]
+    first = d["rows"][names[0]]["bins"]
+    for b in first:
+        cells = [
+            f"{r['bins'][b]['share'] * 100:.1f} %, {r['bins'][b]['rms']:.4f}, "
+            f"{r['bins'][b]['limited'] * 100:.0f} %"
+            for r in d["rows"].values()
+        ]
+        lines.append(f"| {b} | {first[b]['steps']} | " + " | ".join(cells) + " |")
+    lines.append(
+        "| all (RMSE vs reachable) | - | "
+        + " | ".join(f"{r['reachable_rmse']:.4f}" for r in d["rows"].values())
+        + " |"
+    )
+    return "\n".join(lines) + "\n"
 
 
 def nmpc() -> str:
@@ -559,6 +599,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "constrained": constrained,
     "materials": materials,
     "nmpc": nmpc,
+    "diagnosis": diagnosis,
     "predictive": predictive,
     "bench": bench,
     "mismatch": mismatch,

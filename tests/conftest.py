@@ -33,3 +33,28 @@ def require_extra(module: str, extra: str) -> ModuleType:
     return pytest.importorskip(
         module, reason=f"the {extra} extra (pip install -e '.[{extra}]') is not installed"
     )
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--long",
+        action="store_true",
+        help="run only the long checks (marked long): .ci/run's second pytest step",
+    )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers",
+        "long: a long check (whole commands on real data), run by `python -m pytest --long`, "
+        "a separate step of .ci/run, so that the README's test command stays near 10 minutes",
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The README's `python -m pytest` runs every test but the long ones; `--long` runs those."""
+    long_only = config.getoption("--long")
+    keep = [i for i in items if (i.get_closest_marker("long") is not None) == long_only]
+    if len(keep) != len(items):
+        config.hook.pytest_deselected(items=[i for i in items if i not in keep])
+        items[:] = keep

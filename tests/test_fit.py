@@ -353,6 +353,7 @@ def test_a_bad_material_file_is_refused_naming_the_key(tmp_path, content, words)
         gym.make("soft_tube_gym/SoftTube-v0", material_file=str(path))
 
 
+@pytest.mark.long
 def test_the_treloar_command_fits_every_model_and_writes_the_readme_record(tmp_path) -> None:
     import json
 

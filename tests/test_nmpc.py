@@ -97,6 +97,7 @@ def test_bad_settings_are_refused_naming_them(kwargs, words) -> None:
         N.NMPCConfig(**kwargs)
 
 
+@pytest.mark.long
 def test_the_command_writes_the_metrics_with_the_pid_beside(tmp_path, capsys) -> None:
     out = tmp_path / "nmpc.json"
     assert N.main(["--episodes", "1", "--horizon-s", "0.03", "--json", str(out)]) == 0

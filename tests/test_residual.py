@@ -250,3 +250,31 @@ def test_the_pid_settles_and_the_first_steps_after_a_change_are_not_steady_state
     assert m.steady_state_error < 0.05 * m.reachable_rmse
     m0, _ = evaluate(pid, True, episodes=5, reset_policy=pid.reset, settle_s=0.0)
     assert m0.steady_state_error > 5 * m.steady_state_error
+
+
+def test_the_error_split_adds_up_to_the_evaluations_rmse(tmp_path) -> None:
+    """agents.diagnose's bins hold every control step once: their shares add up to 1, their
+    squared errors to the reachable RMSE that agents.evaluate reports, and step 0 is counted
+    once per target change of the episodes' own target sequences."""
+    from agents import diagnose
+
+    pid = tuned_pid(SoftTubeConfig())
+    bins, rmse = diagnose.error_by_time_since_change(pid, pid.reset, 3)
+    m, _ = evaluate(pid, True, episodes=3, reset_policy=pid.reset)
+    assert rmse == pytest.approx(m.reachable_rmse, rel=1e-12)
+    assert sum(b["share"] for b in bins.values()) == pytest.approx(1.0, abs=1e-12)
+    assert sum(b["steps"] for b in bins.values()) == m.control_steps
+    env = gym.make("soft_tube_gym/SoftTube-v0")
+    changes = 0
+    for ep in range(3):
+        env.reset(seed=HELDOUT_SEED + ep)
+        t = env.unwrapped._targets[
+            : env.unwrapped.max_episode_steps + 1
+        ]  # reset's, then each step's
+        changes += sum(a != b for a, b in zip(t[:-1], t[1:], strict=True))
+    assert changes > 3 and bins["0"]["steps"] == changes
+    assert 0 <= bins["1-4"]["limited"] <= 1
+    out = tmp_path / "d.json"
+    assert diagnose.main(["--episodes", "1", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["episodes"] == 1 and set(doc["rows"]) == {"PID + feedforward"}
