@@ -1,15 +1,15 @@
 """The predictive safety filter against the HOCBF-QP alone, under the same policies.
 
-``python -m agents.compare_shields --episodes N --json FILE [--model PPO.zip]
+``python -m agents.compare_shields --episodes N --json FILE [--model RUN/model.zip]
 [--horizon-steps 10]``
 
-Runs the tuned PID and, with ``--model``, a trained PPO agent on the first ``N`` held-out
-episodes twice: under :class:`~shields.wrapper.MaterialSafetyShield` and under
+Runs the tuned PID and, with ``--model``, a trained agent (with its run's action
+parameterisation, :mod:`agents.saved`) on the first ``N`` held-out episodes twice: under
+:class:`~shields.wrapper.MaterialSafetyShield` and under
 :class:`~shields.predictive.PredictiveSafetyFilter` (the ``mpc`` extra), and writes
-:func:`agents.evaluate.evaluate`'s metrics (tracking and reachable RMSE, intervention rate,
-mean ``|u_safe - u_nom|``, unsafe physics steps) with the wall time per control step and the
-filter's failed solves.
-"""
+:func:`agents.evaluate.evaluate`'s metrics (tracking and reachable RMSE, intervention rate, mean
+``|u_safe - u_nom|``, unsafe physics steps) with the wall time per control step and the filter's
+failed solves."""
 
 from __future__ import annotations
 
@@ -20,7 +20,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from agents.evaluate import evaluate, sb3_policy
+from agents.evaluate import evaluate
+from agents.saved import load_agent
 from agents.tune_pid import tuned_pid
 from soft_tube_gym.cli import parser
 from soft_tube_gym.envs.config import SoftTubeConfig
@@ -30,15 +31,14 @@ def compare(episodes: int, horizon_steps: int = 10, model: Path | None = None) -
     """Both shields under each policy; see the module docstring."""
     from shields.predictive import PredictiveSafetyFilter
 
-    policies: dict[str, tuple[Any, Any]] = {}
+    policies: dict[str, tuple[Any, Any, Any]] = {}
     pid = tuned_pid(SoftTubeConfig())
-    policies["PID + feedforward"] = (pid, pid.reset)
+    policies["PID + feedforward"] = (pid, pid.reset, None)
     # untimed first: it compiles (or loads) the kernels, which the timing must not count
     evaluate(pid, True, episodes=1, reset_policy=pid.reset)
-    if model is not None:
-        from stable_baselines3 import PPO
-
-        policies["PPO (--model)"] = (sb3_policy(PPO.load(model, device="cpu")), None)
+    if model is not None:  # with its run's action parameterisation (agents.saved)
+        agent = load_agent(model)
+        policies[f"{agent.algo.upper()} (--model)"] = (agent.policy, None, agent.wrapper)
     rows: dict[str, Any] = {}
     made: list[PredictiveSafetyFilter] = []
 
@@ -46,10 +46,17 @@ def compare(episodes: int, horizon_steps: int = 10, model: Path | None = None) -
         made.append(PredictiveSafetyFilter(env, horizon_steps=horizon_steps, **kw))
         return made[-1]
 
-    for name, (policy, reset) in policies.items():
+    for name, (policy, reset, wrapper) in policies.items():
         for shield, cls in (("HOCBF-QP", None), ("predictive filter", predictive)):
             t = time.perf_counter()
-            m, _ = evaluate(policy, True, episodes=episodes, reset_policy=reset, shield_class=cls)
+            m, _ = evaluate(
+                policy,
+                True,
+                episodes=episodes,
+                reset_policy=reset,
+                shield_class=cls,
+                policy_wrapper=wrapper,
+            )
             row = {
                 **asdict(m),
                 "ms_per_control_step": 1e3 * (time.perf_counter() - t) / m.control_steps,
@@ -67,7 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m agents.compare_shields", __doc__)
     ap.add_argument("--episodes", type=int, default=5, help="held-out episodes (default 5)")
     ap.add_argument("--json", type=Path, required=True, help="write the metrics here")
-    ap.add_argument("--model", type=Path, help="a PPO model.zip (e.g. results/main/model.zip)")
+    ap.add_argument(
+        "--model",
+        type=Path,
+        help="a trained agent's model.zip, in its run folder (e.g. results/main/model.zip)",
+    )
     ap.add_argument("--horizon-steps", type=int, default=10, help="the filter's horizon")
     args = ap.parse_args(argv)
     from agents.experiments import git_commit
@@ -81,13 +92,6 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--json {args.json} is a folder; give a file name")
     if args.model is not None and not args.model.is_file():
         ap.error(f"--model {str(args.model)!r} is not a file")
-    if args.model is not None:
-        from agents.residual import refuse_residual
-
-        try:
-            refuse_residual(args.model, "--model")
-        except ValueError as e:
-            ap.error(str(e))
     try:
         doc = compare(args.episodes, args.horizon_steps, args.model)
     except ValueError as e:  # e.g. a --model that is not an SB3 zip

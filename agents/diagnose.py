@@ -84,30 +84,6 @@ def error_by_time_since_change(policy: Any, reset: Any, episodes: int, wrapper: 
     return bins, float(np.sqrt(sq_a.mean()))
 
 
-def _agent(model_zip: Path) -> dict[str, tuple[Any, Any, Any]]:
-    """A trained agent as ``{name: (policy, reset, wrapper)}``, with the algorithm and action
-    parameterisation of its run (``RUN/config.yaml`` beside ``RUN/model.zip`` or above
-    ``RUN/unshielded/model.zip``; none: PPO with the absolute action)."""
-    import functools
-
-    import yaml
-
-    from agents.evaluate import sb3_policy
-    from agents.factory import load_model
-    from agents.residual import ResidualPID, run_action
-
-    cfg: dict[str, Any] = {}
-    for folder in (model_zip.resolve().parent, model_zip.resolve().parent.parent):
-        if (folder / "config.yaml").is_file():
-            cfg = yaml.safe_load((folder / "config.yaml").read_text()) or {}
-            break
-    algo = cfg.get("algo", "ppo")
-    action, scale = run_action(model_zip)
-    wrapper = functools.partial(ResidualPID, scale=scale) if action == "residual" else None
-    policy = sb3_policy(load_model(algo, model_zip))
-    return {f"{algo.upper()} (--model, action {action})": (policy, None, wrapper)}
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m agents.diagnose", __doc__)
     ap.add_argument("--episodes", type=int, default=20)
@@ -128,8 +104,11 @@ def main(argv: list[str] | None = None) -> int:
 
     pid = tuned_pid(SoftTubeConfig())
     policies: dict[str, tuple[Any, Any, Any]] = {"PID + feedforward": (pid, pid.reset, None)}
-    if args.model is not None:
-        policies.update(_agent(args.model))
+    if args.model is not None:  # with its run's algorithm and action (agents.saved)
+        from agents.saved import load_agent
+
+        agent = load_agent(args.model)
+        policies[agent.name] = (agent.policy, None, agent.wrapper)
     rows = {}
     for name, (policy, reset, wrapper) in policies.items():
         bins, rmse = error_by_time_since_change(policy, reset, args.episodes, wrapper)

@@ -1,16 +1,16 @@
 """Randomised plants under the default shield: the violation rate on held-out episodes.
 
-``python -m bench.randomized [--episodes 20] [--model PPO.zip] [--json FILE]``
+``python -m bench.randomized [--episodes 20] [--model RUN/model.zip] [--json FILE]``
 
 The environment draws each episode's shear modulus and damping within ``randomize={"mu": 0.2,
 "eta": 0.5}`` (fractions) while the shield's model stays nominal. By default the shield sizes
-its robust modulus margin from that randomisation (``modulus_uncertainty = 0.2``, so
-``W_safe / 1.2`` in the barrier), which bounds the plant's strain energy for every modulus in
-the range; the damping error is left to the state feedback. Runs the tuned PID, the
-maximum-pressure and random policies and, with ``--model``, a trained PPO agent, on the first
-``--episodes`` held-out episodes, and reports for each the unsafe physics steps (``W >
-W_safe`` of the plant), the violation rate over physics steps, and the tracking RMSE.
-"""
+its robust modulus margin from that randomisation (``modulus_uncertainty = 0.2``, so ``W_safe /
+1.2`` in the barrier), which bounds the plant's strain energy for every modulus in the range;
+the damping error is left to the state feedback. Runs the tuned PID, the maximum-pressure and
+random policies and, with ``--model``, a trained agent (with its run's action parameterisation,
+:mod:`agents.saved`), on the first ``--episodes`` held-out episodes, and reports for each the
+unsafe physics steps (``W > W_safe`` of the plant), the violation rate over physics steps, and
+the tracking RMSE."""
 
 from __future__ import annotations
 
@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.baselines import MaxPressurePolicy
-from agents.evaluate import evaluate, make_eval_env, sb3_policy
+from agents.evaluate import evaluate, make_eval_env
+from agents.saved import load_agent
 from agents.tune_pid import tuned_pid
 from bench import command_line
 
@@ -46,42 +47,43 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--model", type=Path, help="a PPO model.zip (e.g. results/main/model.zip)")
+    ap.add_argument(
+        "--model",
+        type=Path,
+        help="a trained agent's model.zip, in its run folder (e.g. results/main/model.zip)",
+    )
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.model is not None and not args.model.is_file():
         ap.error(f"--model {str(args.model)!r} is not a file")
-    if args.model is not None:
-        from agents.residual import refuse_residual
-
-        try:
-            refuse_residual(args.model, "--model")
-        except ValueError as e:
-            ap.error(str(e))
     env_kwargs = {"randomize": RANDOMIZE}
     probe = make_eval_env(True, env_kwargs)
     margin = probe.config.modulus_uncertainty
     pid = tuned_pid(probe.unwrapped.config)
     policies: dict = {
-        "PID + feedforward": (pid, pid.reset),
-        "max pressure": (MaxPressurePolicy(), None),
-        "random": (RandomPolicy(0), None),
+        "PID + feedforward": (pid, pid.reset, None),
+        "max pressure": (MaxPressurePolicy(), None, None),
+        "random": (RandomPolicy(0), None, None),
     }
-    if args.model is not None:
-        from stable_baselines3 import PPO
-
-        policies["PPO (--model)"] = (sb3_policy(PPO.load(args.model, device="cpu")), None)
+    if args.model is not None:  # with its run's action parameterisation (agents.saved)
+        agent = load_agent(args.model)
+        policies[f"{agent.algo.upper()} (--model)"] = (agent.policy, None, agent.wrapper)
     print(
         f"randomize={RANDOMIZE}, default shield (modulus_uncertainty={margin:g}), "
         f"{args.episodes} held-out episodes"
     )
     print(f"{'policy':<20s} {'unsafe steps':>12s} {'physics steps':>13s} {'rate':>6s} {'RMSE':>7s}")
     rows = {}
-    for name, (policy, reset) in policies.items():
+    for name, (policy, reset, wrapper) in policies.items():
         m, _ = evaluate(
-            policy, True, episodes=args.episodes, env_kwargs=env_kwargs, reset_policy=reset
+            policy,
+            True,
+            episodes=args.episodes,
+            env_kwargs=env_kwargs,
+            reset_policy=reset,
+            policy_wrapper=wrapper,
         )
         rate = m.unsafe_physics_steps / m.physics_steps
         rows[name] = {**m.as_dict(), "violation_rate": rate}

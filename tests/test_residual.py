@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -16,7 +17,8 @@ import agents.run as train
 from agents.baselines import MaxPressurePolicy, PIDPolicy
 from agents.evaluate import HELDOUT_SEED, SETTLE_S, evaluate
 from agents.factory import make_vec_env
-from agents.residual import ResidualPID, VectorResidualPID, refuse_residual, run_action
+from agents.residual import ResidualPID, VectorResidualPID
+from agents.saved import load_agent
 from agents.tune_pid import tuned_pid
 from shields.wrapper import MaterialSafetyShield, VectorMaterialSafetyShield
 from soft_tube_gym.envs.config import SoftTubeConfig
@@ -148,20 +150,31 @@ def _run(tmp_path, **cfg) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
-def test_a_residual_run_trains_and_is_evaluated_through_the_pid(tmp_path) -> None:
+def test_a_residual_run_trains_and_is_evaluated_through_the_pid(tmp_path, capsys) -> None:
     """train.py with action: residual evaluates the agent through the PID: a tiny correction
     (0.001 of the half-range, 5 Pa) stays within a hair of the PID, which an absolute agent
-    trained as briefly is nowhere near; the run folder says how to read its model."""
+    trained as briefly is nowhere near; agents.saved loads its models with the run's action
+    (a lone model.zip, with no run folder, is taken as absolute, with a warning)."""
     metrics = _run(tmp_path, action="residual", residual_scale=0.001, compare_unshielded=True)
     agent, pid = metrics["PPO shielded"], metrics["PID + feedforward, shielded"]
     assert agent["unsafe_physics_steps"] == 0
     assert agent["reachable_rmse"] == pytest.approx(pid["reachable_rmse"], rel=1e-3)
     assert agent["steady_state_error"] == pytest.approx(pid["steady_state_error"], abs=1e-3)
     assert metrics["PPO unshielded"]["unsafe_physics_steps"] > 0  # the PID leaves the safe set
-    assert run_action(tmp_path / "run" / "model.zip") == ("residual", 0.001)
-    assert run_action(tmp_path / "run" / "unshielded" / "model.zip") == ("residual", 0.001)
-    with pytest.raises(ValueError, match="action: residual"):
-        refuse_residual(tmp_path / "run" / "model.zip", "--model")
+    tuned = tuned_pid(SoftTubeConfig())
+    pid_2, _ = evaluate(tuned, True, episodes=2, reset_policy=tuned.reset)
+    for zip_file in ("model.zip", "unshielded/model.zip"):
+        agent = load_agent(tmp_path / "run" / zip_file)
+        assert (agent.algo, agent.action, agent.residual_scale) == ("ppo", "residual", 0.001)
+        assert agent.wrapper is not None and "action residual, scale 0.001" in agent.name
+        m, _ = evaluate(agent.policy, True, episodes=2, policy_wrapper=agent.wrapper)
+        assert m.reachable_rmse == pytest.approx(pid_2.reachable_rmse, rel=2e-3)
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    shutil.copy(tmp_path / "run" / "model.zip", lone / "model.zip")
+    agent = load_agent(lone / "model.zip")
+    assert agent.action == "absolute" and agent.wrapper is None
+    assert "no config.yaml beside or above" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
