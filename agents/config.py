@@ -159,6 +159,12 @@ class TrainConfig:
         default_scale = next(
             f.default for f in dataclasses.fields(self) if f.name == "residual_scale"
         )
+        if self.action == "residual" and self.store_executed_action:
+            raise ConfigError(
+                "store_executed_action stores the pressure the shield applied, on the env's "
+                "action scale; with action: residual the agent's actions are corrections of "
+                "the PID's, so the two do not combine: drop one of them"
+            )
         if self.action != "residual" and self.residual_scale != default_scale:
             raise ConfigError(
                 f"residual_scale applies to action: residual only (action is {self.action!r})"

@@ -14,8 +14,8 @@ uses the run's own seed stream. Metrics (over all control steps of all episodes)
 * ``mean_abs_intervention_pa``: mean ``|u_safe - u_nom|`` over physics steps (Pa);
 * ``steady_state_error``: mean ``|lam_t - min(lam_t*, lam_t_reach)|`` over the control steps
   at least ``settle_s`` (0.3 s by default, two time constants of the calibrated tube) after
-  the target last changed: the offset a controller settles to (NaN if no target is held that
-  long);
+  the target last changed: the offset a controller settles to (None, ``null`` in JSON, if no
+  target is held that long);
 * ``pressure_tv_pa_s``: action chatter, the total variation of the commanded pressure (the
   policy's, before any shield), ``sum_k |u_k - u_(k-1)|`` over an episode divided by its
   duration (Pa/s), averaged over the episodes: a target step of ``d`` Pa adds at least
@@ -79,7 +79,7 @@ class EvalMetrics:
     mean_abs_intervention_pa: float
     mean_return: float
     mean_episode_cost: float
-    steady_state_error: float
+    steady_state_error: float | None
     pressure_tv_pa_s: float
 
     def as_dict(self) -> dict[str, Any]:
@@ -189,7 +189,7 @@ def evaluate(
         mean_abs_intervention_pa=dev_sum / n_phys,
         mean_return=ret / episodes,
         mean_episode_cost=cost / episodes,
-        steady_state_error=ss_sum / n_ss if n_ss else math.nan,
+        steady_state_error=ss_sum / n_ss if n_ss else None,
         pressure_tv_pa_s=tv_sum / episodes,
     )
     return metrics, trace

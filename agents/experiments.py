@@ -177,7 +177,7 @@ def summarise(
                     continue  # deterministic: every run evaluates the same baseline
                 d = rows.setdefault(name, {})
                 for key in SUMMARY_KEYS:
-                    if key in m:
+                    if m.get(key) is not None:  # None: no value (no settled step)
                         d.setdefault(key, []).append(float(m[key]))
     with (out / "summary.csv").open("w", newline="") as fh:
         w = csv.writer(fh)

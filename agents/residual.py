@@ -24,7 +24,6 @@ the summed action's pressure, as the environment received it).
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -37,14 +36,14 @@ from agents.baselines import PIDPolicy
 DEFAULT_SCALE = 0.05
 
 
-def check_scale(scale: Any) -> float:
+def check_scale(scale: Any, name: str = "residual_scale") -> float:
     """``scale`` as a float in ``(0, 2]`` (2 spans the whole action range), or a
-    ``ValueError`` naming it."""
+    ``ValueError`` naming it as ``name``."""
     ok = isinstance(scale, int | float) and not isinstance(scale, bool)
     if not ok or not math.isfinite(scale) or not 0 < scale <= 2:
         raise ValueError(
-            f"residual_scale must be a number in (0, 2] (the correction's bound as a fraction "
-            f"of the action range's half-width), got {scale!r}"
+            f"{name} must be a number in (0, 2] (the correction's bound as a fraction of the "
+            f"action range's half-width), got {scale!r}"
         )
     return float(scale)
 
@@ -81,7 +80,7 @@ class ResidualPID(gym.Wrapper):
 
     def __init__(self, env: gym.Env, scale: float = DEFAULT_SCALE, pid: PIDPolicy | None = None):
         super().__init__(env)
-        self.scale = check_scale(scale)
+        self.scale = check_scale(scale, "scale")
         self.pid = pid if pid is not None else _pid_for(env)
         self.action_space = _action_box()
         self._obs: np.ndarray | None = None
@@ -115,7 +114,7 @@ class VectorResidualPID(gym.vector.VectorWrapper):
         self, env: VectorEnv, scale: float = DEFAULT_SCALE, pid: PIDPolicy | None = None
     ) -> None:
         super().__init__(env)
-        self.scale = check_scale(scale)
+        self.scale = check_scale(scale, "scale")
         self.pid = pid if pid is not None else _pid_for(env)
         mode = env.metadata.get("autoreset_mode")
         if mode not in (AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP):
@@ -150,29 +149,3 @@ class VectorResidualPID(gym.vector.VectorWrapper):
         self._integral[done | (self._was_done if self._next_step else False)] = 0.0
         self._was_done = done
         return obs, reward, terminated, truncated, info
-
-
-def run_action(model_zip: Path) -> tuple[str, float]:
-    """The action parameterisation a saved model was trained with: ``("absolute", nan)`` or
-    ``("residual", scale)``, read from its run's ``config.yaml`` (``RUN/model.zip`` or
-    ``RUN/unshielded/model.zip``); a model with no run folder is taken as absolute."""
-    import yaml
-
-    for folder in (model_zip.resolve().parent, model_zip.resolve().parent.parent):
-        config = folder / "config.yaml"
-        if config.is_file():
-            cfg = yaml.safe_load(config.read_text()) or {}
-            if cfg.get("action", "absolute") == "residual":
-                return "residual", float(cfg.get("residual_scale", DEFAULT_SCALE))
-            return "absolute", math.nan
-    return "absolute", math.nan
-
-
-def refuse_residual(model_zip: Path, command: str) -> None:
-    """A ``ValueError`` if ``model_zip`` corrects the PID (its actions are not pressures)."""
-    if run_action(model_zip)[0] == "residual":
-        raise ValueError(
-            f"{command}: {str(model_zip)!r} was trained with action: residual (its actions "
-            "correct the tuned PID's, they are not pressures); this command evaluates "
-            "absolute-action models only"
-        )

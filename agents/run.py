@@ -513,14 +513,23 @@ def run(argv: list[str] | None = None) -> int:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     plots.plot_learning(out / "learning.png", runs)
     plots.plot_violations(out / "violations.png", runs)
-    plots.plot_episode(out / "eval_episode.png", trace, f"{label}: held-out episode 0")
+    title = label + (" (action residual)" if cfg.action == "residual" else "")
+    plots.plot_episode(out / "eval_episode.png", trace, f"{title}: held-out episode 0")
+    if cfg.action == "residual":
+        print(
+            f"{label}: action residual (a correction of the tuned PID's, scale "
+            f"{cfg.residual_scale:g})"
+        )
     print(
-        f"{'policy':<32s} {'RMSE':>7s} {'reach.RMSE':>10s} {'unsafe eval':>11s} "
-        f"{'unsafe train':>12s} {'interv.':>7s}"
+        f"{'policy':<32s} {'RMSE':>7s} {'reach.RMSE':>10s} {'steady':>7s} {'TV kPa/s':>8s} "
+        f"{'unsafe eval':>11s} {'unsafe train':>12s} {'interv.':>7s}"
     )
     for name, r in metrics.items():
+        ss = r["steady_state_error"]
         print(
             f"{name:<32s} {r['tracking_rmse']:7.4f} {r['reachable_rmse']:10.4f} "
+            f"{'-' if ss is None else format(ss, '.4f'):>7s} "
+            f"{r['pressure_tv_pa_s'] / 1e3:8.1f} "
             f"{r['unsafe_physics_steps']:11d} {r.get('train_unsafe_physics_steps', 0):12d} "
             f"{r['intervention_rate']:7.3f}"
         )

@@ -241,7 +241,7 @@ def _nmpc_row(rows: dict, episodes: int) -> tuple[tuple[str, dict] | None, str]:
             )
     r = n["rows"][NMPC_TABLE_HORIZON]
     keys = ("tracking_rmse", "reachable_rmse", "unsafe_physics_steps", "intervention_rate")
-    keys += tuple(k for k in ("steady_state_error", "pressure_tv_pa_s") if k in r)
+    keys += tuple(k for k in ("steady_state_error", "pressure_tv_pa_s") if r.get(k) is not None)
     row = {k: [float(r[k])] for k in keys}
     name = f"NMPC reference, {r['horizon_s']:g} s ahead, shielded"
     note = (

@@ -127,7 +127,7 @@ def test_bad_actions_and_scales_are_refused_by_name() -> None:
         with pytest.raises(ValueError, match="residual action must be 1 finite"):
             env.step(bad)
     for scale in (0.0, -0.1, 2.5, math.nan, True, "0.1"):
-        with pytest.raises(ValueError, match="residual_scale must be a number in"):
+        with pytest.raises(ValueError, match="scale must be a number in"):
             ResidualPID(_env(), scale)
     venv = SoftTubeVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.DISABLED)
     with pytest.raises(ValueError, match="SAME_STEP or NEXT_STEP"):
@@ -143,7 +143,12 @@ def test_make_vec_env_puts_the_residual_outside_the_shield() -> None:
 
 def _run(tmp_path, **cfg) -> dict:
     cfg_file = tmp_path / "cfg.yml"
-    base = {"total_steps": 128, "n_envs": 2, "hyperparams": {"n_steps": 32, "batch_size": 32}}
+    base = {
+        "total_steps": 128,
+        "n_envs": 2,
+        "eval_episodes": 2,
+        "hyperparams": {"n_steps": 32, "batch_size": 32},
+    }
     cfg_file.write_text(yaml.safe_dump({**base, **cfg}))
     out = tmp_path / "run"
     assert train.main(["--config", str(cfg_file), "--out", str(out), "--no-progress"]) == 0
@@ -183,6 +188,10 @@ def test_a_residual_run_trains_and_is_evaluated_through_the_pid(tmp_path, capsys
         ({"action": "relative"}, ["action must be one of", "'residual'"]),
         ({"residual_scale": 0.1}, ["residual_scale applies to action: residual only"]),
         ({"action": "residual", "residual_scale": 3.0}, ["residual_scale must be a number in"]),
+        (
+            {"action": "residual", "algo": "sac", "store_executed_action": True},
+            ["store_executed_action", "do not combine"],
+        ),
     ],
 )
 def test_bad_action_settings_are_one_line_before_anything_is_written(
@@ -249,7 +258,7 @@ def test_steady_state_error_and_chatter_against_a_second_bookkeeping() -> None:
         ss, _ = _reference_metrics(MaxPressurePolicy(), 2, settle)
         assert got.steady_state_error == pytest.approx(ss, rel=1e-9)
     never, _ = evaluate(MaxPressurePolicy(), False, episodes=1, env_kwargs=SHORT, settle_s=5.0)
-    assert math.isnan(never.steady_state_error)
+    assert never.steady_state_error is None  # null in metrics.json, which stays valid JSON
     for bad in (-1.0, math.inf, "0.3"):
         with pytest.raises(ValueError, match="settle_s must be"):
             evaluate(MaxPressurePolicy(), False, episodes=1, settle_s=bad)
