@@ -183,8 +183,8 @@ def agents() -> str:
         spread = sample_std(rows[best][key])
         verdict = "beats" if b < p else "**does not beat** (target not met)"
         lines.append(
-            f"- {what}: the best shielded agent, {best}, at {b:.4f} ± {spread:.4f} "
-            f"{verdict} the tuned PID's {p:.4f} ({(b / p - 1) * 100:+.1f} %)."
+            f"- {what}: the best shielded agent, {best}, at {b:.5f} ± {spread:.5f} "
+            f"{verdict} the tuned PID's {p:.5f} ({(b / p - 1) * 100:+.2f} %)."
         )
     if all("steady_state_error" in rows[n] for n in (pid, *shielded)):
         for name in [n for n in shielded if " [" not in n or n.endswith("[residual]")]:
@@ -405,6 +405,11 @@ def constrained() -> str:
         render_table(rows).rstrip("\n"),
         "",
     ]
+    if not any("steady_state_error" in r for r in rows.values()):
+        lines[0] += (
+            " The steady-state error and pressure TV columns are empty: this run predates "
+            "those metrics."
+        )
 
     def mean_std(name: str, key: str, fmt: str) -> str:
         v = rows[name][key]
