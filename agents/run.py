@@ -46,7 +46,7 @@ from agents.checkpoint import (
     restore_state,
 )
 from agents.config import ConfigError, TrainConfig, parse_args, run_folder
-from agents.evaluate import evaluate, sb3_policy
+from agents.evaluate import SETTLE_S, evaluate, sb3_policy
 from agents.factory import (
     LABELS,
     check_hyperparams,
@@ -515,6 +515,11 @@ def run(argv: list[str] | None = None) -> int:
     plots.plot_violations(out / "violations.png", runs)
     title = label + (" (action residual)" if cfg.action == "residual" else "")
     plots.plot_episode(out / "eval_episode.png", trace, f"{title}: held-out episode 0")
+    if any(r["steady_state_error"] is None for r in metrics.values()):
+        print(
+            f"[eval] steady-state error undefined ('-', null in metrics.json): no target was "
+            f"held {SETTLE_S:g} s (SETTLE_S) in the evaluation episodes"
+        )
     if cfg.action == "residual":
         print(
             f"{label}: action residual (a correction of the tuned PID's, scale "

@@ -75,6 +75,15 @@ def test_computed_numbers_in_the_readme_match_the_code() -> None:
     assert f"safe set is **{lam:.3f}**" in text and f"min(lam_t*, {lam:.3f})" in text
     gains = yaml.safe_load((README.parent / "agents" / "pid_gains.yml").read_text())
     assert f"`kp` =\n  {gains['kp'] / 1e3:.0f} kPa per unit stretch" in text
+    from agents.evaluate import SETTLE_S
+    from agents.residual import DEFAULT_SCALE
+    from soft_tube_gym.envs.config import SoftTubeConfig
+
+    lo, hi = SoftTubeConfig().pressure_range_pa
+    bound = DEFAULT_SCALE * (hi - lo) / 2
+    assert f"(default: a\n  twentieth of the range's half-width, {bound:.0f} Pa)" in text
+    assert DEFAULT_SCALE == 1 / 20 and f"at most {bound:.0f} Pa" in text
+    assert f"target change: {SETTLE_S:g} s, two of the tube's time" in text
 
 
 def test_result_files_are_not_ignored_by_git() -> None:

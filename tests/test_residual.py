@@ -300,3 +300,13 @@ def test_the_error_split_adds_up_to_the_evaluations_rmse(tmp_path) -> None:
     assert diagnose.main(["--episodes", "1", "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert doc["episodes"] == 1 and set(doc["rows"]) == {"PID + feedforward"}
+
+
+def test_an_undefined_steady_state_error_is_null_and_said(tmp_path, capsys) -> None:
+    """Episodes shorter than SETTLE_S: the metric is null in metrics.json (valid JSON) and the
+    run says why."""
+    text_metrics = _run(tmp_path, env={"episode_s": 0.25}, compare_unshielded=False)
+    assert all(m["steady_state_error"] is None for m in text_metrics.values())
+    raw = (tmp_path / "run" / "metrics.json").read_text()
+    json.loads(raw, parse_constant=lambda c: pytest.fail(f"{c} in metrics.json"))
+    assert "steady-state error undefined" in capsys.readouterr().out
