@@ -143,6 +143,7 @@ def test_the_open_loop_run_passes_an_inactive_filter_through_and_stays_safe() ->
     assert np.max(run.u_safe) < np.max(u)  # and it acts before the nominal's peak
 
 
+@pytest.mark.long
 def test_the_paper_command_writes_both_runs(tmp_path) -> None:
     from shields import paper
 

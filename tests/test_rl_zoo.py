@@ -51,6 +51,7 @@ def _zoo(tmp_path: Path, *args: str) -> str:
     return proc.stdout
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(
     ("algo", "env_id", "steps"),
     [

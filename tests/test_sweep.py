@@ -26,6 +26,7 @@ CONFIG = {
 }
 
 
+@pytest.mark.long
 def test_tiny_local_sweep_end_to_end_and_resume(tmp_path) -> None:
     cfg = tmp_path / "sweep.yml"
     cfg.write_text(yaml.safe_dump(CONFIG))

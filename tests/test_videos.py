@@ -35,6 +35,7 @@ def finished_run(tmp_path_factory):
     return run
 
 
+@pytest.mark.long
 def test_videos_of_the_paper_and_of_an_agent_shielded_and_not(
     finished_run, tmp_path, capsys
 ) -> None:
