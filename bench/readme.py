@@ -594,8 +594,50 @@ def soak() -> str:
     )
 
 
+def guarantee() -> str:
+    d = _load("guarantee.json")
+    rows = d["configurations"]
+    configs = list(dict.fromkeys(r["config"] for r in rows))
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    lines = [
+        f"`{d['command']}` (`docs/results/guarantee.json`): the audit's configurations, "
+        f"{d['episodes']} episodes of each policy from the default reset (`max`: maximum "
+        "pressure; `bang`: bang-bang at the control rate; `bang5`: every five control steps; "
+        "`random`; `chirp`), unsafe physics steps / physics steps:",
+        "",
+        "| configuration | " + " | ".join(policies) + " | largest W / W_safe | ms per control "
+        "step (slowest policy) |",
+        "|---|" + "---|" * (len(policies) + 2),
+    ]
+    for c in configs:
+        mine = {r["policy"]: r for r in rows if r["config"] == c}
+        cells = [
+            f"{mine[p]['unsafe_physics_steps']} / {mine[p]['physics_steps']:,}" for p in policies
+        ]
+        w = max(r["w_max_over_w_safe"] for r in mine.values())
+        # 100 physics steps per control step (the environment's default)
+        ms = max(1e3 * r["wall_s"] / (r["physics_steps"] / 100) for r in mine.values())
+        lines.append(f"| `{c}` | " + " | ".join(cells) + f" | {w:.9f} | {ms:.2f} |")
+    f = d["random_shields"]
+    lines += [
+        "",
+        f"Random shields: {f['examples']} random tubes (four materials, damping drawn from "
+        "10 to 1e5 Pa s "
+        "and redrawn where the shield refuses it, "
+        f"pressure ranges up to (-1e6, 1e7) Pa, random `W_safe` and gains; "
+        f"{f['started_in_viable_set']} started from a random viable state, the rest from "
+        f"rest), {f['steps_per_example']:,} physics steps each under adversarial pressures, "
+        f"every step re-integrated with the NumPy reference: **{f['steps_over_w_safe']}** of "
+        f"{f['physics_steps']:,} physics steps over `W_safe`, **{f['failure_flags']}** failure "
+        f"flags, largest `W / W_safe` {f['w_max_over_w_safe']:.9f}.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
 #: Block name -> renderer.
 BLOCKS: dict[str, Callable[[], str]] = {
+    "guarantee": guarantee,
     "main-job": main_job,
     "paper": paper,
     "dip": dip,

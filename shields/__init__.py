@@ -1,4 +1,4 @@
-"""The HOCBF-QP material-safety shield (docs/model.md sections 5-8).
+"""The HOCBF-QP material-safety shield (docs/model.md sections 5-9).
 
 * :mod:`~shields.barriers`: barrier definitions (material safety, maximum stretch).
 * :mod:`~shields.qp`: the safety QP, closed form and OSQP.

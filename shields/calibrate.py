@@ -3,7 +3,7 @@
 ``python -m shields.calibrate [--write] [--json FILE]``
 
 Least squares (``scipy.optimize.least_squares``) in ``(log mu, log eta)`` over three
-quantitative features of the paper's shielded run (docs/model.md section 10), each a dimensionless
+quantitative features of the paper's shielded run (docs/model.md section 11), each a dimensionless
 residual:
 
 * ``peak``: (peak safe pressure - 6 kPa) / 6 kPa ("follows the nominal one up to about 6 kPa");

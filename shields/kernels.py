@@ -53,6 +53,8 @@ from soft_tube_gym.physics.kernels import (
     P_ETA,
     P_IMT,
     P_IMZ,
+    P_MT,
+    P_MZ,
     P_RI,
     P_Z,
     State,
@@ -80,6 +82,9 @@ STATUS_SAMPLED_CORRECTED = 4
 STATUS_SAMPLED_FAILED = 8
 STATUS_INVALID_STATE = 16
 STATUS_FALLBACK_NOMINAL = 32
+#: The viability check moved the input towards the backup pressure: the candidate's next state
+#: was in no certified viable set (its zero-pressure future leaves the safe set).
+STATUS_BACKUP = 64
 #: The flags that mean the safety guarantee did not hold at that step.
 STATUS_FAILURE = STATUS_SAMPLED_FAILED | STATUS_INVALID_STATE
 #: A state is "deep inside" when every barrier's margin ``min(h, psi1 / alpha1)`` is at least
@@ -112,26 +117,48 @@ _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="alway
 
 class Bounds(NamedTuple):
     """What a shielded physics step needs besides the state: the pressure bounds ``lo``,
-    ``hi`` (Pa), the physics step ``dt`` (s) and whether the sampled-data check runs."""
+    ``hi`` (Pa), the physics step ``dt`` (s), whether the sampled-data check runs, and the
+    viable set it certifies (:mod:`shields.viability`): the terminal level ``level`` of the
+    backup energy ``V`` (J/m^3; ``inf`` turns the viability check off) and the backup
+    rollout's horizon in physics steps."""
 
     lo: float
     hi: float
     dt: float
     sampled: bool
+    level: float
+    horizon: int
 
 
 #: :class:`Bounds` as a one-record array, the form in which Python passes them (numba passes
 #: arrays across the Python boundary far faster than named tuples); see :func:`bounds_record`.
 BOUNDS_DTYPE = np.dtype(
-    [("lo", np.float64), ("hi", np.float64), ("dt", np.float64), ("sampled", np.bool_)]
+    [
+        ("lo", np.float64),
+        ("hi", np.float64),
+        ("dt", np.float64),
+        ("sampled", np.bool_),
+        ("level", np.float64),
+        ("horizon", np.int64),
+    ]
 )
 
 
-def bounds_record(lo: float, hi: float, dt: float, sampled: bool) -> np.ndarray:
-    """The :data:`BOUNDS_DTYPE` array ``(1,)`` of pressure bounds (Pa), physics step (s) and
-    sampled-data switch, for :func:`shielded_hold_state` and the batch kernels."""
+def bounds_record(
+    lo: float,
+    hi: float,
+    dt: float,
+    sampled: bool,
+    level: float = math.inf,
+    horizon_s: float = 0.0,
+) -> np.ndarray:
+    """The :data:`BOUNDS_DTYPE` array ``(1,)`` of pressure bounds (Pa), physics step (s),
+    sampled-data switch and viable set (terminal level of ``V`` in J/m^3, backup horizon in
+    s; see :class:`shields.viability.ViableSet`), for :func:`shielded_hold_state` and the
+    batch kernels. The defaults (``level = inf``) turn the viability check off."""
     rec = np.zeros(1, dtype=BOUNDS_DTYPE)
-    rec[0] = (lo, hi, dt, sampled)
+    horizon = max(1, math.ceil(horizon_s / dt)) if math.isfinite(level) else 0
+    rec[0] = (lo, hi, dt, sampled, level, horizon)
     return rec
 
 
@@ -503,6 +530,184 @@ def sampled_correction(
     return min(max(safe_u, lo), hi), True
 
 
+# --- 3b. the viability check: a safe set that the bounded actuator can hold ------------------
+
+
+@_jit_inline
+def backup_pressure(bounds: Bounds) -> float:
+    """The backup input: zero pressure (Pa), which the wrappers and :class:`HOCBFShield`
+    require inside the bounds (clipped here only so that a record built by hand stays
+    admissible)."""
+    return min(max(0.0, bounds.lo), bounds.hi)
+
+
+@_jit_inline
+def backup_energy(p: np.ndarray, s: State, w: float) -> float:
+    """The backup's Lyapunov function ``V = W + sum_i m_i dlam_i^2 / (2 lam_i)`` (J/m^3) at the
+    state ``s`` whose strain energy is ``w``, with ``m_i = M_i / A_i`` (kg/m); under zero
+    pressure ``V`` does not grow where every ``dlam_i > -2 eta lam_i / m_i`` (docs/model.md
+    section 9)."""
+    kin_t = p[P_MT] / p[P_AT] * s.dlt * s.dlt / s.lt
+    kin_z = p[P_MZ] / p[P_AZ] * s.dlz * s.dlz / s.lz
+    return w + 0.5 * (kin_t + kin_z)
+
+
+#: The viability check's allowance for round-off, as a fraction of each barrier's value at
+#: rest: a state counts as viable only with ``h >= VIABILITY_ROUNDOFF * h_rest`` along its
+#: rollout, so that another correct evaluation of ``W`` (NumPy's, say, which differs from the
+#: kernels' in the last digits) never finds it over the limit.
+VIABILITY_ROUNDOFF = 1e-9
+
+
+@_jit_inline
+def barrier_values(p: np.ndarray, B: np.ndarray, s: State) -> tuple[float, float]:
+    """``(smallest h over the barriers, W)`` at the state ``s``, without rates or rows, each
+    ``h`` less its round-off allowance (:data:`VIABILITY_ROUNDOFF`); the smallest ``h`` is NaN
+    if any barrier's is."""
+    w = energy_grad(p, s.lt, s.lz)[0]
+    h_min = math.inf
+    for i in range(B.shape[0]):
+        if B[i, B_KIND] == BARRIER_MAX_STRETCH:
+            lam = s.lt if B[i, B_LEVEL] == 0.0 else s.lz
+            h = B[i, B_LAM_MAX] - lam - VIABILITY_ROUNDOFF * (B[i, B_LAM_MAX] - 1.0)
+        else:
+            h = B[i, B_LEVEL] * (1.0 - VIABILITY_ROUNDOFF) - w
+        if math.isnan(h):
+            return math.nan, w
+        h_min = min(h_min, h)
+    return h_min, w
+
+
+@_jit
+def backup_margin(p: np.ndarray, B: np.ndarray, s: State, bounds: Bounds) -> float:
+    """The viability margin of the state ``s``: the smallest barrier value along the backup
+    rollout from ``s`` (zero pressure held, the same RK4 step as the plant's), from ``s`` up to
+    the first state of the terminal set ``V <= bounds.level`` (:func:`backup_energy`).
+
+    ``>= 0``: ``s`` is in the certified viable set (every state of the rollout is safe, and
+    it ends where the backup keeps the tube safe for ever). Negative: the rollout leaves the
+    safe set (the value is its deepest point, for the search; the rollout stops once past
+    it). ``-inf``: a state of the rollout is not physically valid, or the terminal set is not
+    reached within ``bounds.horizon`` physics steps.
+    """
+    u_b = backup_pressure(bounds)
+    level = bounds.level
+    worst = math.inf
+    for _ in range(bounds.horizon + 1):
+        if not state_ok(s):
+            return -math.inf
+        h, w = barrier_values(p, B, s)
+        if not h > -math.inf:  # NaN or -inf: not a margin
+            return -math.inf
+        if h < worst:
+            worst = h
+        elif worst < 0.0:
+            return worst  # past the deepest point of the violation
+        if backup_energy(p, s, w) <= level:
+            return worst
+        s = rk4(p, s, u_b, bounds.dt)
+    return -math.inf
+
+
+@_jit
+def input_viability(p: np.ndarray, B: np.ndarray, s: State, u: float, bounds: Bounds) -> float:
+    """:func:`backup_margin` of the next state from ``s`` under the input ``u`` (Pa)."""
+    return backup_margin(p, B, rk4(p, s, u, bounds.dt), bounds)
+
+
+@_jit
+def _refine_viable(
+    p: np.ndarray,
+    B: np.ndarray,
+    s: State,
+    safe: tuple[float, float],
+    bad: tuple[float, float],
+    bounds: Bounds,
+) -> float:
+    """Shrink the bracket between ``safe = (u, viability >= 0)`` and ``bad = (u, viability <
+    0)`` towards its viable end's boundary: secant steps from the safe end, bisection as the
+    safeguard; returns a viable input (the safe end is only ever replaced by a viable one)."""
+    safe_u, safe_m = safe
+    bad_u, bad_m = bad
+    tol_m = math.inf
+    for i in range(B.shape[0]):
+        tol_m = min(tol_m, 1e-6 * abs(rest_value(B, i)))
+    scale = max(abs(safe_u), abs(bad_u), 1000.0)
+    for _ in range(40):
+        if abs(bad_u - safe_u) <= 1e-9 * scale:
+            break
+        cand = math.nan
+        if math.isfinite(bad_m) and safe_m - bad_m > 0.0:
+            cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
+            cand = safe_u + 0.999 * (cand - safe_u)  # aim slightly inside the viable side
+        if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
+            cand = 0.5 * (safe_u + bad_u)
+        mc = input_viability(p, B, s, cand, bounds)
+        if mc >= 0.0:
+            safe_u, safe_m = cand, mc
+            if mc <= tol_m:
+                break
+        else:
+            bad_u, bad_m = cand, mc
+    return safe_u
+
+
+@_jit
+def _scan_viable(
+    p: np.ndarray, B: np.ndarray, s: State, u: float, m_u: float, bounds: Bounds
+) -> tuple[float, bool]:
+    """Search the whole admissible range for a viable input when the backup's own is not (the
+    state is outside the certified set: a start outside it, or a plant unlike the model).
+
+    Evaluates 257 evenly spaced inputs over finite bounds (with infinite ones, offsets from
+    ``u`` and from 0 growing geometrically up to 1e9 Pa), takes the viable one nearest ``u``
+    and refines it towards ``u``. Returns ``(u, ok)``; with no viable input, the one of largest
+    viability margin and ``False``.
+    """
+    lo, hi = bounds.lo, bounds.hi
+    best_u, best_m = u, m_u
+    near_u, near_m, near_d = math.nan, -math.inf, math.inf
+    n = 257
+    for k in range(2 * n):
+        if math.isfinite(lo) and math.isfinite(hi):
+            if k >= n:
+                break
+            c = lo + (hi - lo) * k / (n - 1)
+        else:
+            mag = 1e-3 * 2.0 ** (k // 4)  # up to ~1e35: cut at 1e9 Pa below
+            if mag > 1e9:
+                break
+            c = (u if k % 2 == 0 else 0.0) + (mag if (k // 2) % 2 == 0 else -mag)
+            c = min(max(c, lo), hi)
+        mc = input_viability(p, B, s, c, bounds)
+        if mc > best_m:
+            best_u, best_m = c, mc
+        if mc >= 0.0 and abs(c - u) < near_d:
+            near_u, near_m, near_d = c, mc, abs(c - u)
+    if not near_d < math.inf:
+        return best_u, False
+    return _refine_viable(p, B, s, (near_u, near_m), (u, m_u), bounds), True
+
+
+@_jit
+def backup_correction(
+    p: np.ndarray, B: np.ndarray, s: State, u: float, m_u: float, bounds: Bounds
+) -> tuple[float, bool]:
+    """Move ``u`` (Pa), whose next state has viability margin ``m_u < 0``, to a viable input.
+
+    If the state ``s`` is itself in the certified viable set, the backup input (zero
+    pressure) is viable, exactly: its next state is the second state of the rollout that
+    certified ``s``. The search then brackets between the two and returns the viable input
+    it converged to nearest ``u`` along that bracket, always ``ok``. Otherwise
+    :func:`_scan_viable` searches the whole range. Returns ``(u, ok)``.
+    """
+    ub = backup_pressure(bounds)
+    mb = input_viability(p, B, s, ub, bounds)
+    if mb >= 0.0:
+        return _refine_viable(p, B, s, (ub, mb), (u, m_u), bounds), True
+    return _scan_viable(p, B, s, u, m_u, bounds)
+
+
 # --- 4. one shielded physics step ------------------------------------------------------------
 
 
@@ -618,12 +823,25 @@ def finish_step(
     if bounds.sampled and there.margin < 0.0:
         uc, ok = sampled_correction(p_model, B, s, u, bounds)
         if not ok:
-            status |= STATUS_SAMPLED_FAILED
+            # no bounded input keeps C1 ∩ C2: the QP's input stays, and the viability check
+            # below decides (the largest-margin input the search found can lie far away)
+            status |= STATUS_INFEASIBLE
         elif uc != u:
             status |= STATUS_SAMPLED_CORRECTED
-        if uc != u:
             u = uc
             nxt, there = step_and_rows(p_model, p_model, B, s, u, dt, rows_next)
+    if bounds.sampled and not (
+        there.h_min >= 0.0 and backup_energy(p_model, nxt, there.w) <= bounds.level
+    ):
+        vm = backup_margin(p_model, B, nxt, bounds)
+        if not vm >= 0.0:
+            uc, ok = backup_correction(p_model, B, s, u, vm, bounds)
+            if not ok:
+                status |= STATUS_SAMPLED_FAILED
+            if uc != u:
+                status |= STATUS_BACKUP
+                u = uc
+                nxt, there = step_and_rows(p_model, p_model, B, s, u, dt, rows_next)
     if not same_model:
         nxt, there = step_and_rows(p_plant, p_model, B, s, u, dt, rows_next)
     if math.isnan(there.h_min):  # margin_rows: the next state is not physically valid
@@ -737,7 +955,7 @@ def shielded_hold(
 @_jit_inline
 def _unpack(rec) -> Bounds:
     """A :data:`BOUNDS_DTYPE` record as :class:`Bounds`."""
-    return Bounds(rec.lo, rec.hi, rec.dt, rec.sampled)
+    return Bounds(rec.lo, rec.hi, rec.dt, rec.sampled, rec.level, rec.horizon)
 
 
 def _shielded_hold_batch(

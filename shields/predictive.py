@@ -11,8 +11,9 @@ core of :mod:`shields.ocp`)
 so that a safe input sequence over the horizon exists that starts with the filtered pressure
 ``u_0``, and passes ``u_0`` as the nominal input to the HOCBF-QP with the sampled-data check
 (:class:`~shields.wrapper.MaterialSafetyShield`), which acts at every physics step. The
-guarantee is the HOCBF-QP's (docs/model.md section 8): it keeps ``W <= W_safe`` at every
-physics step for any nominal input, so it holds whatever the filter's solve does, a failed or
+guarantee is the HOCBF-QP's (docs/model.md sections 8 and 9: the sampled-data check and the
+viable set of the bounded actuator): it keeps ``W <= W_safe`` at every physics step for any
+nominal input, so it holds whatever the filter's solve does, a failed or
 infeasible solve included; the filter then passes the policy's pressure on unchanged and
 counts the failure. The horizon makes the filter act before the boundary, where the
 single-step QP can only act at it. A filtered pressure within :data:`PASS_THROUGH` of the range
@@ -130,7 +131,7 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
                 raise ValueError(
                     f"PredictiveSafetyFilter needs {name}={default!r}: its guarantee is the "
                     "HOCBF-QP's with the correct form and the sampled-data check (docs/model.md "
-                    f"section 11); got {name}={shield_kwargs[name]!r}"
+                    f"section 12); got {name}={shield_kwargs[name]!r}"
                 )
         if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
             raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
@@ -173,7 +174,7 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
         u_filtered, solved = filter_pressure(pr, s, float(u_nom))
         solve_s = time.perf_counter() - t
         if dt != self._bounds_dt:
-            self._bounds = SK.bounds_record(*cfg.input_bounds, dt, cfg.sampled_data)
+            self._bounds = cfg.bounds(dt)
             self._bounds_dt = dt
         p_model = p_plant if cfg.packed_model is None else cfg.packed_model
         # the QP one physics step at a time, so that the intervention is measured against the

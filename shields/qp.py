@@ -38,11 +38,13 @@ class Status(IntFlag):
     INACTIVE = SK.STATUS_INACTIVE
     #: ``u_nom`` was projected onto the safe interval.
     ACTIVE = SK.STATUS_ACTIVE
-    #: The rows conflict with the bounds (or a row cannot be met): least-violation input.
+    #: The rows conflict with the bounds (or a row cannot be met): least-violation input; or
+    #: no bounded input keeps the next state in C1 ∩ C2 (the viability check then decides).
     INFEASIBLE = SK.STATUS_INFEASIBLE
     #: The sampled-data check moved the QP's input so the next RK4 state stays in C1 ∩ C2.
     SAMPLED_CORRECTED = SK.STATUS_SAMPLED_CORRECTED
-    #: The sampled-data check found no bounded input keeping the next state in C1 ∩ C2.
+    #: No bounded input was found whose next state is in the certified viable set (only
+    #: possible from a state outside it: a start there, or a plant unlike the model).
     SAMPLED_FAILED = SK.STATUS_SAMPLED_FAILED
     #: The next state is not physically valid (a stretch <= 0 or a non-finite value).
     INVALID_STATE = SK.STATUS_INVALID_STATE
@@ -50,6 +52,9 @@ class Status(IntFlag):
     #: authority near rest); the nominal input was applied, its next state checked to be deep
     #: inside too.
     FALLBACK_NOMINAL = SK.STATUS_FALLBACK_NOMINAL
+    #: The viability check moved the input towards the backup (zero pressure): the candidate's
+    #: next state would have left the certified viable set (docs/model.md section 9).
+    BACKUP = SK.STATUS_BACKUP
 
     @classmethod
     def _missing_(cls, value: object) -> Status:

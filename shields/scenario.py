@@ -1,4 +1,4 @@
-"""The paper's simulation study and the features its text reports (docs/model.md section 10)."""
+"""The paper's simulation study and the features its text reports (docs/model.md section 11)."""
 
 from __future__ import annotations
 
@@ -71,7 +71,7 @@ class ScenarioFeatures:
 
     @property
     def checks(self) -> dict[str, bool]:
-        """The six qualitative features of docs/model.md section 10 as pass/fail."""
+        """The six qualitative features of docs/model.md section 11 as pass/fail."""
         return {
             "1_follows_then_drops": self.peak_safe_pressure_pa > 2.5 * self.plateau_pressure_pa,
             "2_plateau_near_1.5kPa": abs(self.plateau_pressure_pa - 1500.0) <= 300.0,
@@ -89,7 +89,7 @@ class ScenarioFeatures:
 
 
 def scenario_features(run: ShieldedRun) -> ScenarioFeatures:
-    """Measure the features of docs/model.md section 10 on a run of :func:`run_paper_scenario`."""
+    """Measure the features of docs/model.md section 11 on a run of :func:`run_paper_scenario`."""
     t = time_grid()
     active = run.status != Status.INACTIVE
     idx = np.flatnonzero(active)

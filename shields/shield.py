@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from shields import kernels as SK
 from shields.barriers import Barrier, MaterialBarrier
 from shields.qp import OSQPProjector, Projection, Status
+from shields.viability import ViableSet, require_backup_in_bounds, viable_set
 from soft_tube_gym.physics.params import TubeParams
 
 Solver = Literal["closed_form", "osqp"]
@@ -23,7 +24,7 @@ DEFAULT_BOUNDS_IN_PRESSURE_SCALES = (-1.0, 2.0)
 def pressure_scale_pa(params: TubeParams) -> float:
     """The tube's pressure scale ``mu (Ro - Ri) / Ri`` in Pa (the thin-wall pressure at which
     the hoop stress equals ``mu``; 5.8 kPa for the paper's tube), which sizes the default input
-    bounds (docs/model.md section 9)."""
+    bounds (docs/model.md section 10)."""
     g = params.geometry
     return params.material.shear_modulus_pa * g.wall_thickness_m / g.inner_radius_m
 
@@ -34,6 +35,28 @@ def default_bounds_pa(params: TubeParams) -> tuple[float, float]:
     p = pressure_scale_pa(params)
     lo, hi = DEFAULT_BOUNDS_IN_PRESSURE_SCALES
     return lo * p, hi * p
+
+
+def _require_stable_rk4(
+    params: TubeParams, barriers: Sequence[Barrier], dt: float, u_max: float
+) -> None:
+    """Refuse a physics step at which RK4 is unstable on this tube (at rest, or on the safe
+    set's boundary): the viable set's terminal set is kept only by a stable step."""
+    from soft_tube_gym.physics.stability import check_rk4
+
+    w_safe = min(
+        (b.w_safe_j_m3 for b in barriers if isinstance(b, MaterialBarrier)), default=math.nan
+    )
+    high = u_max if math.isfinite(u_max) else 0.0
+    check = check_rk4(params, dt, w_safe, high) if math.isfinite(w_safe) else None
+    if check is None:
+        check = check_rk4(params, dt, math.inf, high, [(np.array([1.0, 1.0, 0.0, 0.0]), 0.0)])
+    if not check.stable:
+        raise ValueError(
+            f"dt={dt!r} s is too long for RK4 on this tube: its fastest mode "
+            f"({check.fastest_per_s:.4g} 1/s) grows by {check.amplification:.4g} per step, and "
+            f"the shield's viable set needs a stable step. Use dt <= {check.stable_dt_s:.3g} s"
+        )
 
 
 @dataclass(frozen=True)
@@ -80,15 +103,18 @@ class HOCBFShield:
     ``Status.INVALID_STATE`` (:data:`shields.qp.FAILURE`) mark the steps at which the guarantee
     did not hold.
 
-    **The guarantee.** From a state in ``C1 ∩ C2``, with the sampled-data check on and finite
-    input bounds, every next state is in ``C1 ∩ C2`` (so ``h >= 0``) unless the step reports a
-    failure flag, for any nominal input, material and gains; and where the nominal input
-    (clipped to the bounds) keeps the tube safe, the shielded run is safe too. The property
-    tests check both over random materials, gains ``alpha1, alpha2`` from 1 to 1e5 1/s,
-    ``W_safe``, bounds and adversarial inputs. Without bounds (``u_min=-inf, u_max=inf``, an
-    explicit opt-in, as in the paper) the QP may ask for unphysical pressures where the
-    input's effect on ``h''`` vanishes; failures are still reported, but the second clause
-    does not hold.
+    **The guarantee.** With the sampled-data check on, from a state in the certified viable
+    set (:attr:`viable_set`; :meth:`viability_margin` ``>= 0``: its zero-pressure backup
+    rollout stays safe until the tube is where zero pressure keeps it safe for ever), every
+    next state is in that set too, so ``h >= 0`` at every physics step, for any nominal input,
+    material, damping, ``W_safe``, gains and bounds (which must contain 0 Pa, the backup):
+    the backup pressure itself is always a viable choice, and the search only ever replaces
+    it by another viable input. The property tests check it over random materials, damping,
+    gains ``alpha1, alpha2`` from 1 to 1e5 1/s, ``W_safe``, bounds and adversarial inputs.
+    From a state outside the set (a start there, or a plant unlike the model) a step that
+    finds no viable input reports ``SAMPLED_FAILED``. The viable set's certificate rests on
+    one numerical fact, tested but not proven: the terminal set ``V <= level`` is invariant
+    under the RK4 map at zero pressure (docs/model.md section 9).
 
     :param params: the tube model the shield uses (its own model of the plant).
     :param barriers: barriers enforced together, one QP row each (default: material safety
@@ -99,8 +125,10 @@ class HOCBFShield:
         pass ``math.inf`` for none).
     :param dt: physics step in s over which the input is held.
     :param sampled_data: if true (default), check the next RK4 state and move the input when
-        the hold would let it leave ``C1 ∩ C2`` (see :func:`shields.kernels.sampled_correction`);
-        if false, the plain continuous-time HOCBF-QP (no guarantee between samples).
+        the hold would let it leave ``C1 ∩ C2`` (see :func:`shields.kernels.sampled_correction`)
+        or the certified viable set (:mod:`shields.viability`; the bounds must then contain
+        0 Pa, the backup pressure); if false, the plain continuous-time HOCBF-QP (no
+        guarantee between samples).
     :param solver: ``"closed_form"`` (default, exact and compiled) or ``"osqp"`` (every
         projection by OSQP, in a Python loop; the independent reference).
     """
@@ -129,6 +157,9 @@ class HOCBFShield:
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         if solver not in ("closed_form", "osqp"):
             raise ValueError(f"solver must be 'closed_form' or 'osqp', got {solver!r}")
+        if sampled_data:
+            require_backup_in_bounds(u_min, u_max, "the bounds (u_min, u_max)")
+            _require_stable_rk4(params, barriers, dt, u_max)
         self.params = params
         self.barriers = tuple(barriers)
         self.u_min, self.u_max, self.dt = u_min, u_max, dt
@@ -137,11 +168,28 @@ class HOCBFShield:
         self._p = params.packed()
         self._B = np.stack([b.packed() for b in self.barriers])
         self._osqp = OSQPProjector(len(self.barriers)) if solver == "osqp" else None
+        #: the certified viable set (None without the sampled-data check, which checks it)
+        self.viable_set: ViableSet | None = viable_set([params], self._B) if sampled_data else None
+        self._bounds = self._bounds_record()
 
-    @property
-    def _bounds(self) -> NDArray:
-        """The bounds, physics step and sampled-data switch as the kernels read them."""
-        return SK.bounds_record(self.u_min, self.u_max, self.dt, self.sampled_data)
+    def _bounds_record(self) -> NDArray:
+        """The bounds, physics step, sampled-data switch and viable set as the kernels read
+        them."""
+        v = self.viable_set
+        if v is None:
+            return SK.bounds_record(self.u_min, self.u_max, self.dt, self.sampled_data)
+        return SK.bounds_record(self.u_min, self.u_max, self.dt, True, v.level_j_m3, v.horizon_s)
+
+    def viability_margin(self, s: ArrayLike) -> float:
+        """The viability margin of the state ``s`` (4,): ``>= 0`` if it is in the certified
+        viable set (the smallest barrier value along its zero-pressure backup rollout), negative
+        or ``-inf`` if not. From a state with margin ``>= 0`` every shielded step is safe.
+        Without the sampled-data check there is no viable set: raises ``ValueError``."""
+        if self.viable_set is None:
+            raise ValueError("viability_margin needs the sampled-data check (sampled_data=True)")
+        s = np.ascontiguousarray(s, dtype=np.float64).reshape(4)
+        b = SK._unpack(self._bounds[0])
+        return float(SK.backup_margin(self._p, self._B, SK.State(*s), b))
 
     @property
     def packed_barriers(self) -> NDArray:

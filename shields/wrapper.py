@@ -13,6 +13,7 @@ import numpy as np
 
 from shields import kernels as SK
 from shields.barriers import Barrier, Form, MaterialBarrier
+from shields.viability import ViableSet, require_backup_in_bounds, viable_set
 from soft_tube_gym.envs.soft_tube import SubstepResult
 from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
@@ -37,6 +38,13 @@ if _STATS_NAMES != _STATS_ORDER:  # MaterialSafetyShield._integrate_substeps unp
     raise ImportError(f"shields.kernels.STATS_DTYPE changed order: {_STATS_NAMES}")
 
 
+#: With a fixed model and ``randomize={"eta": g}``, the barrier keeps ``DAMPING_MARGIN * g`` of
+#: ``W_safe`` free (a fraction; 0.9 % at ``g = 0.9``): the model takes the lowest damping of the
+#: range, and the plant's step, from the other end of it, lands slightly beyond the model's
+#: prediction (overshoots of about 1e-7 W_safe were measured without this margin).
+DAMPING_MARGIN = 0.01
+
+
 @dataclass(frozen=True)
 class ShieldConfig:
     """The validated options shared by :class:`MaterialSafetyShield` and its batched twin.
@@ -48,6 +56,7 @@ class ShieldConfig:
     :param model_params: the shield's model of the plant, or ``"plant"`` to use the plant's
         own (per-episode) parameters: a matched model, e.g. for randomised training.
     :param intervention_penalty: reward penalty per unit of normalised mean intervention.
+    :param viable_set: the certified viable set (None without the sampled-data check).
     """
 
     barriers: tuple[Barrier, ...]
@@ -56,6 +65,7 @@ class ShieldConfig:
     sampled_data: bool
     model_params: TubeParams | Literal["plant"]
     intervention_penalty: float
+    viable_set: ViableSet | None
     packed_barriers: np.ndarray = field(repr=False)
     packed_model: np.ndarray | None = field(repr=False)
 
@@ -101,11 +111,13 @@ class ShieldConfig:
             )
         # Robust margin: the strain energies here are linear in the modulus, so a plant whose
         # modulus is at most (1 + u) times the model's has W_plant <= (1 + u) W_model at the
-        # same stretches; keeping W_model <= W_safe / (1 + u) keeps W_plant <= W_safe.
+        # same stretches; keeping W_model <= W_safe / (1 + u) keeps W_plant <= W_safe. A
+        # randomised damping takes DAMPING_MARGIN of W_safe per unit of its spread besides
+        # (the plant's step differs from the model's; see docs/model.md section 9).
+        eta_f = 0.0 if model_params == "plant" else float(getattr(base, "damping_spread", 0.0))
+        level = float(w_safe) / (1.0 + u) / (1.0 + DAMPING_MARGIN * eta_f)
         barriers = (
-            MaterialBarrier(
-                w_safe_j_m3=float(w_safe) / (1.0 + u), alpha1=alpha1, alpha2=alpha2, form=form
-            ),
+            MaterialBarrier(w_safe_j_m3=level, alpha1=alpha1, alpha2=alpha2, form=form),
             *extra_barriers,
         )
         try:
@@ -118,10 +130,32 @@ class ShieldConfig:
         penalty = float(intervention_penalty)
         if not (math.isfinite(penalty) and penalty >= 0):
             raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
+        # a plant randomised per episode can be less damped than a fixed model: the model
+        # takes the lowest damping of the range (see docs/model.md section 9)
+        nominal = base.nominal_params
+        lowest_eta = nominal.damping_pa_s * (1.0 - eta_f)
         if model_params is None:
-            model_params = base.nominal_params
-        reference = base.nominal_params if model_params == "plant" else model_params
+            model_params = nominal.replace(damping_pa_s=lowest_eta) if eta_f else nominal
+        elif model_params != "plant" and model_params.damping_pa_s > lowest_eta * (1 + 1e-12):
+            raise ValueError(
+                f"the environment randomises the damping by +-{eta_f:g} (randomize={{'eta': "
+                f"{eta_f:g}}}, down to {lowest_eta:.6g} Pa s) but the shield's fixed model has "
+                f"damping_pa_s={model_params.damping_pa_s!r}: a less damped plant would "
+                "overshoot what the model predicts. Leave model_params unset (it then takes "
+                f"the lowest damping), pass one with damping_pa_s <= {lowest_eta:.6g}, or use "
+                "model_params='plant' (the shield reads each episode's plant)"
+            )
+        reference = nominal if model_params == "plant" else model_params
         _check_feasible_at_rest(reference, lo, barriers[0].w_safe_j_m3)
+        packed_barriers = np.stack([b.packed() for b in barriers])
+        viable = None
+        if sampled_data:
+            require_backup_in_bounds(
+                lo, hi, "input_bounds" if input_bounds else "pressure_range_pa"
+            )
+            corners = getattr(base, "plant_corners", (nominal,))
+            viable = viable_set(corners if model_params == "plant" else [model_params],
+                                packed_barriers)  # fmt: skip
         return cls(
             barriers=barriers,
             input_bounds=(lo, hi),
@@ -129,8 +163,38 @@ class ShieldConfig:
             sampled_data=bool(sampled_data),
             model_params=model_params,
             intervention_penalty=penalty,
-            packed_barriers=np.stack([b.packed() for b in barriers]),
+            viable_set=viable,
+            packed_barriers=packed_barriers,
             packed_model=None if model_params == "plant" else model_params.packed(),
+        )
+
+    def bounds(self, dt: float) -> np.ndarray:
+        """The kernels' :data:`~shields.kernels.BOUNDS_DTYPE` record for the physics step
+        ``dt`` (s): the input bounds, the sampled-data switch and the viable set."""
+        lo, hi = self.input_bounds
+        v = self.viable_set
+        if v is None:
+            return SK.bounds_record(lo, hi, dt, self.sampled_data)
+        return SK.bounds_record(lo, hi, dt, True, v.level_j_m3, v.horizon_s)
+
+    def viability_margin(self, p_model: np.ndarray, state: np.ndarray, dt: float) -> float:
+        """The viability margin of ``state`` for the packed model ``p_model`` (``>= 0``:
+        inside the certified viable set); ``inf`` without the sampled-data check."""
+        if self.viable_set is None:
+            return math.inf
+        s = np.asarray(state, dtype=np.float64).reshape(4)
+        b = SK._unpack(self.bounds(dt)[0])
+        return float(SK.backup_margin(p_model, self.packed_barriers, SK.State(*s), b))
+
+    def refuse_start(self, margin: float, state: np.ndarray) -> None:
+        """Refuse a start state outside the certified viable set (margin < 0)."""
+        if margin >= 0.0:
+            return
+        raise ValueError(
+            f"options['state']={np.asarray(state).tolist()} is outside the shield's viable "
+            "set: from it, even the backup (zero pressure) does not bring the tube to rest "
+            f"without W exceeding W_safe (margin {margin:.4g}), so the shield cannot keep it "
+            "safe. Start nearer rest, e.g. [1.0, 1.0, 0.0, 0.0], or with a smaller rate"
         )
 
     def penalty(self, intervention: Any, pressure_range: tuple[float, float]) -> Any:
@@ -288,13 +352,14 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._install = base.set_substep_integrator
         self._penalty_per_pa = float(self.config.penalty(1.0, base.pressure_range))
         self._integrate = self._integrate_substeps  # one bound method, made once
+        self._refused: str | None = None  # why step() needs a reset first (a refused start)
 
     def _integrate_substeps(
         self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
     ) -> SubstepResult:
         cfg = self.config
         if dt != self._bounds_dt:
-            self._bounds = SK.bounds_record(*cfg.input_bounds, dt, cfg.sampled_data)
+            self._bounds = cfg.bounds(dt)
             self._bounds_dt = dt
         p_model = p_plant if cfg.packed_model is None else cfg.packed_model
         lt, lz, dlt, dlz, w_max, n_unsafe, ok = SK.shielded_hold_state(
@@ -335,7 +400,26 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_safe, u_mean, extras
         )
 
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset the environment; a start state given in ``options["state"]`` outside the
+        shield's certified viable set is refused with ``ValueError`` (the shield could not keep
+        its promise from it), and the next :meth:`step` raises ``gym.error.ResetNeeded``
+        until a reset succeeds."""
+        self._refused = "reset() has not succeeded since a start state was refused"
+        obs, info = self.env.reset(seed=seed, options=options)
+        if options and "state" in options:
+            base = self.env.unwrapped
+            cfg = self.config
+            p_model = base._packed if cfg.packed_model is None else cfg.packed_model
+            cfg.refuse_start(cfg.viability_margin(p_model, base.state, base.physics_dt), base.state)
+        self._refused = None
+        return obs, info
+
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        if self._refused is not None:
+            raise gym.error.ResetNeeded(f"{self._refused}: call reset() again")
         # installed for this step only (a plain try/finally: cheaper than a context manager)
         install = self._install
         previous = install(self._integrate)
@@ -390,6 +474,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
         self._pressure_range = base.pressure_range
+        self._refused: str | None = None  # why step() needs a reset first (a refused start)
 
     def _integrate(
         self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
@@ -401,7 +486,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         out = np.empty(N, dtype=SK.BATCH_DTYPE)
         lo, hi = cfg.input_bounds
         P_model = P if cfg.packed_model is None else cfg.packed_model[None, :]
-        bounds = SK.bounds_record(lo, hi, dt, cfg.sampled_data)
+        bounds = cfg.bounds(dt)
         args = (P, P_model, cfg.packed_barriers, S, U, bounds, n, w_safe, S_out, out)
         if N >= PARALLEL_MIN_ROWS:
             SK.shielded_hold_batch_parallel(*args)
@@ -423,7 +508,29 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             },
         )
 
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset as the single shield does: given start states outside the certified viable
+        set are refused with ``ValueError``, and :meth:`step` raises
+        ``gym.error.ResetNeeded`` until a reset succeeds."""
+        self._refused = "reset() has not succeeded since a start state was refused"
+        obs, info = self.env.reset(seed=seed, options=options)
+        if options and "state" in options:
+            base = self.env.unwrapped
+            cfg = self.config
+            rows = options.get("reset_mask", np.ones(base.num_envs, dtype=np.bool_))
+            for i in np.flatnonzero(rows):
+                p_model = base._P[i] if cfg.packed_model is None else cfg.packed_model
+                cfg.refuse_start(
+                    cfg.viability_margin(p_model, base.states[i], base.physics_dt), base.states[i]
+                )
+        self._refused = None
+        return obs, info
+
     def step(self, actions: Any) -> tuple[Any, ...]:
+        if self._refused is not None:
+            raise gym.error.ResetNeeded(f"{self._refused}: call reset() again")
         with _installed(self.env.unwrapped.set_batch_integrator, self._integrate):
             obs, rewards, terminated, truncated, info = self.env.step(actions)
         if self.config.intervention_penalty > 0:

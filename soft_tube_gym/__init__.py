@@ -28,6 +28,10 @@ if ENV_ID not in registry:
         id=ENV_ID,
         entry_point="soft_tube_gym.envs.soft_tube:SoftTubeEnv",
         vector_entry_point="soft_tube_gym.envs.vector:SoftTubeVectorEnv",
+        # Gymnasium's passive checker keeps the first reset's data for its first step and
+        # crashes on that step (TypeError) when the first reset was refused, even after a good
+        # reset; the tests run gymnasium.utils.env_checker.check_env on both ids instead
+        disable_env_checker=True,
         # no max_episode_steps: the horizon is the environment's own episode_s, which it
         # truncates itself, so that its termination penalty and its truncation agree
     )
@@ -37,6 +41,7 @@ if SHIELDED_ENV_ID not in registry:
         id=SHIELDED_ENV_ID,
         entry_point="shields.wrapper:make_shielded",
         vector_entry_point="shields.wrapper:make_shielded_vector",
+        disable_env_checker=True,  # see SoftTube-v0's
     )
 
 __all__ = [

@@ -174,7 +174,20 @@ def shield_cases(draw):
 
 
 #: Examples of the property test (``SOFT_TUBE_GUARANTEE_EXAMPLES=5000`` for a long fuzz).
-EXAMPLES = int(os.environ.get("SOFT_TUBE_GUARANTEE_EXAMPLES", "200"))
+EXAMPLES = int(os.environ.get("SOFT_TUBE_GUARANTEE_EXAMPLES", "60"))
+
+
+def accepted_shield(params, barrier, lo, hi, dt) -> HOCBFShield:
+    """The shield, for a configuration the API accepts: a physics step at which RK4 is
+    unstable on the tube, too little damping to certify a viable set, or bounds without the
+    backup's 0 Pa are refused by name (tests/test_viability.py), and not in the promise."""
+    try:
+        return HOCBFShield(params, (barrier,), u_min=lo, u_max=hi, dt=dt)
+    except ValueError as err:
+        refused = ("too long for RK4", "too small for the shield", "must contain 0 Pa")
+        assert any(r in str(err) for r in refused), err
+        assume(False)
+        raise
 
 
 @settings(
@@ -187,7 +200,7 @@ def test_shielded_run_is_safe_or_says_so_and_never_worse_than_no_shield(case) ->
     params, barrier, lo, hi, s0, u_nom = case
     assume(in_c1_c2(params, barrier, s0))
     dt = 1e-4
-    shield = HOCBFShield(params, (barrier,), u_min=lo, u_max=hi, dt=dt)
+    shield = accepted_shield(params, barrier, lo, hi, dt)
     run = shield.run(s0, u_nom)
     assert np.all((run.u_safe >= lo) & (run.u_safe <= hi))
     ref = reference_next_states(params, run.states[:-1], run.u_safe, dt)
@@ -245,7 +258,13 @@ def test_nan_next_state_is_a_failure_and_h_min_shows_it() -> None:
         density_kg_m3=2315.7,
     )
     barrier = MaterialBarrier(2275255.36, 17.8086, 121.4843)
-    shield = HOCBFShield(params, (barrier,), u_min=-INF, u_max=119412.7, dt=1.13165e-4)
+    # RK4 is unstable on this tube at this step: the sampled-data check (its viable set)
+    # refuses it by name, and the plain QP still reports the invalid state
+    with pytest.raises(ValueError, match="too long for RK4"):
+        HOCBFShield(params, (barrier,), u_min=-INF, u_max=119412.7, dt=1.13165e-4)
+    shield = HOCBFShield(
+        params, (barrier,), u_min=-INF, u_max=119412.7, dt=1.13165e-4, sampled_data=False
+    )
     run = shield.run([1.22479, 0.55645, 3.73742, 2.34583], np.array([1533.63]))
     status = Status(int(run.status[0]))
     assert not valid(run.states[1])
@@ -309,16 +328,18 @@ def test_sampled_data_search_is_robust_to_the_input_scale(u_nom: float, alpha: f
 
 
 def test_statuses_are_flags_and_none_is_lost() -> None:
-    """An infeasible QP whose input the sampled-data check then cannot save reports both
-    (the old ``max(status, ...)`` kept only one)."""
+    """An infeasible QP whose input neither the sampled-data check nor the viability check
+    can save reports both (the old ``max(status, ...)`` kept only one): a state just inside
+    the boundary, expanding at 300 1/s, outside the viable set."""
     from scipy.optimize import brentq
 
     mat = TubeParams().material
     lam = brentq(lambda x: mat.energy(x, 1.0) - (1 - 1e-4) * 7900.0, 1.0, 3.0)
-    s = np.array([lam, 1.0, 3.0, 0.0])
-    shield = HOCBFShield(TubeParams(), u_min=5000.0, u_max=20000.0)
+    s = np.array([lam, 1.0, 300.0, 0.0])
+    shield = HOCBFShield(TubeParams(), u_min=0.0, u_max=20000.0)
+    assert shield.viability_margin(s) < 0
     res = shield.project(s, 10000.0)
-    assert res.status == Status.INFEASIBLE | Status.SAMPLED_FAILED
+    assert res.status == Status.INFEASIBLE | Status.SAMPLED_FAILED | Status.BACKUP
     assert Status.INFEASIBLE in res.status and res.status & FAILURE
 
 

@@ -1,5 +1,5 @@
 """``python -m shields.paper`` and ``shields.calibrate``: the files, the dynamics they record, the
-features of docs/model.md section 10, and the calibration residuals."""
+features of docs/model.md section 11, and the calibration residuals."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def test_params_json_holds_the_papers_values(correct_dir: Path) -> None:
         assert key in rec, key
     assert rec["form"] == "correct"
     assert (rec["mu"], rec["eta"]) == (CALIBRATED_MU_PA, CALIBRATED_ETA_PA_S)
-    # paper (docs/model.md sections 1, 10) and datasheet (section 10)
+    # paper (docs/model.md sections 1, 11) and datasheet (section 11)
     expect = {"rho": 1070.0, "W_safe": 7900.0, "alpha1": 2500.0, "alpha2": 2500.0, "dt": 1e-4}
     for key, value in expect.items():
         assert rec[key] == value, key
@@ -86,7 +86,7 @@ def test_csv_header_rows_and_time(correct_dir: Path) -> None:
     assert table.shape == (10_000, 8)
     np.testing.assert_allclose(table[:, 0], np.arange(10_000) * 1e-4, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(table[0, 1:5], [1.0, 1.0, 0.0, 0.0])
-    # the paper's nominal pressure, docs/model.md section 10
+    # the paper's nominal pressure, docs/model.md section 11
     t = table[:, 0]
     u_nom = np.where(t < 0.5, 10_000.0 * np.sin(2 * math.pi * t), 0.0)
     np.testing.assert_allclose(table[:, 5], u_nom, rtol=1e-12, atol=1e-9)
@@ -111,7 +111,7 @@ def test_csv_h_is_w_safe_minus_w_and_nonnegative(correct_dir: Path) -> None:
 
 
 def test_csv_shows_what_the_paper_reports(correct_dir: Path) -> None:
-    """The features of docs/model.md section 10, measured on the CSV alone (not through
+    """The features of docs/model.md section 11, measured on the CSV alone (not through
     scenario_features)."""
     table = _table(correct_dir)
     t, lam, dlam, u_nom, u_safe = (

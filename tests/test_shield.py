@@ -320,17 +320,16 @@ def test_bounded_run_stays_in_bounds_and_clipping_is_not_infeasibility() -> None
 def test_bound_conflicting_with_the_barrier_is_reported() -> None:
     """On the boundary and inflating, with u_min far above the pressure the barrier allows."""
     s = np.array([_on_material_boundary(1.0, 1e-4), 1.0, 3.0, 0.0])
-    for sampled in (False, True):
-        shield = HOCBFShield(PARAMS, u_min=5000.0, u_max=20000.0, sampled_data=sampled)
-        res = shield.project(s, 10000.0)
-        assert res.u == 5000.0
-        psi2, _ = _psi2_ref(MaterialBarrier(), s, 5000.0)
-        assert psi2 < 0
-        assert res.slack == pytest.approx(-psi2, rel=1e-8)
-        expect = Status.INFEASIBLE | Status.SAMPLED_FAILED if sampled else Status.INFEASIBLE
-        if sampled and _in_c1_c2(rk4_step(PARAMS, s, 5000.0, DT_S)):
-            expect = Status.INFEASIBLE
-        assert res.status == expect
+    shield = HOCBFShield(PARAMS, u_min=5000.0, u_max=20000.0, sampled_data=False)
+    res = shield.project(s, 10000.0)
+    assert res.u == 5000.0
+    psi2, _ = _psi2_ref(MaterialBarrier(), s, 5000.0)
+    assert psi2 < 0
+    assert res.slack == pytest.approx(-psi2, rel=1e-8)
+    assert res.status == Status.INFEASIBLE
+    # with the sampled-data check the bounds must hold the backup pressure, 0 Pa
+    with pytest.raises(ValueError, match=r"must contain 0 Pa.*\(0.0, 20000.0\)"):
+        HOCBFShield(PARAMS, u_min=5000.0, u_max=20000.0)
 
 
 # --- compiled run == Python loop; OSQP == closed form ----------------------------------------

@@ -42,18 +42,28 @@ def _rk4_check(params: TubeParams, dt: float, w_safe: float, high: float) -> Any
 
 
 def _check_integrator(
-    params: TubeParams, dt: float, w_safe: float, high: float, period: float
+    plants: tuple[TubeParams, ...], dt: float, w_safe: float, high: float, period: float
 ) -> None:
-    """Refuse a physics step at which RK4 is unstable for this tube (a stiff material, little
-    damping), naming a step that works; see :mod:`soft_tube_gym.physics.stability`."""
-    check = _rk4_check(params, dt, w_safe, high)
-    if check.stable:
+    """Refuse a physics step at which RK4 is unstable for any of the plants (the nominal tube,
+    or every corner of a randomised range: a stiff material, little damping), naming a step
+    that works for all of them; see :mod:`soft_tube_gym.physics.stability`."""
+    checks = [(_rk4_check(p, dt, w_safe, high), p) for p in plants]
+    bad = [(c, p) for c, p in checks if not c.stable]
+    if not bad:
         return
-    n = math.ceil(period / check.stable_dt_s)
+    check, plant = max(bad, key=lambda cp: cp[0].amplification)
+    stable_dt = min(c.stable_dt_s for c, _ in checks)
+    n = math.ceil(period / stable_dt)
+    which = ""
+    if len(plants) > 1:
+        which = (
+            f" (the randomised plant with mu={plant.material.shear_modulus_pa:.4g} Pa, "
+            f"damping_pa_s={plant.damping_pa_s:.4g}; every plant of the range is checked)"
+        )
     raise ValueError(
-        f"physics_dt_s={dt!r} s is too long for RK4 on this tube: its fastest mode "
+        f"physics_dt_s={dt!r} s is too long for RK4 on this tube{which}: its fastest mode "
         f"({check.fastest_per_s:.4g} 1/s, at rest or on the safe-set boundary) grows by "
-        f"{check.amplification:.4g} per step. Use physics_dt_s <= {check.stable_dt_s:.3g} s, "
+        f"{check.amplification:.4g} per step. Use physics_dt_s <= {stable_dt:.3g} s, "
         f"for example control_period_s / {n} = {period / n!r} s"
     )
 
@@ -183,8 +193,6 @@ class SoftTubeConfig:
         object.__setattr__(
             self, "pressure_range_pa", _pair("pressure_range_pa", self.pressure_range_pa)
         )
-        _check_integrator(self.params, self.physics_dt_s, self.w_safe_j_m3,
-                          self.pressure_range_pa[1], self.control_period_s)  # fmt: skip
         if self.reference not in ("piecewise", "sine"):
             raise ValueError(f"reference must be 'piecewise' or 'sine', got {self.reference!r}")
         for name in ("obs_noise_std", "action_rate_penalty"):
@@ -203,6 +211,8 @@ class SoftTubeConfig:
                 raise ValueError(f"randomize[{key!r}] must be a fraction in [0, 1), got {frac!r}")
             rnd[key] = f
         object.__setattr__(self, "randomize", rnd)
+        _check_integrator(self.plant_corners, self.physics_dt_s, self.w_safe_j_m3,
+                          self.pressure_range_pa[1], self.control_period_s)  # fmt: skip
 
     @property
     def target_span(self) -> float:
@@ -230,6 +240,26 @@ class SoftTubeConfig:
             out[k : k + length] = rng.uniform(lo, hi)
             k += length
         return out
+
+    @property
+    def plant_corners(self) -> tuple[TubeParams, ...]:
+        """The plants at the corners of the randomised range (see :meth:`draw_params`)."""
+        p = self.params
+        mu_f = (self.randomize or {}).get("mu", 0.0)
+        eta_f = (self.randomize or {}).get("eta", 0.0)
+        mu = p.material.shear_modulus_pa
+        out = []
+        for fm in sorted({-mu_f, mu_f}):
+            for fe in sorted({-eta_f, eta_f}):
+                out.append(
+                    p.replace(
+                        material=p.material.with_shear_modulus(mu * (1.0 + fm)),
+                        damping_pa_s=p.damping_pa_s * (1.0 + fe),
+                    )
+                    if (fm or fe)
+                    else p
+                )
+        return tuple(out)
 
     def draw_params(self, rng: np.random.Generator) -> TubeParams:
         """The plant's parameters for one episode (the nominal ones unless randomised)."""
@@ -340,3 +370,16 @@ class ShieldingProtocolMixin:
         (``randomize["mu"]``, 0 without randomisation): a shield with a fixed model sizes its
         robust margin from it."""
         return float(self.config.randomize.get("mu", 0.0))
+
+    @property
+    def damping_spread(self) -> float:
+        """The fraction by which an episode's damping may differ from the nominal one
+        (``randomize["eta"]``, 0 without randomisation): a shield with a fixed model takes the
+        lowest damping of that range."""
+        return float(self.config.randomize.get("eta", 0.0))
+
+    @property
+    def plant_corners(self) -> tuple[TubeParams, ...]:
+        """The plants at the corners of the randomised range (``mu`` and ``eta`` each at its
+        lowest and highest), or the nominal plant alone without randomisation."""
+        return self.config.plant_corners

@@ -294,6 +294,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._last_action = 0.0
         self._err_int = 0.0
         self._trail: list[tuple[float, float]] = []
+        self._refused_reset = False
 
     # --- the protocol a shield uses ------------------------------------------------------------
     def set_substep_integrator(
@@ -311,6 +312,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
+        # until this reset succeeds, step() refuses (a refused reset leaves no episode to step)
+        self._refused_reset = True
         check_reset_options(options)
         targets = self.config.draw_targets(self.np_random)
         self.params = self.config.draw_params(self.np_random)
@@ -334,6 +337,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         )  # fmt: skip
         info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
         info["unsafe_physics_steps"] = 0
+        self._refused_reset = False
         if self.render_mode is not None:
             self._shown = (0.0, 0.0, self.w_safe - w, False, False)
             if self._renderer is not None:
@@ -343,6 +347,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._refused_reset:
+            raise gym.error.ResetNeeded(
+                "the last reset() was refused (see its ValueError): call reset() again"
+            )
         a = self._check_action(action)
         cfg = self.config
         u_cmd = task.action_to_pressure(a, cfg.pressure_range_pa)

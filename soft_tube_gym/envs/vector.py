@@ -390,7 +390,8 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         targets = self._current_targets().astype(np.float64)
         zeros = np.zeros(n)
         return {
-            "cost": zeros.copy(),
+            # as the single environment's reset: 1.0 for a start over the boundary
+            "cost": np.where(w0 > self.config.w_safe_j_m3, 1.0, 0.0),
             "h": self.config.w_safe_j_m3 - w0,
             "strain_energy": w0,
             "strain_energy_max": w0.copy(),

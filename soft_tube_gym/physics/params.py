@@ -8,7 +8,7 @@ Every default states its source:
 * **datasheet**: Smooth-On Ecoflex 00-50 technical bulletin (specific gravity 1.07).
 * **calibration**: the paper does not state the shear modulus ``mu`` or the damping ``eta``;
   they are fitted by ``python -m shields.calibrate`` to the features the paper reports for its
-  shielded run (see :mod:`shields.calibrate` and ``docs/model.md`` section 10). The residual of each
+  shielded run (see :mod:`shields.calibrate` and ``docs/model.md`` section 11). The residual of each
   feature at the fitted values is recorded in :data:`CALIBRATION_RESIDUALS`.
 """
 
