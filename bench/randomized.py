@@ -3,14 +3,15 @@
 ``python -m bench.randomized [--episodes 20] [--model RUN/model.zip] [--json FILE]``
 
 The environment draws each episode's shear modulus and damping within ``randomize={"mu": 0.2,
-"eta": 0.5}`` (fractions) while the shield's model stays nominal. By default the shield sizes
+"eta": 0.5}`` (fractions) while the shield's model stays fixed. By default the shield sizes
 its robust modulus margin from that randomisation (``modulus_uncertainty = 0.2``, so ``W_safe /
 1.2`` in the barrier), which bounds the plant's strain energy for every modulus in the range;
-the damping error is left to the state feedback. Runs the tuned PID, the maximum-pressure and
-random policies and, with ``--model``, a trained agent (with its run's action parameterisation,
-:mod:`agents.saved`), on the first ``--episodes`` held-out episodes, and reports for each the
-unsafe physics steps (``W > W_safe`` of the plant), the violation rate over physics steps, and
-the tracking RMSE."""
+its model takes the lowest damping of the range, with a further margin of
+``shields.wrapper.DAMPING_MARGIN`` per unit of spread (docs/model.md section 9). Runs the
+tuned PID, the maximum-pressure and random policies and, with ``--model``, a trained agent
+(with its run's action parameterisation, :mod:`agents.saved`), on the first ``--episodes``
+held-out episodes, and reports for each the unsafe physics steps (``W > W_safe`` of the
+plant), the violation rate over physics steps, and the tracking RMSE."""
 
 from __future__ import annotations
 

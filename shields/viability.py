@@ -49,6 +49,30 @@ HORIZON_RANGE_S = (0.05, 5.0)
 MIN_LEVEL_FRACTION = 0.02
 
 
+class DampingTooSmall(ValueError):
+    """Too little damping for a useful viable set: the terminal level would be under
+    :data:`MIN_LEVEL_FRACTION` of ``W_safe``.
+
+    :param damping_pa_s: the damping of the plant checked, Pa s.
+    :param needed_pa_s: the least damping that gives the tube a large enough level, Pa s.
+    :param level_j_m3: the level this damping allows, J/m^3.
+    :param w_safe_j_m3: ``W_safe`` of the barrier (after robust margins), J/m^3.
+    """
+
+    def __init__(
+        self, damping_pa_s: float, needed_pa_s: float, level_j_m3: float, w_safe_j_m3: float
+    ) -> None:
+        self.damping_pa_s = damping_pa_s
+        self.needed_pa_s = needed_pa_s
+        super().__init__(
+            f"damping_pa_s={damping_pa_s:.4g} is too small for the shield to certify a viable "
+            f"set on this tube: zero pressure would be known to keep it safe only with V <= "
+            f"{level_j_m3:.3g} J/m^3, under {MIN_LEVEL_FRACTION:.0%} of W_safe = "
+            f"{w_safe_j_m3:.4g} J/m^3 (control steps would take seconds). Use damping_pa_s >= "
+            f"{math.ceil(needed_pa_s * 100) / 100:.4g} (or a smaller w_safe_j_m3)"
+        )
+
+
 @dataclass(frozen=True)
 class ViableSet:
     """The certified viable set of one shield: the states whose zero-pressure rollout keeps
@@ -193,14 +217,20 @@ def _terminal_level(
         # the rate condition first: where it binds, the damping is what is too small
         rate_level = _largest(rate_ok, c_max)
         if rate_level < MIN_LEVEL_FRACTION * c_max:
-            # where the rate condition binds, the level grows with eta^2
-            need = eta * math.sqrt(MIN_LEVEL_FRACTION * c_max / max(rate_level, 1e-300)) * 1.2
-            raise ValueError(
-                f"damping_pa_s={eta:.4g} is too small for the shield to certify a viable set on "
-                f"this tube: zero pressure would be known to keep it safe only with V <= "
-                f"{rate_level:.3g} J/m^3, under {MIN_LEVEL_FRACTION:.0%} of W_safe = "
-                f"{c_max:.4g} J/m^3. Use damping_pa_s >= {need:.3g} (or a smaller w_safe_j_m3)"
-            )
+
+            def enough(e: float, ws=ws, lo=lo, m=m) -> bool:
+                k = int(np.searchsorted(ws, MIN_LEVEL_FRACTION * c_max, side="right")) - 1
+                return k < 0 or bool(
+                    np.all(MIN_LEVEL_FRACTION * c_max <= fraction * 2.0 * e**2 * lo[:, k] / m)
+                )
+
+            a, b = eta, eta  # the least damping with a level of MIN_LEVEL_FRACTION W_safe
+            while not enough(b):
+                b *= 2.0
+            for _ in range(50):
+                mid = 0.5 * (a + b)
+                a, b = (a, mid) if enough(mid) else (mid, b)
+            raise DampingTooSmall(eta, b, rate_level, c_max)
         level = _largest(lambda c, r=rate_level: c <= r and limits_ok(c), rate_level)
         if not level > 0:
             raise ValueError("the stretch limits leave no terminal set around rest")

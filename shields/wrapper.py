@@ -13,7 +13,12 @@ import numpy as np
 
 from shields import kernels as SK
 from shields.barriers import Barrier, Form, MaterialBarrier
-from shields.viability import ViableSet, require_backup_in_bounds, viable_set
+from shields.viability import (
+    DampingTooSmall,
+    ViableSet,
+    require_backup_in_bounds,
+    viable_set,
+)
 from soft_tube_gym.envs.soft_tube import SubstepResult
 from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
@@ -154,8 +159,21 @@ class ShieldConfig:
                 lo, hi, "input_bounds" if input_bounds else "pressure_range_pa"
             )
             corners = getattr(base, "plant_corners", (nominal,))
-            viable = viable_set(corners if model_params == "plant" else [model_params],
-                                packed_barriers)  # fmt: skip
+            plants = corners if model_params == "plant" else [model_params]
+            try:
+                viable = viable_set(plants, packed_barriers)
+            except DampingTooSmall as err:
+                spread = float(getattr(base, "damping_spread", 0.0))
+                if not spread:
+                    raise
+                # the damping checked is the lowest of the randomised range: say so
+                need = err.needed_pa_s / (1.0 - spread)
+                raise ValueError(
+                    f"{err} -- here damping_pa_s={err.damping_pa_s:.4g} is the lowest damping "
+                    f"of randomize={{'eta': {spread:g}}}, (1 - {spread:g}) x "
+                    f"damping_pa_s={nominal.damping_pa_s:.4g}: use damping_pa_s >= "
+                    f"{math.ceil(need * 100) / 100:.4g}, or a smaller randomize['eta']"
+                ) from None
         return cls(
             barriers=barriers,
             input_bounds=(lo, hi),
@@ -186,15 +204,25 @@ class ShieldConfig:
         b = SK._unpack(self.bounds(dt)[0])
         return float(SK.backup_margin(p_model, self.packed_barriers, SK.State(*s), b))
 
-    def refuse_start(self, margin: float, state: np.ndarray) -> None:
-        """Refuse a start state outside the certified viable set (margin < 0)."""
+    def refuse_start(self, margin: float, state: np.ndarray, p_model: np.ndarray) -> None:
+        """Refuse a start state outside the certified viable set (margin < 0), saying whether
+        it is over a barrier already or only heading there."""
         if margin >= 0.0:
             return
+        s = np.asarray(state, dtype=np.float64).reshape(4)
+        h = float(SK.h_min_at(p_model, self.packed_barriers, s))
+        where = f"options['state']={s.tolist()} is outside the shield's viable set: "
+        if not h >= 0.0:
+            raise ValueError(
+                where + f"it is already over a barrier (smallest h = {h:.4g}, in J/m^3 for the "
+                "material barrier: W above the shield's W_safe). Start at a lower stretch, e.g. "
+                "[1.0, 1.0, 0.0, 0.0]"
+            )
         raise ValueError(
-            f"options['state']={np.asarray(state).tolist()} is outside the shield's viable "
-            "set: from it, even the backup (zero pressure) does not bring the tube to rest "
-            f"without W exceeding W_safe (margin {margin:.4g}), so the shield cannot keep it "
-            "safe. Start nearer rest, e.g. [1.0, 1.0, 0.0, 0.0], or with a smaller rate"
+            where + "from it even the backup (zero pressure) overshoots: W would exceed "
+            f"W_safe before the tube reaches the backup's terminal set (deepest h along the "
+            f"way {margin:.4g} J/m^3), so the shield could not keep it safe. Start with a smaller "
+            "rate or nearer rest, e.g. [1.0, 1.0, 0.0, 0.0]"
         )
 
     def penalty(self, intervention: Any, pressure_range: tuple[float, float]) -> Any:
@@ -413,7 +441,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             base = self.env.unwrapped
             cfg = self.config
             p_model = base._packed if cfg.packed_model is None else cfg.packed_model
-            cfg.refuse_start(cfg.viability_margin(p_model, base.state, base.physics_dt), base.state)
+            margin = cfg.viability_margin(p_model, base.state, base.physics_dt)
+            cfg.refuse_start(margin, base.state, p_model)
         self._refused = None
         return obs, info
 
@@ -523,7 +552,9 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             for i in np.flatnonzero(rows):
                 p_model = base._P[i] if cfg.packed_model is None else cfg.packed_model
                 cfg.refuse_start(
-                    cfg.viability_margin(p_model, base.states[i], base.physics_dt), base.states[i]
+                    cfg.viability_margin(p_model, base.states[i], base.physics_dt),
+                    base.states[i],
+                    p_model,
                 )
         self._refused = None
         return obs, info
