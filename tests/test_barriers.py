@@ -114,8 +114,8 @@ def test_row_matches_derivative_free_reference(
     assume(_valid(params, s))
     correct = make_barrier(kind, "correct", a1, a2, level)
     paper = make_barrier(kind, "paper", a1, a2, level)
-    ev_c = HOCBFShield(params, (correct,)).evaluate(s)
-    ev_p = HOCBFShield(params, (paper,)).evaluate(s)
+    ev_c = HOCBFShield(params, (correct,), sampled_data=False).evaluate(s)
+    ev_p = HOCBFShield(params, (paper,), sampled_data=False).evaluate(s)
     # h, h' and psi1 at the state
     h = float(np.real(h_ref(correct, params, s)))
     hd = h_dot_ref(correct, params, s, u)
@@ -138,7 +138,7 @@ def test_input_coefficient_is_minus_du_of_h_ddot() -> None:
     s = np.array([1.3, 1.05, 0.7, -0.2])
     for params in PARAMS.values():
         for barrier in (MaterialBarrier(), MaxStretchBarrier("lam_t", 1.4)):
-            a = HOCBFShield(params, (barrier,)).evaluate(s).a[0]
+            a = HOCBFShield(params, (barrier,), sampled_data=False).evaluate(s).a[0]
             slope = h_ddot_ref(barrier, params, s, 1000.0) - h_ddot_ref(barrier, params, s, 0.0)
             assert a == pytest.approx(-slope / 1000.0, rel=1e-7)
             assert a > 0  # more pressure inflates: it lowers both barriers here
