@@ -10,6 +10,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import soft_tube_gym  # noqa: F401
 from shields import MaterialSafetyShield, Status, VectorMaterialSafetyShield
+from shields.wrapper import DAMPING_MARGIN
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 from soft_tube_gym.physics import TubeParams, rk4_step
 
@@ -225,7 +226,9 @@ def test_randomised_plant_gets_a_robust_default_shield() -> None:
     kwargs = {"randomize": {"mu": 0.2, "eta": 0.5}}
     env = MaterialSafetyShield(gym.make(ENV_ID, **kwargs))
     assert env.config.modulus_uncertainty == 0.2
-    assert env.barriers[0].w_safe_j_m3 == pytest.approx(7900.0 / 1.2)
+    # W_safe / (1 + u) for the modulus, and DAMPING_MARGIN per unit of the damping spread
+    assert env.barriers[0].w_safe_j_m3 == pytest.approx(7900.0 / 1.2 / (1.0 + DAMPING_MARGIN * 0.5))
+    assert env.barriers[0].w_safe_j_m3 < 7900.0 / 1.2
     cost = 0.0
     for ep in range(10):
         env.reset(seed=ep)
