@@ -126,25 +126,11 @@ def train_config(point: dict[str, Any], base: dict[str, Any], out: Path) -> dict
 
 def warm_up() -> float:
     """Load the compiled kernels a trial runs (or compile them, the first time on a node):
-    the batched and the single environment, each with and without the shield, one step each.
-    Returns the seconds it took."""
-    import gymnasium as gym
+    :func:`shields.warmup.warm_up`, the batched and the single environment, each with and
+    without the shield, one step each. Returns the seconds it took."""
+    from shields.warmup import warm_up as _warm_up
 
-    import soft_tube_gym
-    from shields import MaterialSafetyShield, VectorMaterialSafetyShield
-    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
-
-    t0 = time.perf_counter()
-    for vec in (SoftTubeVectorEnv(num_envs=2), VectorMaterialSafetyShield(SoftTubeVectorEnv(2))):
-        vec.reset(seed=0)
-        vec.step(np.zeros((2, 1), dtype=np.float32))
-    for env in (
-        gym.make(soft_tube_gym.ENV_ID),
-        MaterialSafetyShield(gym.make(soft_tube_gym.ENV_ID)),
-    ):
-        env.reset(seed=0)
-        env.step(np.zeros(1, dtype=np.float32))
-    return time.perf_counter() - t0
+    return _warm_up()["total"]
 
 
 def run_trial(config: dict[str, Any]) -> dict[str, Any]:

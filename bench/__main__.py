@@ -13,6 +13,10 @@ Prints a table and writes one JSON object (medians over repeats, after warm-up):
 * ``ppo_steps_per_s_tube`` / ``ppo_steps_per_s_pendulum``: SB3 PPO training throughput on
   the shielded batched tube and on ``Pendulum-v1`` (SB3 ``DummyVecEnv``), same settings and
   number of environments.
+* ``cold_start_s``: a fresh Python process with an empty numba cache, from the imports through
+  the first step of the bare, the shielded and the batched shielded environment (each its
+  first ``reset`` and ``step`` after construction); the parts as ``cold_start_parts_s``, and
+  ``warm_start_s``, the same in a second process that loads the kernels from that cache.
 * ``render_ms``: one ``rgb_array`` frame of shielded ``SoftTube-v0`` (``env.render()``, over
   a 300-step episode); ``render_full_ms``: the same figure drawn in full each frame (what
   the renderer does without its cached background); ``render_speedup``.
@@ -260,6 +264,51 @@ def bench_render(quick: bool) -> dict[str, float]:
     return out
 
 
+#: Run in a subprocess by :func:`bench_cold`: prints one JSON object of seconds per part.
+_COLD_PROBE = """
+import json, time
+t0 = time.perf_counter()
+import gymnasium as gym
+import numpy as np
+import soft_tube_gym
+from shields import MaterialSafetyShield, VectorMaterialSafetyShield
+from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+out = {"import": time.perf_counter() - t0}
+for name, make in (
+    ("bare", lambda: gym.make(soft_tube_gym.ENV_ID)),
+    ("shielded", lambda: MaterialSafetyShield(gym.make(soft_tube_gym.ENV_ID))),
+    ("batched_shielded", lambda: VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=8))),
+):
+    t = time.perf_counter()
+    env = make()
+    env.reset(seed=0)
+    env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    out[name] = time.perf_counter() - t
+print(json.dumps(out))
+"""
+
+
+def bench_cold(quick: bool) -> dict[str, Any]:
+    """A first run on a fresh machine: numba compiles every kernel the three steps call."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        runs = []
+        for _ in range(2):  # cold, then warm from the cache the first run wrote
+            t = time.perf_counter()
+            done = subprocess.run(
+                [sys.executable, "-c", _COLD_PROBE], env=env, capture_output=True, text=True
+            )
+            wall = time.perf_counter() - t
+            if done.returncode != 0:
+                raise RuntimeError(f"the cold-start probe failed:\n{done.stderr[-2000:]}")
+            runs.append((wall, json.loads(done.stdout.strip().splitlines()[-1])))
+    (cold, parts), (warm, _) = runs
+    return {"cold_start_s": cold, "cold_start_parts_s": parts, "warm_start_s": warm}
+
+
 def machine() -> dict[str, Any]:
     import numba
 
@@ -284,13 +333,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("paper", "env", "vector", "ppo", "render"),
-        default=["paper", "env", "vector", "ppo", "render"],
+        choices=("cold", "paper", "env", "vector", "ppo", "render"),
+        default=["cold", "paper", "env", "vector", "ppo", "render"],
     )
     args = ap.parse_args(argv)
     command = command_line("python -m bench", argv)
     results: dict[str, Any] = {"command": command, "machine": machine(), "quick": args.quick}
     benches = {
+        "cold": bench_cold,
         "paper": bench_paper,
         "env": bench_env,
         "vector": bench_vector,

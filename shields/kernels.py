@@ -40,13 +40,15 @@ column        meaning
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+import sys
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
 
 from soft_tube_gym.physics import kernels as _physics_kernels
 from soft_tube_gym.physics._numba_cache import invalidate_if_stale
+from soft_tube_gym.physics._specialize import specialize
 from soft_tube_gym.physics.kernels import (
     P_AT,
     P_AZ,
@@ -110,6 +112,8 @@ STATS_DTYPE = np.dtype(STATS_FIELDS)
 BATCH_DTYPE = np.dtype(_physics_kernels.HOLD_FIELDS + STATS_FIELDS)
 
 invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._materials.__file__])
+#: the kernel modules this one calls (see :func:`chain`)
+KERNEL_DEPENDS = (_physics_kernels,)
 
 _jit = nb.njit(cache=True, nogil=True, error_model="numpy")
 _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -889,11 +893,14 @@ def shielded_hold(
     The shield's rows use ``p_model`` (its model of the plant); the plant is integrated with
     ``p_plant``. Returns ``(state, max plant W over the new states (J/m^3), number of new
     states with plant W > w_safe, ok)`` like :func:`soft_tube_gym.physics.kernels.hold`, and
-    fills the :data:`STATS_DTYPE` record ``stats``. ``work`` ``(4, len(B))`` holds the QP rows
-    at the current and the next state (given, not allocated here: an allocation per call
-    costs about 4 % of a batched control step).
+    fills the :data:`STATS_DTYPE` fields of the :data:`BATCH_DTYPE` record ``stats`` (the one
+    record type of both forms: each would compile its own copy of this function). ``work``
+    ``(4, len(B))`` holds the QP rows at the current and the next state (given, not allocated
+    here: an allocation per call costs about 4 % of a batched control step).
     """
-    same = True
+    # True unless the arrays differ; typed bool from the start (a literal True would compile a
+    # second step_once and finish_step)
+    same = p_plant.shape[0] == p_model.shape[0]
     for i in range(p_plant.shape[0]):
         if p_plant[i] != p_model[i]:
             same = False
@@ -1016,7 +1023,7 @@ def shielded_hold_state(
     stats: np.ndarray,
 ) -> tuple[float, float, float, float, float, int, bool]:
     """:func:`shielded_hold` from a state array ``s`` ``(4,)``, for the single environment's
-    wrapper: fills ``stats[0]`` (:data:`STATS_DTYPE`) and returns, flattened,
+    wrapper: fills ``stats[0]`` (:data:`BATCH_DTYPE`, its statistics) and returns, flattened,
     ``(lt, lz, dlt, dlz, w_max, n_unsafe, ok)``. ``work``: ``(4, len(B))``."""
     nxt, w_max, n_unsafe, ok = shielded_hold(
         p_plant, p_model, B, State(s[0], s[1], s[2], s[3]), u_nom, _unpack(bounds[0]), n, w_safe,
@@ -1060,8 +1067,18 @@ def finish_step_rows(
     st = State(s[0], s[1], s[2], s[3])
     margin = margin_rows(p, B, st, Rows(np.empty(m), np.empty(m))).margin
     qp = Projection(qp_u, qp_status, qp_slack)
+    same_model = m >= 0  # True, typed bool: a literal True would compile finish_step twice
     r = finish_step(
-        p, p, True, B, st, margin, u_nom, qp, _unpack(bounds[0]), Rows(np.empty(m), np.empty(m))
+        p,
+        p,
+        same_model,
+        B,
+        st,
+        margin,
+        u_nom,
+        qp,
+        _unpack(bounds[0]),
+        Rows(np.empty(m), np.empty(m)),
     )
     return r.state.lt, r.state.lz, r.state.dlt, r.state.dlz, r.u, r.status, r.slack, r.next.h_min
 
@@ -1102,8 +1119,9 @@ def run_shielded(
     s = State(s0[0], s0[1], s0[2], s0[3])
     traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = s
     hs[0], margin, _ = margin_rows(p, B, s, here)
+    same_model = m >= 0  # True, typed bool: a literal True would compile step_once twice
     for k in range(n):
-        r = step_once(p, p, True, B, s, here, margin, u_nom[k], lims, there)
+        r = step_once(p, p, same_model, B, s, here, margin, u_nom[k], lims, there)
         here, there = there, here
         s, margin = r.state, r.next.margin
         traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = s
@@ -1112,3 +1130,14 @@ def run_shielded(
         sl[k] = r.slack
         hs[k + 1] = r.next.h_min
     return traj, us, st, sl, hs
+
+
+def chain(*P: np.ndarray) -> Any:
+    """The shield's kernels, and the physics kernels they call, compiled for the material kinds
+    of the packed parameters ``P`` (plant and model) only
+    (:func:`soft_tube_gym.physics.kernels.chain`): ``chain(p_plant, p_model).run_shielded(...)``.
+    """
+    return specialize(
+        sys.modules[__name__], _physics_kernels.kinds_of(*P), _physics_kernels.KIND_FLAGS,
+        KERNEL_DEPENDS,
+    )  # fmt: skip

@@ -159,7 +159,7 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
             smoothing,
             max_iter,
         )
-        self._one = np.zeros(1, dtype=SK.STATS_DTYPE)
+        self._one = np.zeros(1, dtype=SK.BATCH_DTYPE)
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         self.problem.reset()
@@ -185,7 +185,7 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
         u_safe = u_filtered
         k = 0
         for k in range(1, n + 1):  # noqa: B007 - k counts the steps taken
-            lt, lz, dlt, dlz, w, unsafe, ok = SK.shielded_hold_state(
+            lt, lz, dlt, dlz, w, unsafe, ok = SK.chain(p_plant, p_model).shielded_hold_state(
                 p_plant, p_model, cfg.packed_barriers, state, u_filtered, self._bounds, 1,
                 w_safe, self._work, self._one,
             )  # fmt: skip

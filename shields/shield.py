@@ -167,6 +167,8 @@ class HOCBFShield:
         self.solver = solver
         self._p = params.packed()
         self._B = np.stack([b.packed() for b in self.barriers])
+        #: the shield's kernels, compiled for this material's kind only (on first use)
+        self._k = SK.chain(self._p)
         self._osqp = OSQPProjector(len(self.barriers)) if solver == "osqp" else None
         #: the certified viable set (None without the sampled-data check, which checks it)
         self.viable_set: ViableSet | None = viable_set([params], self._B) if sampled_data else None
@@ -189,7 +191,7 @@ class HOCBFShield:
             raise ValueError("viability_margin needs the sampled-data check (sampled_data=True)")
         s = np.ascontiguousarray(s, dtype=np.float64).reshape(4)
         b = SK._unpack(self._bounds[0])
-        return float(SK.backup_margin(self._p, self._B, SK.State(*s), b))
+        return float(self._k.backup_margin(self._p, self._B, SK.State(*s), b))
 
     @property
     def packed_barriers(self) -> NDArray:
@@ -199,7 +201,7 @@ class HOCBFShield:
     def evaluate(self, s: ArrayLike) -> BarrierState:
         """Barrier values, rates, ``psi1`` and QP rows at the state ``s`` ``(4,)``."""
         s = np.ascontiguousarray(s, dtype=np.float64).reshape(4)
-        h, hd, a, b = SK.evaluate(self._p, self._B, s).T
+        h, hd, a, b = self._k.evaluate(self._p, self._B, s).T
         return BarrierState(h=h, h_dot=hd, psi1=hd + self._B[:, SK.B_ALPHA1] * h, a=a, b=b)
 
     def psi2(self, s: ArrayLike, u: float) -> NDArray:
@@ -220,11 +222,13 @@ class HOCBFShield:
             st = self.evaluate(s)
             qp = self._osqp.solve(st.a, st.b, u_nom, self.u_min, self.u_max)
             solver_status = qp.solver_status
-            *nxt, u, status, slack, _ = SK.finish_step_rows(
+            *nxt, u, status, slack, _ = self._k.finish_step_rows(
                 self._p, self._B, s, u_nom, qp.u, int(qp.status), qp.slack, self._bounds
             )
         else:
-            *nxt, u, status, slack, _ = SK.shield_step(self._p, self._B, s, u_nom, self._bounds)
+            *nxt, u, status, slack, _ = self._k.shield_step(
+                self._p, self._B, s, u_nom, self._bounds
+            )
         return np.array(nxt), Projection(float(u), Status(status), float(slack), solver_status)
 
     def project(self, s: ArrayLike, u_nom: float) -> Projection:
@@ -242,7 +246,7 @@ class HOCBFShield:
             raise ValueError("u_nom must be a 1-D sequence of finite pressures in Pa")
         s0 = np.ascontiguousarray(s0, dtype=np.float64).reshape(4)
         if self._osqp is None:
-            traj, us, st, sl, hs = SK.run_shielded(self._p, self._B, s0, u_nom, self._bounds)
+            traj, us, st, sl, hs = self._k.run_shielded(self._p, self._B, s0, u_nom, self._bounds)
             return ShieldedRun(traj, u_nom, us, st, sl, hs)
         n = u_nom.shape[0]
         traj = np.empty((n + 1, 4))
@@ -258,4 +262,4 @@ class HOCBFShield:
 
     def h_min(self, s: ArrayLike) -> float:
         """The smallest barrier value at ``s``; NaN at a state that is not physically valid."""
-        return float(SK.h_min_at(self._p, self._B, np.ascontiguousarray(s, dtype=np.float64)))
+        return float(self._k.h_min_at(self._p, self._B, np.ascontiguousarray(s, dtype=np.float64)))

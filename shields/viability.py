@@ -109,7 +109,8 @@ class ViableSet:
         ``-inf`` outside."""
         s = np.asarray(state, dtype=np.float64).reshape(4)
         b = SK._unpack(SK.bounds_record(lo, hi, dt, True, self.level_j_m3, self.horizon_s)[0])
-        return float(SK.backup_margin(params.packed(), barriers_packed, SK.State(*s), b))
+        p = params.packed()
+        return float(SK.chain(p).backup_margin(p, barriers_packed, SK.State(*s), b))
 
 
 def _stretch_grid(params: TubeParams, span: float, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -39,8 +39,9 @@ _STATS_ORDER = (
     "status",
     "slack",
 )
-if _STATS_NAMES != _STATS_ORDER:  # MaterialSafetyShield._integrate_substeps unpacks this order
-    raise ImportError(f"shields.kernels.STATS_DTYPE changed order: {_STATS_NAMES}")
+# MaterialSafetyShield._integrate_substeps unpacks a BATCH_DTYPE record in this order
+if SK.BATCH_DTYPE.names != ("w_max", "n_unsafe", "ok", *_STATS_ORDER):
+    raise ImportError(f"shields.kernels.BATCH_DTYPE changed order: {SK.BATCH_DTYPE.names}")
 
 
 #: With a fixed model and ``randomize={"eta": g}``, the barrier keeps ``DAMPING_MARGIN * g`` of
@@ -202,7 +203,8 @@ class ShieldConfig:
             return math.inf
         s = np.asarray(state, dtype=np.float64).reshape(4)
         b = SK._unpack(self.bounds(dt)[0])
-        return float(SK.backup_margin(p_model, self.packed_barriers, SK.State(*s), b))
+        k = SK.chain(p_model)
+        return float(k.backup_margin(p_model, self.packed_barriers, SK.State(*s), b))
 
     def refuse_start(self, margin: float, state: np.ndarray, p_model: np.ndarray) -> None:
         """Refuse a start state outside the certified viable set (margin < 0), saying whether
@@ -210,7 +212,7 @@ class ShieldConfig:
         if margin >= 0.0:
             return
         s = np.asarray(state, dtype=np.float64).reshape(4)
-        h = float(SK.h_min_at(p_model, self.packed_barriers, s))
+        h = float(SK.chain(p_model).h_min_at(p_model, self.packed_barriers, s))
         where = f"options['state']={s.tolist()} is outside the shield's viable set: "
         if not h >= 0.0:
             raise ValueError(
@@ -276,7 +278,8 @@ def _check_feasible_at_rest(model: TubeParams, lo: float, w_safe: float) -> None
         from soft_tube_gym.physics import kernels as PK
 
         rest = np.array([1.0, 1.0, 0.0, 0.0])
-        _, _, _, _, w_max, _, ok = PK.hold_state(model.packed(), rest, lo, 1e-4, 50_000, w_safe)
+        p = model.packed()
+        _, _, _, _, w_max, _, ok = PK.chain(p).hold_state(p, rest, lo, 1e-4, 50_000, w_safe)
         if not ok or w_max >= w_safe:
             raise ValueError(
                 f"input_bounds low={lo!r} Pa alone drives the tube out of the safe set "
@@ -373,13 +376,18 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
         self._pressure_range = base.pressure_range
-        self._stats = np.zeros(1, dtype=SK.STATS_DTYPE)
+        # the batched kernels' record (the statistics after w_max, n_unsafe, ok): one record
+        # type for both forms, so that shielded_hold compiles once
+        self._stats = np.zeros(1, dtype=SK.BATCH_DTYPE)
         self._work = np.empty((4, len(self.barriers)))
         self._bounds = np.zeros(1, dtype=SK.BOUNDS_DTYPE)
         self._bounds_dt = math.nan  # the physics step the bounds record was made for
         self._install = base.set_substep_integrator
         self._penalty_per_pa = float(self.config.penalty(1.0, base.pressure_range))
         self._integrate = self._integrate_substeps  # one bound method, made once
+        #: the kernels for the plant's and the model's material kinds (compiled on first use)
+        model = self.config.packed_model
+        self._kernels = SK.chain(base._packed, base._packed if model is None else model)
         self._refused: str | None = None  # why step() needs a reset first (a refused start)
 
     def _integrate_substeps(
@@ -390,7 +398,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._bounds = cfg.bounds(dt)
             self._bounds_dt = dt
         p_model = p_plant if cfg.packed_model is None else cfg.packed_model
-        lt, lz, dlt, dlz, w_max, n_unsafe, ok = SK.shielded_hold_state(
+        lt, lz, dlt, dlz, w_max, n_unsafe, ok = self._kernels.shielded_hold_state(
             p_plant,
             p_model,
             cfg.packed_barriers,
@@ -402,9 +410,11 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._work,
             self._stats,
         )
-        # unpacked in the order of SK.STATS_DTYPE (checked by _STATS_ORDER below): a dict
+        # unpacked in the order of SK.BATCH_DTYPE (checked by _STATS_ORDER below): a dict
         # literal costs half of dict(zip(names, values)) on this per-step path
-        u_safe, u_mean, intervened, steps, dev, dev_max, h_min, status, slack = self._stats.item()
+        _, _, _, u_safe, u_mean, intervened, steps, dev, dev_max, h_min, status, slack = (
+            self._stats.item()
+        )
         shield = {
             "u_nom": u_nom,
             "u_safe": u_safe,
@@ -517,10 +527,11 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         P_model = P if cfg.packed_model is None else cfg.packed_model[None, :]
         bounds = cfg.bounds(dt)
         args = (P, P_model, cfg.packed_barriers, S, U, bounds, n, w_safe, S_out, out)
+        kernels = SK.chain(P, P_model)
         if N >= PARALLEL_MIN_ROWS:
-            SK.shielded_hold_batch_parallel(*args)
+            kernels.shielded_hold_batch_parallel(*args)
         else:
-            SK.shielded_hold_batch(*args)
+            kernels.shielded_hold_batch(*args)
         shield = {"u_nom": U.copy(), **{name: out[name].copy() for name in _STATS_NAMES}}
         shield["penalty"] = self.config.penalty(shield["intervention"], base_range)
         return (

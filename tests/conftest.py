@@ -58,3 +58,20 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if len(keep) != len(items):
         config.hook.pytest_deselected(items=[i for i in items if i not in keep])
         items[:] = keep
+
+
+def _one_tube_per_material() -> dict:
+    from soft_tube_gym.physics.materials import OGDEN_1972, Gent, MooneyRivlin
+    from soft_tube_gym.physics.params import TubeParams
+
+    return {
+        "neo_hookean": TubeParams(),
+        "mooney_rivlin": TubeParams(material=MooneyRivlin(c1_pa=3000.0, c2_pa=950.0)),
+        "gent": TubeParams(material=Gent(mu_pa=7900.0, jm=6.0)),
+        # Ogden's 1972 three-term ratios (Treloar's rubber) at the default modulus
+        "ogden": TubeParams(material=OGDEN_1972.with_shear_modulus(7900.0)),
+    }
+
+
+#: One tube of each material kind (``from conftest import TUBES``).
+TUBES = _one_tube_per_material()

@@ -25,9 +25,8 @@ TINY = {
 
 def _held_stretch(p: TubeParams, u: float) -> float:
     """``lam_t`` after 6 s at the pressure ``u`` (Pa), heavily damped to settle."""
-    traj = PK.rollout(
-        p.replace(damping_pa_s=500.0).packed(), np.array([1.0, 1.0, 0, 0]), np.full(60_000, u), 1e-4
-    )
+    pk = p.replace(damping_pa_s=500.0).packed()
+    traj = PK.chain(pk).rollout(pk, np.array([1.0, 1.0, 0, 0]), np.full(60_000, u), 1e-4)
     return float(traj[-1, 0])
 
 

@@ -7,12 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import TUBES as PARAMS
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
 from soft_tube_gym.physics import (
-    Gent,
-    MooneyRivlin,
     NeoHookean,
     Ogden,
     TubeParams,
@@ -28,13 +27,6 @@ from soft_tube_gym.physics import (
 from soft_tube_gym.physics import kernels as K
 
 OGDEN_1972 = Ogden(mu_pa=(630e3, 1.2e3, -10e3), alpha=(1.3, 5.0, -2.0))
-PARAMS = {
-    "neo_hookean": TubeParams(),
-    "mooney_rivlin": TubeParams(material=MooneyRivlin(c1_pa=3000.0, c2_pa=950.0)),
-    "gent": TubeParams(material=Gent(mu_pa=7900.0, jm=6.0)),
-    # Ogden's 1972 three-term ratios (Treloar's rubber) at the default modulus
-    "ogden": TubeParams(material=OGDEN_1972.with_shear_modulus(7900.0)),
-}
 
 
 def _random_states(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -123,7 +115,8 @@ def test_static_equilibrium_matches_root_solve(name: str, u: float) -> None:
     assert ier == 1, msg
     np.testing.assert_allclose(elastic_force(p, root), pressure_force(p, root) * u, atol=1e-12)
     dt, n = 1e-4, 60_000  # 6 s: many damping time constants
-    traj = K.rollout(p.packed(), np.array([1.0, 1.0, 0.0, 0.0]), np.full(n, u), dt)
+    pk = p.packed()
+    traj = K.chain(pk).rollout(pk, np.array([1.0, 1.0, 0.0, 0.0]), np.full(n, u), dt)
     np.testing.assert_allclose(traj[-1, :2], root, rtol=1e-8)
     np.testing.assert_allclose(traj[-1, 2:], 0.0, atol=1e-7)
 
@@ -176,18 +169,24 @@ def test_compiled_kernels_equal_reference(name: str, rng: np.random.Generator) -
     s = _random_states(rng, 64)
     u = rng.uniform(-2000.0, 4000.0, size=64)
     ref = rk4_step(p, s, u, 1e-4)
+    # the module's own kernels compile every material kind; a chain only this one's
+    chain = K.chain(pk)
+    assert chain.kinds == {int(pk[K.P_KIND])}
     single = np.stack([K.rk4_step(pk, s[i], u[i], 1e-4) for i in range(64)])
     out = np.empty_like(s)
     held = np.empty(64, dtype=K.HOLD_DTYPE)
-    K.hold_batch(pk[None, :], s, u, 1e-4, 1, np.inf, out, held)  # one physics step per row
+    chain.hold_batch(pk[None, :], s, u, 1e-4, 1, np.inf, out, held)  # one physics step per row
     np.testing.assert_allclose(single, ref, rtol=1e-13, atol=1e-13)
-    np.testing.assert_array_equal(out, single)
+    np.testing.assert_array_equal(out, single)  # the chain's arithmetic, to the last bit
+    np.testing.assert_array_equal(
+        np.stack([chain.rk4_step(pk, s[i], u[i], 1e-4) for i in range(64)]), single
+    )
     for i in range(5):
         acc = K.acceleration(pk, K.State(*s[i]), u[i])
         np.testing.assert_allclose(acc, state_derivative(p, s[i], u[i])[2:], rtol=1e-12)
     # per-row parameters
     rows = np.stack([p.replace(damping_pa_s=10.0 + i).packed() for i in range(64)])
-    K.hold_batch(rows, s, u, 1e-4, 1, np.inf, out, held)
+    chain.hold_batch(rows, s, u, 1e-4, 1, np.inf, out, held)
     for i in (0, 17, 63):
         expect = rk4_step(p.replace(damping_pa_s=10.0 + i), s[i], u[i], 1e-4)
         np.testing.assert_allclose(out[i], expect, rtol=1e-13, atol=1e-13)
@@ -197,7 +196,7 @@ def test_rollout_equals_repeated_steps(rng: np.random.Generator) -> None:
     p = TubeParams()
     u = rng.uniform(0, 3000, size=50)
     s = np.array([1.0, 1.0, 0.0, 0.0])
-    traj = K.rollout(p.packed(), s, u, 1e-4)
+    traj = K.chain(p.packed()).rollout(p.packed(), s, u, 1e-4)
     for k in range(50):
         s = rk4_step(p, s, u[k], 1e-4)
         np.testing.assert_allclose(traj[k + 1], s, rtol=1e-13, atol=1e-13)

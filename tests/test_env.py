@@ -384,9 +384,10 @@ def test_parallel_batch_kernels_equal_serial() -> None:
     B = MaterialSafetyShield(SoftTubeEnv()).barriers[0].packed()[None, :]
     bounds = SK.bounds_record(-2000.0, 8000.0, 1e-4, True)
     outs = []
+    pk, sk = PK.chain(P), SK.chain(P)
     for hold, shielded in (
-        (PK.hold_batch, SK.shielded_hold_batch),
-        (PK.hold_batch_parallel, SK.shielded_hold_batch_parallel),
+        (pk.hold_batch, sk.shielded_hold_batch),
+        (pk.hold_batch_parallel, sk.shielded_hold_batch_parallel),
     ):
         s_plain, plain = np.empty_like(S), np.empty(n, dtype=PK.HOLD_DTYPE)
         hold(P, S, U, 1e-4, 100, 7900.0, s_plain, plain)
@@ -397,8 +398,9 @@ def test_parallel_batch_kernels_equal_serial() -> None:
         np.testing.assert_array_equal(serial, par)
     assert np.any(outs[0][3]["intervened"])  # the shield acted
     for serial, parallel in (
+        (pk.hold_batch, pk.hold_batch_parallel),
+        (sk.shielded_hold_batch, sk.shielded_hold_batch_parallel),
         (PK.hold_batch, PK.hold_batch_parallel),
-        (SK.shielded_hold_batch, SK.shielded_hold_batch_parallel),
     ):  # one loop body, compiled twice (kernels.batched)
         assert serial.py_func.__code__ is parallel.py_func.__code__
         assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")

@@ -7,24 +7,16 @@ import json
 
 import numpy as np
 import pytest
-from conftest import require_extra
+from conftest import TUBES, require_extra
 
 from agents.baselines import PIDPolicy
 from agents.evaluate import evaluate
 from soft_tube_gym.physics import kernels as K
-from soft_tube_gym.physics.materials import OGDEN_1972, Gent, MooneyRivlin
 from soft_tube_gym.physics.params import TubeParams
 
 require_extra("casadi", "mpc")
 from agents import nmpc as N  # noqa: E402
 from shields import ocp  # noqa: E402
-
-TUBES = {
-    "neo_hookean": TubeParams(),
-    "mooney_rivlin": TubeParams(material=MooneyRivlin(c1_pa=3000.0, c2_pa=950.0)),
-    "gent": TubeParams(material=Gent(mu_pa=7900.0, jm=6.0)),
-    "ogden": TubeParams(material=OGDEN_1972.with_shear_modulus(7900.0)),
-}
 
 
 @pytest.mark.parametrize("name", list(TUBES))
@@ -37,7 +29,7 @@ def test_the_casadi_model_is_the_physics(name: str, rng: np.random.Generator) ->
     for _ in range(5):
         s = rng.uniform([0.95, 0.92, -1.0, -0.5], [1.5, 1.08, 1.0, 0.5])
         u = float(rng.uniform(-2000.0, 5000.0))
-        ref = K.rollout(p.packed(), s, np.full(100, u), 1e-4)[-1]
+        ref = K.chain(p.packed()).rollout(p.packed(), s, np.full(100, u), 1e-4)[-1]
         np.testing.assert_allclose(np.asarray(step(s, u)).ravel(), ref, rtol=1e-12, atol=1e-12)
         assert float(energy(s)) == pytest.approx(float(p.material.energy(s[0], s[1])), rel=1e-12)
 
@@ -55,7 +47,7 @@ def test_the_plan_keeps_w_below_w_safe_at_its_nodes() -> None:
     s = s0
     w_nodes = []
     for u in plan:
-        s = K.rollout(p.packed(), s, np.full(100, u), 1e-4)[-1]
+        s = K.chain(p.packed()).rollout(p.packed(), s, np.full(100, u), 1e-4)[-1]
         w_nodes.append(float(p.material.energy(s[0], s[1])))
     assert max(w_nodes) <= 7900.0 * (1 + 1e-4)
     assert max(w_nodes) > 7900.0 * 0.99  # it rides the boundary: the constraint is active

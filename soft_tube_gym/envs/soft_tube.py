@@ -51,11 +51,21 @@ class SubstepResult(NamedTuple):
 SubstepIntegrator = Callable[[np.ndarray, np.ndarray, float, float, int, float], SubstepResult]
 
 
+#: ``{kind code: PK.chain(...).hold_state}``: the default integrator's kernel per material kind
+_HOLD_STATE: dict[float, Any] = {}
+
+
+def _hold_state_for(p: np.ndarray) -> Any:
+    fn = _HOLD_STATE[float(p[PK.P_KIND])] = PK.chain(p).hold_state
+    return fn
+
+
 def hold_integrator(
     p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
 ) -> SubstepResult:
     """The default: the commanded pressure held over all ``n`` physics steps."""
-    lt, lz, dlt, dlz, w_max, n_unsafe, ok = PK.hold_state(p, s, u, dt, n, w_safe)
+    hold_state = _HOLD_STATE.get(p[PK.P_KIND]) or _hold_state_for(p)
+    lt, lz, dlt, dlz, w_max, n_unsafe, ok = hold_state(p, s, u, dt, n, w_safe)
     return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, int(n_unsafe), ok, u, u)
 
 
@@ -285,6 +295,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._shown = (0.0, 0.0, float(self.config.w_safe_j_m3), False, False)
         self.params: TubeParams = self.config.params
         self._packed = self.params.packed()
+        #: the task's kernels for this material (compiled for its kind only, on first use)
+        self._task = task.chain(self._packed)
         self.state = S0.copy()
         self._targets: list[float] = [1.0] * (self.config.max_episode_steps + 1)
         self._max_steps = self.config.max_episode_steps
@@ -318,6 +330,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         targets = self.config.draw_targets(self.np_random)
         self.params = self.config.draw_params(self.np_random)
         self._packed = self.params.packed()
+        self._task = task.chain(self._packed)
         if options and "targets" in options:
             targets = reset_targets(options["targets"], self._max_steps)
         self._targets = targets.tolist()
@@ -328,10 +341,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._last_action = 0.0
         self._err_int = 0.0
         self._trail = [(lt, lz)]
-        w = float(PK.strain_energy(self._packed, lt, lz))
+        w = float(self._task.strain_energy(self._packed, lt, lz))
         obs = np.empty(task.OBS_SIZE, dtype=np.float32)
         n = self._noise()
-        task.observe(
+        self._task.observe(
             lt + n[0], lz + n[1], dlt + n[2], dlz + n[3], self.target, w, self.w_safe,
             0.0, 0.0, obs,
         )  # fmt: skip
@@ -366,7 +379,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         n = self._noise()
         s0, s1, s2, s3 = s.tolist()
         self._lam_t = s0
-        r, code, self._err_int, w_end = task.task_step(
+        r, code, self._err_int, w_end = self._task.task_step(
             self._packed,
             s0,
             s1,

@@ -8,6 +8,7 @@ physics; the single environment calls it directly and the batched one loops it o
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numba as nb
@@ -16,6 +17,7 @@ from gymnasium import spaces
 
 from soft_tube_gym.physics import kernels as _physics_kernels
 from soft_tube_gym.physics._numba_cache import invalidate_if_stale
+from soft_tube_gym.physics._specialize import specialize
 from soft_tube_gym.physics.kernels import strain_energy
 
 invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._materials.__file__])
@@ -49,6 +51,10 @@ TERMINATION_REASONS = {
 _SMIN, _SMAX = STRETCH_LIMITS
 
 _jit = nb.njit(cache=True, nogil=True, error_model="numpy")
+#: inlined: a literal index would otherwise compile one copy per observation slot
+_jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+#: the kernel modules this one calls (see :func:`chain`)
+KERNEL_DEPENDS = (_physics_kernels,)
 
 
 def observation_space() -> spaces.Box:
@@ -65,7 +71,7 @@ def action_to_pressure(action: Any, pressure_range: tuple[float, float]) -> Any:
     return lo + (action + 1.0) * 0.5 * (hi - lo)
 
 
-@_jit
+@_jit_inline
 def _put(out: np.ndarray, j: int, x: float) -> None:
     """``out[j] = x`` with NaN -> 0 and clipping to the observation bounds (inf included)."""
     if math.isnan(x):
@@ -211,3 +217,12 @@ def task_step_batch(
             noise[i, 3],
             obs[i],
         )
+
+
+def chain(*P: np.ndarray) -> Any:
+    """This module's kernels, and the physics kernels they call, compiled for the material kinds
+    of the packed parameters ``P`` only (:func:`soft_tube_gym.physics.kernels.chain`)."""
+    return specialize(
+        sys.modules[__name__], _physics_kernels.kinds_of(*P), _physics_kernels.KIND_FLAGS,
+        KERNEL_DEPENDS,
+    )  # fmt: skip

@@ -34,7 +34,8 @@ def hold_batch_integrator(
     """The default: each tube's commanded pressure held over all ``n`` physics steps."""
     S_out = np.empty_like(S)
     out = np.empty(S.shape[0], dtype=PK.HOLD_DTYPE)
-    hold = PK.hold_batch_parallel if S.shape[0] >= PK.PARALLEL_MIN_ROWS else PK.hold_batch
+    kernels = PK.chain(P)
+    hold = kernels.hold_batch_parallel if S.shape[0] >= PK.PARALLEL_MIN_ROWS else kernels.hold_batch
     hold(P, S, U, dt, n, w_safe, S_out, out)
     return S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {}
 
@@ -105,6 +106,8 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         n = self.num_envs
         self.states = np.tile(S0, (n, 1))
         self._P = np.tile(self.config.params.packed(), (n, 1))
+        #: the task's kernels for this material (compiled for its kind only, on first use)
+        self._task = task.chain(self._P)
         self._targets = np.ones((n, self.max_episode_steps + 1))
         self._k = np.zeros(n, dtype=np.int64)
         self._last_action = np.zeros(n)
@@ -224,7 +227,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         rewards = np.empty(n)
         code = np.empty(n, dtype=np.int64)
         w_end = np.empty(n)
-        task.task_step_batch(
+        self._task.task_step_batch(
             self._P,
             self.states,
             np.asarray(ok, dtype=np.bool_),
@@ -350,13 +353,13 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         if self.config.obs_noise_std > 0:
             nz = self._rngs[i].normal(0.0, self.config.obs_noise_std, size=4)
         lt, lz, dlt, dlz = self.states[i].tolist()
-        task.observe(
+        self._task.observe(
             lt + nz[0],
             lz + nz[1],
             dlt + nz[2],
             dlz + nz[3],
             float(self._targets[i, 0]),
-            PK.strain_energy(self._P[i], lt, lz),
+            self._task.strain_energy(self._P[i], lt, lz),
             self.config.w_safe_j_m3,
             0.0,
             0.0,
@@ -386,7 +389,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         n = self.num_envs
         w0 = np.zeros(n)
         for i in np.flatnonzero(rows):  # only the tubes that reset: not N calls per step
-            w0[i] = PK.strain_energy(self._P[i], self.states[i, 0], self.states[i, 1])
+            w0[i] = self._task.strain_energy(self._P[i], self.states[i, 0], self.states[i, 1])
         targets = self._current_targets().astype(np.float64)
         zeros = np.zeros(n)
         return {

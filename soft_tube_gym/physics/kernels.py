@@ -24,6 +24,7 @@ tests check the two against each other.
 from __future__ import annotations
 
 import math
+import sys
 import types
 from typing import Any, NamedTuple
 
@@ -32,9 +33,11 @@ import numpy as np
 
 from soft_tube_gym.physics import materials as _materials
 from soft_tube_gym.physics._numba_cache import invalidate_if_stale
+from soft_tube_gym.physics._specialize import specialize
 from soft_tube_gym.physics.materials import (
     KIND_GENT,
     KIND_MOONEY_RIVLIN,
+    KIND_NEO_HOOKEAN,
     KIND_OGDEN,
     MAX_OGDEN_TERMS,
     N_COEFFICIENTS,
@@ -54,6 +57,18 @@ P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z, P_IMT, P_IMZ = range(
 P_SIZE = 10 + N_COEFFICIENTS
 if MAX_OGDEN_TERMS != 4:  # pragma: no cover - a guard for whoever changes the constant
     raise ImportError("kernels._ogden is unrolled over 4 Ogden terms; unroll it to the new count")
+
+#: Which material branches the energy kernels compile: all four in this module's own functions,
+#: the kinds of a run in a :func:`chain` (numba freezes a global's value into the machine code,
+#: and prunes a branch on a false one before typing it).
+_WITH_NEO_HOOKEAN = _WITH_MOONEY_RIVLIN = _WITH_GENT = _WITH_OGDEN = True
+#: ``{flag: kind code}`` for :func:`soft_tube_gym.physics._specialize.specialize`
+KIND_FLAGS = {
+    "_WITH_NEO_HOOKEAN": KIND_NEO_HOOKEAN,
+    "_WITH_MOONEY_RIVLIN": KIND_MOONEY_RIVLIN,
+    "_WITH_GENT": KIND_GENT,
+    "_WITH_OGDEN": KIND_OGDEN,
+}
 
 # error_model="numpy": IEEE division (inf/nan, detected downstream) without a zero check per
 # division, which the default "python" model adds to every one.
@@ -108,7 +123,7 @@ def _ogden_term(
     )
 
 
-@_jit_inline
+@_jit
 def _ogden(
     c0: float,
     c1: float,
@@ -162,7 +177,7 @@ def energy_grad_hess(
     h1tt = 2.0 + 6.0 * iab2 * ia2
     h1tz = 4.0 * iab2 * ia * ib
     h1zz = 2.0 + 6.0 * iab2 * ib2
-    if kind == KIND_MOONEY_RIVLIN:
+    if _WITH_MOONEY_RIVLIN and kind == KIND_MOONEY_RIVLIN:
         i2, d2t, d2z = _i2_terms(a, b, ia, ib)
         h2tt = 6.0 * ia2 * ia2 + 2.0 * b * b
         h2tz = 4.0 * a * b
@@ -176,7 +191,7 @@ def energy_grad_hess(
             c0 * h1tz + c1 * h2tz,
             c0 * h1zz + c1 * h2zz,
         )
-    if kind == KIND_GENT:
+    if _WITH_GENT and kind == KIND_GENT:
         room = 1.0 - (i1 - 3.0) / c1
         if room <= 0.0:
             return (math.inf, math.nan, math.nan, math.nan, math.nan, math.nan)
@@ -190,12 +205,13 @@ def energy_grad_hess(
             w1 * h1tz + w11 * d1t * d1z,
             w1 * h1zz + w11 * d1z * d1z,
         )
-    if kind == KIND_OGDEN:
+    if _WITH_OGDEN and kind == KIND_OGDEN:
         return _ogden(c0, c1, p[P_C0 + 2], p[P_C0 + 3], p[P_C0 + 4], p[P_C0 + 5],
                       p[P_C0 + 6], p[P_C0 + 7], a, b)  # fmt: skip
-    # Neo-Hookean
-    w1 = 0.5 * c0
-    return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z, w1 * h1tt, w1 * h1tz, w1 * h1zz)
+    if _WITH_NEO_HOOKEAN and kind == KIND_NEO_HOOKEAN:
+        w1 = 0.5 * c0
+        return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z, w1 * h1tt, w1 * h1tz, w1 * h1zz)
+    return (math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)  # a kind not compiled
 
 
 @_jit_inline
@@ -205,21 +221,23 @@ def energy_grad(p: np.ndarray, a: float, b: float) -> tuple[float, float, float]
     c0 = p[P_C0]
     c1 = p[P_C1]
     ia, ib, iab2, i1, d1t, d1z = _i1_terms(a, b)
-    if kind == KIND_MOONEY_RIVLIN:
+    if _WITH_MOONEY_RIVLIN and kind == KIND_MOONEY_RIVLIN:
         i2, d2t, d2z = _i2_terms(a, b, ia, ib)
         return (c0 * (i1 - 3.0) + c1 * (i2 - 3.0), c0 * d1t + c1 * d2t, c0 * d1z + c1 * d2z)
-    if kind == KIND_GENT:
+    if _WITH_GENT and kind == KIND_GENT:
         room = 1.0 - (i1 - 3.0) / c1
         if room <= 0.0:
             return (math.inf, math.nan, math.nan)
         w1 = 0.5 * c0 / room
         return (-0.5 * c0 * c1 * math.log1p(-(i1 - 3.0) / c1), w1 * d1t, w1 * d1z)
-    if kind == KIND_OGDEN:
+    if _WITH_OGDEN and kind == KIND_OGDEN:
         w, gt, gz, _, _, _ = _ogden(c0, c1, p[P_C0 + 2], p[P_C0 + 3], p[P_C0 + 4],
                                     p[P_C0 + 5], p[P_C0 + 6], p[P_C0 + 7], a, b)  # fmt: skip
         return w, gt, gz
-    w1 = 0.5 * c0
-    return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z)
+    if _WITH_NEO_HOOKEAN and kind == KIND_NEO_HOOKEAN:
+        w1 = 0.5 * c0
+        return (w1 * (i1 - 3.0), w1 * d1t, w1 * d1z)
+    return (math.nan, math.nan, math.nan)  # a kind not compiled in this chain
 
 
 # --- one tube --------------------------------------------------------------------------------
@@ -412,3 +430,27 @@ def rollout(p: np.ndarray, s0: np.ndarray, u_seq: np.ndarray, dt: float) -> np.n
         s = rk4(p, s, u_seq[k], dt)
         traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = s
     return traj
+
+
+# --- one chain per set of material kinds --------------------------------------------------------
+
+
+def kinds_of(*P: np.ndarray) -> frozenset[int]:
+    """The material kind codes in packed parameter arrays (``(P_SIZE,)`` or ``(N, P_SIZE)``)."""
+    kinds: set[int] = set()
+    for p in P:
+        column = np.asarray(p, dtype=np.float64).reshape(-1, P_SIZE)[:, P_KIND]
+        lo, hi = column.min(), column.max()
+        codes = [float(lo)] if lo == hi else np.unique(column).tolist()
+        for c in codes:
+            if c not in KIND_FLAGS.values():
+                raise ValueError(f"unknown material kind code {c!r} in packed parameters")
+            kinds.add(int(c))
+    return frozenset(kinds)
+
+
+def chain(*P: np.ndarray) -> Any:
+    """This module's kernels compiled for the material kinds of ``P`` only (see
+    :mod:`soft_tube_gym.physics._specialize`): ``chain(p).hold_state(p, ...)``. Memoised; a
+    chain compiles nothing until one of its functions is first called."""
+    return specialize(sys.modules[__name__], kinds_of(*P), KIND_FLAGS)
