@@ -119,6 +119,24 @@ def test_blitted_frames_match_a_full_redraw() -> None:
         assert differ < 2e-4, differ  # anti-aliased edges may composite a shade apart
 
 
+def test_a_runaway_state_costs_a_few_full_redraws_not_one_a_frame(monkeypatch) -> None:
+    """The axes grew by 30 % each time the state left them, so a runaway state (maximum
+    pressure, unshielded) redrew the whole figure nearly every frame (86 ms a frame)."""
+    r = TubeRenderer(TubeParams().material, TubeParams().geometry, 7900.0, (-2000.0, 8000.0))
+    builds = []
+    build = r._build
+    monkeypatch.setattr(r, "_build", lambda: (builds.append(1), build())[1])
+    n = 300
+    lam_t = np.geomspace(1.0, 4.5, n) ** 1.5  # 1 to about 9.5, faster and faster
+    for k in range(n):
+        frame = FrameData(lam_t[k], 1.0 + 0.3 * k / n, k * 0.01, 1.2, 8e3, 8e3, -1e4, False, False)
+        r.draw(frame, np.stack([lam_t[: k + 1], np.ones(k + 1)], axis=1))
+        (x0, x1), (y0, y1) = r.ax_set.get_xlim(), r.ax_set.get_ylim()
+        assert x0 <= lam_t[k] <= x1 and y0 <= 1.0 + 0.3 * k / n <= y1
+    # the state's range grows about 9.5-fold: each widening at least triples the span
+    assert 1 <= len(builds) <= 4, len(builds)
+
+
 def test_a_new_episode_starts_from_the_default_axes() -> None:
     """The axes widened by a runaway episode used to stay wide for every later episode."""
     env = gym.make(ENV_ID, render_mode="rgb_array")

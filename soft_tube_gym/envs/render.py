@@ -4,7 +4,9 @@ One figure is built once. Its static parts (axes, the undeformed outline, the ``
 boundary, the colour key) are drawn into a cached background. Each frame restores that
 background and draws only the parts that move, so a frame costs a few milliseconds instead of
 a full matplotlib draw (``python -m bench`` reports ``render_ms``). The axes grow, with one full
-redraw, whenever the state would leave them, so the state is always in view, unsafe or not.
+redraw, whenever the state would leave them, so the state is always in view, unsafe or not;
+they grow geometrically (each widening at least triples the span), so a runaway state costs a
+few full redraws, not one a frame.
 
 The drawing is a pure function of a :class:`FrameData` (the environment builds one from its
 state; :mod:`agents.videos` builds them for the paper's scenario), so frames are reproducible
@@ -281,10 +283,13 @@ class TubeRenderer:
         for value, rng in ((lam_t, self._lt_range), (lam_z, self._lz_range)):
             if not np.isfinite(value):
                 continue
-            if value < rng[0] + 0.02 * (rng[1] - rng[0]):  # a margin of 30 % of the value
-                rng[0], ok = max(value / 1.3, 1e-3), False
-            if value > rng[1] - 0.02 * (rng[1] - rng[0]):
-                rng[1], ok = value * 1.3, False
+            # widened geometrically: a margin of 30 % of the value, and at least three times
+            # the span, so that a state running away costs a few full redraws, not one a frame
+            span = rng[1] - rng[0]
+            if value < rng[0] + 0.02 * span:
+                rng[0], ok = max(min(value / 1.3, rng[1] - 3.0 * span), 1e-3), False
+            if value > rng[1] - 0.02 * span:
+                rng[1], ok = max(value * 1.3, rng[0] + 3.0 * span), False
         if target is not None and np.isfinite(target) and target > self._lt_range[1]:
             self._lt_range[1], ok = target + 0.1, False
         return ok
