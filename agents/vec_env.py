@@ -32,6 +32,20 @@ _PER_ENV_KEYS = (
 )
 
 
+def _as_lists(src: dict[str, Any]) -> tuple[dict[str, list[Any]], dict[str, Any], Any]:
+    """A vector info dict's per-environment entries as Python lists, converted once:
+    ``(the _PER_ENV_KEYS entries, the other entries step_wait reads, the shield's entries or
+    None)``. ``.tolist()`` gives the Python scalars ``.item()`` does."""
+    values = {k: src[k].tolist() for k in _PER_ENV_KEYS if k in src}
+    other = {
+        k: src[k] for k in ("termination_reason", "_termination_reason", "_shield") if k in src
+    }
+    shield = src.get("shield")
+    if shield is not None:
+        shield = {k: v.tolist() for k, v in shield.items() if not k.startswith("_")}
+    return values, other, shield
+
+
 class SB3VecEnvAdapter(VecEnv):
     """Present a Gymnasium vector environment as an SB3 ``VecEnv``.
 
@@ -65,18 +79,21 @@ class SB3VecEnvAdapter(VecEnv):
         dones = term | trunc
         infos: list[dict[str, Any]] = []
         final = info.get("final_info", {})
+        # each array converted to Python values once per step, not once per entry (numpy
+        # indexing and .item() per entry measured about a quarter of PPO's vector step)
+        views = [_as_lists(info), _as_lists(final) if dones.any() else None]
+        done_l, trunc_l, term_l = dones.tolist(), trunc.tolist(), term.tolist()
         for i in range(self.num_envs):
             # SB3 wants the info of the step taken: for an episode that just ended, that is in
             # final_info (the env's own entry is its reset's)
-            src = final if dones[i] else info
-            d: dict[str, Any] = {k: float(src[k][i]) for k in _PER_ENV_KEYS if k in src}
-            if "termination_reason" in src and src["_termination_reason"][i]:
-                d["termination_reason"] = src["termination_reason"][i]
-            shield = src.get("shield")
-            if shield is not None and src["_shield"][i]:
-                d["shield"] = {k: v[i].item() for k, v in shield.items() if not k.startswith("_")}
-            d["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
-            if dones[i]:
+            values, other, shield = views[1] if done_l[i] else views[0]
+            d: dict[str, Any] = {k: float(v[i]) for k, v in values.items()}
+            if "termination_reason" in other and other["_termination_reason"][i]:
+                d["termination_reason"] = other["termination_reason"][i]
+            if shield is not None and other["_shield"][i]:
+                d["shield"] = {k: v[i] for k, v in shield.items()}
+            d["TimeLimit.truncated"] = bool(trunc_l[i] and not term_l[i])
+            if done_l[i]:
                 d["terminal_observation"] = info["final_obs"][i]
             infos.append(d)
         return obs, rew.astype(np.float32), dones, infos

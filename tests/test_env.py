@@ -330,6 +330,45 @@ def test_sb3_adapter_trains_ppo() -> None:
         SB3VecEnvAdapter(SoftTubeVectorEnv(num_envs=2))
 
 
+def test_sb3_adapter_infos_equal_a_per_entry_conversion() -> None:
+    """step_wait converts each info array to Python values once per step; the infos must be
+    what converting entry by entry gives (values and types), across episode ends."""
+    from agents import SB3VecEnvAdapter
+    from agents.vec_env import _PER_ENV_KEYS
+
+    vec = VectorMaterialSafetyShield(
+        SoftTubeVectorEnv(num_envs=3, autoreset_mode=AutoresetMode.SAME_STEP, episode_s=0.05)
+    )
+    venv = SB3VecEnvAdapter(vec)
+    venv.reset()
+    seen = []
+    step = vec.step
+    vec.step = lambda a: seen.append(step(a)) or seen[-1]  # type: ignore[method-assign]
+    ends = 0
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        venv.step_async(rng.uniform(-1, 1, (3, 1)).astype(np.float32))
+        _, _, dones, infos = venv.step_wait()
+        _, _, term, trunc, info = seen[-1]
+        for i in range(3):
+            src = info["final_info"] if dones[i] else info
+            ref = {k: float(src[k][i]) for k in _PER_ENV_KEYS if k in src}
+            if "termination_reason" in src and src["_termination_reason"][i]:
+                ref["termination_reason"] = src["termination_reason"][i]
+            sh = src["shield"]
+            ref["shield"] = {k: v[i].item() for k, v in sh.items() if not k.startswith("_")}
+            ref["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+            got = dict(infos[i])
+            if dones[i]:
+                np.testing.assert_array_equal(got.pop("terminal_observation"), info["final_obs"][i])
+            assert got == ref
+            assert [type(v) for v in got["shield"].values()] == [
+                type(v) for v in ref["shield"].values()
+            ]
+        ends += int(dones.sum())
+    assert ends >= 6  # the episodes of 5 steps ended, twice for each tube
+
+
 def test_episode_gif(tmp_path) -> None:
     from PIL import Image
 

@@ -408,17 +408,22 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         }
 
 
-def _with_masks(values: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+def _with_masks(
+    values: dict[str, Any], mask: np.ndarray, outside: np.ndarray | None = None
+) -> dict[str, Any]:
     """Gymnasium's vector info layout: every key ``k`` with its mask ``_k``; entries outside
-    ``mask`` zeroed (``None`` in object arrays); nested dicts the same, recursively."""
+    ``mask`` zeroed (``None`` in object arrays); nested dicts the same, recursively.
+    ``outside``: ``~mask`` where any entry is outside it, else None (computed once)."""
+    if outside is None and not mask.all():
+        outside = ~mask
     out: dict[str, Any] = {}
     for key, v in values.items():
         if isinstance(v, dict):
-            out[key] = _with_masks(v, mask)
+            out[key] = _with_masks(v, mask, outside)
         else:
             arr = np.array(v, copy=True)
-            if not mask.all():
-                arr[~mask] = None if arr.dtype == object else 0
+            if outside is not None:
+                arr[outside] = None if arr.dtype == object else 0
             out[key] = arr
         out[f"_{key}"] = mask.copy()
     return out
