@@ -18,8 +18,11 @@ Prints a table and writes one JSON object (medians over repeats, after warm-up):
   first ``reset`` and ``step`` after construction); the parts as ``cold_start_parts_s``, and
   ``warm_start_s``, the same in a second process that loads the kernels from that cache.
 * ``render_ms``: one ``rgb_array`` frame of shielded ``SoftTube-v0`` (``env.render()``, over
-  a 300-step episode); ``render_full_ms``: the same figure drawn in full each frame (what
-  the renderer does without its cached background); ``render_speedup``.
+  300 steps of random actions); ``render_full_ms``: the same figure drawn in full each frame
+  (what the renderer does without its cached background); ``render_speedup``;
+  ``render_scenarios_ms``: the median frame under random actions shielded, and under the
+  maximum pressure shielded and unshielded (the state runs away), and
+  ``render_scenarios_worst_ms`` the slowest frame of each.
 
 Benchmarks are not tests: nothing here asserts a time.
 """
@@ -234,7 +237,26 @@ def bench_ppo(quick: bool) -> dict[str, float]:
     }
 
 
-def bench_render(quick: bool) -> dict[str, float]:
+def _frames_ms(env: Any, steps: int, policy: Callable[[], np.ndarray]) -> list[float]:
+    """Milliseconds of each ``env.render()`` over ``steps`` steps of ``policy`` (a new episode
+    when one ends), after one frame that builds the figure."""
+    env.reset(seed=0)
+    env.render()
+    times = []
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(policy())
+        if term or trunc:
+            env.reset()
+        t0 = time.perf_counter()
+        env.render()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def bench_render(quick: bool) -> dict[str, Any]:
+    """One ``rgb_array`` frame in three scenarios: random actions under the shield (also drawn
+    in full each frame, the baseline), and the maximum pressure with and without the shield
+    (unshielded, the state runs away and leaves the axes until the episode ends)."""
     import gymnasium as gym
 
     import soft_tube_gym  # noqa: F401
@@ -242,13 +264,24 @@ def bench_render(quick: bool) -> dict[str, float]:
 
     steps = 100 if quick else 300
     rng = np.random.default_rng(0)
-    env = MaterialSafetyShield(gym.make("soft_tube_gym/SoftTube-v0", render_mode="rgb_array"))
+
+    def make(shielded: bool) -> Any:
+        env = gym.make("soft_tube_gym/SoftTube-v0", render_mode="rgb_array")
+        return MaterialSafetyShield(env) if shielded else env
+
+    def random_action() -> np.ndarray:
+        return rng.uniform(-1, 1, size=1).astype(np.float32)
+
+    def max_action() -> np.ndarray:
+        return np.ones(1, dtype=np.float32)
+
+    env = make(True)
     env.reset(seed=0)
     env.render()  # builds the figure once
     fast, full = [], []
     renderer = env.unwrapped._renderer
     for _ in range(steps):
-        env.step(rng.uniform(-1, 1, size=1).astype(np.float32))
+        env.step(random_action())
         t0 = time.perf_counter()
         env.render()
         fast.append(time.perf_counter() - t0)
@@ -256,9 +289,19 @@ def bench_render(quick: bool) -> dict[str, float]:
         renderer.draw_full()  # the baseline: every artist, a full draw
         full.append(time.perf_counter() - t0)
     env.close()
-    out = {
-        "render_ms": statistics.median(fast) * 1e3,
+    scenarios = {"random_shielded": statistics.median(fast) * 1e3}
+    worst = {"random_shielded": max(fast) * 1e3}
+    for name, shielded in (("max_shielded", True), ("max_unshielded", False)):
+        env = make(shielded)
+        times = _frames_ms(env, steps, max_action)
+        env.close()
+        scenarios[name] = statistics.median(times)
+        worst[name] = max(times)
+    out: dict[str, Any] = {
+        "render_ms": scenarios["random_shielded"],
         "render_full_ms": statistics.median(full) * 1e3,
+        "render_scenarios_ms": scenarios,
+        "render_scenarios_worst_ms": worst,
     }
     out["render_speedup"] = out["render_full_ms"] / out["render_ms"]
     return out

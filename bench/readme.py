@@ -490,79 +490,98 @@ def _material_parameters(values: dict, errors: dict | None) -> str:
 
 
 def bench() -> str:
+    """The benchmark table, with the targets of issue 27 and whether each is met."""
     d = _load("bench.json")
     m = d["machine"]
     v = d["vector_substeps_per_s"]
     rates = " / ".join(f"{v[n] / 1e6:.1f} M" for n in ("1", "64", "1024", "8192"))
+    parts = d["cold_start_parts_s"]
+    cold = " + ".join(f"{parts[k]:.1f}" for k in ("import", "bare", "shielded", "batched_shielded"))
+    scen = d["render_scenarios_ms"]
+    worst = d["render_scenarios_worst_ms"]
+    frames = " / ".join(f"{scen[k]:.1f}" for k in ("random_shielded", "max_shielded",
+                                                    "max_unshielded"))  # fmt: skip
+    slowest = " / ".join(f"{worst[k]:.0f}" for k in ("random_shielded", "max_shielded",
+                                                      "max_unshielded"))  # fmt: skip
+    #: (figure, measured, target, met); the short names of the missed ones follow the table
     rows = [
         (
+            "first steps on an empty kernel cache: import + bare + shielded + batched "
+            "shielded (`cold_start_s`, a fresh process)",
+            f"**{d['cold_start_s']:.1f} s** ({cold} s; {d['warm_start_s']:.1f} s once cached)",
+            "<= 10 s",
+            d["cold_start_s"] <= 10,
+        ),
+        (
             "paper scenario, 10,000 shielded RK4 steps (`paper_scenario_s`)",
-            f"{d['paper_scenario_s'] * 1e3:.2f} ms ({d['paper_substep_ns']:.0f} ns a step)",
-            "",
+            f"{d['paper_scenario_s'] * 1e3:.2f} ms (**{d['paper_substep_ns']:.0f} ns** a step)",
+            "<= 80 ns a step",
+            d["paper_substep_ns"] <= 80,
         ),
         (
-            "same arithmetic as a plain C loop, `-O2` (`paper_scenario_native_s`)",
-            f"{d['paper_scenario_native_s'] * 1e3:.2f} ms",
-            "",
-        ),
-        ("ratio to the C loop", f"**{d['paper_vs_native_ratio']:.2f}x**", "< 2x"),
-        (
-            "paper scenario with CVXPY per step, as in the paper (`paper_scenario_cvxpy_s`)",
-            f"{d['paper_scenario_cvxpy_s']:.1f} s",
-            "",
-        ),
-        ("speed-up over CVXPY", f"**{d['cvxpy_vs_paper_speedup']:,.0f}x**", ">= 3,000x"),
-        (
-            "shielded `SoftTube-v0` step via `gym.make`, random actions (`env_step_us`)",
-            f"{d['env_step_us']:.1f} us",
-            "",
+            "ratio to the same arithmetic as a plain C loop, `-O2` "
+            f"({d['paper_scenario_native_s'] * 1e3:.2f} ms, `paper_scenario_native_s`)",
+            f"**{d['paper_vs_native_ratio']:.2f}x**",
+            "<= 1.0x",
+            d["paper_vs_native_ratio"] <= 1.0,
         ),
         (
-            "`Pendulum-v1` step via `gym.make` (`pendulum_step_us`)",
-            f"{d['pendulum_step_us']:.1f} us",
-            "",
+            "speed-up over CVXPY per step, as in the paper "
+            f"({d['paper_scenario_cvxpy_s']:.1f} s, `paper_scenario_cvxpy_s`)",
+            f"**{d['cvxpy_vs_paper_speedup']:,.0f}x**",
+            ">= 3,000x",
+            d["cvxpy_vs_paper_speedup"] >= 3000,
         ),
-        ("ratio", f"**{d['env_vs_pendulum_ratio']:.2f}x**", "<= 2x"),
-        ("batched shielded physics steps/s, N = 1 / 64 / 1024 / 8192", rates, ">= 10 M at 8192"),
+        (
+            "shielded `SoftTube-v0` step via `gym.make`, random actions (`env_step_us`), "
+            f"against `Pendulum-v1` ({d['pendulum_step_us']:.1f} us)",
+            f"{d['env_step_us']:.1f} us: **{d['env_vs_pendulum_ratio']:.2f}x**",
+            "<= 1.3x",
+            d["env_vs_pendulum_ratio"] <= 1.3,
+        ),
+        (
+            "batched shielded physics steps/s, N = 1 / 64 / 1024 / 8192",
+            rates,
+            ">= 25 M at 8192",
+            v["8192"] >= 25e6,
+        ),
         (
             "memory added at N = 8192 (`vector_rss_mb`)",
             f"**{d['vector_rss_mb']:.1f} MB**",
             "< 50 MB",
+            d["vector_rss_mb"] < 50,
         ),
         (
             f"SB3 PPO steps/s, shielded batched tube vs `Pendulum-v1` ({d['ppo_n_envs']} envs)",
             f"{d['ppo_steps_per_s_tube']:.0f} vs {d['ppo_steps_per_s_pendulum']:.0f}: "
             f"**{d['ppo_tube_vs_pendulum']:.2f}**",
-            ">= 0.8",
+            ">= 0.95",
+            d["ppo_tube_vs_pendulum"] >= 0.95,
         ),
         (
-            "one `rgb_array` frame of the shielded tube (`render_ms`; drawn in full: "
-            "`render_full_ms`)",
-            f"**{d['render_ms']:.1f} ms** ({d['render_full_ms']:.0f} ms in full, "
-            f"{d['render_speedup']:.0f}x)",
-            "<= 10 ms",
+            "one `rgb_array` frame, median: random actions shielded / maximum pressure "
+            "shielded / maximum pressure unshielded (`render_scenarios_ms`; the slowest frame "
+            f"{slowest} ms; random actions drawn in full: {d['render_full_ms']:.0f} ms)",
+            f"**{frames} ms**",
+            "<= 10 ms in every scenario",
+            max(scen.values()) <= 10,
         ),
     ]
-    targets = {
-        "ratio to the C loop": d["paper_vs_native_ratio"] < 2,
-        "render": d["render_ms"] <= 10,
-        "speed-up over CVXPY": d["cvxpy_vs_paper_speedup"] >= 3000,
-        "ratio": d["env_vs_pendulum_ratio"] <= 2,
-        "batched": v["8192"] >= 10e6,
-        "memory": d["vector_rss_mb"] < 50,
-        "SB3": d["ppo_tube_vs_pendulum"] >= 0.8,
-    }
-    missed = [k for k, ok in targets.items() if not ok]
+    short = ["cold start", "paper ns a step", "paper vs C", "CVXPY", "env vs Pendulum",
+             "batched at 8192", "memory", "PPO vs Pendulum", "render"]  # fmt: skip
+    missed = [name for name, (_, _, _, ok) in zip(short, rows, strict=True) if not ok]
     lines = [
         f"`{d['command']}` (`docs/results/bench.json`; medians after warm-up, all in one "
         f"process; {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, numba "
         f"{m['numba']}{', quick mode' if d.get('quick') else ''}):",
         "",
-        "| figure | measured | target |",
-        "|---|---|---|",
-        *(f"| {a} | {b} | {c} |" for a, b, c in rows),
+        "| figure | measured | target | met |",
+        "|---|---|---|---|",
+        *(f"| {a} | {b} | {c} | {'yes' if ok else '**no**'} |" for a, b, c, ok in rows),
         "",
-        "Every target met." if not missed else f"**Target not met**: {', '.join(missed)}.",
+        "Every target met."
+        if not missed
+        else f"**Target not met** ({len(missed)} of {len(rows)}): " + "; ".join(missed) + ".",
     ]
     return "\n".join(lines) + "\n"
 

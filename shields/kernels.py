@@ -40,15 +40,13 @@ column        meaning
 from __future__ import annotations
 
 import math
-import sys
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
 from soft_tube_gym.physics import kernels as _physics_kernels
 from soft_tube_gym.physics._numba_cache import invalidate_if_stale
-from soft_tube_gym.physics._specialize import specialize
 from soft_tube_gym.physics.kernels import (
     P_AT,
     P_AZ,
@@ -1132,12 +1130,6 @@ def run_shielded(
     return traj, us, st, sl, hs
 
 
-def chain(*P: np.ndarray) -> Any:
-    """The shield's kernels, and the physics kernels they call, compiled for the material kinds
-    of the packed parameters ``P`` (plant and model) only
-    (:func:`soft_tube_gym.physics.kernels.chain`): ``chain(p_plant, p_model).run_shielded(...)``.
-    """
-    return specialize(
-        sys.modules[__name__], _physics_kernels.kinds_of(*P), _physics_kernels.KIND_FLAGS,
-        KERNEL_DEPENDS,
-    )  # fmt: skip
+#: this module's kernels (and the physics kernels they call) for the material kinds of ``P``
+#: (plant and model): ``chain(p_plant, p_model).run_shielded(...)``
+chain = _physics_kernels.chain_of(__name__)

@@ -184,8 +184,9 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
         n_act, flags, n_unsafe, w_max, h_min, ok = 0, 0, 0, -math.inf, math.inf, True
         u_safe = u_filtered
         k = 0
+        shielded_hold_state = self._kernels.shielded_hold_state  # the plant's and model's kinds
         for k in range(1, n + 1):  # noqa: B007 - k counts the steps taken
-            lt, lz, dlt, dlz, w, unsafe, ok = SK.chain(p_plant, p_model).shielded_hold_state(
+            lt, lz, dlt, dlz, w, unsafe, ok = shielded_hold_state(
                 p_plant, p_model, cfg.packed_barriers, state, u_filtered, self._bounds, 1,
                 w_safe, self._work, self._one,
             )  # fmt: skip

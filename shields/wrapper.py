@@ -513,6 +513,9 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
         self._pressure_range = base.pressure_range
+        #: the kernels for the plant's and the model's material kinds (compiled on first use)
+        model = self.config.packed_model
+        self._kernels = SK.chain(base._P, base._P if model is None else model)
         self._refused: str | None = None  # why step() needs a reset first (a refused start)
 
     def _integrate(
@@ -527,11 +530,10 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         P_model = P if cfg.packed_model is None else cfg.packed_model[None, :]
         bounds = cfg.bounds(dt)
         args = (P, P_model, cfg.packed_barriers, S, U, bounds, n, w_safe, S_out, out)
-        kernels = SK.chain(P, P_model)
         if N >= PARALLEL_MIN_ROWS:
-            kernels.shielded_hold_batch_parallel(*args)
+            self._kernels.shielded_hold_batch_parallel(*args)
         else:
-            kernels.shielded_hold_batch(*args)
+            self._kernels.shielded_hold_batch(*args)
         shield = {"u_nom": U.copy(), **{name: out[name].copy() for name in _STATS_NAMES}}
         shield["penalty"] = self.config.penalty(shield["intervention"], base_range)
         return (

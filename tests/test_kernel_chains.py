@@ -63,3 +63,37 @@ def test_bad_kinds_are_refused_by_name() -> None:
         PK.chain(p)
     with pytest.raises(ValueError, match="at least one material kind"):
         specialize(PK, (), PK.KIND_FLAGS)
+
+
+def test_environments_bind_their_chain_once() -> None:
+    """The default integrators, of the env and of the vector env, hold the environment's own
+    chain (no lookup per step), compute what the plain function computes bit for bit, are
+    restored by ``set_*_integrator(None)`` and pickle (SubprocVecEnv)."""
+    import gymnasium as gym
+
+    import soft_tube_gym
+    from shields import VectorMaterialSafetyShield
+    from soft_tube_gym.envs.soft_tube import HoldIntegrator, hold_integrator
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv, hold_batch_integrator
+
+    env = gym.make(soft_tube_gym.ENV_ID, material=PARAMS["gent"].material).unwrapped
+    env.reset(seed=0)
+    bound = env._integrator
+    assert isinstance(bound, HoldIntegrator) and bound.kernels is env._task
+    assert env._task.kinds == {int(PARAMS["gent"].packed()[PK.P_KIND])}
+    s = np.array([1.1, 0.98, 0.3, -0.1])
+    args = (env._packed, s, 1500.0, 1e-4, 100, 1e4)
+    assert bound(*args).state.tolist() == hold_integrator(*args).state.tolist()
+    assert env.set_substep_integrator(lambda *a: None) is None  # the default reads as None
+    assert env.set_substep_integrator(None) is not None and env._integrator is bound
+    assert pickle.loads(pickle.dumps(bound)).kernels is bound.kernels
+
+    vec = SoftTubeVectorEnv(num_envs=3)
+    vec.reset(seed=0)
+    assert vec._integrator.kernels is vec._task
+    U = np.array([0.0, 900.0, 1800.0])
+    mine = vec._integrator(vec._P, vec.states, U, 1e-4, 100, 1e4)
+    plain = hold_batch_integrator(vec._P, vec.states, U, 1e-4, 100, 1e4)
+    assert all(np.array_equal(a, b) for a, b in zip(mine[:6], plain[:6], strict=True))
+    shielded = VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=3))
+    assert shielded._kernels is SK.chain(vec._P)

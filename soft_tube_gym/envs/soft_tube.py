@@ -51,22 +51,36 @@ class SubstepResult(NamedTuple):
 SubstepIntegrator = Callable[[np.ndarray, np.ndarray, float, float, int, float], SubstepResult]
 
 
-#: ``{kind code: PK.chain(...).hold_state}``: the default integrator's kernel per material kind
-_HOLD_STATE: dict[float, Any] = {}
+class HoldIntegrator:
+    """The default substep integrator: the commanded pressure held over all ``n`` physics steps,
+    run by one kernel chain (the environment's, compiled for its material's kind).
 
+    :param kernels: a kernel chain holding ``hold_state`` (``soft_tube_gym.envs.task.chain(p)``
+        or ``soft_tube_gym.physics.kernels.chain(p)``).
+    """
 
-def _hold_state_for(p: np.ndarray) -> Any:
-    fn = _HOLD_STATE[float(p[PK.P_KIND])] = PK.chain(p).hold_state
-    return fn
+    __slots__ = ("_hold_state", "kernels")
+
+    def __init__(self, kernels: Any) -> None:
+        self.kernels = kernels
+        self._hold_state = kernels.hold_state
+
+    def __call__(
+        self, p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
+    ) -> SubstepResult:
+        lt, lz, dlt, dlz, w_max, n_unsafe, ok = self._hold_state(p, s, u, dt, n, w_safe)
+        return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, int(n_unsafe), ok, u, u)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (HoldIntegrator, (self.kernels,))  # the chain pickles by name
 
 
 def hold_integrator(
     p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
 ) -> SubstepResult:
-    """The default: the commanded pressure held over all ``n`` physics steps."""
-    hold_state = _HOLD_STATE.get(p[PK.P_KIND]) or _hold_state_for(p)
-    lt, lz, dlt, dlz, w_max, n_unsafe, ok = hold_state(p, s, u, dt, n, w_safe)
-    return SubstepResult(np.array([lt, lz, dlt, dlz]), w_max, int(n_unsafe), ok, u, u)
+    """The default integrator as a plain function, for any packed parameters ``p``: the chain
+    of ``p``'s material is looked up at every call (an environment binds its own once)."""
+    return HoldIntegrator(PK.chain(p))(p, s, u, dt, n, w_safe)
 
 
 class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
@@ -288,7 +302,6 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         }
         self.observation_space = task.observation_space()
         self.action_space = task.action_space()
-        self._integrator: SubstepIntegrator = hold_integrator
         self._renderer: Any = None
         #: what the next frame shows besides the state: nominal and applied pressure (Pa),
         #: h (J/m^3), shielded, intervening (set by reset and step when rendering)
@@ -297,6 +310,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._packed = self.params.packed()
         #: the task's kernels for this material (compiled for its kind only, on first use)
         self._task = task.chain(self._packed)
+        #: the default integrator, bound to this environment's kernels
+        self._hold = HoldIntegrator(self._task)
+        self._integrator: SubstepIntegrator = self._hold
         self.state = S0.copy()
         self._targets: list[float] = [1.0] * (self.config.max_episode_steps + 1)
         self._max_steps = self.config.max_episode_steps
@@ -315,8 +331,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         """Install the function that runs the physics steps of a control step (None: the
         default, the command held). Returns the one it replaces (None for the default), so a
         filter can install itself for one step and restore what was there."""
-        previous = None if self._integrator is hold_integrator else self._integrator
-        self._integrator = hold_integrator if integrator is None else integrator
+        previous = None if self._integrator is self._hold else self._integrator
+        self._integrator = self._hold if integrator is None else integrator
         return previous
 
     # --- Gymnasium API -------------------------------------------------------------------------
@@ -330,7 +346,12 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         targets = self.config.draw_targets(self.np_random)
         self.params = self.config.draw_params(self.np_random)
         self._packed = self.params.packed()
-        self._task = task.chain(self._packed)
+        chain = task.chain(self._packed)  # memoised: the same chain unless the kind changed
+        if chain is not self._task:
+            default = self._integrator is self._hold
+            self._task, self._hold = chain, HoldIntegrator(chain)
+            if default:
+                self._integrator = self._hold
         if options and "targets" in options:
             targets = reset_targets(options["targets"], self._max_steps)
         self._targets = targets.tolist()

@@ -8,7 +8,6 @@ physics; the single environment calls it directly and the batched one loops it o
 from __future__ import annotations
 
 import math
-import sys
 from typing import Any
 
 import numba as nb
@@ -17,7 +16,6 @@ from gymnasium import spaces
 
 from soft_tube_gym.physics import kernels as _physics_kernels
 from soft_tube_gym.physics._numba_cache import invalidate_if_stale
-from soft_tube_gym.physics._specialize import specialize
 from soft_tube_gym.physics.kernels import strain_energy
 
 invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._materials.__file__])
@@ -219,10 +217,6 @@ def task_step_batch(
         )
 
 
-def chain(*P: np.ndarray) -> Any:
-    """This module's kernels, and the physics kernels they call, compiled for the material kinds
-    of the packed parameters ``P`` only (:func:`soft_tube_gym.physics.kernels.chain`)."""
-    return specialize(
-        sys.modules[__name__], _physics_kernels.kinds_of(*P), _physics_kernels.KIND_FLAGS,
-        KERNEL_DEPENDS,
-    )  # fmt: skip
+#: this module's kernels (and the physics kernels they call) for the material kinds of ``P``
+#: ``chain(p).task_step(...)``
+chain = _physics_kernels.chain_of(__name__)

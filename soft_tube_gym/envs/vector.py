@@ -28,16 +28,37 @@ from soft_tube_gym.physics import kernels as PK
 BatchIntegrator = Callable[..., tuple[Any, ...]]
 
 
+class HoldBatchIntegrator:
+    """The default batch integrator: each tube's commanded pressure held over all ``n``
+    physics steps, run by one kernel chain (the vector environment's), on numba's threads from
+    :data:`~soft_tube_gym.physics.kernels.PARALLEL_MIN_ROWS` tubes.
+
+    :param kernels: a kernel chain holding ``hold_batch`` and ``hold_batch_parallel``.
+    """
+
+    __slots__ = ("kernels",)
+
+    def __init__(self, kernels: Any) -> None:
+        self.kernels = kernels
+
+    def __call__(
+        self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
+    ) -> tuple[Any, ...]:
+        S_out = np.empty_like(S)
+        out = np.empty(S.shape[0], dtype=PK.HOLD_DTYPE)
+        k = self.kernels
+        hold = k.hold_batch_parallel if S.shape[0] >= PK.PARALLEL_MIN_ROWS else k.hold_batch
+        hold(P, S, U, dt, n, w_safe, S_out, out)
+        return S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {}
+
+
 def hold_batch_integrator(
     P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
 ) -> tuple[Any, ...]:
-    """The default: each tube's commanded pressure held over all ``n`` physics steps."""
-    S_out = np.empty_like(S)
-    out = np.empty(S.shape[0], dtype=PK.HOLD_DTYPE)
-    kernels = PK.chain(P)
-    hold = kernels.hold_batch_parallel if S.shape[0] >= PK.PARALLEL_MIN_ROWS else kernels.hold_batch
-    hold(P, S, U, dt, n, w_safe, S_out, out)
-    return S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {}
+    """The default batch integrator as a plain function, for any packed parameters ``P``: the
+    chain of ``P``'s materials is looked up at every call (a vector environment binds its own
+    once)."""
+    return HoldBatchIntegrator(PK.chain(P))(P, S, U, dt, n, w_safe)
 
 
 def _with_horizon(config: SoftTubeConfig, steps: Any, episode_s_given: bool) -> SoftTubeConfig:
@@ -116,14 +137,16 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         self._obs = np.zeros((n, task.OBS_SIZE), dtype=np.float32)
         self._rngs = [np.random.default_rng() for _ in range(n)]
-        self._integrator: BatchIntegrator = hold_batch_integrator
+        #: the default integrator, bound to this environment's kernels
+        self._hold = HoldBatchIntegrator(self._task)
+        self._integrator: BatchIntegrator = self._hold
 
     # --- the shielding protocol, batched ------------------------------------------------------
     def set_batch_integrator(self, integrator: BatchIntegrator | None) -> BatchIntegrator | None:
         """Install the function that runs the physics steps of all tubes (None: the default).
         Returns the one it replaces (None for the default)."""
-        previous = None if self._integrator is hold_batch_integrator else self._integrator
-        self._integrator = hold_batch_integrator if integrator is None else integrator
+        previous = None if self._integrator is self._hold else self._integrator
+        self._integrator = self._hold if integrator is None else integrator
         return previous
 
     # --- API ------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import sys
 import types
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numba as nb
@@ -123,7 +124,7 @@ def _ogden_term(
     )
 
 
-@_jit
+@_jit_inline
 def _ogden(
     c0: float,
     c1: float,
@@ -449,8 +450,28 @@ def kinds_of(*P: np.ndarray) -> frozenset[int]:
     return frozenset(kinds)
 
 
-def chain(*P: np.ndarray) -> Any:
-    """This module's kernels compiled for the material kinds of ``P`` only (see
-    :mod:`soft_tube_gym.physics._specialize`): ``chain(p).hold_state(p, ...)``. Memoised; a
-    chain compiles nothing until one of its functions is first called."""
-    return specialize(sys.modules[__name__], kinds_of(*P), KIND_FLAGS)
+def chain_of(module_name: str) -> Callable[..., Any]:
+    """The ``chain(*P)`` function of a kernel module (this one, or a module that calls it and
+    lists it in ``KERNEL_DEPENDS``): ``chain(*P)`` is that module's kernels, and those of the
+    modules it depends on, compiled for the material kinds of the packed parameter arrays
+    ``P`` only (see :mod:`soft_tube_gym.physics._specialize`). Memoised; a chain compiles
+    nothing until one of its functions is first called.
+
+    :param module_name: the kernel module's ``__name__`` (each module defines
+        ``chain = chain_of(__name__)``).
+    """
+
+    def chain(*P: np.ndarray) -> Any:
+        module = sys.modules[module_name]
+        depends = getattr(module, "KERNEL_DEPENDS", ())
+        return specialize(module, kinds_of(*P), KIND_FLAGS, depends)
+
+    chain.__doc__ = (
+        f"The kernels of :mod:`{module_name}` compiled for the material kinds of the packed "
+        "parameters ``P`` only (plant and model): ``chain(p).hold_state(p, ...)``."
+    )
+    return chain
+
+
+#: this module's kernels for the material kinds of ``P``: ``chain(p).hold_state(p, ...)``
+chain = chain_of(__name__)
