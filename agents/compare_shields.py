@@ -13,7 +13,6 @@ failed solves."""
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -81,9 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--horizon-steps", type=int, default=10, help="the filter's horizon")
     args = ap.parse_args(argv)
-    from agents.experiments import git_commit
+    from soft_tube_gym.results import ResultRecord
 
-    commit = git_commit()
+    record = ResultRecord.start("python -m agents.compare_shields", argv)
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.horizon_steps < 1:
@@ -97,10 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # e.g. a --model that is not an SB3 zip
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    doc["command"] = " ".join(["python -m agents.compare_shields", *(argv or sys.argv[1:])])
-    doc["commit"] = commit
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(doc, indent=1) + "\n")
+    record.write(args.json, doc)
     for name, r in doc["rows"].items():
         print(
             f"{name:40s} tracking {r['tracking_rmse']:.4f}, vs reachable "

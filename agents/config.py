@@ -338,6 +338,7 @@ def parse_args(argv: list[str] | None = None, prog: str = "train.py") -> TrainCo
     """Defaults, then ``--config FILE``, then flags (flags win); ``prog`` names the command in
     ``--help`` and errors."""
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog=prog,
         description="Train and evaluate an agent on SoftTube-v0.",
         epilog=config_reference(),

@@ -16,7 +16,6 @@ the transient (limited by the pressure range and the shield) and the settled err
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -96,9 +95,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--model {str(args.model)!r} is not a file")
     if args.json is not None and args.json.is_dir():
         ap.error(f"--json {args.json} is a folder; give a file name")
-    from agents.experiments import git_commit
+    from soft_tube_gym.results import ResultRecord
 
-    commit = git_commit()
+    record = ResultRecord.start("python -m agents.diagnose", argv)
     from agents.tune_pid import tuned_pid
     from soft_tube_gym.envs.config import SoftTubeConfig
 
@@ -121,14 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{v['limited'] * 100:.0f} % at a pressure bound or shielded"
             )
     if args.json is not None:
-        doc = {
-            "command": " ".join(["python -m agents.diagnose", *(argv or sys.argv[1:])]),
-            "commit": commit,
-            "episodes": args.episodes,
-            "rows": rows,
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1) + "\n")
+        record.write(args.json, {"episodes": args.episodes, "rows": rows})
     return 0
 
 

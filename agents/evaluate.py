@@ -68,6 +68,27 @@ class EpisodeTrace:
 
 @dataclass
 class EvalMetrics:
+    """One policy's held-out evaluation: the schema of each entry of a run's ``metrics.json``
+    (``train.py`` adds ``train_wall_s``, ``train_violation_steps`` and
+    ``train_unsafe_physics_steps``). The module docstring defines each metric.
+
+    :param episodes: held-out episodes evaluated.
+    :param control_steps: control steps over all episodes.
+    :param physics_steps: physics (RK4) steps over all episodes.
+    :param tracking_rmse: RMSE of ``lam_t - lam_t*`` (stretch, dimensionless).
+    :param reachable_rmse: RMSE of ``lam_t - min(lam_t*, lam_t_reach)`` (dimensionless).
+    :param unsafe_physics_steps: physics steps with ``W > W_safe``.
+    :param episodes_with_violation: episodes with at least one such step.
+    :param intervention_rate: fraction of physics steps at which the shield changed the pressure.
+    :param mean_abs_intervention_pa: mean ``|u_safe - u_nom|`` over physics steps, Pa.
+    :param mean_return: mean undiscounted episode return (the environment's reward).
+    :param mean_episode_cost: mean of ``info["cost"]`` summed over an episode (control steps).
+    :param steady_state_error: mean ``|lam_t - min(lam_t*, lam_t_reach)|`` once settled
+        (dimensionless; ``None`` if no target was held ``settle_s`` long).
+    :param pressure_tv_pa_s: total variation of the commanded pressure per second of episode,
+        Pa/s, averaged over episodes.
+    """
+
     episodes: int
     control_steps: int
     physics_steps: int
@@ -83,6 +104,7 @@ class EvalMetrics:
     pressure_tv_pa_s: float
 
     def as_dict(self) -> dict[str, Any]:
+        """The metrics as plain JSON values, by field name."""
         return asdict(self)
 
 

@@ -27,6 +27,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from soft_tube_gym.cli import output_folder
+from soft_tube_gym.results import ResultRecord, write_json
+
 #: Training budgets in control steps (chosen to fit the 2-core machine; see the README).
 STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000, "ppo-lag": 300_000}
 #: The ablations: SAC/TD3 with the executed action in the replay buffer, and with an
@@ -135,23 +138,6 @@ def render_table(rows: dict[str, dict[str, list[float]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def git_commit() -> str:
-    """The commit of the working tree, with ``+dirty`` if tracked files have changed."""
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return rev + ("+dirty" if dirty else "")
-
-
 def summarise(
     runs: dict[str, list[Path]],
     out: Path,
@@ -194,11 +180,10 @@ def summarise(
             )
     table = render_table(rows)
     (out / "summary.md").write_text(table)
-    text = json.dumps({**(meta or {}), "rows": rows}, indent=1) + "\n"
-    (out / "summary.json").write_text(text)
-    if json_file is not None:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(text)
+    doc = {**(meta or {}), "rows": rows}
+    for path in (out / "summary.json", json_file):
+        if path is not None:
+            write_json(path, doc)
     print(table)
     return rows
 
@@ -243,11 +228,12 @@ def plan(args: argparse.Namespace) -> list[tuple[str, Path, dict]]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m agents.experiments",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--out", type=Path, default=Path("results/experiments"))
+    ap.add_argument("--out", type=output_folder, default=Path("results/experiments"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
     ap.add_argument("--jobs", type=int, default=2)
@@ -276,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every training budget")
     ap.add_argument("--json", type=Path, default=None, help="also write summary.json here")
     args = ap.parse_args(argv)
-    commit = git_commit()  # of the code that runs, read before the runs start
+    record = ResultRecord.start("python -m agents.experiments", argv)  # before the runs start
     bad = sorted(set(args.algos) - set(STEPS))
     if bad:
         ap.error(f"unknown --algos {bad}; choose from {sorted(STEPS)}")
@@ -288,15 +274,13 @@ def main(argv: list[str] | None = None) -> int:
     groups: dict[str, list[Path]] = {}
     for group, path in done:
         groups.setdefault(group, []).append(path)
-    meta = {
-        "command": " ".join(["python -m agents.experiments", *(argv or sys.argv[1:])]),
-        "commit": commit,
+    meta = record.document({
         "seeds": args.seeds,
         "budgets": {a: int(STEPS[a] * args.scale) for a in args.algos},
         "eval_episodes": args.eval_episodes,
         "jobs": args.jobs,
         **({"cost_limits": args.cost_limits} if "ppo-lag" in args.algos else {}),
-    }
+    })  # fmt: skip
     summarise(groups, args.out, args.json, meta)
     return 0
 

@@ -4,7 +4,7 @@
 
 At every control step it solves, with CasADi and IPOPT (multiple shooting, one shooting
 interval per control step; the core is :mod:`shields.ocp`, shared with the predictive safety
-filter),
+filter)::
 
     min   sum_{k=1..N} (lam_t,k - lam_t*)^2 + rho sum_{k=0..N-1} ((u_k - u_{k-1}) / span)^2
     s.t.  s_0 = the measured state,  s_{k+1} = F(s_k, u_k),
@@ -32,7 +32,6 @@ Requires the optional extra ``mpc`` (``pip install -e .[mpc]``: CasADi, which bu
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -213,9 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--substeps", type=int, default=30, help="model RK4 steps per control step")
     args = ap.parse_args(argv)
-    from agents.experiments import git_commit
+    from soft_tube_gym.results import ResultRecord
 
-    commit = git_commit()  # the code that runs, before anything can change the tree
+    record = ResultRecord.start("python -m agents.nmpc", argv)  # before the tree can change
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
@@ -227,10 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, ImportError) as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    doc["command"] = " ".join(["python -m agents.nmpc", *(argv or sys.argv[1:])])
-    doc["commit"] = commit
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(doc, indent=1) + "\n")
+    record.write(args.json, doc)
     for name, r in doc["rows"].items():
         print(
             f"{name:12s} tracking RMSE {r['tracking_rmse']:.4f}, vs reachable "

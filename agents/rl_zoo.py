@@ -34,6 +34,7 @@ import yaml
 
 from agents.experiments import STEPS
 from agents.factory import load_hyperparams
+from soft_tube_gym.cli import output_folder
 
 #: The algorithms rl-zoo3 itself knows (it has no PPO-Lagrangian).
 ZOO_ALGOS = ("ppo", "sac", "td3")
@@ -95,12 +96,13 @@ def stale(folder: Path = SHIPPED) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m agents.rl_zoo",
         description="Write rl-zoo3's hyperparameter files (keyed by env id) from "
         "agents/hyperparams.yml.",
     )
     parser.add_argument(
-        "--out", type=Path, default=SHIPPED, help=f"folder to write (default: {SHIPPED})"
+        "--out", type=output_folder, default=SHIPPED, help=f"folder to write (default: {SHIPPED})"
     )
     parser.add_argument(
         "--check", action="store_true", help="write nothing; exit 1 if the files are stale"

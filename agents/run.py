@@ -45,7 +45,7 @@ from agents.checkpoint import (
     missing_finished_files,
     restore_state,
 )
-from agents.config import ConfigError, TrainConfig, parse_args, run_folder
+from agents.config import ConfigError, TrainConfig, parse_args
 from agents.evaluate import SETTLE_S, evaluate, sb3_policy
 from agents.factory import (
     LABELS,
@@ -55,10 +55,13 @@ from agents.factory import (
     make_model,
     make_vec_env,
 )
+from agents.folder_rules import inspect as inspect_folder
+from agents.folder_rules import is_comparison, overwrite_plan, resume_problem
 from agents.lagrangian import PPOLagrangian
 from agents.progress import TrainingProgress, planned_steps
 from agents.residual import ResidualPID
 from agents.tune_pid import tuned_pid
+from soft_tube_gym.cli import output_folder_problem
 from soft_tube_gym.envs.config import SoftTubeConfig
 
 #: ppo-lag's metrics report the mean cost of this many last training episodes.
@@ -211,11 +214,6 @@ def _latest_checkpoint(folder: Path) -> Path | None:
     return ckpts[-1] if ckpts else None
 
 
-def _is_comparison(checkpoint: Path) -> bool:
-    """Whether ``checkpoint`` is one of a run's unshielded comparison (``RUN/unshielded/...``)."""
-    return run_folder(checkpoint) != Path(checkpoint).resolve().parent.parent
-
-
 def _trained_steps(algo: str, model_zip: Path) -> int | None:
     """The steps a saved model was trained for (``None`` if it cannot be read)."""
     try:
@@ -360,47 +358,24 @@ def run(argv: list[str] | None = None) -> int:
     # 1. configuration -------------------------------------------------------------------------
     try:
         cfg = parse_args(argv, prog=_prog())
+        problem = output_folder_problem(cfg.out)
+        if problem is not None:
+            raise ConfigError(f"--out: {problem}")
         preflight(cfg)  # everything the run needs is built before anything is written
     except (ConfigError, ValueError, TypeError) as e:
         print(f"{_prog()}: error: {e}", file=sys.stderr)
         return 2
     torch.set_num_threads(cfg.torch_threads)
 
-    # 2. output folder: never overwrite silently ---------------------------------------------
+    # 2. output folder: never overwrite silently (the rules: agents.folder_rules) -----------
     out = cfg.out
-    run_dir = run_folder(cfg.resume) if cfg.resume is not None else None
-    own_folder = run_dir is not None and out.resolve() == run_dir.resolve()
-    finished = cfg.resume is not None and cfg.resume.name == "model.zip"
-    if cfg.resume is not None and not own_folder and (finished or _is_comparison(cfg.resume)):
-        what = "a finished run's model" if finished else "a checkpoint of the unshielded comparison"
-        print(
-            f"{_prog()}: error: {str(cfg.resume)!r} is {what}; it resumes only into its own run "
-            f"folder (--out {run_dir})",
-            file=sys.stderr,
-        )
+    state = inspect_folder(out, cfg.resume, lambda z: _trained_steps(cfg.algo, z))
+    run_dir, finished = state.run_dir, state.finished
+    problem = resume_problem(state, cfg.total_steps, cfg.force)
+    if problem is not None:
+        print(f"{_prog()}: error: {problem}", file=sys.stderr)
         return 2
-    if (
-        own_folder
-        and not finished
-        and not _is_comparison(cfg.resume)
-        and (out / "model.zip").is_file()
-        and not cfg.force
-    ):
-        done = _trained_steps(cfg.algo, out / "model.zip")
-        if done is None or cfg.total_steps <= done:  # not an extension of the finished run
-            print(
-                f"{_prog()}: error: {str(out)!r} holds a finished run of {done} steps; resuming "
-                f"{str(cfg.resume)!r} to {cfg.total_steps} steps would replace its model and "
-                "metrics: pass --force, a larger --total-steps, or --out NEW",
-                file=sys.stderr,
-            )
-            return 2
     if cfg.resume is not None:
-        if not cfg.resume.is_file():
-            print(
-                f"{_prog()}: error: checkpoint {str(cfg.resume)!r} does not exist", file=sys.stderr
-            )
-            return 2
         try:  # a corrupt, incomplete or incompatible checkpoint is refused before anything
             check_checkpoint(cfg.resume)  # is written
             load_model(cfg.algo, cfg.resume, store_executed_action=cfg.store_executed_action)
@@ -416,25 +391,11 @@ def run(argv: list[str] | None = None) -> int:
         if changed:
             print(f"{_prog()}: error: {changed}", file=sys.stderr)
             return 2
-    if not own_folder and out.exists() and any(out.iterdir()):
-        if not cfg.force:
-            hint = "pass --force to overwrite" + (
-                f", or resume into the run's own folder (--out {run_dir})"
-                if cfg.resume is not None
-                else " or --resume CHECKPOINT to continue"
-            )
-            print(
-                f"{_prog()}: error: output folder {str(out)!r} exists and is not empty; {hint}",
-                file=sys.stderr,
-            )
-            return 2
-        if cfg.resume is not None and cfg.resume.resolve().is_relative_to(out.resolve()):
-            print(
-                f"{_prog()}: error: --force would delete {str(out)!r}, which holds the checkpoint "
-                "to resume; choose another --out",
-                file=sys.stderr,
-            )
-            return 2
+    problem, clear = overwrite_plan(state, cfg.force)
+    if problem is not None:
+        print(f"{_prog()}: error: {problem}", file=sys.stderr)
+        return 2
+    if clear:
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     # a new folder gets the full config.yaml (so that its own checkpoints resume); the run's own
@@ -451,7 +412,7 @@ def run(argv: list[str] | None = None) -> int:
     label = label_of(cfg, cfg.shield)
     comparison = cfg.shield and cfg.compare_unshielded
     # (a comparison checkpoint resumes only into its own run folder, checked above)
-    resume_comparison = comparison and cfg.resume is not None and _is_comparison(cfg.resume)
+    resume_comparison = comparison and cfg.resume is not None and is_comparison(cfg.resume)
     try:
         if resume_comparison or finished:
             print(f"[train] {label}: complete in {out}, kept")
@@ -483,7 +444,7 @@ def run(argv: list[str] | None = None) -> int:
                 sub = TrainConfig(**{**cfg.__dict__, "resume": resume, "shield": False})
                 other, runs[olabel], walls[olabel] = train_one(sub.validate(), False, folder)
     except Interrupted as e:
-        phase = "the unshielded comparison" if _is_comparison(e.checkpoint) else label
+        phase = "the unshielded comparison" if is_comparison(e.checkpoint) else label
         print(
             f"{_prog()}: interrupted {phase}; saved {e.checkpoint}. Continue with: "
             f"{_command()} --out {out} --resume {e.checkpoint} (the run's own config.yaml "

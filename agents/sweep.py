@@ -46,7 +46,7 @@ import numpy as np
 import yaml
 
 from agents.keys import ConfigError, check_keys
-from soft_tube_gym.cli import program
+from soft_tube_gym.cli import output_folder, program
 
 SPACE_KEYS = ("seed", "algo", "shield", "alpha1", "alpha2", "w_safe_j_m3", "material")
 
@@ -233,6 +233,7 @@ def summarise(rows: list[dict[str, Any]], out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog=program("soft-tube-sweep", "agents.sweep"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -242,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--address", help="join this Ray cluster (default: start Ray locally)")
     ap.add_argument(
-        "--out", type=Path, required=True, help="output folder (trials/, results.csv, ...)"
+        "--out", type=output_folder, required=True, help="output folder (trials/, results.csv, ...)"
     )
     args = ap.parse_args(argv)
     try:

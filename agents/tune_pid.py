@@ -44,6 +44,7 @@ def tuned_pid(config: SoftTubeConfig, inverse: StaticInverse | None = None) -> P
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m agents.tune_pid",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

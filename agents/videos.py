@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from soft_tube_gym.cli import output_folder
+
 #: Frames per second of the MP4s (the control rate: real time) and of the GIFs.
 MP4_FPS = 100
 GIF_FPS = 25
@@ -178,11 +180,12 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m agents.videos",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--out", type=Path, required=True, help="folder for the videos")
+    ap.add_argument("--out", type=output_folder, required=True, help="folder for the videos")
     ap.add_argument(
         "--run", type=Path, default=Path("results/main"), help="a finished train.py run"
     )

@@ -1,8 +1,9 @@
-"""Benchmarks: ``python -m bench --json FILE [--quick]`` (see ``bench/__main__.py``)."""
+"""Benchmarks: ``python -m bench --json FILE [--quick]`` (see ``bench/__main__.py``).
 
-import sys
+The provenance helpers (:func:`command_line`, :func:`machine`, :func:`describe_machine`) are
+:mod:`soft_tube_gym.results`'s, which every recorded-result command shares.
+"""
 
+from soft_tube_gym.results import command_line, describe_machine, machine
 
-def command_line(prog: str, argv: list[str] | None) -> str:
-    """The command that produced a result file, as the user typed it (``prog`` plus arguments)."""
-    return " ".join([prog, *(argv if argv is not None else sys.argv[1:])])
+__all__ = ["command_line", "describe_machine", "machine"]

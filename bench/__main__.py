@@ -33,7 +33,6 @@ import argparse
 import gc
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -43,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from bench import command_line
 from soft_tube_gym.cli import program
+from soft_tube_gym.results import ResultRecord, write_json
 
 
 def _median_time(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
@@ -352,21 +351,9 @@ def bench_cold(quick: bool) -> dict[str, Any]:
     return {"cold_start_s": cold, "cold_start_parts_s": parts, "warm_start_s": warm}
 
 
-def machine() -> dict[str, Any]:
-    import numba
-
-    return {
-        "cpu": platform.processor() or platform.machine(),
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "numba_threads": numba.get_num_threads(),
-    }
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog=program("soft-tube-bench", "bench"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -380,8 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         default=["cold", "paper", "env", "vector", "ppo", "render"],
     )
     args = ap.parse_args(argv)
-    command = command_line("python -m bench", argv)
-    results: dict[str, Any] = {"command": command, "machine": machine(), "quick": args.quick}
+    record = ResultRecord.start("python -m bench", argv)
+    results: dict[str, Any] = record.document({"quick": args.quick}, with_machine=True)
     benches = {
         "cold": bench_cold,
         "paper": bench_paper,
@@ -393,10 +380,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.only:
         print(f"[bench] {name} ...", flush=True)
         results.update(benches[name](args.quick))
-    args.json.write_text(json.dumps(results, indent=2))
+    write_json(args.json, results, indent=2)
     print(f"\n{'benchmark':<36s} {'value':>14s}")
     for key, value in results.items():
-        if key in ("machine", "command"):
+        if key in ("machine", "command", "commit"):
             continue
         if isinstance(value, dict):
             for k, v in value.items():

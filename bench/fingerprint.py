@@ -87,10 +87,18 @@ def fingerprint(materials: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.fingerprint", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    ap.add_argument("--materials", choices=("all", "default"), default="all",
-                    help="every material kind (default), or the calibrated tube only")  # fmt: skip
+    ap = argparse.ArgumentParser(
+        allow_abbrev=False,
+        prog="python -m bench.fingerprint",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--materials",
+        choices=("all", "default"),
+        default="all",
+        help="every material kind (default), or the calibrated tube only",
+    )
     args = ap.parse_args(argv)
     materials = list(TUBES) if args.materials == "all" else ["neo_hookean"]
     print(f"fingerprint ({', '.join(materials)}): {fingerprint(materials)}")

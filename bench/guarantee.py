@@ -21,7 +21,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -30,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from bench import command_line
+from soft_tube_gym.results import ResultRecord
 
 CONFIGS: list[tuple[str, dict[str, Any]]] = [
     ("damping_pa_s=500", {"damping_pa_s": 500.0}),
@@ -232,13 +231,14 @@ def random_shields(examples: int, steps: int, seed: int = 0) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m bench.guarantee", description=__doc__.split("\n")[0]
+        allow_abbrev=False, prog="python -m bench.guarantee", description=__doc__.split("\n")[0]
     )
     ap.add_argument("--episodes", type=int, default=2, help="episodes per configuration and policy")
     ap.add_argument("--examples", type=int, default=200, help="random shields (part 2)")
     ap.add_argument("--steps", type=int, default=3000, help="physics steps per random shield")
     ap.add_argument("--json", type=Path, default=None, help="where to write the results")
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m bench.guarantee", argv)  # before it runs
     for name in ("episodes", "examples", "steps"):
         if getattr(args, name) < 1:
             ap.error(f"--{name} must be >= 1, got {getattr(args, name)}")
@@ -249,7 +249,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"2. {args.examples} random shields, {args.steps} physics steps each", flush=True)
     fuzz = random_shields(args.examples, args.steps)
     out = {
-        "command": command_line("python -m bench.guarantee", argv),
         "episodes": args.episodes,
         "configurations": rows,
         "random_shields": fuzz,
@@ -261,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{fuzz['steps_over_w_safe']} over W_safe, {fuzz['failure_flags']} failure flags"
     )
     if args.json is not None:
-        args.json.write_text(json.dumps(out, indent=1) + "\n")
+        record.write(args.json, out)
         print(f"wrote {args.json}")
     return 0
 

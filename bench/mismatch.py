@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import sys
 from pathlib import Path
 
@@ -27,7 +26,6 @@ import gymnasium as gym
 import numpy as np
 
 import soft_tube_gym  # noqa: F401
-from bench import command_line
 from shields import VectorMaterialSafetyShield
 from soft_tube_gym.physics.params import (
     CALIBRATED_ETA_PA_S,
@@ -35,6 +33,7 @@ from soft_tube_gym.physics.params import (
     TubeGeometry,
     TubeParams,
 )
+from soft_tube_gym.results import ResultRecord, write_json
 
 
 def run_corner(
@@ -141,6 +140,7 @@ def render(doc: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m bench.mismatch",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -157,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--pid-episodes", type=int, default=20, help="held-out episodes for the PID")
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m bench.mismatch", argv)  # before it runs
     if args.robust <= 0:
         ap.error(f"--robust must be > 0 (got {args.robust})")
     print(
@@ -197,8 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         k: pid_rmse(u, args.pid_episodes) for k, u in (("nominal", 0.0), ("robust", args.robust))
     }
     print(f"PID held-out RMSE: nominal shield {rmse['nominal']:.4f}, robust {rmse['robust']:.4f}")
-    doc = {
-        "command": command_line("python -m bench.mismatch", argv),
+    doc = record.document({
         "robust": args.robust,
         "envs": args.envs,
         "steps": args.steps,
@@ -210,9 +210,9 @@ def main(argv: list[str] | None = None) -> int:
         "overall": overall,
         "pid_rmse": rmse,
         "pid_episodes": args.pid_episodes,
-    }
+    })  # fmt: skip
     if args.json:
-        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+        write_json(args.json, doc, indent=2)
     if args.md:
         args.md.write_text(render(doc))
     return 0

@@ -16,7 +16,6 @@ plant), the violation rate over physics steps, and the tracking RMSE."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -26,7 +25,7 @@ from agents.baselines import MaxPressurePolicy
 from agents.evaluate import evaluate, make_eval_env
 from agents.saved import load_agent
 from agents.tune_pid import tuned_pid
-from bench import command_line
+from soft_tube_gym.results import ResultRecord
 
 RANDOMIZE = {"mu": 0.2, "eta": 0.5}
 
@@ -43,6 +42,7 @@ class RandomPolicy:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m bench.randomized",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m bench.randomized", argv)  # before it runs
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.model is not None and not args.model.is_file():
@@ -103,8 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(f"unsafe physics steps over all policies: {total}")
     if args.json:
-        command = command_line("python -m bench.randomized", argv)
-        args.json.write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
+        record.write(args.json, result, indent=2)
     return 0
 
 

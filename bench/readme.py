@@ -1,12 +1,14 @@
-"""The README's measured numbers, rendered from the result files in ``docs/results/``.
+"""The measured numbers of the README and the documentation pages, rendered from the result
+files in ``docs/results/``.
 
 ``python -m bench.readme [--check]``
 
-Every measured number in the README sits between ``<!-- generated: NAME -->`` and
-``<!-- /generated -->`` and is rendered here from a file that a named command wrote (its
-``command`` field is shown beside it). The command rewrites those blocks; ``--check`` exits 1,
-naming the blocks, when the README differs from what the files say (a test runs it). The text
-outside the blocks states no measured number.
+Every measured number in ``README.md`` and ``docs/*.md`` sits between
+``<!-- generated: NAME -->`` and ``<!-- /generated -->`` and is rendered here from a file that a
+named command wrote (its ``command`` field is shown beside it). Each block lives on one page,
+wherever its section is; the command rewrites the blocks of every page, and ``--check`` exits
+1, naming page and block, when a page differs from what the files say (a test runs it). The
+text outside the blocks states no measured number.
 
 To regenerate everything at a commit (about 1.5 h on 2 cores, most of it the experiments): run
 the commands of ``scripts/regenerate-results`` in order, then this one.
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from agents.experiments import render_table, sample_std
+from bench import describe_machine
 from bench.mismatch import render as render_mismatch
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,13 +52,37 @@ def _minsec(seconds: float) -> str:
     return f"{m} min {s:02d} s" if m else f"{s} s"
 
 
+def _job(name: str) -> str:
+    """A timed train.py run (a file of ``bench.main_job``): its time and printed table."""
+    d = _load(name)
+    m = d["metrics"]
+    lines = [
+        f"Measured by `{d['command']}` (`docs/results/{name}`, commit {d['commit']}): "
+        f"`{d['train_command']}` took **{_minsec(d['wall_s'])}** on "
+        f"{describe_machine(d['machine'])}, once `.venv` exists, and printed (held-out "
+        "episodes; RMSE of `lam_t` against the target and against the reachable target, "
+        "unsafe physics steps in evaluation and in training):",
+        "",
+        "| policy | RMSE | RMSE vs reachable | unsafe, evaluation | unsafe, training |",
+        "|---|---|---|---|---|",
+    ]
+    for name, r in m.items():
+        train = r.get("train_unsafe_physics_steps")
+        lines.append(
+            f"| {name} | {r['tracking_rmse']:.4f} | {r['reachable_rmse']:.4f} | "
+            f"{r['unsafe_physics_steps']:,} | {'' if train is None else f'{train:,}'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def main_job() -> str:
-    d = _load("main_job.json")
-    return (
-        f"Measured by `{d['command']}` (`docs/results/main_job.json`, commit {d['commit']}): "
-        f"`{d['train_command']}` took **{_minsec(d['wall_s'])}** on this 2-core machine, once "
-        "`.venv` exists (the first call of `scripts/venv-run` also builds it).\n"
-    )
+    """The main job's time and printed table (``main_job.json``)."""
+    return _job("main_job.json")
+
+
+def smoke_job() -> str:
+    """The one-minute try's time and printed table (``smoke_job.json``)."""
+    return _job("smoke_job.json")
 
 
 def paper() -> str:
@@ -290,8 +317,8 @@ def nmpc() -> str:
     pid = n["rows"]["pid"]
     lines = [
         f"Produced by `{n['command']}` at commit {n['commit']} (`docs/results/nmpc.json`): "
-        f"{n['episodes']} held-out episodes under the default shield; times on this 2-core "
-        "machine, one process.",
+        f"{n['episodes']} held-out episodes under the default shield; times from one process "
+        "on the machine that ran the command (2 cores; the file does not record which).",
         "",
         "| policy | tracking RMSE | RMSE vs reachable | unsafe physics steps | intervention rate "
         "| ms per control step (solve) | IPOPT iterations per solve | failed solves |",
@@ -572,7 +599,7 @@ def bench() -> str:
     missed = [name for name, (_, _, _, ok) in zip(short, rows, strict=True) if not ok]
     lines = [
         f"`{d['command']}` (`docs/results/bench.json`; medians after warm-up, all in one "
-        f"process; {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, numba "
+        f"process; {describe_machine(m)}, numpy {m['numpy']}, numba "
         f"{m['numba']}{', quick mode' if d.get('quick') else ''}):",
         "",
         "| figure | measured | target | met |",
@@ -658,6 +685,7 @@ def guarantee() -> str:
 BLOCKS: dict[str, Callable[[], str]] = {
     "guarantee": guarantee,
     "main-job": main_job,
+    "smoke-job": smoke_job,
     "paper": paper,
     "dip": dip,
     "randomized": randomized,
@@ -673,26 +701,40 @@ BLOCKS: dict[str, Callable[[], str]] = {
 }
 
 
+def pages(root: Path = ROOT) -> list[Path]:
+    """The pages that hold generated blocks: the README, then ``docs/*.md``."""
+    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
 def render(text: str) -> str:
-    """``text`` (the README) with every generated block rendered from its result files."""
-    seen = set()
+    """``text`` (a page) with every generated block in it rendered from its result files."""
 
     def fill(match: re.Match[str]) -> str:
         name = match.group(2)
         if name not in BLOCKS:
-            raise KeyError(f"README block {name!r} has no renderer (known: {sorted(BLOCKS)})")
-        seen.add(name)
+            raise KeyError(f"block {name!r} has no renderer (known: {sorted(BLOCKS)})")
         return match.group(1) + BLOCKS[name]() + match.group(4)
 
-    out = BLOCK.sub(fill, text)
-    missing = sorted(set(BLOCKS) - seen)
+    return BLOCK.sub(fill, text)
+
+
+def block_pages(texts: dict[Path, str]) -> dict[str, Path]:
+    """``{block name: the page that holds it}``; every block must be on exactly one page."""
+    where: dict[str, list[Path]] = {}
+    for page, text in texts.items():
+        for m in BLOCK.finditer(text):
+            where.setdefault(m.group(2), []).append(page)
+    twice = {k: [str(p) for p in v] for k, v in where.items() if len(v) > 1}
+    if twice:
+        raise KeyError(f"blocks on more than one page: {twice}")
+    missing = sorted(set(BLOCKS) - set(where))
     if missing:
-        raise KeyError(f"the README has no block for {missing}")
-    return out
+        raise KeyError(f"no page has a block for {missing}")
+    return {k: v[0] for k, v in where.items()}
 
 
 def stale_blocks(text: str) -> list[str]:
-    """The names of the blocks whose text differs from what the result files say."""
+    """The names of the blocks of ``text`` whose text differs from what the files say."""
     current = {m.group(2): m.group(3) for m in BLOCK.finditer(text)}
     fresh = {m.group(2): m.group(3) for m in BLOCK.finditer(render(text))}
     return sorted(k for k in fresh if fresh[k] != current.get(k))
@@ -700,26 +742,30 @@ def stale_blocks(text: str) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m bench.readme",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--readme", type=Path, default=ROOT / "README.md")
     ap.add_argument("--check", action="store_true", help="only compare; exit 1 if stale")
     ap.add_argument("--results", type=Path, help="the result files' folder (docs/results)")
     args = ap.parse_args(argv)
     global RESULTS
     RESULTS = args.results or RESULTS
-    text = args.readme.read_text()
-    stale = stale_blocks(text)
+    texts = {page: page.read_text() for page in pages()}
+    block_pages(texts)
+    stale = {page: stale_blocks(text) for page, text in texts.items()}
+    names = [f"{page.relative_to(ROOT)}: {b}" for page, bs in stale.items() for b in bs]
     if args.check:
-        if stale:
-            print(f"README blocks out of date with docs/results: {', '.join(stale)}")
+        if names:
+            print(f"blocks out of date with docs/results: {'; '.join(names)}")
             return 1
-        print("README numbers match docs/results")
+        print("the README's and the pages' numbers match docs/results")
         return 0
-    args.readme.write_text(render(text))
-    print(f"rewrote {len(stale)} block(s): {', '.join(stale) or 'none changed'}")
+    for page, text in texts.items():
+        if stale[page]:
+            page.write_text(render(text))
+    print(f"rewrote {len(names)} block(s): {'; '.join(names) or 'none changed'}")
     return 0
 
 

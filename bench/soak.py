@@ -13,7 +13,6 @@ memory at the start and the end (target: flat).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -21,9 +20,9 @@ import gymnasium as gym
 import numpy as np
 
 import soft_tube_gym  # noqa: F401
-from bench import command_line
 from bench.__main__ import _rss_mb
 from shields import VectorMaterialSafetyShield
+from soft_tube_gym.results import ResultRecord
 
 
 def policies(n: int, rng: np.random.Generator, model=None) -> dict:
@@ -41,6 +40,7 @@ def policies(n: int, rng: np.random.Generator, model=None) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m bench.soak",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -52,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m bench.soak", argv)  # before it runs
     model = None
     if args.model is not None:
         from agents.factory import load_model
@@ -105,8 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(f"resident memory: start {rss_start:.1f} MB, end {result['rss_mb_end']:.1f} MB")
     if args.json:
-        command = command_line("python -m bench.soak", argv)
-        args.json.write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
+        record.write(args.json, result, indent=2)
     bad = sum(r["unsafe_physics_steps"] + r["non_finite"] for r in report.values())
     return 0 if bad == 0 else 1
 

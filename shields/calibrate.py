@@ -22,7 +22,6 @@ reads, ``soft_tube_gym/physics/calibration.json`` (never into source).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -33,6 +32,7 @@ from scipy.optimize import least_squares
 from shields.scenario import run_paper_scenario, scenario_features
 from soft_tube_gym.physics.materials import NeoHookean
 from soft_tube_gym.physics.params import CALIBRATION_FILE, TubeParams
+from soft_tube_gym.results import ResultRecord, write_json
 
 TARGET_PEAK_PA = 6000.0
 TARGET_PLATEAU_PA = 1500.0
@@ -87,13 +87,12 @@ def write_calibration(result: dict, path: Path = CALIBRATION_FILE) -> None:
         "eta_pa_s": result["eta_pa_s"],
         "residuals": {k: round(v, 6) for k, v in result["residuals"].items()},
     }
-    tmp = Path(path).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
+    write_json(Path(path), data, indent=2)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m shields.calibrate",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -103,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--json", type=Path, help="also write the result as JSON to this file")
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m shields.calibrate", argv)  # before it runs
     result = calibrate()
     print(f"mu  = {result['mu_pa']:.6g} Pa")
     print(f"eta = {result['eta_pa_s']:.6g} Pa*s")
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in result["checks"].items():
         print(f"  feature  {k:<34s} {'ok' if v else 'NOT MET'}")
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
+        record.write(args.json, result, indent=2)
     if args.write:
         try:
             write_calibration(result)

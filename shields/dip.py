@@ -10,7 +10,6 @@ README's numbers come from ``docs/results/dip.json``).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -21,6 +20,7 @@ from shields.barriers import MaterialBarrier
 from shields.scenario import ALPHA, T_END_S, W_SAFE_J_M3, nominal_pressure
 from shields.shield import HOCBFShield
 from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.results import ResultRecord
 
 
 def min_h(dt: float, form: str, sampled: bool, params: TubeParams | None = None) -> float:
@@ -40,6 +40,7 @@ def min_h(dt: float, form: str, sampled: bool, params: TubeParams | None = None)
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m shields.dip",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -47,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dt", type=float, nargs="+", default=[4e-4, 2e-4, 1e-4, 5e-5])
     ap.add_argument("--json", type=Path, help="also write the table to this file")
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m shields.dip", argv)  # before it runs
     print(f"{'dt (s)':>10} {'correct, no check':>18} {'correct + check':>16} {'paper form':>12}")
     rows = []
     for dt in args.dt:
@@ -62,9 +64,7 @@ def main(argv: list[str] | None = None) -> int:
             f" {row['paper_form']:12.4g}"
         )
     if args.json:
-        command = " ".join(["python -m shields.dip", *(argv or sys.argv[1:])])
-        doc = {"command": command, "units": "minimum h, J/m^3", "rows": rows}
-        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+        record.write(args.json, {"units": "minimum h, J/m^3", "rows": rows}, indent=2)
     return 0
 
 

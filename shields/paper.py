@@ -51,8 +51,9 @@ from shields.scenario import (
     time_grid,
 )
 from shields.shield import ShieldedRun, default_bounds_pa
-from soft_tube_gym.cli import program
+from soft_tube_gym.cli import output_folder, program
 from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.results import ResultRecord
 
 CSV_HEADER = "t,lam_t,lam_z,dlam_t,dlam_z,u_nom,u_safe,h"
 OUTPUTS = (
@@ -136,11 +137,12 @@ def shield_measures(run: ShieldedRun) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog=program("soft-tube-paper", "shields.paper"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--out", type=output_folder, required=True, help="output folder")
     ap.add_argument(
         "--form",
         choices=("correct", "paper"),
@@ -170,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         "--figures", type=Path, help="copy the figures the README shows into this folder"
     )
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m shields.paper", argv)  # before it runs
 
     if args.shield != "predictive" and args.horizon_steps != 10:
         print("error: --horizon-steps applies with --shield predictive only", file=sys.stderr)
@@ -231,10 +234,8 @@ def main(argv: list[str] | None = None) -> int:
         summary["comparison"] = comparison
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     if args.json:
-        command = " ".join(["python -m shields.paper", *(argv or sys.argv[1:])])
         lo, hi = default_bounds_pa(params)  # the shield's default bounds on this tube
-        doc = {"command": command, **summary, "default_input_bounds_pa": [lo, hi]}
-        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+        record.write(args.json, {**summary, "default_input_bounds_pa": [lo, hi]}, indent=2)
     plots.plot_safe_set(out / "safe_set.png", params.material, W_SAFE_J_M3)
     label = {"correct": "correct HOCBF", "paper": "paper's printed constraint"}[args.form]
     if comparison is not None:

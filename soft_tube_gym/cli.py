@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from pathlib import Path
 
 
@@ -17,5 +18,45 @@ def program(installed: str, module: str) -> str:
 def parser(prog: str, doc: str | None) -> argparse.ArgumentParser:
     """A command's parser whose ``--help`` is its module docstring, kept as written."""
     return argparse.ArgumentParser(
-        prog=prog, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+        allow_abbrev=False,
+        prog=prog,
+        description=doc,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+
+
+def output_folder_problem(path: Path) -> str | None:
+    """Why ``path`` cannot become a command's output folder, or ``None`` if it can.
+
+    Checked before any work, and leaving nothing behind: ``path`` must be a folder or not exist
+    yet, no part of it may be a file, and its nearest existing folder must let a folder be
+    created in it (tried with a temporary folder that is removed at once).
+
+    :param path: the ``--out`` the user gave.
+    """
+    path = Path(path)
+    if path.is_file():
+        return f"{str(path)!r} is a file, not a folder"
+    probe = path
+    while not probe.is_dir():
+        if probe.exists() or probe.is_symlink():  # a file (or a dangling link) on the way
+            return f"{str(path)!r} is inside {str(probe)!r}, which is not a folder"
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    try:
+        tempfile.TemporaryDirectory(dir=probe, prefix=".soft-tube-probe-").cleanup()
+    except OSError as e:
+        return (
+            f"cannot create {str(path)!r}: no folder can be made in {str(probe)!r} ({e.strerror})"
+        )
+    return None
+
+
+def output_folder(text: str) -> Path:
+    """An argparse ``type`` for ``--out``: the folder, refused at parse time (usage line, exit 2)
+    when :func:`output_folder_problem` finds it unusable."""
+    problem = output_folder_problem(Path(text))
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return Path(text)

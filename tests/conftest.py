@@ -47,7 +47,7 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers",
         "long: a long check (whole commands on real data), run by `python -m pytest --long`, "
-        "a separate step of .ci/run, so that the README's test command stays near 10 minutes",
+        "a separate step of .ci/run, so that the README's test command stays under 5 minutes",
     )
 
 
@@ -75,3 +75,23 @@ def _one_tube_per_material() -> dict:
 
 #: One tube of each material kind (``from conftest import TUBES``).
 TUBES = _one_tube_per_material()
+
+#: The two depths of a property test (``@DEPTHS`` and a ``depth`` argument): the README's suite
+#: runs ``"fast"``, a few examples on the calibrated material only, whose kernels the set-up
+#: compiled; the long step (``pytest --long``) runs ``"long"``, every material and the full
+#: count. One body, two runs: nothing the long run checks is missing from the fast one's code.
+DEPTHS = pytest.mark.parametrize(
+    "depth",
+    [pytest.param("fast", id="fast"), pytest.param("long", id="long", marks=pytest.mark.long)],
+)
+#: The material kinds each depth draws from.
+DEPTH_MATERIALS = {
+    "fast": ("neo_hookean",),
+    "long": ("neo_hookean", "mooney_rivlin", "gent", "ogden"),
+}
+
+
+def depth_settings(depth: str, long: int, fast: int, **kwargs: object) -> settings:
+    """Hypothesis settings for a property test at ``depth``: ``long`` examples in the long
+    step, ``fast`` in the README's suite; no deadline (the kernels compile on first use)."""
+    return settings(max_examples=long if depth == "long" else fast, deadline=None, **kwargs)

@@ -290,6 +290,7 @@ def test_resumed_ppo_run_equals_an_uninterrupted_one(tmp_path) -> None:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
 
 
+@pytest.mark.long
 def test_gent_with_a_low_chain_limit_trains_and_evaluates(tmp_path) -> None:
     """Gent jm = 5 used to train for minutes, then crash in evaluation (an empty static-inverse
     table: the root bracket reached past the Gent limit) and leave a half-written folder."""
@@ -411,6 +412,7 @@ def test_progress_counts_the_real_steps_and_logs_lines_off_a_terminal() -> None:
     assert model.num_timesteps == 128
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_resumed_off_policy_run_keeps_store_executed_action(algo: str, tmp_path, monkeypatch):
     """Resuming SAC/TD3 used to load the plain class and lose store_executed_action."""
@@ -495,7 +497,7 @@ def test_interrupt_in_the_comparison_run_saves_and_resumes_that_phase(
     assert {"PPO shielded", "PPO unshielded"} <= set(metrics)
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac"])
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("sac", marks=pytest.mark.long)])
 def test_checkpoint_is_one_unit_and_an_incomplete_one_is_refused(algo: str, tmp_path, capsys):
     """Only the model zip used to be written atomically, and a missing state file silently gave
     an inexact resume."""
@@ -525,7 +527,9 @@ def test_checkpoint_is_one_unit_and_an_incomplete_one_is_refused(algo: str, tmp_
     )
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+@pytest.mark.parametrize(
+    "algo", ["ppo", *(pytest.param(a, marks=pytest.mark.long) for a in ("sac", "td3"))]
+)
 def test_resumed_run_has_the_original_configuration(algo: str, tmp_path, capsys) -> None:
     """A resumed run used to take whatever options were passed again (or the defaults): now it
     takes every option from the original run's config.yaml, and refuses a conflicting one."""
@@ -559,6 +563,7 @@ def test_resumed_run_has_the_original_configuration(algo: str, tmp_path, capsys)
     assert "seed=7 (original 3)" in err and not (tmp_path / "r2").exists()
 
 
+@pytest.mark.long
 def test_interrupt_in_the_evaluation_keeps_the_models_and_resumes_it(tmp_path, monkeypatch, capsys):
     """Ctrl-C during the evaluation used to print a traceback and give no way to evaluate the
     trained models again: now it exits 130 with the command that evaluates them."""
@@ -616,6 +621,7 @@ def _params(path):
     return load_model("ppo", path).policy.state_dict()
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("where", ["rollout", "update"])
 def test_an_interrupt_mid_rollout_or_update_resumes_exactly(where, tmp_path, monkeypatch, capsys):
     """A Ctrl-C in the middle of a PPO rollout (or of its gradient update) used to save that
@@ -664,6 +670,7 @@ def test_an_interrupt_mid_rollout_or_update_resumes_exactly(where, tmp_path, mon
     assert history == json.loads((full / "history.json").read_text())
 
 
+@pytest.mark.long
 def test_resume_never_overwrites_another_run_and_a_new_folder_resumes_again(tmp_path, capsys):
     """--resume into another run's finished folder used to overwrite it without --force; a run
     resumed into a new folder had no config.yaml and no TensorBoard log, so its own
@@ -770,6 +777,7 @@ def test_top_level_typo_names_the_closest_key(tmp_path, capsys) -> None:
     assert "did you mean 'total_steps'?" in capsys.readouterr().err
 
 
+@pytest.mark.long
 def test_a_changed_or_truncated_checkpoint_part_is_refused_before_anything_is_written(
     tmp_path, capsys
 ) -> None:
@@ -796,6 +804,7 @@ def test_a_changed_or_truncated_checkpoint_part_is_refused_before_anything_is_wr
     assert train.main(["--out", str(tmp_path / "ok"), "--resume", str(ckpt)]) == 0
 
 
+@pytest.mark.long
 def test_resuming_an_earlier_checkpoint_does_not_replace_a_finished_run(tmp_path, capsys):
     """Review: resuming an early checkpoint into its own finished run replaced the run's model
     and metrics without --force."""

@@ -283,6 +283,7 @@ def test_the_command_writes_material_plots_and_refuses_to_overwrite(tmp_path, ca
     assert math.isfinite(record["standard_errors"]["mu"])
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("model", ["mooney-rivlin", "ogden"])
 def test_env_and_shield_from_a_fitted_material_file_stay_safe(tmp_path, model) -> None:
     """The whole path: Treloar's data -> fit -> material.yml -> env and shield (which takes
@@ -378,7 +379,7 @@ def test_the_treloar_command_fits_every_model_and_writes_the_readme_record(tmp_p
     assert all(ours[m] <= ref["rms_relative_error"][m] for m in D.MODES)
 
 
-def test_review_edges_of_the_fit_command(tmp_path, capsys) -> None:
+def test_the_fit_command_refuses_bad_input_by_name(tmp_path, capsys) -> None:
     """A new-user review found: W_safe = inf written for a Gent past its locking stretch, a
     traceback for --out naming a file, a byte-order mark refused, and W_safe extrapolated
     without a word."""
@@ -396,7 +397,9 @@ def test_review_edges_of_the_fit_command(tmp_path, capsys) -> None:
     assert "W_safe is extrapolated" in capsys.readouterr().out
     afile = tmp_path / "a_file"
     afile.write_text("x")
-    assert F.main(["--data", str(csv), "--model", "neo-hookean", "--out", str(afile)]) == 2
+    with pytest.raises(SystemExit) as refused:  # at parse time, as every command's --out
+        F.main(["--data", str(csv), "--model", "neo-hookean", "--out", str(afile)])
+    assert refused.value.code == 2
     assert "is a file, not a folder" in capsys.readouterr().err
 
 
@@ -455,7 +458,7 @@ def test_a_run_keeps_its_material_and_a_resume_refuses_a_changed_file(tmp_path, 
     assert train.main(["--out", str(resumed), "--resume", str(ckpt), "--no-progress"]) == 0
 
 
-def test_review_edges_of_the_ogden_fit(tmp_path, capsys) -> None:
+def test_the_ogden_fit_refuses_bad_input_by_name(tmp_path, capsys) -> None:
     """A new-user review found: W_safe past lam_t = 4 reported as a limit point at lam_t = 4
     (the search ended there), standard errors of 0 from as many points as parameters, --terms
     and --persist ignored where they do not apply, 0-based term numbers and the object's

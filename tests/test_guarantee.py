@@ -15,11 +15,12 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from conftest import DEPTH_MATERIALS, DEPTHS, depth_settings
+from hypothesis import HealthCheck, assume, given
 from hypothesis import strategies as st
 
 from shields import HOCBFShield, MaterialBarrier, Status
-from shields.kernels import State, barrier_margin, next_margin
+from shields.kernels import State, barrier_margin
 from shields.qp import FAILURE
 from shields.shield import default_bounds_pa, pressure_scale_pa
 from soft_tube_gym.physics import TubeParams, rk4_step, state_derivative
@@ -88,11 +89,12 @@ def unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt) -> bool:
 
 
 @st.composite
-def tubes(draw) -> TubeParams:
-    """All four materials, moduli from 1 kPa to 1 MPa, light to heavy damping; Ogden with 1 to
-    3 terms of random exponents, each of the sign that keeps it stable."""
+def tubes(draw, kinds: tuple[str, ...] = DEPTH_MATERIALS["long"]) -> TubeParams:
+    """The materials ``kinds`` (all four by default), moduli from 1 kPa to 1 MPa, light to
+    heavy damping; Ogden with 1 to 3 terms of random exponents, each of the sign that keeps it
+    stable."""
     mu = 10.0 ** draw(st.floats(3.0, 6.0))
-    kind = draw(st.sampled_from(["neo_hookean", "mooney_rivlin", "gent", "ogden"]))
+    kind = draw(st.sampled_from(kinds))
     if kind == "neo_hookean":
         material = NeoHookean(mu_pa=mu)
     elif kind == "mooney_rivlin":
@@ -139,8 +141,8 @@ def nominal_inputs(draw, p_scale: float, n: int) -> np.ndarray:
 
 
 @st.composite
-def shield_cases(draw):
-    params = draw(tubes())
+def shield_cases(draw, kinds: tuple[str, ...] = DEPTH_MATERIALS["long"]):
+    params = draw(tubes(kinds))
     mu = params.material.shear_modulus_pa
     w_safe = mu * 10.0 ** draw(st.floats(-4.0, 1.0))
     barrier = MaterialBarrier(
@@ -190,41 +192,46 @@ def accepted_shield(params, barrier, lo, hi, dt) -> HOCBFShield:
         raise
 
 
-@settings(
-    max_examples=EXAMPLES,
-    deadline=None,
-    suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow],
-)
-@given(case=shield_cases())
-def test_shielded_run_is_safe_or_says_so_and_never_worse_than_no_shield(case) -> None:
-    params, barrier, lo, hi, s0, u_nom = case
-    assume(in_c1_c2(params, barrier, s0))
-    dt = 1e-4
-    shield = accepted_shield(params, barrier, lo, hi, dt)
-    run = shield.run(s0, u_nom)
-    assert np.all((run.u_safe >= lo) & (run.u_safe <= hi))
-    ref = reference_next_states(params, run.states[:-1], run.u_safe, dt)
-    w_safe = barrier.w_safe_j_m3
-    tol = 1e-9 * w_safe
-    failed = (run.status & FAILURE) != 0
-    h_all = h_refs(params, w_safe, ref)
-    # clause 1: an unsafe, non-physical or non-finite next state is always reported (the
-    # guarantee is not claimed after a reported failure)
-    upto = int(np.argmax(failed)) if failed.any() else len(u_nom)
-    bad = np.flatnonzero(~(h_all[:upto] >= -tol))
-    assert bad.size == 0, (bad[0], h_all[bad[0]], Status(int(run.status[bad[0]])))
-    # the shield's states are the dynamics under the applied input (where RK4 is not already
-    # amplifying round-off: rates beyond 1e6 1/s mean a step far past its stability limit)
-    calm = np.all(np.abs(ref[:upto]) < 1e6, axis=1)
-    np.testing.assert_allclose(
-        run.states[1 : upto + 1][calm], ref[:upto][calm], rtol=1e-9, atol=1e-9
+@DEPTHS
+def test_shielded_run_is_safe_or_says_so_and_never_worse_than_no_shield(depth: str) -> None:
+    @depth_settings(
+        depth,
+        EXAMPLES,
+        12,
+        suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow],
     )
-    # clause 2: with finite bounds, never worse than the nominal input: where the nominal run
-    # stays safe, so does the shielded one, at every physics step (after a failure too)
-    if math.isfinite(lo) and math.isfinite(hi):
-        if unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt):
-            worst = int(np.nanargmin(h_all)) if np.isfinite(h_all).any() else 0
-            assert np.all(h_all >= -tol), (worst, h_all[worst], Status(int(run.status[worst])))
+    @given(case=shield_cases(DEPTH_MATERIALS[depth]))
+    def check(case) -> None:
+        params, barrier, lo, hi, s0, u_nom = case
+        assume(in_c1_c2(params, barrier, s0))
+        dt = 1e-4
+        shield = accepted_shield(params, barrier, lo, hi, dt)
+        run = shield.run(s0, u_nom)
+        assert np.all((run.u_safe >= lo) & (run.u_safe <= hi))
+        ref = reference_next_states(params, run.states[:-1], run.u_safe, dt)
+        w_safe = barrier.w_safe_j_m3
+        tol = 1e-9 * w_safe
+        failed = (run.status & FAILURE) != 0
+        h_all = h_refs(params, w_safe, ref)
+        # clause 1: an unsafe, non-physical or non-finite next state is always reported (the
+        # guarantee is not claimed after a reported failure)
+        upto = int(np.argmax(failed)) if failed.any() else len(u_nom)
+        bad = np.flatnonzero(~(h_all[:upto] >= -tol))
+        assert bad.size == 0, (bad[0], h_all[bad[0]], Status(int(run.status[bad[0]])))
+        # the shield's states are the dynamics under the applied input (where RK4 is not already
+        # amplifying round-off: rates beyond 1e6 1/s mean a step far past its stability limit)
+        calm = np.all(np.abs(ref[:upto]) < 1e6, axis=1)
+        np.testing.assert_allclose(
+            run.states[1 : upto + 1][calm], ref[:upto][calm], rtol=1e-9, atol=1e-9
+        )
+        # clause 2: with finite bounds, never worse than the nominal input: where the nominal run
+        # stays safe, so does the shielded one, at every physics step (after a failure too)
+        if math.isfinite(lo) and math.isfinite(hi):
+            if unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt):
+                worst = int(np.nanargmin(h_all)) if np.isfinite(h_all).any() else 0
+                assert np.all(h_all >= -tol), (worst, h_all[worst], Status(int(run.status[worst])))
+
+    check()
 
 
 # --- the cases found by the independent fuzz ---------------------------------------------------
@@ -236,7 +243,8 @@ def test_non_physical_next_state_is_never_called_safe() -> None:
     s0 = [1.4973486903827222, 0.5422020806240802, -0.039806766537891745, -0.10589410962441052]
     shield = HOCBFShield(TubeParams(), u_min=-INF, u_max=INF)  # the paper's setting: no bounds
     p, B = shield.params.packed(), shield.packed_barriers
-    assert next_margin(p, B, State(*s0), -234152739.9107692, 1e-4) == -INF  # the mirror state
+    k = shield._k  # the shield's kernels (compiled for its material only)
+    assert k.next_margin(p, B, State(*s0), -234152739.9107692, 1e-4) == -INF  # the mirror state
     run = shield.run(s0, np.array([-234152739.9107692, 0.0, 0.0]))
     for k in range(3):
         nxt = run.states[k + 1]
@@ -248,6 +256,7 @@ def test_non_physical_next_state_is_never_called_safe() -> None:
     assert run.states[1, 0] > 0 and run.states[1, 1] > 0  # the search avoids the mirror
 
 
+@pytest.mark.long
 def test_nan_next_state_is_a_failure_and_h_min_shows_it() -> None:
     """An RK4 stage across the Gent limit gives finite stretches and NaN rates: a failure,
     and ``run.h`` NaN there, so ``run.h.min()`` does not hide it (was +inf / a margin)."""

@@ -205,6 +205,7 @@ def test_the_multiplier_steps_at_each_rollout_end_before_the_logs_are_written(mo
     assert steps == [(k, n) for n in (64, 128, 192) for k in ("update", "dump")]
 
 
+@pytest.mark.long
 def test_resumed_ppo_lag_run_equals_an_uninterrupted_one(tmp_path) -> None:
     """The multiplier and the penalty's episode sums are part of a checkpoint: a resumed run
     ends with the same parameters and the same multiplier as an uninterrupted one."""
@@ -236,6 +237,7 @@ def test_resumed_ppo_lag_run_equals_an_uninterrupted_one(tmp_path) -> None:
         torch.testing.assert_close(value, b.policy.state_dict()[key], rtol=0, atol=0)
 
 
+@pytest.mark.long
 def test_experiments_compare_shielded_ppo_with_ppo_lag_and_render_the_table(
     tmp_path, monkeypatch
 ) -> None:

@@ -245,11 +245,15 @@ def test_calibration_is_written_as_data_never_source(tmp_path: Path) -> None:
 
     assert calibrate.CALIBRATION_FILE == params.CALIBRATION_FILE
     assert params.CALIBRATION_FILE.suffix == ".json" and params.CALIBRATION_FILE.is_file()
-    assert params.load_calibration() == (
-        CALIBRATED_MU_PA,
-        CALIBRATED_ETA_PA_S,
-        CALIBRATION_RESIDUALS,
-    )
+    # the constants and the default tube carry the file's values (read here with json, not
+    # with load_calibration, which defines the constants)
+    raw = json.loads(params.CALIBRATION_FILE.read_text())
+    assert (CALIBRATED_MU_PA, CALIBRATED_ETA_PA_S) == (raw["mu_pa"], raw["eta_pa_s"])
+    assert CALIBRATION_RESIDUALS == raw["residuals"] and set(raw["residuals"]) == {
+        "peak", "plateau", "order_of_magnitude"
+    }  # fmt: skip
+    tube = TubeParams()
+    assert tube.material.mu_pa == raw["mu_pa"] and tube.damping_pa_s == raw["eta_pa_s"]
     source_before = Path(params.__file__).read_text()
     result = {"mu_pa": 1.0e4, "eta_pa_s": 5.0e3, "residuals": {"peak": 0.1234567}}
     target = tmp_path / "calibration.json"

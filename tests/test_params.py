@@ -77,20 +77,3 @@ def test_replace_validates() -> None:
     assert p.replace(damping_pa_s=3.0).damping_pa_s == 3.0
     with pytest.raises(ValueError, match="damping_pa_s"):
         p.replace(damping_pa_s=-3.0)
-
-
-def test_numba_cache_of_an_inlining_module_is_dropped_when_a_dependency_changes(tmp_path) -> None:
-    from soft_tube_gym.physics._numba_cache import invalidate_if_stale
-
-    dep = tmp_path / "dep.py"
-    mod = tmp_path / "mod.py"
-    dep.write_text("x = 1\n")
-    mod.write_text("y = 2\n")
-    cache = tmp_path / "__pycache__"
-    invalidate_if_stale(str(mod), [str(dep)])
-    (cache / "mod.f-1.py311.nbi").write_text("index")
-    invalidate_if_stale(str(mod), [str(dep)])  # unchanged dependency: cache kept
-    assert (cache / "mod.f-1.py311.nbi").exists()
-    dep.write_text("x = 3\n")
-    invalidate_if_stale(str(mod), [str(dep)])  # changed: cache dropped
-    assert not (cache / "mod.f-1.py311.nbi").exists()

@@ -8,8 +8,8 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import require_extra
-from hypothesis import given, settings
+from conftest import DEPTH_MATERIALS, DEPTHS, depth_settings, require_extra
+from hypothesis import given
 from hypothesis import strategies as st
 
 import soft_tube_gym  # noqa: F401
@@ -56,27 +56,31 @@ MATERIALS = [
 ]
 
 
-@settings(max_examples=12, deadline=None)
-@given(
-    material=st.sampled_from(MATERIALS),
-    seed=st.integers(0, 2**16),
-    horizon=st.integers(1, 4),
-    actions=st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=12, max_size=12),
-    bang=st.booleans(),
-)
-def test_no_physics_step_leaves_the_safe_set(material, seed, horizon, actions, bang) -> None:
-    """Random materials, start states (the env's randomised reset), horizons and nominal
-    inputs (random, or bang-bang between the pressure limits): every physics step is safe."""
-    name, params = material
-    env = PredictiveSafetyFilter(
-        gym.make("soft_tube_gym/SoftTube-v0", material=name, material_params=params or None),
-        horizon_steps=horizon,
+@DEPTHS
+def test_no_physics_step_leaves_the_safe_set(depth: str) -> None:
+    @depth_settings(depth, 12, 6)
+    @given(
+        material=st.sampled_from([m for m in MATERIALS if m[0] in DEPTH_MATERIALS[depth]]),
+        seed=st.integers(0, 2**16),
+        horizon=st.integers(1, 4),
+        actions=st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=12, max_size=12),
+        bang=st.booleans(),
     )
-    if bang:
-        actions = [1.0 if a > 0 else -1.0 for a in actions]
-    unsafe, infos = _episode(env, actions, seed)
-    assert unsafe == 0
-    assert all(i["shield"]["h_min"] >= 0 for i in infos)
+    def check(material, seed, horizon, actions, bang) -> None:
+        """Random materials, start states (the env's randomised reset), horizons and nominal
+        inputs (random, or bang-bang between the pressure limits): every physics step is safe."""
+        name, params = material
+        env = PredictiveSafetyFilter(
+            gym.make("soft_tube_gym/SoftTube-v0", material=name, material_params=params or None),
+            horizon_steps=horizon,
+        )
+        if bang:
+            actions = [1.0 if a > 0 else -1.0 for a in actions]
+        unsafe, infos = _episode(env, actions, seed)
+        assert unsafe == 0
+        assert all(i["shield"]["h_min"] >= 0 for i in infos)
+
+    check()
 
 
 def test_a_failed_solve_falls_back_to_the_hocbf_qp_and_is_reported() -> None:
@@ -109,7 +113,7 @@ def test_bad_arguments_are_refused() -> None:
         PredictiveSafetyFilter(vec)
 
 
-def test_review_edges_of_the_commands(tmp_path, capsys) -> None:
+def test_the_commands_refuse_bad_input_by_name(tmp_path, capsys) -> None:
     from agents import compare_shields
     from shields import paper
 

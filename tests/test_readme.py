@@ -1,4 +1,5 @@
-"""The README's Python examples run, and print what the README says they print."""
+"""The README's and the documentation pages' Python examples run and print what they say, and
+their measured numbers are those of the result files."""
 
 from __future__ import annotations
 
@@ -9,13 +10,16 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+#: the README and the documentation pages (bench.readme renders the blocks of all of them)
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
 # a ```python block, optionally followed by a ```text block with its expected output
 BLOCK = re.compile(r"```python\n(.*?)```(?:\n\n(?:(?!```).)*?```text\n(.*?)```)?", re.S)
 
 
 def _blocks() -> list[tuple[str, str | None]]:
-    return [(m.group(1), m.group(2)) for m in BLOCK.finditer(README.read_text())]
+    return [(m.group(1), m.group(2)) for page in PAGES for m in BLOCK.finditer(page.read_text())]
 
 
 def test_the_readme_has_python_examples_with_their_output() -> None:
@@ -38,29 +42,39 @@ GENERATED = re.compile(r"<!-- generated: [\w-]+ -->.*?<!-- /generated -->", re.S
 
 
 def test_readme_numbers_are_those_of_the_result_files() -> None:
-    """Every measured number in the README is rendered from docs/results by bench.readme;
-    hand-edited or stale numbers fail here (fix: rerun the command named beside them, then
-    ``python -m bench.readme``)."""
+    """Every measured number in the README and the pages is rendered from docs/results by
+    bench.readme, each block on one page; hand-edited or stale numbers fail here (fix: rerun the
+    command named beside them, then ``python -m bench.readme``)."""
     from bench import readme
 
-    text = README.read_text()
-    assert readme.stale_blocks(text) == []
-    assert set(readme.BLOCKS) == set(re.findall(r"<!-- generated: ([\w-]+) -->", text))
+    assert readme.pages() == PAGES and len(PAGES) >= 10
+    texts = {page: page.read_text() for page in PAGES}
+    where = readme.block_pages(texts)
+    assert set(where) == set(readme.BLOCKS)
+    assert {page: readme.stale_blocks(text) for page, text in texts.items() if
+            readme.stale_blocks(text)} == {}  # fmt: skip
     # and the check can fail: one changed digit inside a block is caught
+    text = texts[where["agents"]]
     i = text.index("<!-- generated: agents -->")
     j = text.index("0.", i)
     changed = text[:j] + ("1" if text[j] != "1" else "2") + text[j + 1 :]
     assert readme.stale_blocks(changed) == ["agents"]
+    with pytest.raises(KeyError, match="more than one page"):
+        readme.block_pages({**texts, ROOT / "copy.md": texts[where["agents"]]})
 
 
-def test_no_measured_number_outside_the_generated_blocks() -> None:
-    """Outside the generated blocks and code, the README states only definitions and settings;
-    the few computed numbers are checked against the code here."""
-    text = GENERATED.sub("", README.read_text())
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_no_measured_number_outside_the_generated_blocks(page: Path) -> None:
+    """Outside the generated blocks and code, the pages state only definitions and settings;
+    the few computed numbers are checked against the code below."""
+    text = GENERATED.sub("", page.read_text())
     text = re.sub(r"```.*?```", "", text, flags=re.S)
     found = set(re.findall(r"(?<![\w.])\d+\.\d{2,}|\d{1,3},\d{3}", text))
-    # versions (torch 2.13, gymnasium 0.28), the paper's arXiv id, and settings
-    allowed = {"2.13", "0.28", "2509.23623", "1.05", "7,900", "1.705"}
+    # versions (torch 2.13, gymnasium 0.28), the paper's arXiv id, and settings: the largest
+    # safely reachable stretch (checked below), a stretch limit, W_safe in J/m^3, the paper's
+    # radii (mm), Ecoflex's specific gravity, the control period and horizons (s)
+    allowed = {"2.13", "0.28", "2509.23623", "1.05", "7,900", "1.705", "10.21", "14.43",
+               "1.07", "0.01", "0.05"}  # fmt: skip
     assert found <= allowed, sorted(found - allowed)
 
 
@@ -70,7 +84,7 @@ def test_computed_numbers_in_the_readme_match_the_code() -> None:
     from agents.baselines import StaticInverse
     from soft_tube_gym.physics.params import TubeParams
 
-    text = README.read_text()
+    text = "\n".join(page.read_text() for page in PAGES)
     lam = StaticInverse.build(TubeParams()).max_safe_stretch(7900.0)
     assert f"safe set is **{lam:.3f}**" in text and f"min(lam_t*, {lam:.3f})" in text
     gains = yaml.safe_load((README.parent / "agents" / "pid_gains.yml").read_text())

@@ -155,6 +155,7 @@ def _run(tmp_path, **cfg) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
+@pytest.mark.long
 def test_a_residual_run_trains_and_is_evaluated_through_the_pid(tmp_path, capsys) -> None:
     """train.py with action: residual evaluates the agent through the PID: a tiny correction
     (0.001 of the half-range, 5 Pa) stays within a hair of the PID, which an absolute agent

@@ -22,7 +22,8 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from conftest import DEPTH_MATERIALS, DEPTHS, depth_settings
+from hypothesis import HealthCheck, assume, given
 from hypothesis import strategies as st
 
 import soft_tube_gym  # noqa: F401
@@ -73,10 +74,11 @@ def lyapunov_rate(params: TubeParams, s: np.ndarray) -> float:
 
 
 @st.composite
-def tubes(draw) -> TubeParams:
-    """All four materials, two geometries, damping from 10 to 1e5 Pa s (log-uniform)."""
+def tubes(draw, kinds: tuple[str, ...] = DEPTH_MATERIALS["long"]) -> TubeParams:
+    """The materials ``kinds`` (all four by default), two geometries, damping from 10 to 1e5
+    Pa s (log-uniform)."""
     mu = 10.0 ** draw(st.floats(3.5, 5.5))
-    kind = draw(st.sampled_from(["neo_hookean", "mooney_rivlin", "gent", "ogden"]))
+    kind = draw(st.sampled_from(kinds))
     eta = 10.0 ** draw(st.floats(1.0, 5.0))
     geometry = TubeGeometry() if draw(st.booleans()) else TubeGeometry(5e-3, 6.5e-3, 0.03)
     tube = TubeParams(geometry=geometry, material=materials(mu)[kind], damping_pa_s=eta)
@@ -122,23 +124,31 @@ def points_in_terminal_set(params, level, rng, n) -> np.ndarray:
 # --- the terminal set ------------------------------------------------------------------------
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
-@given(tube=tubes(), w_safe_scale=st.floats(0.01, 2.0), seed=st.integers(0, 2**31))
-def test_terminal_set_is_safe_and_kept_by_zero_pressure(tube, w_safe_scale, seed):
-    """On ``V <= level``: ``W <= W_safe``, ``dV/dt <= 0`` at zero pressure, and one NumPy RK4
-    step at zero pressure does not raise ``V`` (beyond round-off)."""
-    w_safe = w_safe_scale * tube.material.shear_modulus_pa
-    shield = accepted(tube, MaterialBarrier(w_safe_j_m3=w_safe), -math.inf, math.inf)
-    level = shield.viable_set.level_j_m3
-    assert 0.0 < level <= w_safe
-    rng = np.random.default_rng(seed)
-    pts = points_in_terminal_set(tube, level, rng, 40)
-    assert len(pts) >= 10
-    for s in pts:
-        assert float(tube.material.energy(s[0], s[1])) <= w_safe
-        assert lyapunov_rate(tube, s) <= 1e-9 * level
-        nxt = rk4_step(tube, s, 0.0, shield.dt)
-        assert lyapunov(tube, nxt) <= lyapunov(tube, s) + 1e-12 * level
+@DEPTHS
+def test_terminal_set_is_safe_and_kept_by_zero_pressure(depth: str) -> None:
+    @depth_settings(depth, EXAMPLES, 4, suppress_health_check=list(HealthCheck))
+    @given(
+        tube=tubes(DEPTH_MATERIALS[depth]),
+        w_safe_scale=st.floats(0.01, 2.0),
+        seed=st.integers(0, 2**31),
+    )
+    def check(tube, w_safe_scale, seed):
+        """On ``V <= level``: ``W <= W_safe``, ``dV/dt <= 0`` at zero pressure, and one NumPy RK4
+        step at zero pressure does not raise ``V`` (beyond round-off)."""
+        w_safe = w_safe_scale * tube.material.shear_modulus_pa
+        shield = accepted(tube, MaterialBarrier(w_safe_j_m3=w_safe), -math.inf, math.inf)
+        level = shield.viable_set.level_j_m3
+        assert 0.0 < level <= w_safe
+        rng = np.random.default_rng(seed)
+        pts = points_in_terminal_set(tube, level, rng, 40)
+        assert len(pts) >= 10
+        for s in pts:
+            assert float(tube.material.energy(s[0], s[1])) <= w_safe
+            assert lyapunov_rate(tube, s) <= 1e-9 * level
+            nxt = rk4_step(tube, s, 0.0, shield.dt)
+            assert lyapunov(tube, nxt) <= lyapunov(tube, s) + 1e-12 * level
+
+    check()
 
 
 def test_terminal_level_follows_the_rate_condition():
@@ -168,80 +178,86 @@ def test_too_little_damping_is_refused_by_name():
 # --- the guarantee ---------------------------------------------------------------------------
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
-@given(
-    tube=tubes(),
-    w_safe_scale=st.floats(0.02, 2.0),
-    alpha=st.floats(0.0, 4.0),
-    wide=st.booleans(),
-    policy=st.sampled_from(NOMINAL_KINDS),
-    from_rest=st.booleans(),
-    seed=st.integers(0, 2**31),
-)
-def test_no_unsafe_physics_step_under_bounded_pressure(
-    tube, w_safe_scale, alpha, wide, policy, from_rest, seed
-):
-    """From rest or a random viable state, any policy: every applied step, re-integrated with
-    NumPy from the state before it, has ``h >= 0``, and no step reports a failure."""
-    mu = tube.material.shear_modulus_pa
-    w_safe = w_safe_scale * mu
-    p_scale = mu * tube.geometry.wall_thickness_m / tube.geometry.inner_radius_m
-    lo, hi = (-1e6, 1e7) if wide else (-0.35 * p_scale, 1.4 * p_scale)
-    gain = 10.0**alpha
-    barrier = MaterialBarrier(w_safe_j_m3=w_safe, alpha1=gain, alpha2=gain)
-    shield = accepted(tube, barrier, lo, hi)
-    rng = np.random.default_rng(seed)
-    s0 = REST
-    if not from_rest:
-        pts = points_in_terminal_set(tube, 3.0 * shield.viable_set.level_j_m3, rng, 30)
-        viable = [s for s in pts if shield.viability_margin(s) >= 0.0]
-        if viable:
-            s0 = viable[0]
-    assert shield.viability_margin(s0) >= 0.0
-    run = shield.run(s0, nominal_pressures(policy, lo, hi, 1500, rng))
-    assert not np.any(run.status & int(FAILURE))
-    with np.errstate(all="ignore"):
-        nxt = rk4_step(tube, run.states[:-1], run.u_safe, shield.dt)
-    np.testing.assert_allclose(nxt, run.states[1:], rtol=1e-9, atol=1e-9)
-    w = tube.material.energy(nxt[:, 0], nxt[:, 1])
-    assert np.all(np.isfinite(w)) and np.all(nxt[:, :2] > 0)
-    assert np.all(w <= w_safe), f"W reached {w.max() / w_safe:.6f} W_safe"
-    # the last state is still viable: the promise goes on after the run
-    assert shield.viability_margin(run.states[-1]) >= 0.0
+@DEPTHS
+def test_no_unsafe_physics_step_under_bounded_pressure(depth: str) -> None:
+    @depth_settings(depth, EXAMPLES, 4, suppress_health_check=list(HealthCheck))
+    @given(
+        tube=tubes(DEPTH_MATERIALS[depth]),
+        w_safe_scale=st.floats(0.02, 2.0),
+        alpha=st.floats(0.0, 4.0),
+        wide=st.booleans(),
+        policy=st.sampled_from(NOMINAL_KINDS),
+        from_rest=st.booleans(),
+        seed=st.integers(0, 2**31),
+    )
+    def check(tube, w_safe_scale, alpha, wide, policy, from_rest, seed):
+        """From rest or a random viable state, any policy: every applied step, re-integrated with
+        NumPy from the state before it, has ``h >= 0``, and no step reports a failure."""
+        mu = tube.material.shear_modulus_pa
+        w_safe = w_safe_scale * mu
+        p_scale = mu * tube.geometry.wall_thickness_m / tube.geometry.inner_radius_m
+        lo, hi = (-1e6, 1e7) if wide else (-0.35 * p_scale, 1.4 * p_scale)
+        gain = 10.0**alpha
+        barrier = MaterialBarrier(w_safe_j_m3=w_safe, alpha1=gain, alpha2=gain)
+        shield = accepted(tube, barrier, lo, hi)
+        rng = np.random.default_rng(seed)
+        s0 = REST
+        if not from_rest:
+            pts = points_in_terminal_set(tube, 3.0 * shield.viable_set.level_j_m3, rng, 30)
+            viable = [s for s in pts if shield.viability_margin(s) >= 0.0]
+            if viable:
+                s0 = viable[0]
+        assert shield.viability_margin(s0) >= 0.0
+        run = shield.run(s0, nominal_pressures(policy, lo, hi, 1500, rng))
+        assert not np.any(run.status & int(FAILURE))
+        with np.errstate(all="ignore"):
+            nxt = rk4_step(tube, run.states[:-1], run.u_safe, shield.dt)
+        np.testing.assert_allclose(nxt, run.states[1:], rtol=1e-9, atol=1e-9)
+        w = tube.material.energy(nxt[:, 0], nxt[:, 1])
+        assert np.all(np.isfinite(w)) and np.all(nxt[:, :2] > 0)
+        assert np.all(w <= w_safe), f"W reached {w.max() / w_safe:.6f} W_safe"
+        # the last state is still viable: the promise goes on after the run
+        assert shield.viability_margin(run.states[-1]) >= 0.0
+
+    check()
 
 
-@settings(
-    max_examples=max(4, EXAMPLES // 3), deadline=None, suppress_health_check=list(HealthCheck)
-)
-@given(tube=tubes(), wide=st.booleans(), seed=st.integers(0, 2**31))
-def test_the_search_never_misses_a_viable_input(tube, wide, seed):
-    """From viable states, the backup pressure's next state is viable, the applied input's is
-    too, and where a dense scan of the bounds finds viable inputs the applied one is within the
-    nearest viable inputs' reach (it never gives up on a state that has one)."""
-    mu = tube.material.shear_modulus_pa
-    p_scale = mu * tube.geometry.wall_thickness_m / tube.geometry.inner_radius_m
-    lo, hi = (-1e6, 1e7) if wide else (-0.35 * p_scale, 1.4 * p_scale)
-    shield = accepted(tube, MaterialBarrier(w_safe_j_m3=0.3 * mu), lo, hi)
-    rng = np.random.default_rng(seed)
-    run = shield.run(REST, np.where((np.arange(600) // 50) % 2 == 0, hi, lo))
-    for k in rng.choice(600, 1, replace=False):
-        s = run.states[k]
-        assert shield.viability_margin(s) >= 0.0
-        assert shield.viability_margin(rk4_step(tube, s, 0.0, shield.dt)) >= 0.0
-        u_nom = float(rng.uniform(lo, hi))
-        nxt, res = shield.step(s, u_nom)
-        assert not (res.status & FAILURE)
-        assert shield.viability_margin(nxt) >= 0.0
-        near = np.concatenate([-np.geomspace(1e-3, -lo, 12), [0.0], np.geomspace(1e-3, hi, 12)])
-        scan = np.union1d(np.linspace(lo, hi, 25), near)
-        ok = np.array([shield.viability_margin(rk4_step(tube, s, u, shield.dt)) >= 0 for u in scan])
-        assert ok[scan == 0.0].all()  # the scan ran, and found the backup viable
-        hocbf = Status.ACTIVE | Status.SAMPLED_CORRECTED | Status.FALLBACK_NOMINAL
-        if ok[np.argmin(np.abs(scan - u_nom))] or res.status & hocbf:
-            continue  # u_nom's neighbourhood is viable, or the HOCBF layer chose: no compare
-        # where only the viability check moved it, the applied input lies between u_nom and
-        # the backup: never farther from u_nom than falling back would be
-        assert abs(res.u - u_nom) <= abs(0.0 - u_nom) + 1e-9
+@DEPTHS
+def test_the_search_never_misses_a_viable_input(depth: str) -> None:
+    @depth_settings(depth, max(4, EXAMPLES // 3), 3, suppress_health_check=list(HealthCheck))
+    @given(tube=tubes(DEPTH_MATERIALS[depth]), wide=st.booleans(), seed=st.integers(0, 2**31))
+    def check(tube, wide, seed):
+        """From viable states, the backup pressure's next state is viable, the applied input's is
+        too, and where a dense scan of the bounds finds viable inputs the applied one is within the
+        nearest viable inputs' reach (it never gives up on a state that has one)."""
+        mu = tube.material.shear_modulus_pa
+        p_scale = mu * tube.geometry.wall_thickness_m / tube.geometry.inner_radius_m
+        lo, hi = (-1e6, 1e7) if wide else (-0.35 * p_scale, 1.4 * p_scale)
+        shield = accepted(tube, MaterialBarrier(w_safe_j_m3=0.3 * mu), lo, hi)
+        rng = np.random.default_rng(seed)
+        run = shield.run(REST, np.where((np.arange(600) // 50) % 2 == 0, hi, lo))
+        for k in rng.choice(600, 1, replace=False):
+            s = run.states[k]
+            assert shield.viability_margin(s) >= 0.0
+            assert shield.viability_margin(rk4_step(tube, s, 0.0, shield.dt)) >= 0.0
+            u_nom = float(rng.uniform(lo, hi))
+            nxt, res = shield.step(s, u_nom)
+            assert not (res.status & FAILURE)
+            assert shield.viability_margin(nxt) >= 0.0
+            near = np.concatenate([-np.geomspace(1e-3, -lo, 12), [0.0], np.geomspace(1e-3, hi, 12)])
+            scan = np.union1d(np.linspace(lo, hi, 25), near)
+            ok = np.array(
+                [shield.viability_margin(rk4_step(tube, s, u, shield.dt)) >= 0 for u in scan]
+            )
+            assert ok[scan == 0.0].all()  # the scan ran, and found the backup viable
+            hocbf = Status.ACTIVE | Status.SAMPLED_CORRECTED | Status.FALLBACK_NOMINAL
+            if ok[np.argmin(np.abs(scan - u_nom))] or res.status & hocbf:
+                continue  # u_nom's neighbourhood is viable, or the HOCBF layer chose: no compare
+            # where only the viability check moved it, the applied input lies between u_nom and
+            # the backup: never farther from u_nom than falling back would be
+            assert abs(res.u - u_nom) <= abs(0.0 - u_nom) + 1e-9
+
+    check()
 
 
 def test_the_c1_c2_search_finds_a_narrow_window():

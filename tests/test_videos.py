@@ -69,6 +69,7 @@ def test_videos_of_the_paper_and_of_an_agent_shielded_and_not(
         assert frame.size == (1600, 450)
 
 
+@pytest.mark.long
 def test_gifs_only_without_the_video_extra(finished_run, tmp_path, monkeypatch, capsys) -> None:
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if not installed
     assert videos.main(["--out", str(tmp_path / "a"), "--run", str(finished_run)]) == 2

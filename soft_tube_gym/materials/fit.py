@@ -42,7 +42,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from soft_tube_gym.cli import parser
+from soft_tube_gym.cli import output_folder, parser
 from soft_tube_gym.materials import stress
 from soft_tube_gym.materials.data import DataError, TensileData, load_csv
 from soft_tube_gym.materials.file import BUILDERS
@@ -543,13 +543,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--residuals", choices=("relative", "absolute"), default="relative")
     ap.add_argument("--starts", type=int, default=8, help="least-squares starts (default 8)")
-    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--out", type=output_folder, required=True, help="output folder")
     ap.add_argument("--force", action="store_true", help="overwrite earlier outputs in --out")
     args = ap.parse_args(argv)
     try:  # everything that can be wrong is found before anything is written
         data = load_csv(args.data)
-        if args.out.exists() and not args.out.is_dir():
-            raise ValueError(f"--out {args.out} is a file, not a folder")
         earlier = [n for n in OUTPUTS if (args.out / n).exists()]
         if earlier and not args.force:
             raise ValueError(f"{args.out} already holds {', '.join(earlier)}; pass --force")

@@ -15,12 +15,11 @@ the same data.
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 from pathlib import Path
 
-from soft_tube_gym.cli import parser
+from soft_tube_gym.cli import output_folder, parser
 from soft_tube_gym.materials.data import treloar
 from soft_tube_gym.materials.equilibrium import safe_reach
 from soft_tube_gym.materials.fit import (
@@ -34,6 +33,7 @@ from soft_tube_gym.materials.fit import (
 )
 from soft_tube_gym.physics.materials import OGDEN_1972
 from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.results import ResultRecord
 
 
 def published(data) -> dict:
@@ -52,10 +52,11 @@ def published(data) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m soft_tube_gym.materials.treloar", __doc__)
-    ap.add_argument("--out", type=Path, default=Path("results/treloar"))
+    ap.add_argument("--out", type=output_folder, default=Path("results/treloar"))
     ap.add_argument("--json", type=Path, help="also write the records to this file")
     ap.add_argument("--figures", type=Path, help="copy the Gent fit's figure into this folder")
     args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m soft_tube_gym.materials.treloar", argv)  # before it runs
     data = treloar()
     rows = {}
     for model in MODELS:
@@ -69,14 +70,12 @@ def main(argv: list[str] | None = None) -> int:
     errors = " / ".join(f"{100 * e:.1f} %" for e in ref["rms_relative_error"].values())
     print(f"Ogden 1972 (published): relative RMS error {errors}")
     doc = {
-        "command": " ".join(["python -m soft_tube_gym.materials.treloar", *(argv or sys.argv[1:])]),
         "modes": list(data.modes),
         "rows": rows,
         "published": {"ogden-1972": ref},
     }
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1) + "\n")
+        record.write(args.json, doc)
     if args.figures is not None:
         args.figures.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(args.out / "gent" / "fit.png", args.figures / "treloar_fit.png")

@@ -1,0 +1,125 @@
+"""Recorded results: the JSON files in ``docs/results/`` that the README's numbers come from.
+
+Every command that records a result (``python -m bench``, ``agents.experiments``,
+``shields.paper --json``, ...) writes it through :class:`ResultRecord`: the command as the user
+typed it and the commit of the code that ran (read when the command starts, with ``+dirty``
+when tracked files differ from it) come first, then the command's own fields. The file is
+replaced atomically, so an interrupted command never leaves half a result where a whole one
+was.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+def command_line(prog: str, argv: list[str] | None) -> str:
+    """The command that produced a result file, as the user typed it (``prog`` plus arguments;
+    ``argv=None``: this process's own arguments)."""
+    return " ".join([prog, *(argv if argv is not None else sys.argv[1:])])
+
+
+def git_commit(cwd: Path | None = None) -> str:
+    """The commit of the working tree (short hash), with ``+dirty`` if tracked files have
+    changed; ``"unknown"`` outside a git checkout."""
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True, text=True, check=True, cwd=cwd,
+        ).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, check=True, cwd=cwd,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return rev + ("+dirty" if dirty else "")
+
+
+def machine() -> dict[str, Any]:
+    """What a timing depends on: the CPU, the number of cores, Python's, NumPy's and numba's
+    versions and numba's threads."""
+    import numba
+    import numpy as np
+
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "numba_threads": numba.get_num_threads(),
+    }
+
+
+def describe_machine(m: Mapping[str, Any]) -> str:
+    """``a 2-core x86_64 machine (Python 3.11.7)``, from a :func:`machine` record."""
+    return f"a {m['cores']}-core {m['cpu']} machine (Python {m['python']})"
+
+
+def write_json(path: Path, doc: Mapping[str, Any], indent: int = 1) -> Path:
+    """Write ``doc`` as JSON to ``path`` (its folder created), replacing any earlier file
+    atomically: a temporary file beside it, then a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(json.dumps(doc, indent=indent) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+@dataclass(frozen=True)
+class ResultRecord:
+    """The provenance of one command's recorded result.
+
+    Make it when the command starts (:meth:`start`: the commit of the code that runs, before
+    anything can change the tree), then :meth:`write` the result.
+
+    :param command: the command as typed, e.g. ``python -m bench --json docs/results/bench.json``.
+    :param commit: the commit of the code that ran (``abc1234``, ``abc1234+dirty`` or
+        ``unknown``).
+    """
+
+    command: str
+    commit: str
+
+    @classmethod
+    def start(cls, prog: str, argv: list[str] | None) -> ResultRecord:
+        """The record of ``prog`` run with ``argv`` (``None``: this process's arguments)."""
+        return cls(command_line(prog, argv), git_commit())
+
+    def document(self, fields: Mapping[str, Any], with_machine: bool = False) -> dict[str, Any]:
+        """``{"command", "commit"[, "machine"], **fields}`` (the fields may not reuse those
+        keys)."""
+        head: dict[str, Any] = {"command": self.command, "commit": self.commit}
+        if with_machine:
+            head["machine"] = machine()
+        clash = sorted(set(head) & set(fields))
+        if clash:
+            raise ValueError(f"a result's fields may not be named {clash} (the record's own)")
+        return {**head, **fields}
+
+    def write(
+        self,
+        path: Path,
+        fields: Mapping[str, Any],
+        *,
+        with_machine: bool = False,
+        indent: int = 1,
+    ) -> Path:
+        """Write :meth:`document` of ``fields`` to ``path`` (atomically); returns ``path``."""
+        return write_json(path, self.document(fields, with_machine), indent)

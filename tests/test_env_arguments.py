@@ -1,0 +1,98 @@
+"""The environment's keyword arguments: bad values are refused by name, in one wording."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "names"),
+    [
+        ({"randomize": True}, ["randomize", "{'mu': 0.2, 'eta': 0.5}"]),
+        ({"randomize": ["mu"]}, ["randomize", "mapping"]),
+        ({"material_params": "x"}, ["material_params", "mu_pa"]),
+        ({"material_params": {"foo": 1.0}}, ["material_params", "foo", "mu_pa"]),
+        ({"material": "gent", "material_params": {"mu": 1.0}}, ["'mu'", "jm", "mu_pa"]),
+        ({"geometry": {"radius": 1.0}}, ["geometry", "radius", "inner_radius_m"]),
+    ],
+)
+def test_bad_make_keywords_are_named_with_their_valid_form(kwargs: dict, names: list) -> None:
+    """Every gym.make keyword of a wrong type or with unknown keys gets a ValueError that names
+    it and its valid form (was: a raw TypeError such as 'bool' object is not iterable)."""
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+
+    with pytest.raises(ValueError) as err:
+        gym.make("soft_tube_gym/SoftTube-v0", **kwargs)
+    for name in names:
+        assert name in str(err.value), (name, str(err.value))
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        "NeoHookean(mu_pa=v)",
+        "MooneyRivlin(c1_pa=v, c2_pa=1.0)",
+        "TubeGeometry(inner_radius_m=v)",
+        "MaterialBarrier(w_safe_j_m3=v)",
+        "SoftTubeConfig(w_safe_j_m3=v)",
+    ],
+)
+@pytest.mark.parametrize(
+    ("value", "words"),
+    [
+        (float("nan"), "must be finite, got nan"),
+        (float("inf"), "must be finite, got inf"),
+        (-1.0, "must be > 0, got -1.0"),
+        (0.0, "must be > 0, got 0.0"),
+        ("x", "must be a real number, got 'x'"),
+        (True, "must be a real number, got True"),
+    ],
+)
+def test_one_validator_words_every_bad_number_alike(make: str, value: object, words: str) -> None:
+    """Materials, geometry, barriers and the environment's config share one check
+    (soft_tube_gym.physics.validation.real): the same message names the field and the value."""
+    from shields.barriers import MaterialBarrier  # noqa: F401
+    from soft_tube_gym.envs.config import SoftTubeConfig  # noqa: F401
+    from soft_tube_gym.physics import MooneyRivlin, NeoHookean, TubeGeometry  # noqa: F401
+
+    field = make.split("(")[1].split("=")[0]
+    with pytest.raises(ValueError) as err:
+        eval(make, {**globals(), **locals(), "v": value})
+    assert field in str(err.value) and str(err.value).endswith(words), str(err.value)
+
+
+def test_bad_env_and_shield_arguments_are_refused_by_name(monkeypatch) -> None:
+    """Found by a new user: an episode_s that is no whole number of control periods (was
+    rounded silently), batched actions of the wrong size (a raw numpy reshape error), n_envs
+    given twice with two values (one silently won), a single-env shield on a batched env (a
+    bare TypeError), and installed commands that named themselves 'python -m ...'."""
+    import numpy as np
+
+    from agents.config import ConfigError, TrainConfig
+    from shields import MaterialSafetyShield
+    from soft_tube_gym.cli import program
+    from soft_tube_gym.envs.config import SoftTubeConfig
+    from soft_tube_gym.envs.vector import SoftTubeVectorEnv
+
+    with pytest.raises(ValueError, match="whole number of control periods"):
+        SoftTubeConfig(episode_s=0.015)
+    assert SoftTubeConfig(episode_s=0.02).max_episode_steps == 2
+    vec = SoftTubeVectorEnv(num_envs=3)
+    vec.reset(seed=0)
+    for bad in (np.zeros((1, 1)), 0.0, np.zeros((4, 1)), np.zeros((3, 2))):
+        with pytest.raises(ValueError, match=r"shape \(3, 1\)"):
+            vec.step(bad)
+    vec.step(np.zeros(3))  # (N,) is a batch of scalar actions
+    with pytest.raises(ConfigError, match="disagree"):
+        TrainConfig(n_envs=4, hyperparams={"n_envs": 2}).validate()
+    TrainConfig(n_envs=4, hyperparams={"n_envs": 4}).validate()
+    with pytest.raises(TypeError, match="VectorMaterialSafetyShield"):
+        MaterialSafetyShield(vec)
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/soft-tube-paper"])
+    assert program("soft-tube-paper", "shields.paper") == "soft-tube-paper"
+    monkeypatch.setattr(sys, "argv", ["/repo/shields/paper.py"])
+    assert program("soft-tube-paper", "shields.paper") == "python -m shields.paper"

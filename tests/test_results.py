@@ -1,0 +1,69 @@
+"""soft_tube_gym.results: the one way a command records a result (command, commit, JSON)."""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from soft_tube_gym.results import ResultRecord, command_line, git_commit, write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_a_record_names_the_command_and_the_commit_first(tmp_path: Path) -> None:
+    record = ResultRecord.start("python -m bench.soak", ["--json", "x.json"])
+    assert record.command == "python -m bench.soak --json x.json"
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    assert record.commit.split("+")[0] == head  # the checkout's commit (+dirty if edited)
+    path = record.write(tmp_path / "deep" / "r.json", {"rows": {"a": 1.5}}, with_machine=True)
+    doc = json.loads(path.read_text())
+    assert list(doc)[:3] == ["command", "commit", "machine"] and doc["rows"] == {"a": 1.5}
+    assert doc["machine"]["cores"] >= 1
+    with pytest.raises(ValueError, match=r"\['commit'\]"):
+        record.document({"commit": "mine"})
+    assert command_line("python -m bench", []) == "python -m bench"  # [] is no arguments
+
+
+def test_outside_a_checkout_the_commit_is_unknown(tmp_path: Path) -> None:
+    assert git_commit(tmp_path) == "unknown"
+
+
+def test_a_failed_write_leaves_the_earlier_result_whole(tmp_path: Path) -> None:
+    path = write_json(tmp_path / "r.json", {"n": 1})
+    with pytest.raises(TypeError):
+        write_json(path, {"n": object()})  # not JSON: fails half-way through
+    assert json.loads(path.read_text()) == {"n": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]  # no temporary file left
+
+
+def test_no_command_assembles_its_own_provenance() -> None:
+    """The commands that record results (bench, experiments, compare_shields, the paper's,
+    treloar, ...) all go through ResultRecord: nothing else reads the commit or writes a
+    ``"command"`` key."""
+    offenders = []
+    for package in ("agents", "bench", "shields", "soft_tube_gym"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            if path == ROOT / "soft_tube_gym" / "results.py":
+                continue
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Dict) and any(
+                    isinstance(k, ast.Constant) and k.value in ("command", "commit")
+                    for k in node.keys
+                ):
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+                if isinstance(node, ast.Constant) and node.value == "rev-parse":
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} (git)")
+    assert not offenders, offenders
+    users = [
+        p
+        for p in (ROOT / "agents").glob("*.py")
+        if "ResultRecord" in p.read_text() or "write_json" in p.read_text()
+    ]
+    assert len(users) >= 4  # experiments, compare_shields, nmpc, diagnose
