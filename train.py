@@ -2,11 +2,11 @@
 
     python train.py [--config FILE] [--algo ppo|sac|td3|ppo-lag] [--no-shield] [--total-steps N] ...
 
-The README's command from a checkout. The run itself is :mod:`agents.run` (installed as
+The README's command from a checkout. The run itself is :mod:`agents.training.run` (installed as
 ``soft-tube-train``); ``python train.py --help`` lists every option and config key.
 """
 
-from agents.run import cli
+from agents.training.run import cli
 
 if __name__ == "__main__":
     cli()

@@ -212,7 +212,7 @@ def bench_ppo(quick: bool) -> dict[str, float]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
 
-    from agents.factory import make_vec_env
+    from agents.training.factory import make_vec_env
 
     torch.set_num_threads(1)
     n_envs = 8

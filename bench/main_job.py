@@ -55,7 +55,15 @@ def main(argv: list[str] | None = None) -> int:
     record = ResultRecord.start("python -m bench.main_job", argv)  # before it runs
     # the run of the README's `python train.py`, through the installed module it calls
     flags = [*SMOKE] if args.smoke else []
-    command = [sys.executable, "-m", "agents.run", *flags, "--out", str(args.out), "--force"]
+    command = [
+        sys.executable,
+        "-m",
+        "agents.training.run",
+        *flags,
+        "--out",
+        str(args.out),
+        "--force",
+    ]
     command.append("--no-progress")
     t0 = time.perf_counter()
     code = subprocess.call(command)

@@ -90,8 +90,8 @@ def run_corner(
 def pid_rmse(robust: float, episodes: int) -> float:
     """The tuned PID's held-out tracking RMSE on the nominal plant under the shield with
     ``modulus_uncertainty = robust``."""
-    from agents.evaluate import evaluate
-    from agents.tune_pid import tuned_pid
+    from agents.controllers.tune_pid import tuned_pid
+    from agents.evaluation.evaluate import evaluate
     from soft_tube_gym.envs.config import SoftTubeConfig
 
     pid = tuned_pid(SoftTubeConfig())

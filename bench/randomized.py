@@ -9,7 +9,7 @@ its robust modulus margin from that randomisation (``modulus_uncertainty = 0.2``
 its model takes the lowest damping of the range, with a further margin of
 ``shields.wrapper.DAMPING_MARGIN`` per unit of spread (docs/model.md section 9). Runs the
 tuned PID, the maximum-pressure and random policies and, with ``--model``, a trained agent
-(with its run's action parameterisation, :mod:`agents.saved`), on the first ``--episodes``
+(with its run's action parameterisation, :mod:`agents.training.saved`), on the first ``--episodes``
 held-out episodes, and reports for each the unsafe physics steps (``W > W_safe`` of the
 plant), the violation rate over physics steps, and the tracking RMSE."""
 
@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.baselines import MaxPressurePolicy
-from agents.evaluate import evaluate, make_eval_env
-from agents.saved import load_agent
-from agents.tune_pid import tuned_pid
+from agents.controllers.baselines import MaxPressurePolicy
+from agents.controllers.tune_pid import tuned_pid
+from agents.evaluation.evaluate import evaluate, make_eval_env
+from agents.training.saved import load_agent
 from soft_tube_gym.results import ResultRecord
 
 RANDOMIZE = {"mu": 0.2, "eta": 0.5}
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         "max pressure": (MaxPressurePolicy(), None, None),
         "random": (RandomPolicy(0), None, None),
     }
-    if args.model is not None:  # with its run's action parameterisation (agents.saved)
+    if args.model is not None:  # with its run's action parameterisation (agents.training.saved)
         agent = load_agent(args.model)
         policies[f"{agent.algo.upper()} (--model)"] = (agent.policy, None, agent.wrapper)
     print(

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.experiments import render_table, sample_std
+from agents.evaluation.experiments import render_table, sample_std
 from bench import describe_machine
 from bench.mismatch import render as render_mismatch
 

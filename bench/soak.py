@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     record = ResultRecord.start("python -m bench.soak", argv)  # before it runs
     model = None
     if args.model is not None:
-        from agents.factory import load_model
+        from agents.training.factory import load_model
 
         model = load_model(args.algo, args.model)
     vec = VectorMaterialSafetyShield(

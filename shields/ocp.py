@@ -1,7 +1,7 @@
 """The optimal-control core of the finite-horizon controllers: the tube's model in CasADi and a
 multiple-shooting problem under the material-safety constraint, solved by IPOPT.
 
-Used by :mod:`agents.nmpc` (a tracking NMPC) and :mod:`shields.predictive` (a predictive
+Used by :mod:`agents.controllers.nmpc` (a tracking NMPC) and :mod:`shields.predictive` (a predictive
 safety filter): the two differ only in their cost and parameters.
 
 * **The model is the physics'**: ``W`` is the material's own

@@ -1,6 +1,6 @@
 """Recorded results: the JSON files in ``docs/results/`` that the README's numbers come from.
 
-Every command that records a result (``python -m bench``, ``agents.experiments``,
+Every command that records a result (``python -m bench``, ``agents.evaluation.experiments``,
 ``shields.paper --json``, ...) writes it through :class:`ResultRecord`: the command as the user
 typed it and the commit of the code that ran (read when the command starts, with ``+dirty``
 when tracked files differ from it) come first, then the command's own fields. The file is

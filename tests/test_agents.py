@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import json
+import zipfile
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
 
-import agents.run as train
-from agents.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
-from agents.evaluate import HELDOUT_SEED, evaluate, sb3_policy
-from agents.factory import load_hyperparams, load_model, make_model, make_vec_env
+import agents.training.run as train
+from agents.controllers.baselines import MaxPressurePolicy, PIDPolicy, StaticInverse
+from agents.evaluation.evaluate import HELDOUT_SEED, evaluate, sb3_policy
+from agents.training.factory import load_hyperparams, load_model, make_model, make_vec_env
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics.params import TubeParams
 
@@ -197,6 +198,16 @@ def test_train_refuses_to_overwrite_and_resumes(tmp_path, capsys) -> None:
         == 0
     )
     assert load_model("ppo", out / "model.zip").num_timesteps >= 192
+    # what a run saves names no module of agents/ (which moves as the code is reorganised):
+    # the models and checkpoint states keep loading after such a move
+    saved = [out / "model.zip", *(out / "checkpoints").glob("step_*")]
+    assert any(p.suffix == ".pkl" for p in saved)
+    for path in saved:
+        parts = [path.read_bytes()]
+        if path.suffix == ".zip":
+            with zipfile.ZipFile(path) as z:
+                parts = [z.read(name) for name in z.namelist()]
+        assert not any(b"agents." in part for part in parts), path
 
 
 @pytest.mark.parametrize(
@@ -246,7 +257,7 @@ def test_train_rejects_corrupt_checkpoint(tmp_path, capsys) -> None:
 
 
 def test_interrupted_training_keeps_a_checkpoint_and_resumes(tmp_path, monkeypatch, capsys):
-    from agents.callbacks import SafetyMonitor
+    from agents.training.callbacks import SafetyMonitor
 
     original = SafetyMonitor._on_step
 
@@ -294,7 +305,7 @@ def test_resumed_ppo_run_equals_an_uninterrupted_one(tmp_path) -> None:
 def test_gent_with_a_low_chain_limit_trains_and_evaluates(tmp_path) -> None:
     """Gent jm = 5 used to train for minutes, then crash in evaluation (an empty static-inverse
     table: the root bracket reached past the Gent limit) and leave a half-written folder."""
-    from agents.baselines import StaticInverse
+    from agents.controllers.baselines import StaticInverse
     from soft_tube_gym.envs.config import SoftTubeConfig
 
     env = {"material": "gent", "material_params": {"jm": 5.0}}
@@ -352,7 +363,7 @@ def test_broken_yaml_is_one_line_naming_where(tmp_path, capsys) -> None:
 
 def test_action_noise_reaches_sac(tmp_path) -> None:
     """action_noise_std was read for TD3 only, and silently ignored for SAC."""
-    from agents.factory import make_model, make_vec_env
+    from agents.training.factory import make_model, make_vec_env
 
     env = make_vec_env(1, shield=False)
     try:
@@ -365,7 +376,7 @@ def test_action_noise_reaches_sac(tmp_path) -> None:
 def test_run_messages_say_how_many_steps_and_how_to_resume(tmp_path, monkeypatch, capsys):
     """The steps PPO really trains (whole rollouts) used to show only on the progress line, and
     the resume command lacked the scripts/venv-run prefix the user had started with."""
-    from agents.callbacks import SafetyMonitor
+    from agents.training.callbacks import SafetyMonitor
 
     cfg = tmp_path / "cfg.yml"
     _write_cfg(cfg, total_steps=100, n_envs=2, checkpoint_freq=1000, hyperparams=TINY["ppo"])
@@ -397,7 +408,7 @@ def test_progress_counts_the_real_steps_and_logs_lines_off_a_terminal() -> None:
     from stable_baselines3 import PPO
 
     from agents import SB3VecEnvAdapter
-    from agents.progress import TrainingProgress
+    from agents.training.progress import TrainingProgress
     from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
     venv = SB3VecEnvAdapter(SoftTubeVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.SAME_STEP))
@@ -416,7 +427,7 @@ def test_progress_counts_the_real_steps_and_logs_lines_off_a_terminal() -> None:
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_resumed_off_policy_run_keeps_store_executed_action(algo: str, tmp_path, monkeypatch):
     """Resuming SAC/TD3 used to load the plain class and lose store_executed_action."""
-    from agents import factory
+    from agents.training import factory
 
     cfg = tmp_path / "cfg.yml"
     _write_cfg(
@@ -454,7 +465,7 @@ def test_interrupt_in_the_comparison_run_saves_and_resumes_that_phase(
     would have been resumed into the shielded run."""
     import hashlib
 
-    from agents.callbacks import SafetyMonitor
+    from agents.training.callbacks import SafetyMonitor
 
     original = SafetyMonitor._on_step
 
@@ -630,7 +641,7 @@ def test_an_interrupt_mid_rollout_or_update_resumes_exactly(where, tmp_path, mon
     start, and the resumed run equals the uninterrupted one bit for bit."""
     import torch
 
-    from agents.callbacks import SafetyMonitor
+    from agents.training.callbacks import SafetyMonitor
 
     cfg = tmp_path / "cfg.yml"
     _write_cfg(cfg, total_steps=256, n_envs=2, checkpoint_freq=1000, hyperparams=TINY["ppo"])
@@ -705,8 +716,8 @@ def test_a_second_ctrl_c_during_the_save_is_held(tmp_path, monkeypatch, capsys):
     import os
     import signal
 
-    from agents import checkpoint
-    from agents.callbacks import SafetyMonitor
+    from agents.training import checkpoint
+    from agents.training.callbacks import SafetyMonitor
 
     original = SafetyMonitor._on_step
 
@@ -735,7 +746,7 @@ def test_help_documents_every_config_key(capsys) -> None:
     """The config file's keys were documented nowhere a user could find them."""
     import dataclasses
 
-    from agents.config import TrainConfig
+    from agents.training.config import TrainConfig
 
     with pytest.raises(SystemExit):
         train.main(["--help"])
@@ -830,7 +841,7 @@ def test_sigterm_stops_with_a_checkpoint_like_ctrl_c(tmp_path, monkeypatch, caps
     import os
     import signal
 
-    from agents.callbacks import SafetyMonitor
+    from agents.training.callbacks import SafetyMonitor
 
     original = SafetyMonitor._on_step
     sent = {"done": False}
@@ -858,7 +869,7 @@ def test_sb3_adapter_infos_match_dummy_vec_env() -> None:
     env_is_wrapped sees the batched env's own wrappers."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.vec_env import SB3VecEnvAdapter
+    from agents.training.vec_env import SB3VecEnvAdapter
     from shields import VectorMaterialSafetyShield
     from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
@@ -894,7 +905,7 @@ def test_sb3_adapter_get_attr_and_env_method_per_slot() -> None:
     (get_attr copied the batched attribute into every slot; env_method returned one result)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.vec_env import SB3VecEnvAdapter
+    from agents.training.vec_env import SB3VecEnvAdapter
     from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
     n = 3

@@ -36,7 +36,7 @@ def test_output_folder_problems_are_found_without_writing(tmp_path: Path) -> Non
 def test_train_refuses_an_unusable_out_in_one_line(where: str, tmp_path: Path, capsys) -> None:
     """Was a traceback and exit 1 (found by a new user): now one line and exit 2, before any
     work and with nothing written."""
-    from agents.run import main
+    from agents.training.run import main
 
     if where == "proc" and not Path("/proc/self").is_dir():
         pytest.skip("no /proc on this system")
@@ -50,7 +50,7 @@ def test_train_refuses_an_unusable_out_in_one_line(where: str, tmp_path: Path, c
 
 def test_an_abbreviated_flag_is_refused(tmp_path: Path, capsys) -> None:
     """``--total-step`` was taken for ``--total-steps`` (argparse's abbreviations)."""
-    from agents.run import main
+    from agents.training.run import main
 
     with pytest.raises(SystemExit) as e:
         main(["--total-step", "10", "--out", str(tmp_path / "run")])
@@ -113,7 +113,7 @@ def test_the_readme_commands_write_where_a_fresh_clone_has_nothing() -> None:
 
 
 def test_the_small_sweep_is_small_and_valid() -> None:
-    from agents.sweep import load_sweep, trials
+    from agents.training.sweep import load_sweep, trials
 
     small = load_sweep(ROOT / "sweeps" / "smoke.yml")
     points = trials(small)
@@ -132,7 +132,7 @@ def test_the_readme_names_no_unnamed_machine() -> None:
 def test_videos_refuses_an_unusable_out_at_parse_time(tmp_path: Path) -> None:
     (tmp_path / "f").write_text("x")
     done = subprocess.run(
-        [sys.executable, "-m", "agents.videos", "--out", str(tmp_path / "f" / "v")],
+        [sys.executable, "-m", "agents.evaluation.videos", "--out", str(tmp_path / "f" / "v")],
         cwd=ROOT,
         capture_output=True,
         text=True,

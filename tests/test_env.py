@@ -334,7 +334,7 @@ def test_sb3_adapter_infos_equal_a_per_entry_conversion() -> None:
     """step_wait converts each info array to Python values once per step; the infos must be
     what converting entry by entry gives (values and types), across episode ends."""
     from agents import SB3VecEnvAdapter
-    from agents.vec_env import _PER_ENV_KEYS
+    from agents.training.vec_env import _PER_ENV_KEYS
 
     vec = VectorMaterialSafetyShield(
         SoftTubeVectorEnv(num_envs=3, autoreset_mode=AutoresetMode.SAME_STEP, episode_s=0.05)

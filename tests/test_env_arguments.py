@@ -72,7 +72,7 @@ def test_bad_env_and_shield_arguments_are_refused_by_name(monkeypatch) -> None:
     bare TypeError), and installed commands that named themselves 'python -m ...'."""
     import numpy as np
 
-    from agents.config import ConfigError, TrainConfig
+    from agents.training.config import ConfigError, TrainConfig
     from shields import MaterialSafetyShield
     from soft_tube_gym.cli import program
     from soft_tube_gym.envs.config import SoftTubeConfig

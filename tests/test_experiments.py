@@ -1,4 +1,4 @@
-"""agents.experiments: the summary over seeds."""
+"""agents.evaluation.experiments: the summary over seeds."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ def test_experiment_summary_uses_the_sample_std(tmp_path: Path) -> None:
 
     import numpy as np
 
-    from agents.experiments import summarise
+    from agents.evaluation.experiments import summarise
 
     runs = {}
     values = [0.10, 0.11, 0.13]
@@ -36,7 +36,7 @@ def test_experiment_summary_uses_the_sample_std(tmp_path: Path) -> None:
 
 
 def test_random_sweep_draws_distinct_trials() -> None:
-    from agents.sweep import SweepError, trial_key, trials
+    from agents.training.sweep import SweepError, trial_key, trials
 
     cfg = {
         "search": "random",

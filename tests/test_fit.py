@@ -406,7 +406,7 @@ def test_the_fit_command_refuses_bad_input_by_name(tmp_path, capsys) -> None:
 def test_the_reach_on_the_safe_boundary_matches_the_static_inverse() -> None:
     """The equilibrium where W = W_safe, by root finding, against agents' StaticInverse table
     (a different construction: interpolation on a grid of lam_t)."""
-    from agents.baselines import StaticInverse
+    from agents.controllers.baselines import StaticInverse
     from soft_tube_gym.materials.equilibrium import safe_reach
     from soft_tube_gym.physics.params import TubeParams
 
@@ -425,7 +425,7 @@ def test_the_reach_on_the_safe_boundary_matches_the_static_inverse() -> None:
 def test_a_run_keeps_its_material_and_a_resume_refuses_a_changed_file(tmp_path, capsys) -> None:
     """The run's config records only the file's path: re-fitting into the same file used to
     change, silently, the material a resumed run trains on."""
-    import agents.run as train
+    import agents.training.run as train
 
     material = tmp_path / "material.yml"
     material.write_text("model: neo-hookean\nparameters: {mu: 14090.0}\nw_safe_j_m3: 7900.0\n")

@@ -1,4 +1,4 @@
-"""agents.folder_rules: where a run may write, tested directly (the whole-run tests of
+"""agents.training.folder_rules: where a run may write, tested directly (the whole-run tests of
 tests/test_agents.py check the same rules through train.py, in the long step)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.folder_rules import FolderState, inspect, overwrite_plan, resume_problem
+from agents.training.folder_rules import FolderState, inspect, overwrite_plan, resume_problem
 
 
 def _run(tmp: Path, name: str = "run", model: bool = True) -> Path:

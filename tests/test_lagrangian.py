@@ -1,4 +1,5 @@
-"""PPO-Lagrangian (agents.lagrangian): the penalty, the multiplier's rule, train.py's ppo-lag."""
+"""PPO-Lagrangian (agents.training.lagrangian): the penalty, the multiplier's rule, train.py's
+ppo-lag."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ import pytest
 import torch
 import yaml
 
-import agents.run as train
-from agents.callbacks import SafetyMonitor
-from agents.config import ConfigError, parse_args
-from agents.factory import check_hyperparams, load_hyperparams, load_model, make_vec_env
-from agents.lagrangian import CostPenalty, PPOLagrangian
+import agents.training.run as train
+from agents.training.callbacks import SafetyMonitor
+from agents.training.config import ConfigError, parse_args
+from agents.training.factory import check_hyperparams, load_hyperparams, load_model, make_vec_env
+from agents.training.lagrangian import CostPenalty, PPOLagrangian
 
 TINY = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
 SHORT = {"episode_s": 0.1}  # 10 control steps: episodes end inside every rollout
@@ -241,12 +242,13 @@ def test_resumed_ppo_lag_run_equals_an_uninterrupted_one(tmp_path) -> None:
 def test_experiments_compare_shielded_ppo_with_ppo_lag_and_render_the_table(
     tmp_path, monkeypatch
 ) -> None:
-    """agents.experiments runs PPO-Lagrangian at each cost limit (unshielded, no comparison)
+    """agents.evaluation.experiments runs PPO-Lagrangian at each cost limit (unshielded, no
+    comparison)
     beside shielded PPO, and bench.readme renders the constrained block from its JSON."""
     import argparse
 
-    from agents import experiments
-    from agents.config import TrainConfig
+    from agents.evaluation import experiments
+    from agents.training.config import TrainConfig
     from bench import readme
 
     ns = argparse.Namespace(

@@ -1,4 +1,5 @@
-"""The tracking NMPC (agents.nmpc): its model is the physics', it keeps W <= W_safe at its
+"""The tracking NMPC (agents.controllers.nmpc): its model is the physics', it keeps W <= W_safe
+at its
 nodes, it is at least as good as the tuned PID, and its failures stay safe."""
 
 from __future__ import annotations
@@ -9,13 +10,13 @@ import numpy as np
 import pytest
 from conftest import TUBES, require_extra
 
-from agents.baselines import PIDPolicy
-from agents.evaluate import evaluate
+from agents.controllers.baselines import PIDPolicy
+from agents.evaluation.evaluate import evaluate
 from soft_tube_gym.physics import kernels as K
 from soft_tube_gym.physics.params import TubeParams
 
 require_extra("casadi", "mpc")
-from agents import nmpc as N  # noqa: E402
+from agents.controllers import nmpc as N  # noqa: E402
 from shields import ocp  # noqa: E402
 
 

@@ -13,7 +13,7 @@ def test_plot_modules_do_not_switch_the_matplotlib_backend() -> None:
     code = (
         "import matplotlib\n"
         "matplotlib.use('svg')\n"
-        "import shields.plots, agents.plots\n"
+        "import shields.plots, agents.evaluation.plots\n"
         "print(matplotlib.get_backend())\n"
     )
     out = subprocess.run(

@@ -114,7 +114,7 @@ def test_bad_arguments_are_refused() -> None:
 
 
 def test_the_commands_refuse_bad_input_by_name(tmp_path, capsys) -> None:
-    from agents import compare_shields
+    from agents.evaluation import compare_shields
     from shields import paper
 
     out = tmp_path / "p"

@@ -81,16 +81,16 @@ def test_no_measured_number_outside_the_generated_blocks(page: Path) -> None:
 def test_computed_numbers_in_the_readme_match_the_code() -> None:
     import yaml
 
-    from agents.baselines import StaticInverse
+    from agents.controllers.baselines import StaticInverse
     from soft_tube_gym.physics.params import TubeParams
 
     text = "\n".join(page.read_text() for page in PAGES)
     lam = StaticInverse.build(TubeParams()).max_safe_stretch(7900.0)
     assert f"safe set is **{lam:.3f}**" in text and f"min(lam_t*, {lam:.3f})" in text
-    gains = yaml.safe_load((README.parent / "agents" / "pid_gains.yml").read_text())
+    gains = yaml.safe_load((README.parent / "agents" / "controllers" / "pid_gains.yml").read_text())
     assert f"`kp` =\n  {gains['kp'] / 1e3:.0f} kPa per unit stretch" in text
-    from agents.evaluate import SETTLE_S
-    from agents.residual import DEFAULT_SCALE
+    from agents.evaluation.evaluate import SETTLE_S
+    from agents.training.residual import DEFAULT_SCALE
     from soft_tube_gym.envs.config import SoftTubeConfig
 
     lo, hi = SoftTubeConfig().pressure_range_pa

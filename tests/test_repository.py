@@ -81,7 +81,7 @@ def test_model_doc_has_the_sections_the_code_cites() -> None:
 
 
 def test_env_docstring_states_the_reachable_limit() -> None:
-    from agents.baselines import StaticInverse
+    from agents.controllers.baselines import StaticInverse
     from soft_tube_gym.envs.soft_tube import SoftTubeEnv
     from soft_tube_gym.physics import TubeParams
 
@@ -91,7 +91,7 @@ def test_env_docstring_states_the_reachable_limit() -> None:
 
 def test_entry_points_name_callables_and_train_py_is_thin() -> None:
     """Every ``[project.scripts]`` command names a function that exists; the checkout's
-    ``train.py`` only calls the installed run (the run itself lives in ``agents.run``)."""
+    ``train.py`` only calls the installed run (the run itself lives in ``agents.training.run``)."""
     import importlib
     import tomllib
 
@@ -109,7 +109,42 @@ def test_entry_points_name_callables_and_train_py_is_thin() -> None:
 
     body = ast.parse(Path("train.py").read_text()).body
     statements = [ast.unparse(node) for node in body if not isinstance(node, ast.Expr)]
-    assert statements == ["from agents.run import cli", "if __name__ == '__main__':\n    cli()"]
-    for module in ("agents/sweep.py", "agents/experiments.py", "bench/main_job.py"):
+    assert statements == [
+        "from agents.training.run import cli",
+        "if __name__ == '__main__':\n    cli()",
+    ]
+    for module in (
+        "agents/training/sweep.py",
+        "agents/evaluation/experiments.py",
+        "bench/main_job.py",
+    ):
         text = Path(module).read_text()
         assert "import train\n" not in text and '"train.py",' not in text, module
+
+
+def test_agents_are_grouped_in_rooms() -> None:
+    """agents/ holds its three rooms and no flat modules (it was 23): training, controllers,
+    evaluation, each a package. The policies that learn nothing (controllers.baselines) import
+    neither of the other rooms; the rooms' commands use each other (a run evaluates its agent,
+    the evaluation loads saved runs, the PID's tuning evaluates)."""
+    import ast
+
+    root = Path("agents")
+    assert sorted(p.name for p in root.iterdir() if p.name != "__pycache__") == [
+        "__init__.py", "controllers", "evaluation", "training",
+    ]  # fmt: skip
+    for room in ("training", "controllers", "evaluation"):
+        assert (root / room / "__init__.py").is_file()
+
+    def imports(room: str, module: str = "*") -> set[str]:
+        found = set()
+        for path in (root / room).glob(f"{module}.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module:
+                    found.add(node.module)
+                elif isinstance(node, ast.Import):
+                    found.update(a.name for a in node.names)
+        return {m.split(".")[1] for m in found if m.startswith("agents.")}
+
+    assert imports("controllers", "baselines") <= {"controllers"}
+    assert "controllers" in imports("training") and "controllers" in imports("evaluation")

@@ -1,5 +1,5 @@
-"""The residual action (agents/residual.py) and the evaluation's steady-state and chatter
-metrics (agents/evaluate.py)."""
+"""The residual action (agents/training/residual.py) and the evaluation's steady-state and chatter
+metrics (agents/evaluation/evaluate.py)."""
 
 from __future__ import annotations
 
@@ -13,13 +13,13 @@ import pytest
 import yaml
 from gymnasium.vector import AutoresetMode
 
-import agents.run as train
-from agents.baselines import MaxPressurePolicy, PIDPolicy
-from agents.evaluate import HELDOUT_SEED, SETTLE_S, evaluate
-from agents.factory import make_vec_env
-from agents.residual import ResidualPID, VectorResidualPID
-from agents.saved import load_agent
-from agents.tune_pid import tuned_pid
+import agents.training.run as train
+from agents.controllers.baselines import MaxPressurePolicy, PIDPolicy
+from agents.controllers.tune_pid import tuned_pid
+from agents.evaluation.evaluate import HELDOUT_SEED, SETTLE_S, evaluate
+from agents.training.factory import make_vec_env
+from agents.training.residual import ResidualPID, VectorResidualPID
+from agents.training.saved import load_agent
 from shields.wrapper import MaterialSafetyShield, VectorMaterialSafetyShield
 from soft_tube_gym.envs.config import SoftTubeConfig
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
@@ -159,7 +159,7 @@ def _run(tmp_path, **cfg) -> dict:
 def test_a_residual_run_trains_and_is_evaluated_through_the_pid(tmp_path, capsys) -> None:
     """train.py with action: residual evaluates the agent through the PID: a tiny correction
     (0.001 of the half-range, 5 Pa) stays within a hair of the PID, which an absolute agent
-    trained as briefly is nowhere near; agents.saved loads its models with the run's action
+    trained as briefly is nowhere near; agents.training.saved loads its models with the run's action
     (a lone model.zip, with no run folder, is taken as absolute, with a warning)."""
     metrics = _run(tmp_path, action="residual", residual_scale=0.001, compare_unshielded=True)
     agent, pid = metrics["PPO shielded"], metrics["PID + feedforward, shielded"]
@@ -276,10 +276,12 @@ def test_the_pid_settles_and_the_first_steps_after_a_change_are_not_steady_state
 
 
 def test_the_error_split_adds_up_to_the_evaluations_rmse(tmp_path) -> None:
-    """agents.diagnose's bins hold every control step once: their shares add up to 1, their
-    squared errors to the reachable RMSE that agents.evaluate reports, and step 0 is counted
+    """agents.evaluation.diagnose's bins hold every control step once: their shares add up to 1,
+    their
+    squared errors to the reachable RMSE that agents.evaluation.evaluate reports, and step 0 is
+    counted
     once per target change of the episodes' own target sequences."""
-    from agents import diagnose
+    from agents.evaluation import diagnose
 
     pid = tuned_pid(SoftTubeConfig())
     bins, rmse = diagnose.error_by_time_since_change(pid, pid.reset, 3)

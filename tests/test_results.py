@@ -63,7 +63,7 @@ def test_no_command_assembles_its_own_provenance() -> None:
     assert not offenders, offenders
     users = [
         p
-        for p in (ROOT / "agents").glob("*.py")
+        for p in (ROOT / "agents").rglob("*.py")
         if "ResultRecord" in p.read_text() or "write_json" in p.read_text()
     ]
     assert len(users) >= 4  # experiments, compare_shields, nmpc, diagnose

@@ -1,4 +1,5 @@
-"""rl-zoo3 trains and replays the tube with the project's hyperparameters (agents/zoo/*.yml)."""
+"""rl-zoo3 trains and replays the tube with the project's hyperparameters
+(agents/training/zoo/*.yml)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ from pathlib import Path
 import pytest
 from conftest import require_extra
 
-from agents import rl_zoo
-from agents.factory import load_hyperparams
+from agents.training import rl_zoo
+from agents.training.factory import load_hyperparams
 
 require_extra("rl_zoo3", "zoo")
 
@@ -23,7 +24,7 @@ def test_shipped_files_are_generated_from_hyperparams_yml(tmp_path, capsys) -> N
     (tmp_path / "ppo.yml").write_text("soft_tube_gym/SoftTube-v0: {}\n")
     assert rl_zoo.stale(tmp_path) == ["ppo", "sac", "td3"]  # edited by hand / missing
     assert rl_zoo.main(["--check", "--out", str(tmp_path)]) == 1
-    assert f"run `python -m agents.rl_zoo --out {tmp_path}`" in capsys.readouterr().err
+    assert f"run `python -m agents.training.rl_zoo --out {tmp_path}`" in capsys.readouterr().err
     rl_zoo.main(["--out", str(tmp_path)])
     assert rl_zoo.stale(tmp_path) == []
 
@@ -35,7 +36,7 @@ def test_translation_keeps_every_tuned_value() -> None:
         if noise is not None:
             assert (zoo.pop("noise_type"), zoo.pop("noise_std")) == ("normal", noise)
         assert zoo.pop("n_timesteps") == {"ppo": 300_000, "sac": 50_000, "td3": 50_000}[algo]
-        assert zoo.pop("callback") == "agents.callbacks.SafetyMonitor"
+        assert zoo.pop("callback") == "agents.training.callbacks.SafetyMonitor"
         assert zoo == hp
 
 
@@ -63,7 +64,7 @@ def _zoo(tmp_path: Path, *args: str) -> str:
 def test_rl_zoo_trains_with_the_tuned_hyperparameters_and_enjoy_replays(
     tmp_path, algo: str, env_id: str, steps: int
 ) -> None:
-    conf = ROOT / "agents" / "zoo" / f"{algo}.yml"
+    conf = ROOT / "agents" / "training" / "zoo" / f"{algo}.yml"
     out = _zoo(
         tmp_path,
         "rl_zoo3.train",
@@ -78,7 +79,7 @@ def test_rl_zoo_trains_with_the_tuned_hyperparameters_and_enjoy_replays(
     zip_file = run / f"{env_id.replace('/', '-')}.zip"
     assert zip_file.is_file(), sorted(p.name for p in run.iterdir())
 
-    from agents.factory import load_model
+    from agents.training.factory import load_model
 
     model = load_model(algo, zip_file)
     hp = load_hyperparams(algo)

@@ -10,7 +10,7 @@ from conftest import require_extra
 
 require_extra("ray", "sweep")
 
-from agents import sweep  # noqa: E402
+from agents.training import sweep  # noqa: E402
 
 CONFIG = {
     "search": "grid",

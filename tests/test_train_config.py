@@ -9,7 +9,7 @@ def test_every_train_flag_comes_from_the_config_with_its_default() -> None:
     import argparse
     import dataclasses
 
-    from agents.config import TrainConfig, add_config_flags
+    from agents.training.config import TrainConfig, add_config_flags
 
     ap = argparse.ArgumentParser()
     add_config_flags(ap)

@@ -282,13 +282,15 @@ def policy_action(kind: str, k: int, rng) -> np.ndarray:
     return rng.uniform(-1, 1, 1).astype(np.float32)
 
 
+#: the other materials' shield kernels compile for minutes: their rows run in the long step
+LONG = pytest.mark.long
 ISSUE_ROWS = [
     (dict(damping_pa_s=500.0), "max", 0),
     (dict(damping_pa_s=500.0), "bang", 0),
     (dict(damping_pa_s=50.0), "random", 0),
-    (dict(material="mooney_rivlin", damping_pa_s=300.0), "bang", 0),
-    (dict(material="gent", damping_pa_s=300.0), "bang", 0),
-    (dict(material="ogden", damping_pa_s=300.0), "bang", 0),
+    pytest.param(dict(material="mooney_rivlin", damping_pa_s=300.0), "bang", 0, marks=LONG),
+    pytest.param(dict(material="gent", damping_pa_s=300.0), "bang", 0, marks=LONG),
+    pytest.param(dict(material="ogden", damping_pa_s=300.0), "bang", 0, marks=LONG),
     (dict(pressure_range_pa=(-1e6, 1e7)), "bang", 0),
     (dict(randomize={"eta": 0.9}), "max", 1),
 ]

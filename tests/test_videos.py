@@ -1,4 +1,4 @@
-"""agents.videos: the paper's scenario and a trained agent, as MP4 and GIF."""
+"""agents.evaluation.videos: the paper's scenario and a trained agent, as MP4 and GIF."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import yaml
 from conftest import require_extra
 from PIL import Image
 
-import agents.run as train
-from agents import videos
+import agents.training.run as train
+from agents.evaluation import videos
 
 
 @pytest.fixture(scope="module")

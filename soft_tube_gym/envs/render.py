@@ -9,7 +9,8 @@ they grow geometrically (each widening at least triples the span), so a runaway 
 few full redraws, not one a frame.
 
 The drawing is a pure function of a :class:`FrameData` (the environment builds one from its
-state; :mod:`agents.videos` builds them for the paper's scenario), so frames are reproducible
+state; :mod:`agents.evaluation.videos` builds them for the paper's scenario), so frames are
+reproducible
 and the renderer has no knowledge of the environment or of the shield.
 
 The longitudinal section follows the model's homogeneous kinematics (``docs/model.md``

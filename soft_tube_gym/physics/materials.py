@@ -289,7 +289,7 @@ class Gent(InvariantStrainEnergy):
     def energy_invariants(self, i1: NDArray, i2: NDArray) -> NDArray:
         x = (i1 - 3.0) / self.jm
         if not isinstance(x, np.ndarray | np.generic | float | complex):
-            # a symbolic value (CasADi, for agents.nmpc): the formula, without the guard
+            # a symbolic value (CasADi, for agents.controllers.nmpc): the formula, without the guard
             return -0.5 * self.mu_pa * self.jm * np.log1p(-x)
         ok = np.real(x) < 1.0
         safe_x = np.where(ok, x, 0.0)

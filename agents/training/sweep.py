@@ -1,6 +1,6 @@
 """Sweeps over seeds, algorithms, shield settings and materials on Ray Tune.
 
-``python -m agents.sweep --config FILE [--address ADDR] --out DIR``
+``python -m agents.training.sweep --config FILE [--address ADDR] --out DIR``
 
 The config file (YAML, read with the safe loader)::
 
@@ -19,7 +19,8 @@ The config file (YAML, read with the safe loader)::
       w_safe_j_m3: [7900.0]
       material: [neo_hookean, mooney_rivlin]
 
-Every trial is a ``train.py`` run (:func:`agents.run.main`) into ``DIR/trials/<key>/``, the key
+Every trial is a ``train.py`` run (:func:`agents.training.run.main`) into ``DIR/trials/<key>/``,
+the key
 naming the trial's values. Locally the sweep starts Ray on this machine; with ``--address`` it
 joins an existing Ray cluster (every node needs this package installed; see the README). A trial
 whose ``metrics.json`` exists is not run again, so an interrupted sweep resumes where it
@@ -45,7 +46,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.keys import ConfigError, check_keys
+from agents.training.keys import ConfigError, check_keys
 from soft_tube_gym.cli import output_folder, program
 
 SPACE_KEYS = ("seed", "algo", "shield", "alpha1", "alpha2", "w_safe_j_m3", "material")
@@ -144,7 +145,7 @@ def run_trial(config: dict[str, Any]) -> dict[str, Any]:
     startup_file = out.parent / f"{out.name}.startup.json"
     if not metrics_file.is_file():
         t0 = time.perf_counter()
-        from agents import run as train
+        from agents.training import run as train
 
         startup = {"import_s": time.perf_counter() - t0, "kernels_s": warm_up()}
         startup["startup_s"] = startup["import_s"] + startup["kernels_s"]
@@ -234,7 +235,7 @@ def summarise(rows: list[dict[str, Any]], out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         allow_abbrev=False,
-        prog=program("soft-tube-sweep", "agents.sweep"),
+        prog=program("soft-tube-sweep", "agents.training.sweep"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -249,14 +250,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load_sweep(args.config)
     except SweepError as e:
-        print(f"agents.sweep: error: {e}", file=sys.stderr)
+        print(f"agents.training.sweep: error: {e}", file=sys.stderr)
         return 2
     try:
         import ray
         from ray import tune
     except ImportError:
         print(
-            "agents.sweep: error: Ray is not installed; pip install -e '.[sweep]'", file=sys.stderr
+            "agents.training.sweep: error: Ray is not installed; pip install -e '.[sweep]'",
+            file=sys.stderr,
         )
         return 2
     out = args.out.resolve()
@@ -291,11 +293,17 @@ def main(argv: list[str] | None = None) -> int:
         rows.append({**point, **run_trial(conf)})
     errors = [r.error for r in results if r.error is not None]
     if not rows:
-        print(f"agents.sweep: error: no trial finished ({len(errors)} errors)", file=sys.stderr)
+        print(
+            f"agents.training.sweep: error: no trial finished ({len(errors)} errors)",
+            file=sys.stderr,
+        )
         return 1
     summarise(rows, out)
     if errors:
-        print(f"agents.sweep: {len(errors)} trial(s) failed; rerun to retry them", file=sys.stderr)
+        print(
+            f"agents.training.sweep: {len(errors)} trial(s) failed; rerun to retry them",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

@@ -1,7 +1,7 @@
 # Default hyperparameters for SoftTube-v0, in the style of rl-baselines3-zoo.
 # Keys are passed to the SB3 constructor; `n_envs` is the number of batched tubes and
 # `policy_kwargs` is evaluated from this YAML as a plain mapping (no Python code is run).
-# agents/zoo/*.yml (rl-zoo3) are generated from this file: run `python -m agents.rl_zoo` after
+# agents/training/zoo/*.yml (rl-zoo3) are generated from this file: run `python -m agents.training.rl_zoo` after
 # editing it (tests/test_rl_zoo.py fails while they differ).
 # Chosen by short searches on the tuning targets (seeds 0-2), see the README section "Agents and results".
 ppo: &ppo
@@ -19,7 +19,7 @@ ppo: &ppo
   policy_kwargs:
     net_arch: [64, 64]
     log_std_init: -0.5
-# PPO-Lagrangian (agents/lagrangian.py): PPO's settings, plus the multiplier's ascent step per
+# PPO-Lagrangian (agents/training/lagrangian.py): PPO's settings, plus the multiplier's ascent step per
 # unit of episode cost and its start; the cost limit is the config's cost_limit (--cost-limit).
 # lagrange_lr: of 0.01 and 0.002 (seed 0, cost limit 10), 0.002 tracked better (RMSE vs reachable
 # 0.091 against 0.106) for about the same violations in training (1.17 M against 1.11 M).

@@ -11,8 +11,10 @@ clipped to ``[-1, 1]``, is what the wrapped environment (the shield, or the bare
     ``action_env = clip(pid(obs) + scale * a, -1, 1)``
 
 The task is unchanged: the same observation, reward, targets, physics and safety filter; only
-the agent's action parameterisation differs. The PID is :class:`agents.baselines.PIDPolicy`
-with the gains of ``agents/pid_gains.yml`` (:func:`agents.tune_pid.tuned_pid`), the baseline the
+the agent's action parameterisation differs. The PID is
+:class:`agents.controllers.baselines.PIDPolicy`
+with the gains of ``agents/controllers/pid_gains.yml``
+(:func:`agents.controllers.tune_pid.tuned_pid`), the baseline the
 results compare against, evaluated on each observation the wrapped environment returns (its
 state, the error integral with anti-wind-up, is reset with each tube's episode).
 
@@ -30,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from agents.baselines import PIDPolicy
+from agents.controllers.baselines import PIDPolicy
 
 #: The default bound of the correction, as a fraction of the action range's half-width.
 DEFAULT_SCALE = 0.05
@@ -50,7 +52,7 @@ def check_scale(scale: Any, name: str = "residual_scale") -> float:
 
 def _pid_for(env: gym.Env | VectorEnv) -> PIDPolicy:
     """The tuned PID for the environment's nominal tube, pressure range and control rate."""
-    from agents.tune_pid import tuned_pid
+    from agents.controllers.tune_pid import tuned_pid
 
     return tuned_pid(env.unwrapped.config)
 

@@ -1,6 +1,7 @@
 """A tracking NMPC under the material-safety constraint: the optimal-tracking reference.
 
-``python -m agents.nmpc --episodes N --json FILE [--horizon-s 0.1 0.2 ...] [--substeps 30]``
+``python -m agents.controllers.nmpc --episodes N --json FILE [--horizon-s 0.1 0.2 ...]
+[--substeps 30]``
 
 At every control step it solves, with CasADi and IPOPT (multiple shooting, one shooting
 interval per control step; the core is :mod:`shields.ocp`, shared with the predictive safety
@@ -21,8 +22,9 @@ uses a limited-memory (L-BFGS) Hessian, which on the default tube took a third o
 the exact one per control step with the same trajectory (measured: 29 against 87 ms at 10
 steps ahead).
 
-It is a policy like :class:`~agents.baselines.PIDPolicy`: evaluated by
-:func:`agents.evaluate.evaluate` on the held-out targets, under the same shield, which keeps it
+It is a policy like :class:`~agents.controllers.baselines.PIDPolicy`: evaluated by
+:func:`agents.evaluation.evaluate.evaluate` on the held-out targets, under the same shield,
+which keeps it
 exactly safe between shooting nodes. A failed solve (IPOPT not converged) applies the
 previous plan's next input and is counted (:attr:`NMPCPolicy.stats`); the shield stays the
 safety net, so a failure never reaches the tube unshielded.
@@ -153,10 +155,10 @@ def evaluate_nmpc(
     horizons_s: list[float], episodes: int, substeps: int = 30, env_kwargs: dict | None = None
 ) -> dict[str, Any]:
     """The NMPC at each horizon and the tuned PID, on the first ``episodes`` held-out episodes
-    under the default shield: :func:`agents.evaluate.evaluate`'s metrics, with the NMPC's
+    under the default shield: :func:`agents.evaluation.evaluate.evaluate`'s metrics, with the NMPC's
     solve time per control step (ms), IPOPT iterations per solve and failed solves."""
-    from agents.evaluate import evaluate, make_eval_env
-    from agents.tune_pid import tuned_pid
+    from agents.controllers.tune_pid import tuned_pid
+    from agents.evaluation.evaluate import evaluate, make_eval_env
     from soft_tube_gym.envs.config import SoftTubeConfig
 
     config = SoftTubeConfig(**(env_kwargs or {}))
@@ -204,7 +206,7 @@ def evaluate_nmpc(
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = parser("python -m agents.nmpc", __doc__)
+    ap = parser("python -m agents.controllers.nmpc", __doc__)
     ap.add_argument("--episodes", type=int, default=5, help="held-out episodes (default 5)")
     ap.add_argument("--json", type=Path, required=True, help="write the metrics here")
     ap.add_argument(
@@ -214,7 +216,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from soft_tube_gym.results import ResultRecord
 
-    record = ResultRecord.start("python -m agents.nmpc", argv)  # before the tree can change
+    record = ResultRecord.start(
+        "python -m agents.controllers.nmpc", argv
+    )  # before the tree can change
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")

@@ -37,7 +37,7 @@ import gymnasium as gym
 import numpy as np
 
 import soft_tube_gym  # noqa: F401  (registers the environment)
-from agents.baselines import StaticInverse
+from agents.controllers.baselines import StaticInverse
 from shields.wrapper import MaterialSafetyShield
 
 HELDOUT_SEED = 100_000
@@ -119,7 +119,7 @@ def make_eval_env(
     ``shield_class`` (default :class:`~shields.wrapper.MaterialSafetyShield`; for example
     :class:`~shields.predictive.PredictiveSafetyFilter`) with ``shield_kwargs``, and outside
     it in ``policy_wrapper`` (the agent's own action parameterisation, for example
-    :class:`agents.residual.ResidualPID`)."""
+    :class:`agents.training.residual.ResidualPID`)."""
     env = gym.make("soft_tube_gym/SoftTube-v0", **(env_kwargs or {}))
     wrapper = MaterialSafetyShield if shield_class is None else shield_class
     env = wrapper(env, **(shield_kwargs or {})) if shield else env

@@ -5,7 +5,7 @@ A ``train.py`` run keeps its configuration in ``RUN/config.yaml``, beside ``RUN/
 its checkpoints (``RUN/checkpoints/step_N.zip``) and above the unshielded comparison's
 ``RUN/unshielded/model.zip``. A model trained with ``action: residual`` outputs corrections of
 the tuned PID's action, not pressures, so it must be evaluated through
-:class:`agents.residual.ResidualPID`: the commands that take ``--model`` read the run's
+:class:`agents.training.residual.ResidualPID`: the commands that take ``--model`` read the run's
 configuration to know which.
 """
 
@@ -53,9 +53,9 @@ class SavedAgent:
 def load_agent(model_zip: Path, label: str = "--model") -> SavedAgent:
     """Load ``model_zip`` with its run's algorithm and action parameterisation. A model with no
     run configuration is taken as PPO with the absolute action, and a warning says so."""
-    from agents.evaluate import sb3_policy
-    from agents.factory import load_model
-    from agents.residual import DEFAULT_SCALE, ResidualPID
+    from agents.evaluation.evaluate import sb3_policy
+    from agents.training.factory import load_model
+    from agents.training.residual import DEFAULT_SCALE, ResidualPID
 
     cfg = run_config(model_zip)
     if cfg is None:

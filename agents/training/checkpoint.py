@@ -31,7 +31,7 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
-from agents.callbacks import SafetyMonitor
+from agents.training.callbacks import SafetyMonitor
 
 #: The signals that stop a run with a checkpoint: Ctrl-C, and what schedulers send.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)

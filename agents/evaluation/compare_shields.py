@@ -1,13 +1,14 @@
 """The predictive safety filter against the HOCBF-QP alone, under the same policies.
 
-``python -m agents.compare_shields --episodes N --json FILE [--model RUN/model.zip]
+``python -m agents.evaluation.compare_shields --episodes N --json FILE [--model RUN/model.zip]
 [--horizon-steps 10]``
 
 Runs the tuned PID and, with ``--model``, a trained agent (with its run's action
-parameterisation, :mod:`agents.saved`) on the first ``N`` held-out episodes twice: under
+parameterisation, :mod:`agents.training.saved`) on the first ``N`` held-out episodes twice: under
 :class:`~shields.wrapper.MaterialSafetyShield` and under
 :class:`~shields.predictive.PredictiveSafetyFilter` (the ``mpc`` extra), and writes
-:func:`agents.evaluate.evaluate`'s metrics (tracking and reachable RMSE, intervention rate, mean
+:func:`agents.evaluation.evaluate.evaluate`'s metrics (tracking and reachable RMSE, intervention
+rate, mean
 ``|u_safe - u_nom|``, unsafe physics steps) with the wall time per control step and the filter's
 failed solves."""
 
@@ -19,9 +20,9 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from agents.evaluate import evaluate
-from agents.saved import load_agent
-from agents.tune_pid import tuned_pid
+from agents.controllers.tune_pid import tuned_pid
+from agents.evaluation.evaluate import evaluate
+from agents.training.saved import load_agent
 from soft_tube_gym.cli import parser
 from soft_tube_gym.envs.config import SoftTubeConfig
 
@@ -35,7 +36,7 @@ def compare(episodes: int, horizon_steps: int = 10, model: Path | None = None) -
     policies["PID + feedforward"] = (pid, pid.reset, None)
     # untimed first: it compiles (or loads) the kernels, which the timing must not count
     evaluate(pid, True, episodes=1, reset_policy=pid.reset)
-    if model is not None:  # with its run's action parameterisation (agents.saved)
+    if model is not None:  # with its run's action parameterisation (agents.training.saved)
         agent = load_agent(model)
         policies[f"{agent.algo.upper()} (--model)"] = (agent.policy, None, agent.wrapper)
     rows: dict[str, Any] = {}
@@ -70,7 +71,7 @@ def compare(episodes: int, horizon_steps: int = 10, model: Path | None = None) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = parser("python -m agents.compare_shields", __doc__)
+    ap = parser("python -m agents.evaluation.compare_shields", __doc__)
     ap.add_argument("--episodes", type=int, default=5, help="held-out episodes (default 5)")
     ap.add_argument("--json", type=Path, required=True, help="write the metrics here")
     ap.add_argument(
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from soft_tube_gym.results import ResultRecord
 
-    record = ResultRecord.start("python -m agents.compare_shields", argv)
+    record = ResultRecord.start("python -m agents.evaluation.compare_shields", argv)
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.horizon_steps < 1:

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from agents.callbacks import TrainingHistory
-from agents.evaluate import EpisodeTrace
+from agents.evaluation.evaluate import EpisodeTrace
+from agents.training.callbacks import TrainingHistory
 
 
 def _smooth(y: list[float], k: int = 10) -> np.ndarray:

@@ -4,7 +4,8 @@
                     [--seed S] [--n-envs N] [--out DIR] [--force] [--resume CKPT] ...
 
 The same run is ``soft-tube-train ...`` once the package is installed, and
-``python -m agents.run ...``; the top-level ``train.py`` of a checkout only calls :func:`main`.
+``python -m agents.training.run ...``; the top-level ``train.py`` of a checkout only calls
+:func:`main`.
 
 Reads top to bottom: configuration, output folder, environments, model, training (progress
 bar, TensorBoard, checkpoints), the same agent trained without the shield for comparison,
@@ -34,10 +35,12 @@ import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-from agents import plots
-from agents.baselines import MaxPressurePolicy, StaticInverse
-from agents.callbacks import SafetyMonitor, TrainingHistory
-from agents.checkpoint import (
+from agents.controllers.baselines import MaxPressurePolicy, StaticInverse
+from agents.controllers.tune_pid import tuned_pid
+from agents.evaluation import plots
+from agents.evaluation.evaluate import SETTLE_S, evaluate, sb3_policy
+from agents.training.callbacks import SafetyMonitor, TrainingHistory
+from agents.training.checkpoint import (
     STOP_SIGNALS,
     Checkpointer,
     Interrupted,
@@ -45,9 +48,8 @@ from agents.checkpoint import (
     missing_finished_files,
     restore_state,
 )
-from agents.config import ConfigError, TrainConfig, parse_args
-from agents.evaluate import SETTLE_S, evaluate, sb3_policy
-from agents.factory import (
+from agents.training.config import ConfigError, TrainConfig, parse_args
+from agents.training.factory import (
     LABELS,
     check_hyperparams,
     load_hyperparams,
@@ -55,12 +57,11 @@ from agents.factory import (
     make_model,
     make_vec_env,
 )
-from agents.folder_rules import inspect as inspect_folder
-from agents.folder_rules import is_comparison, overwrite_plan, resume_problem
-from agents.lagrangian import PPOLagrangian
-from agents.progress import TrainingProgress, planned_steps
-from agents.residual import ResidualPID
-from agents.tune_pid import tuned_pid
+from agents.training.folder_rules import inspect as inspect_folder
+from agents.training.folder_rules import is_comparison, overwrite_plan, resume_problem
+from agents.training.lagrangian import PPOLagrangian
+from agents.training.progress import TrainingProgress, planned_steps
+from agents.training.residual import ResidualPID
 from soft_tube_gym.cli import output_folder_problem
 from soft_tube_gym.envs.config import SoftTubeConfig
 
@@ -231,13 +232,13 @@ def _stop(signum: int, frame: Any) -> None:
 
 
 def program() -> str:
-    """The command the user ran: ``soft-tube-train``, ``python -m agents.run`` or (from a
+    """The command the user ran: ``soft-tube-train``, ``python -m agents.training.run`` or (from a
     checkout, and by default) ``python train.py``; errors and hints start with it."""
     launched = Path(sys.argv[0] if sys.argv else "")
     if launched.name == "soft-tube-train":
         return "soft-tube-train"
     if launched.name == "run.py" and launched.parent.name == "agents":
-        return "python -m agents.run"
+        return "python -m agents.training.run"
     return "python train.py"
 
 
@@ -367,7 +368,7 @@ def run(argv: list[str] | None = None) -> int:
         return 2
     torch.set_num_threads(cfg.torch_threads)
 
-    # 2. output folder: never overwrite silently (the rules: agents.folder_rules) -----------
+    # 2. output folder: never overwrite silently (rules: agents.training.folder_rules) -------
     out = cfg.out
     state = inspect_folder(out, cfg.resume, lambda z: _trained_steps(cfg.algo, z))
     run_dir, finished = state.run_dir, state.finished

@@ -1,10 +1,11 @@
 """Tune the PID baseline's gains by a documented grid search.
 
-``python -m agents.tune_pid [--episodes 5] [--write]``
+``python -m agents.controllers.tune_pid [--episodes 5] [--write]``
 
-Every point of :data:`agents.baselines.PID_GRID` is evaluated under the shield on the
+Every point of :data:`agents.controllers.baselines.PID_GRID` is evaluated under the shield on the
 *tuning* target sequences (seeds ``TUNING_SEED + i``, disjoint from the held-out set); the
-gains with the lowest tracking RMSE are written to ``agents/pid_gains.yml`` with ``--write``.
+gains with the lowest tracking RMSE are written to ``agents/controllers/pid_gains.yml`` with
+``--write``.
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from agents.baselines import PID_GRID, PIDPolicy, StaticInverse, tune_pid
-from agents.evaluate import TUNING_SEED, evaluate
+from agents.controllers.baselines import PID_GRID, PIDPolicy, StaticInverse, tune_pid
+from agents.evaluation.evaluate import TUNING_SEED, evaluate
 from soft_tube_gym.envs.config import SoftTubeConfig
 from soft_tube_gym.physics.params import TubeParams
 
@@ -45,7 +46,7 @@ def tuned_pid(config: SoftTubeConfig, inverse: StaticInverse | None = None) -> P
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         allow_abbrev=False,
-        prog="python -m agents.tune_pid",
+        prog="python -m agents.controllers.tune_pid",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -71,8 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  kp={kp:8g} ki={ki:8g} kd={kd:6g}  rmse={r:.4f}")
     if args.write:
         GAINS_FILE.write_text(
-            "# Written by python -m agents.tune_pid --write: grid search under the shield on\n"
-            f"# the tuning targets ({args.episodes} episodes, seeds {TUNING_SEED}+i).\n"
+            "# Written by python -m agents.controllers.tune_pid --write: grid search under the\n"
+            f"# shield on the tuning targets ({args.episodes} episodes, seeds {TUNING_SEED}+i).\n"
             "# Units per unit stretch: kp in Pa, ki in Pa/s, kd in Pa*s.\n"
             + yaml.safe_dump(
                 {**best, "tuning_rmse": float(rmse), "grid": PID_GRID}, sort_keys=False

@@ -16,15 +16,15 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.keys import check_keys
-from agents.lagrangian import PPOLagrangian
-from agents.residual import VectorResidualPID
-from agents.vec_env import SB3VecEnvAdapter, StatefulVecMonitor
+from agents.training.keys import check_keys
+from agents.training.lagrangian import PPOLagrangian
+from agents.training.residual import VectorResidualPID
+from agents.training.vec_env import SB3VecEnvAdapter, StatefulVecMonitor
 from shields.wrapper import VectorMaterialSafetyShield
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
 ALGOS = ("ppo", "sac", "td3", "ppo-lag")
-#: How results name each algorithm (``ppo-lag``: :class:`agents.lagrangian.PPOLagrangian`).
+#: How results name each algorithm (``ppo-lag``: :class:`agents.training.lagrangian.PPOLagrangian`).
 LABELS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3", "ppo-lag": "PPO-Lagrangian"}
 #: The SB3 class of each algorithm.
 CLASSES: dict[str, type[BaseAlgorithm]] = {
@@ -36,14 +36,15 @@ CLASSES: dict[str, type[BaseAlgorithm]] = {
 
 
 def load_hyperparams(algo: str, path: Path | None = None) -> dict[str, Any]:
-    """The default hyperparameters of ``algo`` from ``agents/hyperparams.yml`` (or ``path``).
+    """The default hyperparameters of ``algo`` from ``agents/training/hyperparams.yml`` (or
+    ``path``).
 
     Read with ``yaml.safe_load``: the file cannot run code.
     """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     if path is None:
-        text = resources.files("agents").joinpath("hyperparams.yml").read_text()
+        text = resources.files("agents.training").joinpath("hyperparams.yml").read_text()
     else:
         text = Path(path).read_text()
     table = yaml.safe_load(text) or {}
@@ -61,7 +62,7 @@ def make_vec_env(
 ) -> VecEnv:
     """``n_envs`` batched tubes (shielded or not) as an SB3 ``VecEnv``; with
     ``residual_scale``, the agent's action corrects the tuned PID's
-    (:class:`agents.residual.VectorResidualPID`, outside the shield)."""
+    (:class:`agents.training.residual.VectorResidualPID`, outside the shield)."""
     venv = SoftTubeVectorEnv(
         num_envs=n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **(env_kwargs or {})
     )

@@ -1,12 +1,13 @@
 """Run the README's results: algorithms x seeds, shielded and unshielded, plus the baselines.
 
-``python -m agents.experiments --out results/experiments [--seeds 0 1 2] [--algos ppo sac td3]
+``python -m agents.evaluation.experiments --out results/experiments [--seeds 0 1 2] [--algos ppo
+sac td3]
 [--jobs 2] [--ablation]``
 
 ``--algos ppo ppo-lag --cost-limits 0 10`` compares shielded PPO with PPO-Lagrangian (which
 trains on the bare tube) at each cost limit: the README's constrained-RL table.
 
-Each run is a ``train.py`` process (``python -m agents.run``; shielded, with the unshielded
+Each run is a ``train.py`` process (``python -m agents.training.run``; shielded, with the unshielded
 comparison), so the numbers are exactly what ``train.py`` reports. Finished runs (with a
 ``metrics.json``) are skipped, so an interrupted sweep resumes. Writes ``summary.csv``,
 ``summary.md`` and ``summary.json`` (mean and sample standard deviation over seeds) into
@@ -34,7 +35,7 @@ from soft_tube_gym.results import ResultRecord, write_json
 STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000, "ppo-lag": 300_000}
 #: The ablations: SAC/TD3 with the executed action in the replay buffer, and with an
 #: intervention penalty; any agent with the residual action (a correction of the tuned PID's,
-#: agents/residual.py). Each: (config changes, the algorithms it applies to).
+#: agents/training/residual.py). Each: (config changes, the algorithms it applies to).
 ABLATIONS: dict[str, tuple[dict, tuple[str, ...]]] = {
     "executed_action": ({"store_executed_action": True}, ("sac", "td3")),
     "intervention_penalty": ({"intervention_penalty": 1.0}, ("sac", "td3")),
@@ -54,7 +55,7 @@ def run_one(out: Path, cfg: dict) -> Path:
             [
                 sys.executable,
                 "-m",
-                "agents.run",
+                "agents.training.run",
                 "--config",
                 str(cfg_file),
                 "--out",
@@ -229,7 +230,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, Path, dict]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         allow_abbrev=False,
-        prog="python -m agents.experiments",
+        prog="python -m agents.evaluation.experiments",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -262,7 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every training budget")
     ap.add_argument("--json", type=Path, default=None, help="also write summary.json here")
     args = ap.parse_args(argv)
-    record = ResultRecord.start("python -m agents.experiments", argv)  # before the runs start
+    record = ResultRecord.start(
+        "python -m agents.evaluation.experiments", argv
+    )  # before the runs start
     bad = sorted(set(args.algos) - set(STEPS))
     if bad:
         ap.error(f"unknown --algos {bad}; choose from {sorted(STEPS)}")

@@ -1,6 +1,7 @@
 """Videos of the tube: the paper's scenario, and a trained agent with and without the shield.
 
-``python -m agents.videos --out DIR [--run results/main] [--episode 0] [--no-mp4] [--force]``
+``python -m agents.evaluation.videos --out DIR [--run results/main] [--episode 0] [--no-mp4]
+[--force]``
 
 Writes into ``DIR``:
 
@@ -140,9 +141,9 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
     import gymnasium as gym
 
     import soft_tube_gym  # noqa: F401
-    from agents.evaluate import HELDOUT_SEED
-    from agents.factory import LABELS, load_model
-    from agents.residual import DEFAULT_SCALE, ResidualPID
+    from agents.evaluation.evaluate import HELDOUT_SEED
+    from agents.training.factory import LABELS, load_model
+    from agents.training.residual import DEFAULT_SCALE, ResidualPID
     from shields import MaterialSafetyShield
 
     cfg, shielded_zip, unshielded_zip = _load_run(run)
@@ -181,7 +182,7 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         allow_abbrev=False,
-        prog="python -m agents.videos",
+        prog="python -m agents.evaluation.videos",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -1,5 +1,5 @@
-# Written by python -m agents.tune_pid --write: grid search under the shield on
-# the tuning targets (5 episodes, seeds 200000+i).
+# Written by python -m agents.controllers.tune_pid --write: grid search under the
+# shield on the tuning targets (5 episodes, seeds 200000+i).
 # Units per unit stretch: kp in Pa, ki in Pa/s, kd in Pa*s.
 kp: 40000.0
 ki: 0.0

@@ -11,8 +11,8 @@ from typing import Any
 
 import yaml
 
-from agents.factory import ALGOS
-from agents.keys import ConfigError, check_keys
+from agents.training.factory import ALGOS
+from agents.training.keys import ConfigError, check_keys
 
 __all__ = ["ACTIONS", "ConfigError", "TrainConfig", "check_keys", "parse_args", "run_folder"]
 
@@ -61,7 +61,8 @@ class TrainConfig:
         buffer instead of the policy's raw one.
     :param intervention_penalty: reward penalty per unit of normalised mean intervention.
     :param action: the agent's action: ``absolute`` (the env's pressure action) or ``residual``
-        (a bounded correction added to the tuned PID's action, agents/residual.py; the task,
+        (a bounded correction added to the tuned PID's action, agents/training/residual.py; the
+        task,
         its reward and the shield are unchanged).
     :param residual_scale: action residual only: the correction's bound as a fraction of the
         action range's half-width (0.05: 0.25 kPa on the default [-2, 8] kPa; of 0.2, 0.1 and
@@ -150,7 +151,7 @@ class TrainConfig:
             )
         if self.action not in ACTIONS:
             raise ConfigError(f"action must be one of {list(ACTIONS)}, got {self.action!r}")
-        from agents.residual import check_scale
+        from agents.training.residual import check_scale
 
         try:
             self.residual_scale = check_scale(self.residual_scale)

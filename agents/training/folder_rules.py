@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.config import run_folder
+from agents.training.config import run_folder
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class FolderState:
     :param out_nonempty: ``out`` exists and holds something.
     :param resume: the checkpoint to resume (``None``: a new run).
     :param resume_is_file: ``resume`` exists as a file.
-    :param run_dir: the run ``resume`` belongs to (:func:`agents.config.run_folder`).
+    :param run_dir: the run ``resume`` belongs to (:func:`agents.training.config.run_folder`).
     :param own_folder: ``out`` is that run's folder.
     :param finished: ``resume`` is a finished run's ``model.zip`` (resumed to evaluate it).
     :param comparison: ``resume`` is a checkpoint of the unshielded comparison.

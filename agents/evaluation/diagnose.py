@@ -1,11 +1,12 @@
 """Where the tracking error comes from: the squared error by time since the target changed.
 
-``python -m agents.diagnose [--episodes 20] [--model RUN/model.zip] [--json FILE]``
+``python -m agents.evaluation.diagnose [--episodes 20] [--model RUN/model.zip] [--json FILE]``
 
 Runs the tuned PID and, with ``--model``, a trained agent (with its run's action
 parameterisation, read from the run's ``config.yaml``), both under the shield, on the held-out
 episodes, and splits each one's squared error against the reachable target
-(``min(lam_t*, lam_t_reach)``, the ``reachable_rmse`` of :mod:`agents.evaluate`) by the number of
+(``min(lam_t*, lam_t_reach)``, the ``reachable_rmse`` of :mod:`agents.evaluation.evaluate`) by
+the number of
 control steps since the target last changed.
 
 Step 0 is the control step at whose end the target changes: its error is measured against a
@@ -41,8 +42,8 @@ def error_by_time_since_change(policy: Any, reset: Any, episodes: int, wrapper: 
     and the reachable RMSE they add up to. ``limited`` is the fraction of the bin's steps whose
     pressure was at the end of the range or changed by the shield: where the tube moves as fast
     as it is allowed to."""
-    from agents.baselines import StaticInverse
-    from agents.evaluate import HELDOUT_SEED, make_eval_env
+    from agents.controllers.baselines import StaticInverse
+    from agents.evaluation.evaluate import HELDOUT_SEED, make_eval_env
 
     env = make_eval_env(True, policy_wrapper=wrapper)
     base = env.unwrapped
@@ -84,7 +85,7 @@ def error_by_time_since_change(policy: Any, reset: Any, episodes: int, wrapper: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = parser("python -m agents.diagnose", __doc__)
+    ap = parser("python -m agents.evaluation.diagnose", __doc__)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--model", type=Path, help="a trained agent's model.zip (e.g. results/main)")
     ap.add_argument("--json", type=Path, help="write the result here")
@@ -97,14 +98,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--json {args.json} is a folder; give a file name")
     from soft_tube_gym.results import ResultRecord
 
-    record = ResultRecord.start("python -m agents.diagnose", argv)
-    from agents.tune_pid import tuned_pid
+    record = ResultRecord.start("python -m agents.evaluation.diagnose", argv)
+    from agents.controllers.tune_pid import tuned_pid
     from soft_tube_gym.envs.config import SoftTubeConfig
 
     pid = tuned_pid(SoftTubeConfig())
     policies: dict[str, tuple[Any, Any, Any]] = {"PID + feedforward": (pid, pid.reset, None)}
-    if args.model is not None:  # with its run's algorithm and action (agents.saved)
-        from agents.saved import load_agent
+    if args.model is not None:  # with its run's algorithm and action (agents.training.saved)
+        from agents.training.saved import load_agent
 
         agent = load_agent(args.model)
         policies[agent.name] = (agent.policy, None, agent.wrapper)
