@@ -20,6 +20,7 @@ from shields.viability import (
     viable_set,
 )
 from soft_tube_gym.envs.soft_tube import SubstepResult
+from soft_tube_gym.envs.vector import BatchResult
 from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
 
@@ -520,7 +521,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
 
     def _integrate(
         self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
-    ) -> tuple[Any, ...]:
+    ) -> BatchResult:
         cfg = self.config
         base_range = self._pressure_range
         N = S.shape[0]
@@ -536,7 +537,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             self._kernels.shielded_hold_batch(*args)
         shield = {"u_nom": U.copy(), **{name: out[name].copy() for name in _STATS_NAMES}}
         shield["penalty"] = self.config.penalty(shield["intervention"], base_range)
-        return (
+        return BatchResult(
             S_out,
             out["w_max"].copy(),
             out["n_unsafe"].copy(),

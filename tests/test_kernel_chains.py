@@ -73,8 +73,8 @@ def test_environments_bind_their_chain_once() -> None:
 
     import soft_tube_gym
     from shields import VectorMaterialSafetyShield
-    from soft_tube_gym.envs.soft_tube import HoldIntegrator, hold_integrator
-    from soft_tube_gym.envs.vector import SoftTubeVectorEnv, hold_batch_integrator
+    from soft_tube_gym.envs.soft_tube import HoldIntegrator, SubstepResult, hold_integrator
+    from soft_tube_gym.envs.vector import BatchResult, SoftTubeVectorEnv, hold_batch_integrator
 
     env = gym.make(soft_tube_gym.ENV_ID, material=PARAMS["gent"].material).unwrapped
     env.reset(seed=0)
@@ -97,3 +97,9 @@ def test_environments_bind_their_chain_once() -> None:
     assert all(np.array_equal(a, b) for a, b in zip(mine[:6], plain[:6], strict=True))
     shielded = VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=3))
     assert shielded._kernels is SK.chain(vec._P)
+    # both batch integrators return the named record, in the single form's field order
+    theirs = shielded._integrate(vec._P, vec.states, U, 1e-4, 100, 1e4)
+    for result in (mine, theirs):
+        assert isinstance(result, BatchResult) and result.states.shape == (3, 4)
+    assert BatchResult._fields[1:6] == SubstepResult._fields[1:6]
+    assert set(theirs.extras["shield"]) >= {"u_nom", "u_safe", "status"}

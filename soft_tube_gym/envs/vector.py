@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -23,9 +23,31 @@ from soft_tube_gym.envs.config import (
 from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
 
-#: ``fn(P (N, P_SIZE), S (N, 4), U (N,), dt, n, w_safe)``
-#: ``-> (S', w_max, n_unsafe, ok, u_last, u_mean, extras)``
-BatchIntegrator = Callable[..., tuple[Any, ...]]
+
+class BatchResult(NamedTuple):
+    """What a batch integrator returns for one control step of ``N`` tubes: the batched
+    :class:`~soft_tube_gym.envs.soft_tube.SubstepResult` (a tuple, so it unpacks in this order).
+
+    :param states: the states after the control step ``(N, 4)``.
+    :param w_max: each tube's largest strain energy ``W`` (J/m^3) over its physics steps ``(N,)``.
+    :param unsafe_steps: each tube's physics steps with ``W > W_safe`` ``(N,)``.
+    :param ok: false where a physically invalid state was reached ``(N,)``.
+    :param pressure: the pressure applied over the last physics step, Pa ``(N,)``.
+    :param pressure_mean: the mean applied pressure over the control step, Pa ``(N,)``.
+    :param extras: anything the integrator reports (the shield puts its statistics here).
+    """
+
+    states: np.ndarray
+    w_max: np.ndarray
+    unsafe_steps: np.ndarray
+    ok: np.ndarray
+    pressure: np.ndarray
+    pressure_mean: np.ndarray
+    extras: dict[str, Any]
+
+
+#: ``fn(P (N, P_SIZE), S (N, 4), U (N,) in Pa, dt (s), n, w_safe (J/m^3)) -> BatchResult``
+BatchIntegrator = Callable[..., BatchResult]
 
 
 class HoldBatchIntegrator:
@@ -43,18 +65,18 @@ class HoldBatchIntegrator:
 
     def __call__(
         self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
-    ) -> tuple[Any, ...]:
+    ) -> BatchResult:
         S_out = np.empty_like(S)
         out = np.empty(S.shape[0], dtype=PK.HOLD_DTYPE)
         k = self.kernels
         hold = k.hold_batch_parallel if S.shape[0] >= PK.PARALLEL_MIN_ROWS else k.hold_batch
         hold(P, S, U, dt, n, w_safe, S_out, out)
-        return S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {}
+        return BatchResult(S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {})
 
 
 def hold_batch_integrator(
     P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
-) -> tuple[Any, ...]:
+) -> BatchResult:
     """The default batch integrator as a plain function, for any packed parameters ``P``: the
     chain of ``P``'s materials is looked up at every call (a vector environment binds its own
     once)."""
