@@ -52,10 +52,15 @@ def _require_stable_rk4(
     if check is None:
         check = check_rk4(params, dt, math.inf, high, [(np.array([1.0, 1.0, 0.0, 0.0]), 0.0)])
     if not check.stable:
+        at, other = "", ""
+        if check.where == "boundary":
+            at = f", on the safe-set boundary W = W_safe = {w_safe:.6g} J/m^3"
+            other = ", or a smaller W_safe (w_safe_j_m3), farther from the material's limit"
         raise ValueError(
             f"dt={dt!r} s is too long for RK4 on this tube: its fastest mode "
-            f"({check.fastest_per_s:.4g} 1/s) grows by {check.amplification:.4g} per step, and "
-            f"the shield's viable set needs a stable step. Use dt <= {check.stable_dt_s:.3g} s"
+            f"({check.fastest_per_s:.4g} 1/s{at}) grows by {check.amplification:.4g} per step, "
+            f"and the shield's viable set needs a stable step. Use dt <= "
+            f"{check.stable_dt_s:.3g} s{other}"
         )
 
 

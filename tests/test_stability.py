@@ -78,3 +78,26 @@ def test_the_environment_refuses_an_unstable_step_naming_one_that_works() -> Non
     for _ in range(50):
         obs, *_ = env.step(np.array([0.3], np.float32))
     assert np.all(np.isfinite(obs))
+
+
+def test_a_w_safe_near_the_gent_limit_is_refused_naming_w_safe_and_one_that_works() -> None:
+    """A W_safe past where Gent stiffens was refused as a step too long for RK4, naming a
+    step of 1e-15 s: the boundary, not the step, is the problem, so the message names
+    w_safe_j_m3 and the largest value that steps at this physics_dt_s (which then works)."""
+    import gymnasium as gym
+
+    import soft_tube_gym  # noqa: F401
+
+    gent = {"material": "gent", "material_params": {"mu_pa": 7900.0, "jm": 6.0}}
+    with pytest.raises(ValueError, match=r"w_safe_j_m3=1e\+06 J/m\^3 puts the safe-set boundary"):
+        gym.make("soft_tube_gym/SoftTube-v0", w_safe_j_m3=1e6, **gent)
+    try:
+        gym.make("soft_tube_gym/SoftTube-v0", w_safe_j_m3=1e6, **gent)
+    except ValueError as e:
+        named = float(str(e).split("Use w_safe_j_m3 <= ")[1].split()[0])
+    assert 1e4 < named < 1e6
+    env = gym.make("soft_tube_gym/SoftTube-v0", w_safe_j_m3=0.99 * named, **gent)  # it works
+    env.reset(seed=0)
+    # a step that is too long at rest is still named as a step
+    with pytest.raises(ValueError, match=r"physics_dt_s=0.01 s is too long for RK4"):
+        gym.make("soft_tube_gym/SoftTube-v0", physics_dt_s=0.01)

@@ -60,11 +60,27 @@ def _check_integrator(
             f" (the randomised plant with mu={plant.material.shear_modulus_pa:.4g} Pa, "
             f"damping_pa_s={plant.damping_pa_s:.4g}; every plant of the range is checked)"
         )
+    if check.where == "boundary":
+        # the boundary is the stiffest: the largest W_safe that steps, if any (none when the
+        # tube near rest is too stiff for the step as well)
+        lo, hi = 0.0, w_safe
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            ok = all(_rk4_check(p, dt, mid, high).stable for p in plants)
+            lo, hi = (mid, hi) if ok else (lo, mid)
+    if check.where == "boundary" and lo > 1e-6 * w_safe:
+        raise ValueError(
+            f"w_safe_j_m3={w_safe:.6g} J/m^3 puts the safe-set boundary where this tube's "
+            f"material stiffens beyond what RK4 can step at physics_dt_s={dt!r} s{which} "
+            f"(its fastest mode there: {check.fastest_per_s:.4g} 1/s, growing by "
+            f"{check.amplification:.4g} per step). Use w_safe_j_m3 <= {lo:.4g} J/m^3 at this "
+            f"step, or physics_dt_s <= {stable_dt:.3g} s"
+        )
     raise ValueError(
         f"physics_dt_s={dt!r} s is too long for RK4 on this tube{which}: its fastest mode "
-        f"({check.fastest_per_s:.4g} 1/s, at rest or on the safe-set boundary) grows by "
-        f"{check.amplification:.4g} per step. Use physics_dt_s <= {stable_dt:.3g} s, "
-        f"for example control_period_s / {n} = {period / n!r} s"
+        f"({check.fastest_per_s:.4g} 1/s) grows by {check.amplification:.4g} per "
+        f"step. Use physics_dt_s <= {stable_dt:.3g} s, for example control_period_s / {n} = "
+        f"{period / n!r} s"
     )
 
 

@@ -61,11 +61,15 @@ class Rk4Check:
     :param amplification: the largest ``|R(dt * eigenvalue)|`` (stable if ``<= 1``).
     :param fastest_per_s: the largest eigenvalue modulus, 1/s.
     :param stable_dt_s: the largest step (s) that keeps every checked mode stable.
+    :param where: which state has the worst mode: ``"rest"``, ``"boundary"`` (on ``W =
+        W_safe``: a ``W_safe`` near a material's limit, where it stiffens) or ``"given"``
+        (one of the caller's ``points``).
     """
 
     amplification: float
     fastest_per_s: float
     stable_dt_s: float
+    where: str = "rest"
 
     @property
     def stable(self) -> bool:
@@ -81,17 +85,23 @@ def check_rk4(
 ) -> Rk4Check:
     """RK4 at step ``dt`` (s) on the tube's modes at rest and on the safe-set boundary, each at
     zero and at the highest pressure (Pa); ``points``: other ``(state, pressure)`` pairs."""
+    given = points is not None
     if points is None:
         states = [np.array([1.0, 1.0, 0.0, 0.0]), *boundary_states(params, w_safe)]
         points = [(s, u) for s in states for u in (0.0, pressure_high_pa)]
     eig = [np.linalg.eigvals(jacobian(params, s, u)) for s, u in points]
+    origin = np.concatenate([np.full(len(e), k) for k, e in enumerate(eig)])
     lam = np.concatenate(eig)
     # a mode that grows in the physics itself (an inflation instability, Re > 0) grows in any
     # integrator: only the decaying and oscillating ones say whether dt is small enough
-    lam = lam[lam.real <= 1e-9 * np.abs(lam).max()]
+    decaying = lam.real <= 1e-9 * np.abs(lam).max()
+    lam, origin = lam[decaying], origin[decaying]
     if lam.size == 0:  # every mode grows in the physics: no step limit to report
         return Rk4Check(0.0, 0.0, float("inf"))
-    amp = float(np.max(np.abs(rk4_amplification(dt * lam))))
+    growth = np.abs(rk4_amplification(dt * lam))
+    amp = float(np.max(growth))
+    worst = int(origin[int(np.argmax(growth))])
+    where = "given" if given else ("rest" if worst < 2 else "boundary")  # rest: points 0, 1
     # the largest stable step: bisection on the step scale (|R| is not monotone in general,
     # but along each ray from 0 it first stays below 1 and then leaves)
     lo, hi = 0.0, dt
@@ -103,4 +113,4 @@ def check_rk4(
             lo = mid
         else:
             hi = mid
-    return Rk4Check(amp, float(np.max(np.abs(lam))), lo)
+    return Rk4Check(amp, float(np.max(np.abs(lam))), lo, where)
