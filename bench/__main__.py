@@ -128,7 +128,7 @@ def bench_cvxpy(params, u_nom: np.ndarray, steps: int) -> dict[str, float]:
     s = S0.copy()
     t0 = time.perf_counter()
     for k in range(steps):
-        st = shield.evaluate(s)
+        st = shield.barrier_state(s)
         a.value, b.value, un.value = float(st.a[0]), float(st.b[0]), float(u_nom[k])
         problem.solve()
         s = rk4_step(params, s, float(u.value), DT_S)

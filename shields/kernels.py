@@ -180,7 +180,7 @@ class Margins(NamedTuple):
     w: float
 
 
-class Projection(NamedTuple):
+class QPResult(NamedTuple):
     """The QP's answer: the input ``u`` (Pa), its status flag and the largest row slack."""
 
     u: float
@@ -307,7 +307,7 @@ def rest_value(B: np.ndarray, i: int) -> float:
 
 
 @_jit_inline
-def project(a: np.ndarray, b: np.ndarray, m: int, u_nom: float, lo: float, hi: float) -> Projection:
+def project(a: np.ndarray, b: np.ndarray, m: int, u_nom: float, lo: float, hi: float) -> QPResult:
     """Closed-form solution of ``min 1/2 (u - u_nom)^2`` s.t. ``a_i u <= b_i``, ``lo <= u <= hi``.
 
     When the rows and bounds conflict, or a row's coefficient vanishes with a negative
@@ -357,10 +357,10 @@ def project(a: np.ndarray, b: np.ndarray, m: int, u_nom: float, lo: float, hi: f
         if math.isfinite(a[i]) and math.isfinite(b[i]):
             slack = max(slack, a[i] * u - b[i])
     if not feasible:
-        return Projection(u, STATUS_INFEASIBLE, slack)
+        return QPResult(u, STATUS_INFEASIBLE, slack)
     if u != u_nom:
-        return Projection(u, STATUS_ACTIVE, 0.0)
-    return Projection(u, STATUS_INACTIVE, 0.0)
+        return QPResult(u, STATUS_ACTIVE, 0.0)
+    return QPResult(u, STATUS_INACTIVE, 0.0)
 
 
 # --- 3. the sampled-data check ---------------------------------------------------------------
@@ -777,7 +777,7 @@ def finish_step(
     s: State,
     margin: float,
     u_nom: float,
-    qp: Projection,
+    qp: QPResult,
     bounds: Bounds,
     rows_next: Rows,
 ) -> Step:
@@ -1031,7 +1031,7 @@ def shielded_hold_state(
 
 
 @_jit
-def evaluate(p: np.ndarray, B: np.ndarray, s: np.ndarray) -> np.ndarray:
+def barrier_table(p: np.ndarray, B: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``(m, 4)``: each barrier's ``h``, ``h'``, ``a`` and ``b`` at the state array ``s``."""
     st = State(s[0], s[1], s[2], s[3])
     out = np.empty((B.shape[0], 4))
@@ -1064,7 +1064,7 @@ def finish_step_rows(
     m = B.shape[0]
     st = State(s[0], s[1], s[2], s[3])
     margin = margin_rows(p, B, st, Rows(np.empty(m), np.empty(m))).margin
-    qp = Projection(qp_u, qp_status, qp_slack)
+    qp = QPResult(qp_u, qp_status, qp_slack)
     same_model = m >= 0  # True, typed bool: a literal True would compile finish_step twice
     r = finish_step(
         p,

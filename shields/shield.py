@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -203,15 +204,23 @@ class HOCBFShield:
         """The barrier array ``(m, B_SIZE)`` read by the compiled kernels."""
         return self._B
 
-    def evaluate(self, s: ArrayLike) -> BarrierState:
+    def barrier_state(self, s: ArrayLike) -> BarrierState:
         """Barrier values, rates, ``psi1`` and QP rows at the state ``s`` ``(4,)``."""
         s = np.ascontiguousarray(s, dtype=np.float64).reshape(4)
-        h, hd, a, b = self._k.evaluate(self._p, self._B, s).T
+        h, hd, a, b = self._k.barrier_table(self._p, self._B, s).T
         return BarrierState(h=h, h_dot=hd, psi1=hd + self._B[:, SK.B_ALPHA1] * h, a=a, b=b)
+
+    def evaluate(self, s: ArrayLike) -> BarrierState:
+        """Deprecated: :meth:`barrier_state` (renamed: ``evaluate`` is the agents' held-out
+        evaluation, :func:`agents.evaluation.evaluate.evaluate`)."""
+        warnings.warn(
+            "HOCBFShield.evaluate is renamed barrier_state", DeprecationWarning, stacklevel=2
+        )
+        return self.barrier_state(s)
 
     def psi2(self, s: ArrayLike, u: float) -> NDArray:
         """``psi2(s, u) = b - a u`` per barrier for the configured form (units of h / s^2)."""
-        st = self.evaluate(s)
+        st = self.barrier_state(s)
         return st.b - st.a * float(u)
 
     def step(self, s: ArrayLike, u_nom: float) -> tuple[NDArray, Projection]:
@@ -224,7 +233,7 @@ class HOCBFShield:
             raise ValueError(f"u_nom must be a finite pressure in Pa, got {u_nom!r}")
         solver_status = "closed_form"
         if self._osqp is not None:
-            st = self.evaluate(s)
+            st = self.barrier_state(s)
             qp = self._osqp.solve(st.a, st.b, u_nom, self.u_min, self.u_max)
             solver_status = qp.solver_status
             *nxt, u, status, slack, _ = self._k.finish_step_rows(

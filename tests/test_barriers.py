@@ -114,8 +114,8 @@ def test_row_matches_derivative_free_reference(
     assume(_valid(params, s))
     correct = make_barrier(kind, "correct", a1, a2, level)
     paper = make_barrier(kind, "paper", a1, a2, level)
-    ev_c = HOCBFShield(params, (correct,), sampled_data=False).evaluate(s)
-    ev_p = HOCBFShield(params, (paper,), sampled_data=False).evaluate(s)
+    ev_c = HOCBFShield(params, (correct,), sampled_data=False).barrier_state(s)
+    ev_p = HOCBFShield(params, (paper,), sampled_data=False).barrier_state(s)
     # h, h' and psi1 at the state
     h = float(np.real(h_ref(correct, params, s)))
     hd = h_dot_ref(correct, params, s, u)
@@ -138,7 +138,7 @@ def test_input_coefficient_is_minus_du_of_h_ddot() -> None:
     s = np.array([1.3, 1.05, 0.7, -0.2])
     for params in PARAMS.values():
         for barrier in (MaterialBarrier(), MaxStretchBarrier("lam_t", 1.4)):
-            a = HOCBFShield(params, (barrier,), sampled_data=False).evaluate(s).a[0]
+            a = HOCBFShield(params, (barrier,), sampled_data=False).barrier_state(s).a[0]
             slope = h_ddot_ref(barrier, params, s, 1000.0) - h_ddot_ref(barrier, params, s, 0.0)
             assert a == pytest.approx(-slope / 1000.0, rel=1e-7)
             assert a > 0  # more pressure inflates: it lowers both barriers here
@@ -152,7 +152,7 @@ def test_evaluate_is_w_safe_minus_w_on_random_states(name: str, rng: np.random.G
         s = rng.uniform([0.75, 0.85, -4.0, -2.0], [1.7, 1.2, 4.0, 2.0])
         if not _valid(params, s):
             continue
-        ev = shield.evaluate(s)
+        ev = shield.barrier_state(s)
         w = float(params.material.energy(s[0], s[1]))
         hd = h_dot_ref(shield.barriers[0], params, s, 0.0)
         assert ev.h[0] == pytest.approx(7900.0 - w, rel=1e-13, abs=1e-10)
@@ -188,7 +188,7 @@ def test_neo_hookean_row_equals_spec_formula() -> None:
         hd = -dw @ dlam
         a_spec = dw @ (fext / m)
         b_spec = -dlam @ d2w @ dlam + dw @ ((fv + fe) / m) + (a1 + a2) * hd + a1 * a2 * h
-        ev = shield.evaluate(s)
+        ev = shield.barrier_state(s)
         assert ev.a[0] == pytest.approx(a_spec, rel=1e-12)
         assert ev.b[0] == pytest.approx(b_spec, rel=1e-11)
 

@@ -131,12 +131,12 @@ def _invariance(material: str, examples: int) -> None:
         w_safe = 7900.0
         shield = HOCBFShield(params, (MaterialBarrier(w_safe, alpha, alpha),))
         s = _boundary_state(model, w_safe, angle, inset, rates, alpha)
-        st0 = shield.evaluate(s)
+        st0 = shield.barrier_state(s)
         # the property's premise, by the shield's own arithmetic (the ray search used NumPy's)
         assume(st0.h[0] >= 0 and st0.psi1[0] >= 0)
         res = shield.project(s, u_nom)
         nxt = rk4_step(params, s, res.u, 1e-4)  # the NumPy reference integrates the plant
-        after = shield.evaluate(nxt)
+        after = shield.barrier_state(nxt)
         assert after.h[0] >= 0.0, (res, after)
         assert after.psi1[0] >= -1e-6 * w_safe, (res, after)
 

@@ -88,7 +88,7 @@ def _assert_next_state_safe(shield: HOCBFShield, s: np.ndarray, u_nom: float) ->
     np.testing.assert_allclose(nxt, ref, rtol=1e-13, atol=1e-13)
     assert h_material(ref) >= -H_TOL, (s, u_nom, res)
     assert psi1_material(ref) >= -PSI1_TOL, (s, u_nom, res)
-    ev = shield.evaluate(nxt)  # and the shield's own view of it, exactly
+    ev = shield.barrier_state(nxt)  # and the shield's own view of it, exactly
     assert ev.h[0] >= 0 and ev.psi1[0] >= 0, (s, u_nom, res, ev)
     return res.status
 
@@ -137,7 +137,7 @@ def test_near_boundary_states_need_the_sampled_data_check(rng: np.random.Generat
         if not _in_c1_c2(s):
             continue
         # compressed side: more pressure lowers W there (the row bounds u from below)
-        side = "compressed" if shield.evaluate(s).a[0] < 0 else "stretched"
+        side = "compressed" if shield.barrier_state(s).a[0] < 0 else "stretched"
         u_nom = rng.uniform(-2e4, 2e4)
         nxt = rk4_step(PARAMS, s, plain.project(s, u_nom).u, DT_S)
         left[side] += not (h_material(nxt) >= 0 and psi1_material(nxt) >= 0)
@@ -253,7 +253,7 @@ def test_two_barriers_projection_meets_both_rows(state, binding: int, u_nom: flo
     assert alone[binding] == pytest.approx(res.u, rel=1e-12)
     assert alone[1 - binding] > res.u
     # the shield's h is the smaller barrier, psi2 the per-barrier rows
-    ev = shield.evaluate(s)
+    ev = shield.barrier_state(s)
     np.testing.assert_allclose(ev.h, [_h_any(b, s) for b in TWO], rtol=1e-12, atol=1e-12)
 
 
@@ -298,7 +298,7 @@ def test_bounded_shield_never_leaves_the_bounds(s: np.ndarray, u_nom: float, sam
     assert 0.0 <= res.u <= 20000.0, res
     np.testing.assert_allclose(nxt, rk4_step(PARAMS, s, res.u, DT_S), rtol=1e-13, atol=1e-13)
     if Status.INFEASIBLE in res.status:  # the slack is the violation of the row
-        ev = shield.evaluate(s)
+        ev = shield.barrier_state(s)
         assert res.slack == pytest.approx(float(np.max(ev.a * res.u - ev.b)), rel=1e-12)
         assert res.slack > 0
 
@@ -367,3 +367,12 @@ def test_osqp_solver_gives_the_closed_form_inputs() -> None:
         s = nxt
     assert n_active > 2000
     np.testing.assert_allclose(s, run.states[4000], rtol=1e-6, atol=1e-6)
+
+
+def test_the_old_name_of_barrier_state_still_works_and_says_it_is_renamed() -> None:
+    shield = HOCBFShield(TubeParams())
+    s = np.array([1.2, 1.0, 0.1, 0.0])
+    with pytest.warns(DeprecationWarning, match="renamed barrier_state"):
+        old = shield.evaluate(s)
+    new = shield.barrier_state(s)
+    assert np.array_equal(old.h, new.h) and np.array_equal(old.b, new.b)
