@@ -224,11 +224,11 @@ def main(argv: list[str] | None = None) -> int:
         }
 
     write_trajectory_csv(out / "trajectory.csv", t, run)
-    record = params_record(params, args.form, sampled)
+    setup = params_record(params, args.form, sampled)
     if comparison is not None:
-        record["shield"] = "predictive"
-        record["horizon_steps"] = args.horizon_steps
-    (out / "params.json").write_text(json.dumps(record, indent=2))
+        setup["shield"] = "predictive"
+        setup["horizon_steps"] = args.horizon_steps
+    (out / "params.json").write_text(json.dumps(setup, indent=2))
     summary = summarise(run, args.form, sampled)
     if comparison is not None:
         summary["comparison"] = comparison

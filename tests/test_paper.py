@@ -32,7 +32,21 @@ def _run(out: Path, *extra: str) -> Path:
 
 @pytest.fixture(scope="module")
 def correct_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _run(tmp_path_factory.mktemp("paper") / "x")
+    folder = tmp_path_factory.mktemp("paper")
+    return _run(folder / "x", "--json", str(folder / "paper.json"))
+
+
+def test_the_json_record_names_its_command_and_commit_and_holds_the_summary(
+    correct_dir: Path,
+) -> None:
+    """``--json`` writes the summary through ResultRecord (the command, the commit of the code
+    that ran, then the summary and the default bounds), next to the run's own summary.json."""
+    doc = json.loads((correct_dir.parent / "paper.json").read_text())
+    assert list(doc)[:2] == ["command", "commit"]
+    assert doc["command"].startswith("python -m shields.paper --out ")
+    assert "--json" in doc["command"]
+    summary = json.loads((correct_dir / "summary.json").read_text())
+    assert {k: doc[k] for k in summary} == summary and len(doc["default_input_bounds_pa"]) == 2
 
 
 @pytest.fixture(scope="module")
