@@ -5,9 +5,11 @@
 Every corner of the box mu +-20 %, eta +-50 %, radii +-5 % (Ri and Ro scaled together), with
 and without observation noise (std 0.005 on the stretches and rates the policy sees), under
 the maximum-pressure and random policies, with the shield's model fixed at the nominal
-parameters. Reports the fraction of physics steps with ``W > W_safe`` (``h < 0``) and the worst
-``W / W_safe`` over all physics steps. The shield sees the true state; observation noise only
-perturbs the policy.
+modulus and radii and at the box's lowest damping (:data:`MODEL`: a fixed model more damped
+than the plant is refused, since a less damped plant overshoots what it predicts; see
+docs/model.md section 9). Reports the fraction of physics steps with ``W > W_safe``
+(``h < 0``) and the worst ``W / W_safe`` over all physics steps. The shield sees the true
+state; observation noise only perturbs the policy.
 Every corner runs twice: with the nominal shield and with the robust option
 ``modulus_uncertainty = --robust`` (0.2 covers the box). The robust option's cost in tracking is
 measured too: the tuned PID's held-out RMSE on the nominal plant under either shield.
@@ -34,6 +36,11 @@ from soft_tube_gym.physics.params import (
     TubeParams,
 )
 from soft_tube_gym.results import ResultRecord, write_json
+
+#: The box's damping factors; the shield's model takes the lowest of them.
+ETA_FACTORS = (0.5, 1.5)
+#: The shield's fixed model: the nominal tube at the box's lowest damping.
+MODEL = TubeParams(damping_pa_s=CALIBRATED_ETA_PA_S * min(ETA_FACTORS))
 
 
 def run_corner(
@@ -62,7 +69,7 @@ def run_corner(
         geometry=geometry,
         obs_noise_std=noise,
     )
-    vec = VectorMaterialSafetyShield(vec, model_params=TubeParams(), modulus_uncertainty=robust)
+    vec = VectorMaterialSafetyShield(vec, model_params=MODEL, modulus_uncertainty=robust)
     w_safe = vec.unwrapped.w_safe
     rng = np.random.default_rng(seed)
     vec.reset(seed=seed)
@@ -167,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     noises, policies = (0.0, 0.005), ("max_pressure", "random")
     corners = []
     totals = {"nominal": [0, 0], "robust": [0, 0]}
-    for mu_f, eta_f, r_f in itertools.product((0.8, 1.2), (0.5, 1.5), (0.95, 1.05)):
+    for mu_f, eta_f, r_f in itertools.product((0.8, 1.2), ETA_FACTORS, (0.95, 1.05)):
         corner: dict = {"mu": mu_f, "eta": eta_f, "radii": r_f, "settings": []}
         for noise, policy in itertools.product(noises, policies):
             setting: dict = {"noise": noise, "policy": policy}

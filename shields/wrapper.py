@@ -144,9 +144,14 @@ class ShieldConfig:
         if model_params is None:
             model_params = nominal.replace(damping_pa_s=lowest_eta) if eta_f else nominal
         elif model_params != "plant" and model_params.damping_pa_s > lowest_eta * (1 + 1e-12):
-            raise ValueError(
+            plant = (
                 f"the environment randomises the damping by +-{eta_f:g} (randomize={{'eta': "
-                f"{eta_f:g}}}, down to {lowest_eta:.6g} Pa s) but the shield's fixed model has "
+                f"{eta_f:g}}}, down to {lowest_eta:.6g} Pa s)"
+                if eta_f
+                else f"the plant's damping is damping_pa_s={lowest_eta:.6g} Pa s"
+            )
+            raise ValueError(
+                f"{plant} but the shield's fixed model has "
                 f"damping_pa_s={model_params.damping_pa_s!r}: a less damped plant would "
                 "overshoot what the model predicts. Leave model_params unset (it then takes "
                 f"the lowest damping), pass one with damping_pa_s <= {lowest_eta:.6g}, or use "

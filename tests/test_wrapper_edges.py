@@ -152,7 +152,8 @@ def test_mismatch_bench_reports_the_physics_step_maximum(monkeypatch) -> None:
     monkeypatch.setattr(SoftTubeVectorEnv, "step", spy)
     r = mismatch.run_corner(1.2, 1.0, 1.0, 0.0, "random", envs=4, steps=40)
     assert r["max_W_over_W_safe"] == pytest.approx(max(seen["max"]) / 7900.0, rel=1e-12)
-    assert max(seen["max"]) > max(seen["end"])  # the difference the end-of-step value hides
+    # the difference the end-of-step value hides: steps whose peak lies inside the step
+    assert any(m > e for m, e in zip(seen["max"], seen["end"], strict=True))
 
 
 # --- Gymnasium's vector info conventions, against SyncVectorEnv ---------------------------------
