@@ -615,9 +615,9 @@ def bench() -> str:
 
 def mismatch() -> str:
     d = _load("mismatch.json")
-    return f"`{d['command']}` (`docs/results/mismatch.json`, `docs/results/mismatch.md`):\n\n" + (
-        render_mismatch(d)
-    )
+    at = f", commit {d['commit']}" if "commit" in d else ""
+    head = f"`{d['command']}` (`docs/results/mismatch.json`, `docs/results/mismatch.md`{at}):"
+    return head + "\n\n" + render_mismatch(d)
 
 
 def soak() -> str:
