@@ -43,8 +43,30 @@ def _load(name: str) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+#: Modules a recorded command names that have since moved (agents/ grouped in rooms).
+MOVED = {
+    f"agents.{m}": f"agents.{room}.{m}"
+    for room, modules in {
+        "training": ("run", "rl_zoo", "sweep"),
+        "controllers": ("tune_pid", "nmpc"),
+        "evaluation": ("experiments", "compare_shields", "diagnose", "videos"),
+    }.items()
+    for m in modules
+}
+
+
+def _cmd(d: dict[str, Any]) -> str:
+    """The command a result file records, as run, and today's spelling if its module moved."""
+    command = d["command"]
+    now = re.sub(
+        r"python -m (agents\.\w+)", lambda m: f"python -m {MOVED.get(m.group(1), m.group(1))}",
+        command,
+    )  # fmt: skip
+    return f"`{command}`" + (f" (today `{now}`)" if now != command else "")
+
+
 def _source(*docs: dict[str, Any]) -> str:
-    return "; ".join(f"`{d['command']}`" for d in docs if "command" in d)
+    return "; ".join(_cmd(d) for d in docs if "command" in d)
 
 
 def _minsec(seconds: float) -> str:
@@ -53,25 +75,22 @@ def _minsec(seconds: float) -> str:
 
 
 def _job(name: str) -> str:
-    """A timed train.py run (a file of ``bench.main_job``): its time and printed table."""
+    """A timed train.py run (a file of ``bench.main_job``): its time and the table it printed."""
+    from agents.training.run import SUMMARY_COLUMNS, summary_rows
+
     d = _load(name)
-    m = d["metrics"]
     lines = [
-        f"Measured by `{d['command']}` (`docs/results/{name}`, commit {d['commit']}): "
+        f"Measured by {_cmd(d)} (`docs/results/{name}`, commit {d['commit']}): "
         f"`{d['train_command']}` took **{_minsec(d['wall_s'])}** on "
         f"{describe_machine(d['machine'])}, once `.venv` exists, and printed (held-out "
-        "episodes; RMSE of `lam_t` against the target and against the reachable target, "
-        "unsafe physics steps in evaluation and in training):",
+        "episodes: RMSE of `lam_t` against the target and against the reachable target, the "
+        "steady-state error, the commanded pressure's total variation, unsafe physics steps in "
+        "evaluation and in training, the shield's intervention rate):",
         "",
-        "| policy | RMSE | RMSE vs reachable | unsafe, evaluation | unsafe, training |",
-        "|---|---|---|---|---|",
+        "| " + " | ".join(SUMMARY_COLUMNS) + " |",
+        "|" + "---|" * len(SUMMARY_COLUMNS),
+        *("| " + " | ".join(row) + " |" for row in summary_rows(d["metrics"])),
     ]
-    for name, r in m.items():
-        train = r.get("train_unsafe_physics_steps")
-        lines.append(
-            f"| {name} | {r['tracking_rmse']:.4f} | {r['reachable_rmse']:.4f} | "
-            f"{r['unsafe_physics_steps']:,} | {'' if train is None else f'{train:,}'} |"
-        )
     return "\n".join(lines) + "\n"
 
 
@@ -93,7 +112,7 @@ def paper() -> str:
         f"From `{c['source']}` (`soft_tube_gym/physics/calibration.json`): "
         f"**`mu = {c['mu_pa']:,.0f} Pa`, `eta = {c['eta_pa_s']:,.0f} Pa s`**; residuals: peak "
         f"{r['peak'] * 100:+.2f} %, plateau {r['plateau'] * 100:+.2f} %, order of magnitude "
-        f"{r['order_of_magnitude']:+.3f} decades. At these values, `{p['command']}` "
+        f"{r['order_of_magnitude']:+.3f} decades. At these values, {_cmd(p)} "
         f"(`docs/results/paper.json`) finds every feature of the paper's run "
         f"({sum(p['checks'].values())} of {len(p['checks'])} checks hold): the safe pressure "
         f"follows the nominal one to **{p['peak_safe_pressure_pa'] / 1e3:.2f} kPa**, then drops "
@@ -127,7 +146,7 @@ def dip() -> str:
         "`--no-sampled-data` |\n"
         f"| correct HOCBF + sampled-data check (default) | **{at['correct_with_check']:+.2g}** | "
         "(default) |\n\n"
-        f"At `dt` = {steps} s (`{d['command']}`, `docs/results/dip.json`), the minimum `h` "
+        f"At `dt` = {steps} s ({_cmd(d)}, `docs/results/dip.json`), the minimum `h` "
         f"(J/m^3) is {seq('paper_form')} with the paper's constraint, {seq('correct_no_check')} "
         f"with the correct HOCBF alone and {seq('correct_with_check')} with the sampled-data "
         f"check, which corrects {p['sampled_data_corrections']} of {p['steps']:,} steps of the "
@@ -145,7 +164,7 @@ def randomized() -> str:
         f"On {d['episodes']} held-out episodes with `randomize={{{rand}}}` and the default "
         f"shield (`modulus_uncertainty = {d['modulus_uncertainty']:g}`), the policies "
         f"{', '.join(pol)} had **{unsafe} unsafe physics steps** in all "
-        f"({' / '.join(f'{s:,}' for s in sorted(steps))} physics steps each; `{d['command']}`, "
+        f"({' / '.join(f'{s:,}' for s in sorted(steps))} physics steps each; {_cmd(d)}, "
         "`docs/results/randomized.json`).\n"
     )
 
@@ -164,7 +183,7 @@ def agents() -> str:
         at = 1 + [k for k, _ in items].index("PID + feedforward, shielded")
         rows = dict(items[:at] + [nmpc_row] + items[at:])
     lines = [
-        f"Produced by `{d['command']}` at commit "
+        f"Produced by {_cmd(d)} at commit "
         f"{d['commit']} (`docs/results/experiments.json`): budgets {budgets} control steps; "
         f"seeds {', '.join(map(str, d['seeds']))}; each shielded run paired with the same agent "
         f"trained unshielded; {d['eval_episodes']} held-out episodes; wall times with "
@@ -272,7 +291,7 @@ def _nmpc_row(rows: dict, episodes: int) -> tuple[tuple[str, dict] | None, str]:
     row = {k: [float(r[k])] for k in keys}
     name = f"NMPC reference, {r['horizon_s']:g} s ahead, shielded"
     note = (
-        f" The NMPC row: `{n['command']}` at commit {n['commit']} (`docs/results/nmpc.json`), "
+        f" The NMPC row: {_cmd(n)} at commit {n['commit']} (`docs/results/nmpc.json`), "
         "the same held-out episodes."
     )
     return (name, row), note
@@ -284,7 +303,7 @@ def diagnosis() -> str:
     d = _load("diagnosis.json")
     names = list(d["rows"])
     lines = [
-        f"Produced by `{d['command']}` at commit {d['commit']} (`docs/results/diagnosis.json`): "
+        f"Produced by {_cmd(d)} at commit {d['commit']} (`docs/results/diagnosis.json`): "
         f"{d['episodes']} held-out episodes under the default shield. Each cell: the share of "
         "the policy's squared error against the reachable target, the RMS error in those "
         "steps, and how many of them had the pressure at the end of its range or changed by "
@@ -316,7 +335,7 @@ def nmpc() -> str:
     n = _load("nmpc.json")
     pid = n["rows"]["pid"]
     lines = [
-        f"Produced by `{n['command']}` at commit {n['commit']} (`docs/results/nmpc.json`): "
+        f"Produced by {_cmd(n)} at commit {n['commit']} (`docs/results/nmpc.json`): "
         f"{n['episodes']} held-out episodes under the default shield; times from one process "
         "on the machine that ran the command (2 cores; the file does not record which).",
         "",
@@ -355,7 +374,7 @@ def predictive() -> str:
     c = pp["comparison"]
     h, p = c["hocbf"], c["predictive"]
     lines = [
-        f"The paper's scenario: `{pp['command']}` (`docs/results/paper_predictive.json`; the "
+        f"The paper's scenario: {_cmd(pp)} (`docs/results/paper_predictive.json`; the "
         f"filter re-solved every 1 ms over {p['horizon_s']:g} s, within the shield's default "
         "bounds on this tube).",
         "",
@@ -371,7 +390,7 @@ def predictive() -> str:
         )
     lines += [
         "",
-        f"Under policies, on {cs['episodes']} held-out episodes: `{cs['command']}` at commit "
+        f"Under policies, on {cs['episodes']} held-out episodes: {_cmd(cs)} at commit "
         f"{cs['commit']} (`docs/results/compare_shields.json`; filter {cs['horizon_steps']} "
         "control steps ahead).",
         "",
@@ -423,7 +442,7 @@ def constrained() -> str:
     shielded, bare = "PPO shielded", "PPO unshielded"
     limits = ", ".join(f"{c:g}" for c in d.get("cost_limits", []))
     lines = [
-        f"Produced by `{d['command']}` at commit {d['commit']} "
+        f"Produced by {_cmd(d)} at commit {d['commit']} "
         f"(`docs/results/constrained.json`): {d['budgets']['ppo']:,} control steps each; seeds "
         f"{', '.join(map(str, d['seeds']))}; PPO-Lagrangian at cost limits {limits} (episode "
         f"cost: control steps with a violation per 300-step episode); {d['eval_episodes']} "
@@ -471,7 +490,7 @@ def materials() -> str:
     d = _load("materials.json")
     modes = d["modes"]
     lines = [
-        f"Produced by `{d['command']}` (`docs/results/materials.json`): all of Treloar's tests "
+        f"Produced by {_cmd(d)} (`docs/results/materials.json`): all of Treloar's tests "
         "fitted jointly, relative residuals, `W_safe` at a uniaxial stretch of 2.",
         "",
         "| model | parameters (SI, ± standard error) | relative RMS error: "
@@ -598,7 +617,7 @@ def bench() -> str:
              "batched at 8192", "memory", "PPO vs Pendulum", "render"]  # fmt: skip
     missed = [name for name, (_, _, _, ok) in zip(short, rows, strict=True) if not ok]
     lines = [
-        f"`{d['command']}` (`docs/results/bench.json`; medians after warm-up, all in one "
+        f"{_cmd(d)} (`docs/results/bench.json`; medians after warm-up, all in one "
         f"process; {describe_machine(m)}, numpy {m['numpy']}, numba "
         f"{m['numba']}{', quick mode' if d.get('quick') else ''}):",
         "",
@@ -616,7 +635,7 @@ def bench() -> str:
 def mismatch() -> str:
     d = _load("mismatch.json")
     at = f", commit {d['commit']}" if "commit" in d else ""
-    head = f"`{d['command']}` (`docs/results/mismatch.json`, `docs/results/mismatch.md`{at}):"
+    head = f"{_cmd(d)} (`docs/results/mismatch.json`, `docs/results/mismatch.md`{at}):"
     return head + "\n\n" + render_mismatch(d)
 
 
@@ -629,7 +648,7 @@ def soak() -> str:
     each = {p["physics_steps"] for p in pol.values()}
     rand = ", ".join(f"{k} +-{v * 100:.0f} %" for k, v in d["randomize"].items())
     return (
-        f"`{d['command']}` (`docs/results/soak.json`): {d['envs']:,} batched shielded tubes, "
+        f"{_cmd(d)} (`docs/results/soak.json`): {d['envs']:,} batched shielded tubes, "
         f"{rand} per episode, the shield using each episode's parameters "
         f'(`model_params="plant"`); {" / ".join(f"{s / 1e6:.2f} M" for s in sorted(each))} '
         f"physics steps per policy ({', '.join(pol)}; `--steps` split evenly over the policies "
@@ -646,7 +665,7 @@ def guarantee() -> str:
     configs = list(dict.fromkeys(r["config"] for r in rows))
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     lines = [
-        f"`{d['command']}` (`docs/results/guarantee.json`): the audit's configurations, "
+        f"{_cmd(d)} (`docs/results/guarantee.json`): the audit's configurations, "
         f"{d['episodes']} episodes of each policy from the default reset (`max`: maximum "
         "pressure; `bang`: bang-bang at the control rate; `bang5`: every five control steps; "
         "`random`; `chirp`), unsafe physics steps / physics steps:",

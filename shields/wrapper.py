@@ -595,17 +595,31 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         return obs, rewards, terminated, truncated, info
 
 
-def _split_kwargs(kwargs: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+def _split_kwargs(kwargs: dict[str, Any], env_class: type) -> tuple[dict[str, Any], dict[str, Any]]:
     """The keyword arguments of ``SoftTubeShielded-v0`` split into the environment's and the
     shield's (a name both take, ``w_safe_j_m3``, goes to the environment: the shield's default
-    follows it)."""
+    follows it). A name neither takes is refused, with the closest one either takes."""
+    import difflib
     import inspect
 
     from soft_tube_gym.envs.soft_tube import SoftTubeEnv
 
-    env_names = set(inspect.signature(SoftTubeEnv.__init__).parameters) - {"self"}
-    shield_names = set(inspect.signature(MaterialSafetyShield.__init__).parameters)
-    shield_names -= {"self", "env"} | env_names
+    def names(cls: type) -> set[str]:
+        params = inspect.signature(cls.__init__).parameters
+        return {n for n, p in params.items() if p.kind is not p.VAR_KEYWORD} - {"self"}
+
+    # the batched form forwards the single environment's keywords to its config
+    env_names = names(env_class) | names(SoftTubeEnv)
+    shield_names = names(MaterialSafetyShield) - {"env"} - env_names
+    unknown = sorted(set(kwargs) - env_names - shield_names)
+    if unknown:
+        known = sorted(env_names | shield_names)
+        close = difflib.get_close_matches(unknown[0], known, n=2)
+        hint = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
+        raise TypeError(
+            f"SoftTubeShielded-v0 got an unexpected keyword argument {unknown[0]!r}{hint}; the "
+            f"environment takes {sorted(env_names)}, the shield {sorted(shield_names)}"
+        )
     env_kw = {k: v for k, v in kwargs.items() if k not in shield_names}
     shield_kw = {k: v for k, v in kwargs.items() if k in shield_names}
     return env_kw, shield_kw
@@ -618,7 +632,7 @@ def make_shielded(**kwargs: Any) -> MaterialSafetyShield:
     alpha1=1000.0)``)."""
     from soft_tube_gym.envs.soft_tube import SoftTubeEnv
 
-    env_kw, shield_kw = _split_kwargs(kwargs)
+    env_kw, shield_kw = _split_kwargs(kwargs, SoftTubeEnv)
     return MaterialSafetyShield(SoftTubeEnv(**env_kw), **shield_kw)
 
 
@@ -628,5 +642,5 @@ def make_shielded_vector(num_envs: int = 1, **kwargs: Any) -> VectorMaterialSafe
     "vector_entry_point")``); keywords split as in :func:`make_shielded`."""
     from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
-    env_kw, shield_kw = _split_kwargs(kwargs)  # max_episode_steps, autoreset_mode: the env's
+    env_kw, shield_kw = _split_kwargs(kwargs, SoftTubeVectorEnv)  # max_episode_steps: the env's
     return VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=num_envs, **env_kw), **shield_kw)

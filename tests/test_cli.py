@@ -140,3 +140,21 @@ def test_videos_refuses_an_unusable_out_at_parse_time(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert "argument --out: " in done.stderr and "not a folder" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_every_module_the_pages_tell_you_to_run_exists() -> None:
+    """After agents/ was grouped, the pages named commands whose modules had moved: every
+    ``python -m MODULE`` in a bash block, and every "today" spelling of a recorded command,
+    names a module that exists."""
+    import importlib.util
+
+    text = "\n".join(page.read_text() for page in PAGES)
+    shown = []
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        shown += re.findall(r"python -m ([\w.]+)", block)
+    shown += re.findall(r"today `python -m ([\w.]+)", text)
+    assert len(shown) >= 20 and any("agents.evaluation" in m for m in shown)
+    for module in sorted(set(shown)):
+        if module.split(".")[0] in ("rl_zoo3", "sphinx", "pytest", "pip"):
+            continue
+        assert importlib.util.find_spec(module) is not None, module

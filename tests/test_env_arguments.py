@@ -96,3 +96,29 @@ def test_bad_env_and_shield_arguments_are_refused_by_name(monkeypatch) -> None:
     assert program("soft-tube-paper", "shields.paper") == "soft-tube-paper"
     monkeypatch.setattr(sys, "argv", ["/repo/shields/paper.py"])
     assert program("soft-tube-paper", "shields.paper") == "python -m shields.paper"
+
+
+def test_names_a_new_user_mistyped_are_accepted_or_answered_with_the_closest() -> None:
+    """The fit's spelling of a material works in gym.make; a misspelt material or a shield
+    keyword given to SoftTubeShielded-v0 is refused with the closest valid names (a TypeError
+    from the constructor named neither)."""
+    import gymnasium as gym
+
+    import soft_tube_gym
+
+    env = gym.make(soft_tube_gym.ENV_ID, material="neo-hookean")
+    assert type(env.unwrapped.params.material).__name__ == "NeoHookean"
+    with pytest.raises(ValueError, match=r"got 'neohooke' \(did you mean 'neo_hookean'\?\)"):
+        gym.make(soft_tube_gym.ENV_ID, material="neohooke")
+    with pytest.raises(TypeError, match=r"argument 'alpha' \(did you mean 'alpha\d' or 'alpha\d'"):
+        gym.make(soft_tube_gym.SHIELDED_ENV_ID, alpha=1000.0)
+    with pytest.raises(TypeError, match=r"'alpah1' \(did you mean 'alpha1'"):
+        gym.make_vec(
+            soft_tube_gym.SHIELDED_ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
+            alpah1=1.0,
+        )  # fmt: skip
+    vec = gym.make_vec(
+        soft_tube_gym.SHIELDED_ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
+        alpha1=1000.0, autoreset_mode="SameStep",
+    )  # fmt: skip
+    assert vec.unwrapped.num_envs == 2

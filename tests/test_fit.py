@@ -395,6 +395,9 @@ def test_the_fit_command_refuses_bad_input_by_name(tmp_path, capsys) -> None:
     assert not out.exists()
     assert F.main(["--data", str(csv), "--model", "neo-hookean", "--out", str(out)]) == 0
     assert "W_safe is extrapolated" in capsys.readouterr().out
+    # gym.make's spelling of the model names works too (a new user typed neo_hookean)
+    again = ["--data", str(csv), "--model", "neo_hookean", "--out", str(out), "--force"]
+    assert F.main(again) == 0
     afile = tmp_path / "a_file"
     afile.write_text("x")
     with pytest.raises(SystemExit) as refused:  # at parse time, as every command's --out

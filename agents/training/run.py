@@ -339,6 +339,30 @@ def evaluate_all(
     return metrics, trace
 
 
+#: The columns of the table a run prints (and the README shows).
+SUMMARY_COLUMNS = (
+    "policy", "RMSE", "reach.RMSE", "steady", "TV kPa/s", "unsafe eval", "unsafe train",
+    "interv.",
+)  # fmt: skip
+
+
+def summary_rows(metrics: dict[str, Any]) -> list[tuple[str, ...]]:
+    """The printed table's cells, one row per policy of ``metrics.json``: tracking and
+    reachable RMSE, steady-state error, the pressure's total variation (kPa/s), unsafe physics
+    steps in evaluation and in training (``-`` for a policy that was not trained) and the
+    intervention rate."""
+    rows = []
+    for name, r in metrics.items():
+        ss, train = r["steady_state_error"], r.get("train_unsafe_physics_steps")
+        rows.append((
+            name, f"{r['tracking_rmse']:.4f}", f"{r['reachable_rmse']:.4f}",
+            "-" if ss is None else f"{ss:.4f}", f"{r['pressure_tv_pa_s'] / 1e3:.1f}",
+            f"{r['unsafe_physics_steps']:d}", "-" if train is None else f"{train:d}",
+            f"{r['intervention_rate']:.3f}",
+        ))  # fmt: skip
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     """Train and evaluate as the config says; Ctrl-C or SIGTERM at any phase stops it with a
     checkpoint (exit 130)."""
@@ -487,19 +511,12 @@ def run(argv: list[str] | None = None) -> int:
             f"{label}: action residual (a correction of the tuned PID's, scale "
             f"{cfg.residual_scale:g})"
         )
-    print(
-        f"{'policy':<32s} {'RMSE':>7s} {'reach.RMSE':>10s} {'steady':>7s} {'TV kPa/s':>8s} "
-        f"{'unsafe eval':>11s} {'unsafe train':>12s} {'interv.':>7s}"
-    )
-    for name, r in metrics.items():
-        ss = r["steady_state_error"]
-        print(
-            f"{name:<32s} {r['tracking_rmse']:7.4f} {r['reachable_rmse']:10.4f} "
-            f"{'-' if ss is None else format(ss, '.4f'):>7s} "
-            f"{r['pressure_tv_pa_s'] / 1e3:8.1f} "
-            f"{r['unsafe_physics_steps']:11d} {r.get('train_unsafe_physics_steps', 0):12d} "
-            f"{r['intervention_rate']:7.3f}"
-        )
+    widths = (32, 7, 10, 7, 8, 11, 12, 7)
+    print(" ".join(h.rjust(w) if i else h.ljust(w) for i, (h, w) in
+                   enumerate(zip(SUMMARY_COLUMNS, widths, strict=True))))  # fmt: skip
+    for row in summary_rows(metrics):
+        print(" ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in
+                       enumerate(zip(row, widths, strict=True))))  # fmt: skip
     lag = metrics[label]
     if "cost_limit" in lag:
         last = lag["train_last_episode_cost_mean"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import functools
 import math
 from collections.abc import Mapping
@@ -91,8 +92,12 @@ def make_material(material: str | StrainEnergy, material_params: dict | None) ->
         if material_params:
             raise ValueError("material_params must be empty when material is a model object")
         return material
+    if isinstance(material, str):
+        material = material.replace("-", "_")  # the fit's spelling (neo-hookean) works too
     if material not in MATERIALS:
-        raise ValueError(f"material must be one of {sorted(MATERIALS)}, got {material!r}")
+        close = difflib.get_close_matches(str(material).lower(), sorted(MATERIALS), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"material must be one of {sorted(MATERIALS)}, got {material!r}{hint}")
     defaults: dict[str, dict[str, Any]] = {
         "neo_hookean": {"mu_pa": CALIBRATED_MU_PA},
         "mooney_rivlin": {"c1_pa": 0.4 * CALIBRATED_MU_PA, "c2_pa": 0.1 * CALIBRATED_MU_PA},

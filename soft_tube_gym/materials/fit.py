@@ -527,7 +527,13 @@ def write_outputs(out: Path, result: FitResult, w_safe: WSafe, data: TensileData
 def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m soft_tube_gym.materials.fit", __doc__)
     ap.add_argument("--data", type=Path, required=True, help="tensile-data CSV")
-    ap.add_argument("--model", choices=list(MODELS), required=True)
+    ap.add_argument(
+        "--model",
+        choices=list(MODELS),
+        required=True,
+        type=lambda name: name.replace("_", "-"),  # gym.make's spelling (neo_hookean) too
+        help="the model to fit (gym.make's spelling, neo_hookean, works too)",
+    )
     ap.add_argument(
         "--terms",
         type=int,
