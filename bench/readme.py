@@ -53,13 +53,18 @@ MOVED = {
     }.items()
     for m in modules
 }
+# soft_tube_gym.materials (fits to tensile data) became soft_tube_gym.tensile: the name collided
+# with soft_tube_gym.physics.materials (the strain energies)
+MOVED.update({f"soft_tube_gym.materials.{m}": f"soft_tube_gym.tensile.{m}" for m in
+              ("fit", "treloar", "data", "file", "stress", "equilibrium")})  # fmt: skip
 
 
 def _cmd(d: dict[str, Any]) -> str:
     """The command a result file records, as run, and today's spelling if its module moved."""
     command = d["command"]
     now = re.sub(
-        r"python -m (agents\.\w+)", lambda m: f"python -m {MOVED.get(m.group(1), m.group(1))}",
+        r"python -m ((?:agents|soft_tube_gym)[\w.]*)",
+        lambda m: f"python -m {MOVED.get(m.group(1), m.group(1))}",
         command,
     )  # fmt: skip
     return f"`{command}`" + (f" (today `{now}`)" if now != command else "")

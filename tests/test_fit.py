@@ -1,4 +1,4 @@
-"""Bring your own material (soft_tube_gym.materials): data, stresses, fits, W_safe."""
+"""Bring your own material (soft_tube_gym.tensile): data, stresses, fits, W_safe."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 import yaml
 from conftest import require_extra
 
-from soft_tube_gym.materials import data as D
-from soft_tube_gym.materials import fit as F
-from soft_tube_gym.materials import stress as S
 from soft_tube_gym.physics.materials import OGDEN_1972, Gent, MooneyRivlin, NeoHookean, Ogden
+from soft_tube_gym.tensile import data as D
+from soft_tube_gym.tensile import fit as F
+from soft_tube_gym.tensile import stress as S
 
 TRELOAR = "data/treloar_1944.csv"
 MATERIALS = [
@@ -295,7 +295,7 @@ def test_env_and_shield_from_a_fitted_material_file_stay_safe(tmp_path, model) -
     from shields import MaterialSafetyShield
 
     csv = tmp_path / "treloar.csv"
-    csv.write_text(resources.files("soft_tube_gym.materials").joinpath(TRELOAR).read_text())
+    csv.write_text(resources.files("soft_tube_gym.tensile").joinpath(TRELOAR).read_text())
     out = tmp_path / "fit"
     assert F.main(["--data", str(csv), "--model", model, "--out", str(out)]) == 0
     record = yaml.safe_load((out / "material.yml").read_text())
@@ -358,7 +358,7 @@ def test_a_bad_material_file_is_refused_naming_the_key(tmp_path, content, words)
 def test_the_treloar_command_fits_every_model_and_writes_the_readme_record(tmp_path) -> None:
     import json
 
-    from soft_tube_gym.materials import treloar
+    from soft_tube_gym.tensile import treloar
 
     argv = ["--out", str(tmp_path / "t"), "--json", str(tmp_path / "m.json")]
     assert treloar.main([*argv, "--figures", str(tmp_path / "f")]) == 0
@@ -410,8 +410,8 @@ def test_the_reach_on_the_safe_boundary_matches_the_static_inverse() -> None:
     """The equilibrium where W = W_safe, by root finding, against agents' StaticInverse table
     (a different construction: interpolation on a grid of lam_t)."""
     from agents.controllers.baselines import StaticInverse
-    from soft_tube_gym.materials.equilibrium import safe_reach
     from soft_tube_gym.physics.params import TubeParams
+    from soft_tube_gym.tensile.equilibrium import safe_reach
 
     for material, w_safe in ((None, 7900.0), (Gent(mu_pa=3.3e5, jm=109.0), 3.3e5)):
         params = TubeParams() if material is None else TubeParams(material=material)
@@ -469,8 +469,8 @@ def test_the_ogden_fit_refuses_bad_input_by_name(tmp_path, capsys) -> None:
     import gymnasium as gym
 
     import soft_tube_gym  # noqa: F401
-    from soft_tube_gym.materials.equilibrium import equilibrium, safe_reach
     from soft_tube_gym.physics.params import TubeParams
+    from soft_tube_gym.tensile.equilibrium import equilibrium, safe_reach
 
     w5 = F.w_safe_at(OGDEN_1972, 5.0).w_safe_j_m3
     params = TubeParams(material=OGDEN_1972)

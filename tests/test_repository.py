@@ -148,3 +148,13 @@ def test_agents_are_grouped_in_rooms() -> None:
 
     assert imports("controllers", "baselines") <= {"controllers"}
     assert "controllers" in imports("training") and "controllers" in imports("evaluation")
+
+
+def test_no_two_packages_share_the_name_materials() -> None:
+    """soft_tube_gym.materials (fits to tensile data) and soft_tube_gym.physics.materials (the
+    strain energies) collided: the first is soft_tube_gym.tensile."""
+    import importlib.util
+
+    assert importlib.util.find_spec("soft_tube_gym.materials") is None
+    assert importlib.util.find_spec("soft_tube_gym.tensile.fit") is not None
+    assert importlib.util.find_spec("soft_tube_gym.physics.materials") is not None

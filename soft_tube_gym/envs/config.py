@@ -172,7 +172,7 @@ class SoftTubeConfig:
                     "give material_file or material / material_params, not both (the file "
                     f"{self.material_file!r} names its own model and parameters)"
                 )
-            from soft_tube_gym.materials.file import read_material_file
+            from soft_tube_gym.tensile.file import read_material_file
 
             fitted = read_material_file(self.material_file)
             material = fitted.material

@@ -191,7 +191,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     * ``damping_pa_s`` (``None``: calibrated): viscous damping, Pa s.
     * ``density_kg_m3`` (``None``: the paper's): wall density, kg/m^3.
     * ``material_file`` (``None``): a ``material.yml`` written by
-      ``python -m soft_tube_gym.materials.fit`` (instead of ``material`` and
+      ``python -m soft_tube_gym.tensile.fit`` (instead of ``material`` and
       ``material_params``); the tube's material and, unless ``w_safe_j_m3`` is given, its
       ``W_safe`` come from it.
     * ``w_safe_j_m3`` (``None``: ``7900.0``, the paper's, or the material file's): the critical

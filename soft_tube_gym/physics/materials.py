@@ -31,7 +31,7 @@ Models
 The first three are :class:`InvariantStrainEnergy` models (``W(I1, I2)``); every model also
 gives ``W`` and the Kirchhoff stresses ``l_i dW/dl_i`` as functions of three principal
 stretches (:meth:`StrainEnergy.principal_energy`, :meth:`StrainEnergy.kirchhoff`), from which
-:mod:`soft_tube_gym.materials.stress` derives the tension tests' stresses once for all models.
+:mod:`soft_tube_gym.tensile.stress` derives the tension tests' stresses once for all models.
 """
 
 from __future__ import annotations

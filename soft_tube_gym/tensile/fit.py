@@ -1,6 +1,6 @@
 """Fit a strain-energy model to tensile data and choose ``W_safe`` as the paper does.
 
-``python -m soft_tube_gym.materials.fit --data FILE.csv --model MODEL [--w-safe-at STRETCH |
+``python -m soft_tube_gym.tensile.fit --data FILE.csv --model MODEL [--w-safe-at STRETCH |
 --divergence TOL] [--residuals relative|absolute] [--starts N] --out DIR [--force]``
 
 * ``--model``: ``neo-hookean`` (``W = mu/2 (I1 - 3)``), ``mooney-rivlin``
@@ -43,10 +43,10 @@ import yaml
 from numpy.typing import NDArray
 
 from soft_tube_gym.cli import output_folder, parser
-from soft_tube_gym.materials import stress
-from soft_tube_gym.materials.data import DataError, TensileData, load_csv
-from soft_tube_gym.materials.file import BUILDERS
 from soft_tube_gym.physics.materials import MAX_OGDEN_TERMS, Ogden, StrainEnergy
+from soft_tube_gym.tensile import stress
+from soft_tube_gym.tensile.data import DataError, TensileData, load_csv
+from soft_tube_gym.tensile.file import BUILDERS
 
 
 @dataclass(frozen=True)
@@ -382,8 +382,8 @@ def w_safe_divergence(
 
 def material_record(result: FitResult, w_safe: WSafe, data: TensileData) -> dict[str, Any]:
     """The content of ``material.yml``."""
-    from soft_tube_gym.materials.equilibrium import safe_reach
     from soft_tube_gym.physics.params import TubeParams
+    from soft_tube_gym.tensile.equilibrium import safe_reach
 
     reach = safe_reach(TubeParams(material=result.material), w_safe.w_safe_j_m3)
     return {
@@ -525,7 +525,7 @@ def write_outputs(out: Path, result: FitResult, w_safe: WSafe, data: TensileData
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = parser("python -m soft_tube_gym.materials.fit", __doc__)
+    ap = parser("python -m soft_tube_gym.tensile.fit", __doc__)
     ap.add_argument("--data", type=Path, required=True, help="tensile-data CSV")
     ap.add_argument(
         "--model",

@@ -134,7 +134,7 @@ def parse(text: str, source: str = "<text>", sha256: str = "") -> TensileData:
 
 def treloar() -> TensileData:
     """Treloar's 1944 vulcanised-rubber data (uniaxial, equibiaxial, pure shear), shipped as
-    ``soft_tube_gym/materials/data/treloar_1944.csv`` with its citation."""
-    path = resources.files("soft_tube_gym.materials").joinpath("data/treloar_1944.csv")
+    ``soft_tube_gym/tensile/data/treloar_1944.csv`` with its citation."""
+    path = resources.files("soft_tube_gym.tensile").joinpath("data/treloar_1944.csv")
     raw = path.read_bytes()
     return parse(raw.decode("utf-8"), "treloar_1944.csv", hashlib.sha256(raw).hexdigest())

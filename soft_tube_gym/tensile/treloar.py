@@ -1,10 +1,10 @@
 """Every model fitted to Treloar's 1944 data, for the README's table.
 
-``python -m soft_tube_gym.materials.treloar --out results/treloar [--json FILE] [--figures DIR]``
+``python -m soft_tube_gym.tensile.treloar --out results/treloar [--json FILE] [--figures DIR]``
 
-Fits each model of :data:`soft_tube_gym.materials.fit.MODELS` to all three of Treloar's tests
+Fits each model of :data:`soft_tube_gym.tensile.fit.MODELS` to all three of Treloar's tests
 jointly (relative residuals, ``W_safe`` at a uniaxial stretch of 2, as
-``python -m soft_tube_gym.materials.fit`` does), writes each one's ``material.yml``,
+``python -m soft_tube_gym.tensile.fit`` does), writes each one's ``material.yml``,
 ``fit.png`` and ``safe_set.png`` into ``OUT/<model>/``, and the records to ``--json FILE``
 (the README's table comes from ``docs/results/materials.json``). ``--figures DIR`` copies the
 Gent fit's figure there as ``treloar_fit.png``. Ogden is fitted with three terms, and the
@@ -20,9 +20,12 @@ import sys
 from pathlib import Path
 
 from soft_tube_gym.cli import output_folder, parser
-from soft_tube_gym.materials.data import treloar
-from soft_tube_gym.materials.equilibrium import safe_reach
-from soft_tube_gym.materials.fit import (
+from soft_tube_gym.physics.materials import OGDEN_1972
+from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.results import ResultRecord
+from soft_tube_gym.tensile.data import treloar
+from soft_tube_gym.tensile.equilibrium import safe_reach
+from soft_tube_gym.tensile.fit import (
     MODELS,
     OGDEN_TERMS,
     fit,
@@ -31,9 +34,6 @@ from soft_tube_gym.materials.fit import (
     w_safe_at,
     write_outputs,
 )
-from soft_tube_gym.physics.materials import OGDEN_1972
-from soft_tube_gym.physics.params import TubeParams
-from soft_tube_gym.results import ResultRecord
 
 
 def published(data) -> dict:
@@ -51,12 +51,12 @@ def published(data) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = parser("python -m soft_tube_gym.materials.treloar", __doc__)
+    ap = parser("python -m soft_tube_gym.tensile.treloar", __doc__)
     ap.add_argument("--out", type=output_folder, default=Path("results/treloar"))
     ap.add_argument("--json", type=Path, help="also write the records to this file")
     ap.add_argument("--figures", type=Path, help="copy the Gent fit's figure into this folder")
     args = ap.parse_args(argv)
-    record = ResultRecord.start("python -m soft_tube_gym.materials.treloar", argv)  # before it runs
+    record = ResultRecord.start("python -m soft_tube_gym.tensile.treloar", argv)  # before it runs
     data = treloar()
     rows = {}
     for model in MODELS:

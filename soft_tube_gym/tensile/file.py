@@ -1,4 +1,4 @@
-"""``material.yml``: a fitted material as :mod:`soft_tube_gym.materials.fit` writes it.
+"""``material.yml``: a fitted material as :mod:`soft_tube_gym.tensile.fit` writes it.
 
 At least ``model`` (``neo-hookean``, ``mooney-rivlin``, ``gent`` or ``ogden``), ``parameters`` in
 SI units (Neo-Hookean ``{mu}``, Mooney-Rivlin ``{c10, c01}``, Gent ``{mu, jm}``, Ogden
