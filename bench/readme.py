@@ -104,6 +104,20 @@ def main_job() -> str:
     return _job("main_job.json")
 
 
+def first_run() -> str:
+    """A new user's first run on a fresh clone (``first_run.json``)."""
+    d = _load("first_run.json")
+    compile_s = (
+        "" if d["warmup_s"] is None else f", of which compiling the kernels {d['warmup_s']:.0f} s"
+    )
+    return (
+        f"Measured by {_cmd(d)} (`docs/results/first_run.json`, commit {d['commit']}) on "
+        f"{describe_machine(d['machine'])}: on a fresh clone, `{d['train_command']}` took "
+        f"**{_minsec(d['first_s'])}** the first time (building `.venv`{compile_s}) and "
+        f"**{_minsec(d['warm_s'])}** the second.\n"
+    )
+
+
 def smoke_job() -> str:
     """The one-minute try's time and printed table (``smoke_job.json``)."""
     return _job("smoke_job.json")
@@ -710,6 +724,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "guarantee": guarantee,
     "main-job": main_job,
     "smoke-job": smoke_job,
+    "first-run": first_run,
     "paper": paper,
     "dip": dip,
     "randomized": randomized,
