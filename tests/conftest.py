@@ -60,21 +60,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         items[:] = keep
 
 
-def _one_tube_per_material() -> dict:
-    from soft_tube_gym.physics.materials import OGDEN_1972, Gent, MooneyRivlin
-    from soft_tube_gym.physics.params import TubeParams
-
-    return {
-        "neo_hookean": TubeParams(),
-        "mooney_rivlin": TubeParams(material=MooneyRivlin(c1_pa=3000.0, c2_pa=950.0)),
-        "gent": TubeParams(material=Gent(mu_pa=7900.0, jm=6.0)),
-        # Ogden's 1972 three-term ratios (Treloar's rubber) at the default modulus
-        "ogden": TubeParams(material=OGDEN_1972.with_shear_modulus(7900.0)),
-    }
-
-
-#: One tube of each material kind (``from conftest import TUBES``).
-TUBES = _one_tube_per_material()
+#: One tube of each material kind (``from conftest import TUBES``): the fingerprint's, so that
+#: the tests and ``python -m bench.fingerprint`` exercise the same four tubes.
+from bench.fingerprint import TUBES  # noqa: E402, F401 - re-exported to the tests
 
 #: The two depths of a property test (``@DEPTHS`` and a ``depth`` argument): the README's suite
 #: runs ``"fast"``, a few examples on the calibrated material only, whose kernels the set-up
