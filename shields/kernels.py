@@ -50,15 +50,11 @@ from soft_tube_gym.physics._numba_cache import invalidate_if_stale
 from soft_tube_gym.physics.kernels import (
     P_AT,
     P_AZ,
-    P_ETA,
-    P_IMT,
-    P_IMZ,
     P_MT,
     P_MZ,
-    P_RI,
-    P_Z,
     State,
     batched,
+    drift_and_gain,
     energy_grad,
     energy_grad_hess,
     rk4,
@@ -210,42 +206,29 @@ def barrier_terms(
     ``a u <= b``, and the strain energy ``W`` (J/m^3) at the state (the same for every
     barrier)."""
     lt, lz, dlt, dlz = s
-    imt = p[P_IMT]  # inverse masses: multiplications instead of divisions
-    imz = p[P_IMZ]
-    at = p[P_AT]
-    az = p[P_AZ]
-    eta = p[P_ETA]
     a1 = B[j, B_ALPHA1]
     a2 = B[j, B_ALPHA2]
-    ri = p[P_RI]
-    fxt = 2.0 * math.pi * ri * p[P_Z] * lt * lz * imt  # M^-1 Fext
-    fxz = math.pi * ri * ri * lt * lt * imz
     if B[j, B_KIND] == BARRIER_MAX_STRETCH:
-        i = int(B[j, B_LEVEL])
-        if i == 0:
-            lam, dlam, gx = lt, dlt, fxt
-        else:
-            lam, dlam, gx = lz, dlz, fxz
         w, gt, gz = energy_grad(p, lt, lz)
-        if i == 0:
-            drift_acc = -(eta * at * dlt + at * lt * gt) * imt
+        f_t, f_z, g_t, g_z = drift_and_gain(p, s, gt, gz)
+        if B[j, B_LEVEL] == 0.0:
+            lam, dlam, f, g = lt, dlt, f_t, g_t
         else:
-            drift_acc = -(eta * az * dlz + az * lz * gz) * imz
+            lam, dlam, f, g = lz, dlz, f_z, g_z
         h = B[j, B_LAM_MAX] - lam
         hd = -dlam
-        # h'' = -lam'' = -drift_acc - gx u
-        lf2 = -drift_acc
-        lglf = -gx
+        # h'' = -lam'' = -f - g u
+        lf2 = -f
+        lglf = -g
     else:
         w, gt, gz, htt, htz, hzz = energy_grad_hess(p, lt, lz)
+        f_t, f_z, g_t, g_z = drift_and_gain(p, s, gt, gz)
         h = B[j, B_LEVEL] - w
         hd = -(gt * dlt + gz * dlz)
-        # drift part of lam'': -M^-1 (Fv + Fe)
-        ft = -(eta * at * dlt + at * lt * gt) * imt
-        fz = -(eta * az * dlz + az * lz * gz) * imz
+        # h'' = -(lam' H lam' + grad W . lam''), lam'' = f + g u
         quad = dlt * (htt * dlt + htz * dlz) + dlz * (htz * dlt + hzz * dlz)
-        lf2 = -quad - (gt * ft + gz * fz)
-        lglf = -(gt * fxt + gz * fxz)
+        lf2 = -quad - (gt * f_t + gz * f_z)
+        lglf = -(gt * g_t + gz * g_z)
     # psi2 = lf2 + lglf u + K >= 0   <=>   (-lglf) u <= lf2 + K
     if B[j, B_FORM] == FORM_PAPER:
         k = a2 * (hd + a1 * h)

@@ -25,6 +25,7 @@ from soft_tube_gym.physics import (
     state_derivative,
 )
 from soft_tube_gym.physics import kernels as K
+from soft_tube_gym.physics.statics import equilibrium
 
 OGDEN_1972 = Ogden(mu_pa=(630e3, 1.2e3, -10e3), alpha=(1.3, 5.0, -2.0))
 
@@ -114,6 +115,10 @@ def test_static_equilibrium_matches_root_solve(name: str, u: float) -> None:
     )
     assert ier == 1, msg
     np.testing.assert_allclose(elastic_force(p, root), pressure_force(p, root) * u, atol=1e-12)
+    # the project's one statics solver (PID feedforward, safe reach) finds the same point
+    lam_z, u_static = equilibrium(p, float(root[0]))
+    assert lam_z == pytest.approx(root[1], rel=1e-10)
+    assert u_static == pytest.approx(u, rel=1e-8)
     dt, n = 1e-4, 60_000  # 6 s: many damping time constants
     pk = p.packed()
     traj = K.chain(pk).rollout(pk, np.array([1.0, 1.0, 0.0, 0.0]), np.full(n, u), dt)
@@ -190,6 +195,24 @@ def test_compiled_kernels_equal_reference(name: str, rng: np.random.Generator) -
     for i in (0, 17, 63):
         expect = rk4_step(p.replace(damping_pa_s=10.0 + i), s[i], u[i], 1e-4)
         np.testing.assert_allclose(out[i], expect, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("name", list(PARAMS))
+def test_control_affine_split_equals_reference(name: str, rng: np.random.Generator) -> None:
+    """The kernels' one drift-and-gain (used by the physics and by every barrier) equals the
+    NumPy reference's ``drift`` and ``input_vector``, and ``acceleration`` is ``f + g u``."""
+    p = PARAMS[name]
+    pk = p.packed()
+    s = _random_states(rng, 32)
+    f_ref, g_ref = drift(p, s)[:, 2:], input_vector(p, s)[:, 2:]
+    for i in range(32):
+        state = K.State(*s[i])
+        _, gt, gz = K.energy_grad(pk, state.lt, state.lz)
+        f_t, f_z, g_t, g_z = K.drift_and_gain(pk, state, gt, gz)
+        np.testing.assert_allclose([f_t, f_z], f_ref[i], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose([g_t, g_z], g_ref[i], rtol=1e-13)
+        u = 1234.5
+        assert K.acceleration(pk, state, u) == (f_t + g_t * u, f_z + g_z * u)
 
 
 def test_rollout_equals_repeated_steps(rng: np.random.Generator) -> None:

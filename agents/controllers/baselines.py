@@ -11,25 +11,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
-from soft_tube_gym.physics.dynamics import elastic_force, pressure_force
 from soft_tube_gym.physics.params import TubeParams
-
-
-def _finite_bracket(f, lo: float, hi: float) -> tuple[float, float]:
-    """Shrink ``[lo, hi]`` towards 1 until ``f`` is finite at both ends: a limited-chain
-    model (Gent) has no finite energy beyond its limit, where ``f`` is NaN or infinite."""
-    with np.errstate(all="ignore"):
-        for _ in range(60):
-            if np.isfinite(f(hi)):
-                break
-            hi = 1.0 + 0.5 * (hi - 1.0)
-        for _ in range(60):
-            if np.isfinite(f(lo)):
-                break
-            lo = 1.0 - 0.5 * (1.0 - lo)
-    return lo, hi
+from soft_tube_gym.physics.statics import equilibrium
 
 
 @dataclass(frozen=True)
@@ -37,7 +21,8 @@ class StaticInverse:
     """The pressure that holds ``lam_t`` at equilibrium, tabulated.
 
     At equilibrium ``Fe(lam) = Fext(lam) u``: two equations in ``(lam_z, u)`` for a given
-    ``lam_t``. Eliminating ``u`` leaves one root in ``lam_z`` (``brentq``). The table runs from
+    ``lam_t``, solved by :func:`soft_tube_gym.physics.statics.equilibrium`, each point starting
+    from the previous one's ``lam_z``. The table runs from
     ``lam_t = 1`` to the model's limit point (where the equilibrium pressure peaks) or
     ``lam_t_max``.
     """
@@ -52,19 +37,10 @@ class StaticInverse:
         grid = np.linspace(1.0, lam_t_max, n)
         lz_out, u_out, w_out, lt_out = [], [], [], []
         for lt in grid:
-
-            def axial(lz: float, lt: float = lt) -> float:
-                lam = np.array([lt, lz])
-                fe, fx = elastic_force(params, lam), pressure_force(params, lam)
-                return float(fe[1] - fx[1] * fe[0] / fx[0])
-
-            lo, hi = _finite_bracket(axial, 0.3, 3.0)
             try:
-                lz = brentq(axial, lo, hi, xtol=1e-13)
+                lz, u = equilibrium(params, float(lt), guess=lz_out[-1] if lz_out else 1.0)
             except ValueError:
                 break
-            lam = np.array([lt, lz])
-            u = float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
             if u_out and u < u_out[-1]:  # past the limit point: the static curve folds back
                 break
             lt_out.append(lt)

@@ -276,18 +276,39 @@ def strain_energy(p: np.ndarray, a: float, b: float) -> float:
 
 
 @_jit_inline
-def acceleration(p: np.ndarray, s: State, u: float) -> tuple[float, float]:
-    """``lam'' = M^-1 (Fext u - Fv - Fe)`` in 1/s^2 at the state ``s`` under ``u`` (Pa)."""
-    _, gt, gz = energy_grad(p, s.lt, s.lz)
+def drift_and_gain(
+    p: np.ndarray, s: State, gt: float, gz: float
+) -> tuple[float, float, float, float]:
+    """The tube's equations of motion in control-affine form, ``lam'' = f(s) + g(s) u``
+    (docs/model.md section 4), written once for the physics and the shield's barriers.
+
+    :param p: the packed parameters.
+    :param s: the state.
+    :param gt: ``dW/dlam_t`` at ``s`` (J/m^3), from :func:`energy_grad`.
+    :param gz: ``dW/dlam_z`` at ``s`` (J/m^3).
+    :return: ``(f_t, f_z, g_t, g_z)``: the drift ``f = -M^-1 (Fv + Fe)`` in 1/s^2 and the gain
+        ``g = M^-1 Fext`` in 1/(s^2 Pa).
+    """
     at = p[P_AT]
     az = p[P_AZ]
     eta = p[P_ETA]
     ri = p[P_RI]
-    fxt = 2.0 * math.pi * ri * p[P_Z] * s.lt * s.lz
-    fxz = math.pi * ri * ri * s.lt * s.lt
-    ddt = (fxt * u - eta * at * s.dlt - at * s.lt * gt) * p[P_IMT]
-    ddz = (fxz * u - eta * az * s.dlz - az * s.lz * gz) * p[P_IMZ]
-    return ddt, ddz
+    imt = p[P_IMT]  # inverse masses: multiplications instead of divisions
+    imz = p[P_IMZ]
+    f_t = -(eta * at * s.dlt + at * s.lt * gt) * imt
+    f_z = -(eta * az * s.dlz + az * s.lz * gz) * imz
+    g_t = 2.0 * math.pi * ri * p[P_Z] * s.lt * s.lz * imt
+    g_z = math.pi * ri * ri * s.lt * s.lt * imz
+    return f_t, f_z, g_t, g_z
+
+
+@_jit_inline
+def acceleration(p: np.ndarray, s: State, u: float) -> tuple[float, float]:
+    """``lam'' = f(s) + g(s) u`` in 1/s^2 at the state ``s`` under ``u`` (Pa)
+    (:func:`drift_and_gain`)."""
+    _, gt, gz = energy_grad(p, s.lt, s.lz)
+    f_t, f_z, g_t, g_z = drift_and_gain(p, s, gt, gz)
+    return f_t + g_t * u, f_z + g_z * u
 
 
 @_jit_inline

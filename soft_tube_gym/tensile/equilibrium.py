@@ -5,7 +5,8 @@ At rest under a pressure ``u`` the elastic and pressure forces balance in both d
 ``Fe(lam) = Fext(lam) u`` (``docs/model.md`` section 3). Eliminating ``u`` leaves one equation
 in ``lam_z`` for each ``lam_t``; along that curve ``W`` grows with ``lam_t`` up to the limit
 point, and the safe boundary is one root in ``lam_t``. A material's fitted ``W_safe`` is only
-useful if ``pressure_range_pa`` reaches this pressure.
+useful if ``pressure_range_pa`` reaches this pressure. The equilibrium itself is
+:func:`soft_tube_gym.physics.statics.equilibrium`, the project's one statics solver.
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from soft_tube_gym.physics.dynamics import elastic_force, pressure_force
 from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.physics.statics import equilibrium
+
+__all__ = ["Reach", "equilibrium", "safe_reach"]
 
 
 @dataclass(frozen=True)
@@ -34,39 +37,6 @@ class Reach:
     pressure_pa: float
     limited: bool
     reached: bool = True
-
-
-def _axial(params: TubeParams, lt: float, lz: float) -> float:
-    lam = np.array([lt, lz])
-    fe, fx = elastic_force(params, lam), pressure_force(params, lam)
-    return float(fe[0] * fx[1] - fe[1] * fx[0])
-
-
-def equilibrium(
-    params: TubeParams, lam_t: float, guess: float | None = None
-) -> tuple[float, float]:
-    """``(lam_z, u)`` of the static equilibrium at circumferential stretch ``lam_t``
-    (``guess``: a nearby ``lam_z``, to search around first)."""
-
-    def axial(z: float) -> float:
-        return _axial(params, lam_t, z)
-
-    def solved(lo: float, hi: float) -> tuple[float, float]:
-        lz = brentq(axial, lo, hi, xtol=1e-14)
-        lam = np.array([lam_t, lz])
-        return lz, float(elastic_force(params, lam)[0] / pressure_force(params, lam)[0])
-
-    def bracketed(fa: float, fb: float) -> bool:
-        return bool(np.isfinite(fa) and np.isfinite(fb) and fa * fb <= 0)
-
-    if guess is not None and bracketed(axial(guess / 1.15), axial(guess * 1.15)):
-        return solved(guess / 1.15, guess * 1.15)
-    grid = np.linspace(0.3, 3.0, 271)
-    values = [axial(z) for z in grid]
-    for lo, hi, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:], strict=True):
-        if bracketed(fa, fb):
-            return solved(lo, hi)
-    raise ValueError(f"no static equilibrium found at lam_t = {lam_t}")
 
 
 def safe_reach(params: TubeParams, w_safe: float, lam_t_max: float = 10.0) -> Reach:
