@@ -10,7 +10,7 @@
 from shields.barriers import Barrier, MaterialBarrier, MaxStretchBarrier
 from shields.qp import FAILURE, OSQPProjector, Projection, Status, project_closed_form
 from shields.shield import BarrierState, HOCBFShield, ShieldedRun
-from shields.wrapper import MaterialSafetyShield, VectorMaterialSafetyShield
+from shields.wrapper import MaterialSafetyShield, ShieldOptions, VectorMaterialSafetyShield
 
 __all__ = [
     "FAILURE",
@@ -22,6 +22,7 @@ __all__ = [
     "MaxStretchBarrier",
     "OSQPProjector",
     "Projection",
+    "ShieldOptions",
     "ShieldedRun",
     "Status",
     "VectorMaterialSafetyShield",

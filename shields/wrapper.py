@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -53,6 +53,61 @@ DAMPING_MARGIN = 0.01
 
 
 @dataclass(frozen=True)
+class ShieldOptions:
+    """What a user chooses for a shield: the keywords of :class:`MaterialSafetyShield` and of
+    :class:`VectorMaterialSafetyShield`, written once here (their defaults are these fields').
+    :meth:`ShieldConfig.build` validates them against an environment.
+
+    :param alpha1: first class-K gain in 1/s (the paper's 2500).
+    :param alpha2: second class-K gain in 1/s (the paper's 2500).
+    :param w_safe_j_m3: critical strain energy in J/m^3 (default: the environment's).
+    :param form: ``"correct"`` (default) or ``"paper"`` (the paper's printed constraint).
+    :param input_bounds: pressure bounds in Pa (default: the environment's pressure range).
+    :param extra_barriers: further barriers enforced together with the material one.
+    :param sampled_data: the check of the next RK4 state and the viable set (default on: zero
+        violations).
+    :param model_params: the shield's model of the plant (default: the env's nominal
+        params, at the lowest damping of a randomised range; ``"plant"``: the plant's own
+        per-episode params, a matched model).
+    :param intervention_penalty: reward penalty per unit of mean ``|u_safe - u_nom|`` normalised
+        by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
+    :param modulus_uncertainty: robust option: the plant's modulus may exceed the model's by
+        this fraction; the barrier then uses ``W_safe / (1 + modulus_uncertainty)``, which keeps
+        the plant's (modulus-linear) strain energy below ``W_safe``. Default: sized from the
+        environment's randomisation (``randomize={"mu": f}`` gives ``f``; 0 without it or
+        with ``model_params="plant"``); a smaller value than the randomisation is refused.
+    """
+
+    alpha1: float = 2500.0
+    alpha2: float = 2500.0
+    w_safe_j_m3: float | None = None
+    form: Form = "correct"
+    input_bounds: tuple[float, float] | None = None
+    extra_barriers: Sequence[Barrier] = ()
+    sampled_data: bool = True
+    model_params: TubeParams | Literal["plant"] | None = None
+    intervention_penalty: float = 0.0
+    modulus_uncertainty: float | None = None
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The options' names, in order."""
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_arguments(cls, arguments: dict[str, Any]) -> ShieldOptions:
+        """The options among a wrapper's arguments (its ``locals()``), by name."""
+        return cls(**{name: arguments[name] for name in cls.names()})
+
+    def as_kwargs(self) -> dict[str, Any]:
+        """The options as keywords (for ``RecordConstructorArgs`` and ``gym.make``)."""
+        return {name: getattr(self, name) for name in self.names()}
+
+
+_DEFAULT = ShieldOptions()
+
+
+@dataclass(frozen=True)
 class ShieldConfig:
     """The validated options shared by :class:`MaterialSafetyShield` and its batched twin.
 
@@ -77,21 +132,16 @@ class ShieldConfig:
     packed_model: np.ndarray | None = field(repr=False)
 
     @classmethod
-    def build(
-        cls,
-        base: Any,
-        protocol: tuple[str, ...],
-        alpha1: float,
-        alpha2: float,
-        w_safe_j_m3: float | None,
-        form: Form,
-        input_bounds: tuple[float, float] | None,
-        extra_barriers: Sequence[Barrier],
-        sampled_data: bool,
-        model_params: TubeParams | Literal["plant"] | None,
-        intervention_penalty: float,
-        modulus_uncertainty: float | None = None,
-    ) -> ShieldConfig:
+    def build(cls, base: Any, protocol: tuple[str, ...], options: ShieldOptions) -> ShieldConfig:
+        """Validate ``options`` against the environment ``base`` (which must implement the
+        names in ``protocol``) and derive the barriers, bounds, model and viable set.
+
+        :raises ValueError: naming the option that cannot hold for this environment.
+        """
+        alpha1, alpha2, form = options.alpha1, options.alpha2, options.form
+        w_safe_j_m3, input_bounds = options.w_safe_j_m3, options.input_bounds
+        sampled_data, model_params = options.sampled_data, options.model_params
+        modulus_uncertainty = options.modulus_uncertainty
         missing = [name for name in protocol if not hasattr(base, name)]
         if missing:
             raise ValueError(
@@ -125,7 +175,7 @@ class ShieldConfig:
         level = float(w_safe) / (1.0 + u) / (1.0 + DAMPING_MARGIN * eta_f)
         barriers = (
             MaterialBarrier(w_safe_j_m3=level, alpha1=alpha1, alpha2=alpha2, form=form),
-            *extra_barriers,
+            *options.extra_barriers,
         )
         try:
             lo, hi = base.pressure_range if input_bounds is None else input_bounds
@@ -134,7 +184,7 @@ class ShieldConfig:
             raise ValueError(f"input_bounds must be (low, high), got {input_bounds!r}") from None
         if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
             raise ValueError(f"input_bounds must be (low, high) with low <= high, got {(lo, hi)}")
-        penalty = float(intervention_penalty)
+        penalty = float(options.intervention_penalty)
         if not (math.isfinite(penalty) and penalty >= 0):
             raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
         # a plant randomised per episode can be less damped than a fixed model: the model
@@ -312,51 +362,29 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``penalty``.
 
     :param env: an environment implementing the shielding protocol (``SoftTube-v0``).
-    :param alpha1: first class-K gain in 1/s.
-    :param alpha2: second class-K gain in 1/s.
-    :param w_safe_j_m3: critical strain energy in J/m^3 (default: the environment's).
-    :param form: ``"correct"`` (default) or ``"paper"``.
-    :param input_bounds: pressure bounds in Pa (default: the environment's pressure range).
-    :param extra_barriers: further barriers enforced together with the material one.
-    :param sampled_data: the check of the next RK4 state (default on: zero violations).
-    :param model_params: the shield's model of the plant (default: the env's nominal
-        params; ``"plant"``: the plant's own per-episode params, a matched model).
-    :param intervention_penalty: reward penalty per unit of mean ``|u_safe - u_nom|`` normalised
-        by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
-    :param modulus_uncertainty: robust option: the plant's modulus may exceed the model's by
-        this fraction; the barrier then uses ``W_safe / (1 + modulus_uncertainty)``, which keeps
-        the plant's (modulus-linear) strain energy below ``W_safe``. Default: sized from the
-        environment's randomisation (``randomize={"mu": f}`` gives ``f``; 0 without it or
-        with ``model_params="plant"``); a smaller value than the randomisation is refused.
+
+    The other keywords are the shield's options, each described (with its default and units)
+    in :class:`ShieldOptions`: ``alpha1`` and ``alpha2`` (1/s), ``w_safe_j_m3`` (J/m^3),
+    ``form``, ``input_bounds`` (Pa), ``extra_barriers``, ``sampled_data``, ``model_params``,
+    ``intervention_penalty`` and ``modulus_uncertainty``.
     """
 
     def __init__(
         self,
         env: gym.Env,
-        alpha1: float = 2500.0,
-        alpha2: float = 2500.0,
-        w_safe_j_m3: float | None = None,
-        form: Form = "correct",
-        input_bounds: tuple[float, float] | None = None,
-        extra_barriers: Sequence[Barrier] = (),
-        sampled_data: bool = True,
-        model_params: TubeParams | Literal["plant"] | None = None,
-        intervention_penalty: float = 0.0,
-        modulus_uncertainty: float | None = None,
+        alpha1: float = _DEFAULT.alpha1,
+        alpha2: float = _DEFAULT.alpha2,
+        w_safe_j_m3: float | None = _DEFAULT.w_safe_j_m3,
+        form: Form = _DEFAULT.form,
+        input_bounds: tuple[float, float] | None = _DEFAULT.input_bounds,
+        extra_barriers: Sequence[Barrier] = _DEFAULT.extra_barriers,
+        sampled_data: bool = _DEFAULT.sampled_data,
+        model_params: TubeParams | Literal["plant"] | None = _DEFAULT.model_params,
+        intervention_penalty: float = _DEFAULT.intervention_penalty,
+        modulus_uncertainty: float | None = _DEFAULT.modulus_uncertainty,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self,
-            alpha1=alpha1,
-            alpha2=alpha2,
-            w_safe_j_m3=w_safe_j_m3,
-            form=form,
-            input_bounds=input_bounds,
-            extra_barriers=extra_barriers,
-            sampled_data=sampled_data,
-            model_params=model_params,
-            intervention_penalty=intervention_penalty,
-            modulus_uncertainty=modulus_uncertainty,
-        )
+        options = ShieldOptions.from_arguments(locals())
+        gym.utils.RecordConstructorArgs.__init__(self, **options.as_kwargs())
         if isinstance(env, gym.vector.VectorEnv):
             raise TypeError(
                 "MaterialSafetyShield wraps a single environment; for a batched one use "
@@ -365,20 +393,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         _refuse_second_shield(env)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        self.config = ShieldConfig.build(
-            base,
-            _PROTOCOL,
-            alpha1,
-            alpha2,
-            w_safe_j_m3,
-            form,
-            input_bounds,
-            extra_barriers,
-            sampled_data,
-            model_params,
-            intervention_penalty,
-            modulus_uncertainty,
-        )
+        self.config = ShieldConfig.build(base, _PROTOCOL, options)
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
         self._pressure_range = base.pressure_range
@@ -482,40 +497,28 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
     """:class:`MaterialSafetyShield` for the batched ``SoftTubeVectorEnv``: one compiled loop
     projects the pressure of every tube at every physics step.
 
-    Takes the same options as :class:`MaterialSafetyShield`.
+    Takes the same options as :class:`MaterialSafetyShield` (see :class:`ShieldOptions`).
     """
 
     def __init__(
         self,
         env: gym.vector.VectorEnv,
-        alpha1: float = 2500.0,
-        alpha2: float = 2500.0,
-        w_safe_j_m3: float | None = None,
-        form: Form = "correct",
-        input_bounds: tuple[float, float] | None = None,
-        extra_barriers: Sequence[Barrier] = (),
-        sampled_data: bool = True,
-        model_params: TubeParams | Literal["plant"] | None = None,
-        intervention_penalty: float = 0.0,
-        modulus_uncertainty: float | None = None,
+        alpha1: float = _DEFAULT.alpha1,
+        alpha2: float = _DEFAULT.alpha2,
+        w_safe_j_m3: float | None = _DEFAULT.w_safe_j_m3,
+        form: Form = _DEFAULT.form,
+        input_bounds: tuple[float, float] | None = _DEFAULT.input_bounds,
+        extra_barriers: Sequence[Barrier] = _DEFAULT.extra_barriers,
+        sampled_data: bool = _DEFAULT.sampled_data,
+        model_params: TubeParams | Literal["plant"] | None = _DEFAULT.model_params,
+        intervention_penalty: float = _DEFAULT.intervention_penalty,
+        modulus_uncertainty: float | None = _DEFAULT.modulus_uncertainty,
     ) -> None:
+        options = ShieldOptions.from_arguments(locals())
         _refuse_second_shield(env)
         super().__init__(env)
         base = env.unwrapped
-        self.config = ShieldConfig.build(
-            base,
-            _VECTOR_PROTOCOL,
-            alpha1,
-            alpha2,
-            w_safe_j_m3,
-            form,
-            input_bounds,
-            extra_barriers,
-            sampled_data,
-            model_params,
-            intervention_penalty,
-            modulus_uncertainty,
-        )
+        self.config = ShieldConfig.build(base, _VECTOR_PROTOCOL, options)
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
         self._pressure_range = base.pressure_range
@@ -610,7 +613,7 @@ def _split_kwargs(kwargs: dict[str, Any], env_class: type) -> tuple[dict[str, An
 
     # the batched form forwards the single environment's keywords to its config
     env_names = names(env_class) | names(SoftTubeEnv)
-    shield_names = names(MaterialSafetyShield) - {"env"} - env_names
+    shield_names = set(ShieldOptions.names()) - env_names
     unknown = sorted(set(kwargs) - env_names - shield_names)
     if unknown:
         known = sorted(env_names | shield_names)

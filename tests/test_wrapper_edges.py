@@ -319,3 +319,20 @@ def test_registered_shielded_id_and_top_level_intervention() -> None:
         np.testing.assert_array_equal(info["intervention"], info["shield"]["intervened"])
         np.testing.assert_array_equal(info["intervention_pa"], info["shield"]["intervention"])
         assert info["cost"].sum() == 0.0
+
+
+def test_both_shields_take_exactly_the_shield_options_with_their_defaults() -> None:
+    """The options are written once (``ShieldOptions``): each wrapper's keywords are its
+    fields, in order, with the same defaults, and ``gym.make`` records them all."""
+    import dataclasses
+    import inspect
+
+    from shields import ShieldOptions
+
+    expected = [(f.name, f.default) for f in dataclasses.fields(ShieldOptions)]
+    for wrapper in (MaterialSafetyShield, VectorMaterialSafetyShield):
+        params = list(inspect.signature(wrapper.__init__).parameters.values())[2:]
+        assert [(p.name, p.default) for p in params] == expected, wrapper
+    env = MaterialSafetyShield(gym.make(ENV_ID).unwrapped, alpha1=1000.0, sampled_data=False)
+    assert env._saved_kwargs == ShieldOptions(alpha1=1000.0, sampled_data=False).as_kwargs()
+    assert env.config.barriers[0].alpha1 == 1000.0 and env.config.viable_set is None

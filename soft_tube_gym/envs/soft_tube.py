@@ -23,12 +23,14 @@ from soft_tube_gym.physics.materials import StrainEnergy
 from soft_tube_gym.physics.params import TubeGeometry, TubeParams
 
 S0 = np.array([1.0, 1.0, 0.0, 0.0])
+#: the observation noise when there is none (``obs_noise_std = 0``)
+_NO_NOISE = np.zeros(4)
 
 
 class SubstepResult(NamedTuple):
     """What a substep integrator returns for one control step.
 
-    :param state: the state after the control step ``(4,)``.
+    :param state: the state after the control step, a float64 array ``(4,)``.
     :param w_max: the largest strain energy ``W`` (J/m^3) over the physics steps' new states.
     :param unsafe_steps: the number of physics steps whose new state had ``W > W_safe``.
     :param ok: false if a physically invalid state was reached (integration stopped there).
@@ -317,7 +319,13 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._targets: list[float] = [1.0] * (self.config.max_episode_steps + 1)
         self._max_steps = self.config.max_episode_steps
         self._lam_t = 1.0
-        self._span = self.config.target_span
+        #: the task's constants as the kernels read them (:func:`task.task_record`)
+        self._task_constants = task.task_record(
+            self.config.target_span,
+            self.config.control_period_s,
+            self.config.action_rate_penalty,
+            self.config.w_safe_j_m3,
+        )
         self._k = 0
         self._last_action = 0.0
         self._err_int = 0.0
@@ -397,32 +405,11 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         target = self._targets[min(self._k, last)]
         previous = self._targets[min(self._k - 1, last)]
         obs = np.empty(task.OBS_SIZE, dtype=np.float32)
-        n = self._noise()
-        s0, s1, s2, s3 = s.tolist()
-        self._lam_t = s0
+        self._lam_t = float(s[0])
         r, code, self._err_int, w_end = self._task.task_step(
-            self._packed,
-            s0,
-            s1,
-            s2,
-            s3,
-            res.ok,
-            target,
-            previous,
-            self._err_int,
-            a,
-            self._last_action,
-            self._span,
-            cfg.control_period_s,
-            cfg.action_rate_penalty,
-            self._max_steps - self._k,
-            cfg.w_safe_j_m3,
-            n[0],
-            n[1],
-            n[2],
-            n[3],
-            obs,
-        )
+            self._packed, self._task_constants, s, res.ok, self._noise(), target, previous,
+            self._err_int, a, self._last_action, self._max_steps - self._k, obs,
+        )  # fmt: skip
         self._last_action = a
         info = self._info(
             w_end,
@@ -481,12 +468,13 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             raise ValueError(f"action must be finite, got {x!r}")
         return min(max(x, -1.0), 1.0)
 
-    def _noise(self) -> tuple[float, float, float, float]:
-        """Observation noise on the four state entries (zeros unless ``obs_noise_std``)."""
+    def _noise(self) -> np.ndarray:
+        """Observation noise on the four state entries, ``(4,)`` (zeros unless
+        ``obs_noise_std``)."""
         std = self.config.obs_noise_std
         if std > 0:
-            return tuple(float(x) for x in self.np_random.normal(0.0, std, size=4))  # type: ignore[return-value]
-        return (0.0, 0.0, 0.0, 0.0)
+            return self.np_random.normal(0.0, std, size=4)
+        return _NO_NOISE
 
     def _info(
         self,

@@ -102,31 +102,60 @@ def observe(
     _put(out, 8, error_integral)
 
 
+#: The task's constants, one record per environment (:func:`task_record`): the target span
+#: (stretch), the control period (s), the action-rate penalty (per unit of action change) and
+#: ``W_safe`` (J/m^3). A record built once, so that :func:`task_step` reads them by name.
+TASK_DTYPE = np.dtype(
+    [("span", np.float64), ("period_s", np.float64), ("action_rate_penalty", np.float64),
+     ("w_safe", np.float64)]
+)  # fmt: skip
+
+
+def task_record(
+    span: float, period_s: float, action_rate_penalty: float, w_safe: float
+) -> np.ndarray:
+    """The :data:`TASK_DTYPE` record (an array of one) of an environment's task constants.
+
+    :param span: the targets' span ``lam_max - lam_min`` (stretch), which scales the reward.
+    :param period_s: the control period in s.
+    :param action_rate_penalty: the reward's cost per unit of ``|a - a_prev|``.
+    :param w_safe: the critical strain energy in J/m^3 (the observation's ``W / W_safe``).
+    """
+    out = np.zeros(1, dtype=TASK_DTYPE)
+    out[0] = (span, period_s, action_rate_penalty, w_safe)
+    return out
+
+
 @_jit
 def task_step(
     p: np.ndarray,
-    s0: float,
-    s1: float,
-    s2: float,
-    s3: float,
+    task: np.ndarray,
+    s: np.ndarray,
     ok: bool,
+    noise: np.ndarray,
     target: float,
     previous_target: float,
     error_integral: float,
     action: float,
     previous_action: float,
-    span: float,
-    period_s: float,
-    action_rate_penalty: float,
     steps_left: int,
-    w_safe: float,
-    n0: float,
-    n1: float,
-    n2: float,
-    n3: float,
     out: np.ndarray,
 ) -> tuple[float, int, float, float]:
     """Reward, termination, error integral and observation after one control step.
+
+    :param p: the packed tube parameters (for ``W``).
+    :param task: the environment's :data:`TASK_DTYPE` record (an array of one).
+    :param s: the state after the control step, ``(4,)``; ``ok``: whether every physics step
+        of it was physically valid.
+    :param noise: observation noise added to the observed state only, ``(4,)``.
+    :param target: this step's target ``lam_t*``; ``previous_target``: the last step's.
+    :param error_integral: ``int (lam_t* - lam_t) dt`` so far (stretch * s).
+    :param action: this step's action in ``[-1, 1]``; ``previous_action``: the last one.
+    :param steps_left: control steps the episode would still have had.
+    :param out: the observation (float32, length 9), filled here.
+
+    The values that change every step are scalars and the state an array, because numba
+    takes floats and arrays across the Python boundary far faster than records or tuples.
 
     * termination code: 0 none, 1 invalid state (non-finite or a stretch <= 0), 2 a stretch
       outside :data:`STRETCH_LIMITS`;
@@ -134,11 +163,12 @@ def task_step(
       ``-steps_left`` (the worst in-range reward for each step the episode would still have
       had, so that ending early never pays);
     * error integral: ``int (lam_t* - lam_t) dt`` since the target last changed, clipped to
-      ``+-ERROR_INTEGRAL_LIMIT``;
-    * ``n0..n3``: observation noise added to the observed state only.
+      ``+-ERROR_INTEGRAL_LIMIT``.
 
-    Returns ``(reward, code, error_integral, W at the end in J/m^3)``; fills ``out``.
+    Returns ``(reward, code, error_integral, W at the end in J/m^3)``.
     """
+    c = task[0]
+    s0, s1, s2, s3 = s[0], s[1], s[2], s[3]
     finite = math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s2)
     finite = finite and math.isfinite(s3)
     code = 0
@@ -151,70 +181,51 @@ def task_step(
         w = math.inf
     lam = s0 if math.isfinite(s0) else 0.0
     if target == previous_target:
-        acc = error_integral + (target - lam) * period_s
+        acc = error_integral + (target - lam) * c.period_s
     else:
         acc = 0.0
     acc = min(max(acc, -ERROR_INTEGRAL_LIMIT), ERROR_INTEGRAL_LIMIT)
     err = abs(s0 - target)
     if math.isnan(err):
         err = 5.0
-    r = -min(err, 5.0) / span - action_rate_penalty * 0.5 * abs(action - previous_action)
+    r = -min(err, 5.0) / c.span - c.action_rate_penalty * 0.5 * abs(action - previous_action)
     if code != 0:
         r -= max(steps_left, 0)
-    observe(s0 + n0, s1 + n1, s2 + n2, s3 + n3, target, w, w_safe, action, acc, out)
+    observe(s0 + noise[0], s1 + noise[1], s2 + noise[2], s3 + noise[3], target, w, c.w_safe,
+            action, acc, out)  # fmt: skip
     return r, code, acc, w
 
 
 @_jit
 def task_step_batch(
     P: np.ndarray,
+    task: np.ndarray,
     S: np.ndarray,
     ok: np.ndarray,
+    noise: np.ndarray,
     target: np.ndarray,
     previous_target: np.ndarray,
     error_integral: np.ndarray,
     action: np.ndarray,
     previous_action: np.ndarray,
-    span: float,
-    period_s: float,
-    action_rate_penalty: float,
     steps_left: np.ndarray,
-    w_safe: float,
-    noise: np.ndarray,
     obs: np.ndarray,
     reward: np.ndarray,
     code: np.ndarray,
     w_end: np.ndarray,
 ) -> None:
-    """:func:`task_step` for every tube; updates ``error_integral`` in place."""
+    """:func:`task_step` for every tube (row ``i`` of each array; ``P`` of one row is shared):
+    fills ``obs``, ``reward``, ``code`` and ``w_end``, and updates ``error_integral`` in
+    place."""
     shared = P.shape[0] == 1
     p = P[0]
     for i in range(S.shape[0]):
         if not shared:
             p = P[i]
         reward[i], code[i], error_integral[i], w_end[i] = task_step(
-            p,
-            S[i, 0],
-            S[i, 1],
-            S[i, 2],
-            S[i, 3],
-            ok[i],
-            target[i],
-            previous_target[i],
-            error_integral[i],
-            action[i],
-            previous_action[i],
-            span,
-            period_s,
-            action_rate_penalty,
-            steps_left[i],
-            w_safe,
-            noise[i, 0],
-            noise[i, 1],
-            noise[i, 2],
-            noise[i, 3],
-            obs[i],
-        )
+            p, task, S[i], ok[i], noise[i], target[i], previous_target[i], error_integral[i],
+            action[i], previous_action[i], steps_left[i], obs[i],
+        )  # fmt: skip
 
 
 #: this module's kernels (and the physics kernels they call) for the material kinds of ``P``

@@ -151,6 +151,13 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._P = np.tile(self.config.params.packed(), (n, 1))
         #: the task's kernels for this material (compiled for its kind only, on first use)
         self._task = task.chain(self._P)
+        #: the task's constants as the kernels read them (:func:`task.task_record`)
+        self._task_constants = task.task_record(
+            self.config.target_span,
+            self.config.control_period_s,
+            self.config.action_rate_penalty,
+            self.config.w_safe_j_m3,
+        )
         self._targets = np.ones((n, self.max_episode_steps + 1))
         self._k = np.zeros(n, dtype=np.int64)
         self._last_action = np.zeros(n)
@@ -273,25 +280,10 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         code = np.empty(n, dtype=np.int64)
         w_end = np.empty(n)
         self._task.task_step_batch(
-            self._P,
-            self.states,
-            np.asarray(ok, dtype=np.bool_),
-            targets,
-            previous,
-            self._err_int,
-            a,
-            self._last_action,
-            cfg.target_span,
-            cfg.control_period_s,
-            cfg.action_rate_penalty,
-            cfg.max_episode_steps - self._k,
-            cfg.w_safe_j_m3,
-            self._noise(~resetting),
-            obs,
-            rewards,
-            code,
-            w_end,
-        )
+            self._P, self._task_constants, self.states, np.asarray(ok, dtype=np.bool_),
+            self._noise(~resetting), targets, previous, self._err_int, a, self._last_action,
+            cfg.max_episode_steps - self._k, obs, rewards, code, w_end,
+        )  # fmt: skip
         self._last_action = a
         terminated = code != 0
         truncated = (self._k >= self.max_episode_steps) & ~terminated
