@@ -370,39 +370,66 @@ def next_margin(p: np.ndarray, B: np.ndarray, s: State, u: float, dt: float) -> 
 
 
 @_jit
+def _shrink_to_boundary(
+    p: np.ndarray,
+    B: np.ndarray,
+    s: State,
+    safe: tuple[float, float],
+    bad: tuple[float, float],
+    bounds: Bounds,
+    viability: bool,
+    inward: float,
+    tol_margin: float,
+    tol_u: float,
+    iterations: int,
+) -> float:
+    """Shrink the bracket between ``safe = (u, margin >= 0)`` and ``bad = (u, margin < 0)``
+    towards the boundary: secant steps from the safe end (aimed ``inward`` of the way, slightly
+    inside the safe side), bisection as the safeguard. The one search of both corrections: the
+    margin is the next state's (:func:`next_margin`) or, with ``viability``, its viability
+    (:func:`input_viability`). Stops when a safe input's margin is at most ``tol_margin``, the
+    bracket is at most ``tol_u`` (Pa) wide, or after ``iterations``. Returns a safe input (the
+    safe end is only ever replaced by a safe one)."""
+    safe_u, safe_m = safe
+    bad_u, bad_m = bad
+    for _ in range(iterations):
+        if abs(bad_u - safe_u) <= tol_u:
+            break
+        cand = math.nan
+        if math.isfinite(bad_m) and safe_m - bad_m > 0.0:
+            cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
+            cand = safe_u + inward * (cand - safe_u)
+        if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
+            cand = 0.5 * (safe_u + bad_u)
+        if viability:
+            mc = input_viability(p, B, s, cand, bounds)
+        else:
+            mc = next_margin(p, B, s, cand, bounds.dt)
+        if mc >= 0.0:
+            safe_u, safe_m = cand, mc
+            if mc <= tol_margin:
+                break
+        else:
+            bad_u, bad_m = cand, mc
+    return safe_u
+
+
+@_jit_inline
 def _bisect_to_boundary(
     p: np.ndarray,
     B: np.ndarray,
     s: State,
     safe: tuple[float, float],
     bad: tuple[float, float],
-    dt: float,
+    bounds: Bounds,
     scale: float,
 ) -> float:
-    """Shrink the bracket between ``safe = (u, margin >= 0)`` and ``bad = (u, margin < 0)``
-    towards the boundary; secant steps from the safe end, bisection as the safeguard. Returns a
-    safe input."""
-    safe_u, safe_m = safe
-    bad_u, bad_m = bad
-    for _ in range(60):
-        if math.isfinite(bad_m) and safe_m - bad_m > 0.0:
-            cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
-            # aim slightly inside the safe side, never outside the bracket
-            cand = safe_u + 0.999999 * (cand - safe_u)
-        else:
-            cand = math.nan
-        if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
-            cand = 0.5 * (safe_u + bad_u)
-        mc = next_margin(p, B, s, cand, dt)
-        if mc >= 0.0:
-            safe_u, safe_m = cand, mc
-            if mc <= 1e-7 * (abs(B[0, B_LEVEL]) + 1.0):  # within ~1e-3 J/m^3 of the boundary
-                break
-        else:
-            bad_u, bad_m = cand, mc
-        if abs(bad_u - safe_u) <= 1e-12 * scale:
-            break
-    return safe_u
+    """The sampled-data correction's :func:`_shrink_to_boundary`: to within ~1e-3 J/m^3 of the
+    next state's boundary, or a bracket of ``1e-12 scale`` (Pa)."""
+    tol_margin = 1e-7 * (abs(B[0, B_LEVEL]) + 1.0)
+    return _shrink_to_boundary(
+        p, B, s, safe, bad, bounds, False, 0.999999, tol_margin, 1e-12 * scale, 60
+    )
 
 
 @_jit
@@ -464,7 +491,7 @@ def _scan_correction(
             safe_u, safe_m = mid, mm
         else:
             bad_u, bad_m = mid, mm
-    safe_u = _bisect_to_boundary(p, B, s, (safe_u, safe_m), (bad_u, bad_m), dt, scale)
+    safe_u = _bisect_to_boundary(p, B, s, (safe_u, safe_m), (bad_u, bad_m), bounds, scale)
     return min(max(safe_u, lo), hi), True
 
 
@@ -511,7 +538,7 @@ def sampled_correction(
     if not m_low >= 0.0:
         return _scan_correction(p, B, s, u, m0, bounds)
     # bracket [lower (safe), u (unsafe)]
-    safe_u = _bisect_to_boundary(p, B, s, (lower, m_low), (u, m0), dt, scale)
+    safe_u = _bisect_to_boundary(p, B, s, (lower, m_low), (u, m0), bounds, scale)
     return min(max(safe_u, lo), hi), True
 
 
@@ -600,7 +627,7 @@ def input_viability(p: np.ndarray, B: np.ndarray, s: State, u: float, bounds: Bo
     return backup_margin(p, B, rk4(p, s, u, bounds.dt), bounds)
 
 
-@_jit
+@_jit_inline
 def _refine_viable(
     p: np.ndarray,
     B: np.ndarray,
@@ -609,32 +636,16 @@ def _refine_viable(
     bad: tuple[float, float],
     bounds: Bounds,
 ) -> float:
-    """Shrink the bracket between ``safe = (u, viability >= 0)`` and ``bad = (u, viability <
-    0)`` towards its viable end's boundary: secant steps from the safe end, bisection as the
-    safeguard; returns a viable input (the safe end is only ever replaced by a viable one)."""
-    safe_u, safe_m = safe
-    bad_u, bad_m = bad
-    tol_m = math.inf
+    """The viability correction's :func:`_shrink_to_boundary`: to within ``1e-6`` of the
+    smallest barrier value at rest, or a bracket of ``1e-9`` of the inputs' scale (Pa);
+    returns a viable input."""
+    tol_margin = math.inf
     for i in range(B.shape[0]):
-        tol_m = min(tol_m, 1e-6 * abs(rest_value(B, i)))
-    scale = max(abs(safe_u), abs(bad_u), 1000.0)
-    for _ in range(40):
-        if abs(bad_u - safe_u) <= 1e-9 * scale:
-            break
-        cand = math.nan
-        if math.isfinite(bad_m) and safe_m - bad_m > 0.0:
-            cand = safe_u + (bad_u - safe_u) * safe_m / (safe_m - bad_m)
-            cand = safe_u + 0.999 * (cand - safe_u)  # aim slightly inside the viable side
-        if not (min(safe_u, bad_u) < cand < max(safe_u, bad_u)):
-            cand = 0.5 * (safe_u + bad_u)
-        mc = input_viability(p, B, s, cand, bounds)
-        if mc >= 0.0:
-            safe_u, safe_m = cand, mc
-            if mc <= tol_m:
-                break
-        else:
-            bad_u, bad_m = cand, mc
-    return safe_u
+        tol_margin = min(tol_margin, 1e-6 * abs(rest_value(B, i)))
+    scale = max(abs(safe[0]), abs(bad[0]), 1000.0)
+    return _shrink_to_boundary(
+        p, B, s, safe, bad, bounds, True, 0.999, tol_margin, 1e-9 * scale, 40
+    )
 
 
 @_jit

@@ -15,8 +15,7 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,20 +65,34 @@ def describe_machine(m: Mapping[str, Any]) -> str:
     return f"a {m['cores']}-core {m['cpu']} machine (Python {m['python']})"
 
 
-def write_json(path: Path, doc: Mapping[str, Any], indent: int = 1) -> Path:
-    """Write ``doc`` as JSON to ``path`` (its folder created), replacing any earlier file
-    atomically: a temporary file beside it, then a rename."""
+def temporary_beside(path: Path) -> Path:
+    """The temporary name :func:`atomic_write` writes ``path`` under first: ``.tmp_<pid>_<name>``
+    in the same folder (a rename within a folder is atomic), the suffix kept (SB3's savers
+    append theirs to a name without it)."""
+    path = Path(path)
+    return path.with_name(f".tmp_{os.getpid()}_{path.name}")
+
+
+def atomic_write(path: Path, write: Callable[[Path], object]) -> Path:
+    """``write(tmp)`` to :func:`temporary_beside` ``path``, then rename it onto ``path`` (its
+    folder created): an interrupted write never leaves half a file where a whole one was, and
+    the temporary file is removed if ``write`` fails. Returns ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = temporary_beside(path)
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(json.dumps(doc, indent=indent) + "\n")
+        write(tmp)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def write_json(path: Path, doc: Mapping[str, Any], indent: int = 1) -> Path:
+    """Write ``doc`` as JSON to ``path`` with :func:`atomic_write`."""
+    text = json.dumps(doc, indent=indent) + "\n"
+    return atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from soft_tube_gym.results import ResultRecord, command_line, git_commit, write_json
+from soft_tube_gym.results import (
+    ResultRecord,
+    atomic_write,
+    command_line,
+    git_commit,
+    write_json,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,6 +46,31 @@ def test_a_failed_write_leaves_the_earlier_result_whole(tmp_path: Path) -> None:
         write_json(path, {"n": object()})  # not JSON: fails half-way through
     assert json.loads(path.read_text()) == {"n": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]  # no temporary file left
+
+
+def test_atomic_write_serves_savers_that_append_their_suffix(tmp_path: Path) -> None:
+    """The checkpoints' writes go through the same helper: a saver that appends ``.pkl`` to a
+    name without it (SB3's ``save_replay_buffer``) still lands on the path, and an interrupt
+    during a write leaves the earlier file and no temporary one."""
+
+    def sb3_like(path: Path) -> None:
+        path = Path(path)
+        if path.suffix != ".pkl":
+            path = path.with_name(path.name + ".pkl")
+        path.write_bytes(b"new")
+
+    target = tmp_path / "step.buffer.pkl"
+    target.write_bytes(b"old")
+
+    def interrupted(tmp: Path) -> None:
+        tmp.write_bytes(b"ha")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(target, interrupted)
+    assert target.read_bytes() == b"old" and [p.name for p in tmp_path.iterdir()] == [target.name]
+    atomic_write(target, sb3_like)
+    assert target.read_bytes() == b"new" and [p.name for p in tmp_path.iterdir()] == [target.name]
 
 
 def test_no_command_assembles_its_own_provenance() -> None:

@@ -32,6 +32,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from agents.training.callbacks import SafetyMonitor
+from soft_tube_gym.results import atomic_write, temporary_beside
 
 #: The signals that stop a run with a checkpoint: Ctrl-C, and what schedulers send.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -150,13 +151,6 @@ class Checkpointer(BaseCallback):
             return save_checkpoint(model, self.folder, model.num_timesteps, self.monitor)
 
 
-def _atomic_write(path: Path, write) -> None:
-    """``write(tmp_path)``, then rename onto ``path``: a crash never leaves half a file."""
-    tmp = path.with_name(f".tmp_{path.name}")
-    write(tmp)
-    tmp.replace(path)
-
-
 def save_checkpoint(
     model: Any,
     folder: Path,
@@ -172,23 +166,20 @@ def save_checkpoint(
     path = folder / f"step_{step:09d}.zip"
     parts = [path.with_suffix(".history.json").name, path.with_suffix(".state.pkl").name]
     history = json.dumps(monitor.history.as_dict())
-    _atomic_write(path.with_suffix(".history.json"), lambda f: f.write_text(history))
+    atomic_write(path.with_suffix(".history.json"), lambda f: f.write_text(history))
     if state is None:
         state = live_state(model, monitor)
-    _atomic_write(path.with_suffix(".state.pkl"), lambda f: f.write_bytes(pickle.dumps(state)))
+    atomic_write(path.with_suffix(".state.pkl"), lambda f: f.write_bytes(pickle.dumps(state)))
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
         buffer = path.with_suffix(".buffer.pkl")
-        # SB3 appends ".pkl" to a name without it: keep the suffix on the temporary name
-        tmp = buffer.with_name(f".tmp_{buffer.name}")
-        model.save_replay_buffer(tmp)
-        tmp.replace(buffer)
+        atomic_write(buffer, model.save_replay_buffer)
         parts.append(buffer.name)
-    zip_tmp = path.with_name(f".tmp_{path.name}")
+    zip_tmp = temporary_beside(path)  # renamed last, below
     model.save(zip_tmp)
     sums = {name: _sha256(folder / name) for name in parts}
     sums[path.name] = _sha256(zip_tmp)
     manifest = json.dumps({"parts": parts, "sha256": sums})
-    _atomic_write(path.with_suffix(".parts.json"), lambda f: f.write_text(manifest))
+    atomic_write(path.with_suffix(".parts.json"), lambda f: f.write_text(manifest))
     zip_tmp.replace(path)  # last: the checkpoint exists once every part is complete
     return path
 
