@@ -27,16 +27,24 @@ def command_line(prog: str, argv: list[str] | None) -> str:
     return " ".join([prog, *(argv if argv is not None else sys.argv[1:])])
 
 
+#: Where the result commands write (the recorded JSON and the figures): changes there are
+#: results, not code, so they do not make a tree ``+dirty``; one command's output must not
+#: mark the next command's result as made by changed code.
+RESULT_FOLDERS = ("docs/results", "docs/figures")
+
+
 def git_commit(cwd: Path | None = None) -> str:
-    """The commit of the working tree (short hash), with ``+dirty`` if tracked files have
-    changed; ``"unknown"`` outside a git checkout."""
+    """The commit of the working tree (short hash), with ``+dirty`` if tracked files other than
+    the recorded results (:data:`RESULT_FOLDERS`) have changed; ``"unknown"`` outside a git
+    checkout."""
+    excluded = [f":(top,exclude){folder}" for folder in RESULT_FOLDERS]
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
             capture_output=True, text=True, check=True, cwd=cwd,
         ).stdout.strip()  # fmt: skip
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":/", *excluded],
             capture_output=True, text=True, check=True, cwd=cwd,
         ).stdout.strip()  # fmt: skip
     except (OSError, subprocess.CalledProcessError):

@@ -36,6 +36,31 @@ def test_a_record_names_the_command_and_the_commit_first(tmp_path: Path) -> None
     assert command_line("python -m bench", []) == "python -m bench"  # [] is no arguments
 
 
+def test_only_code_changes_make_a_tree_dirty(tmp_path: Path) -> None:
+    """A command that runs after another has rewritten docs/results or docs/figures still
+    records a clean commit; a change to any other tracked file is ``+dirty``."""
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", "-c", "user.email=t@t", "-c", "user.name=t", *args],
+                       cwd=tmp_path, check=True, capture_output=True)  # fmt: skip
+
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    (tmp_path / "docs" / "figures").mkdir()
+    (tmp_path / "pkg").mkdir()
+    for name in ("docs/results/r.json", "docs/figures/f.png", "pkg/code.py", "docs/page.md"):
+        (tmp_path / name).write_text("0")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "start")
+    clean = git_commit(tmp_path / "pkg")
+    assert clean != "unknown" and not clean.endswith("+dirty")
+    (tmp_path / "docs/results/r.json").write_text("1")
+    (tmp_path / "docs/figures/f.png").write_text("1")
+    assert git_commit(tmp_path / "pkg") == clean
+    (tmp_path / "docs/page.md").write_text("1")
+    assert git_commit(tmp_path / "pkg") == clean + "+dirty"
+
+
 def test_outside_a_checkout_the_commit_is_unknown(tmp_path: Path) -> None:
     assert git_commit(tmp_path) == "unknown"
 
