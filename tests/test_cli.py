@@ -32,6 +32,42 @@ def test_output_folder_problems_are_found_without_writing(tmp_path: Path) -> Non
         output_folder(str(tmp_path / "model.zip"))
 
 
+def test_the_current_folder_and_home_are_never_an_output_folder(
+    tmp_path: Path, monkeypatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    for text in ("", " ", ".", str(tmp_path), str(tmp_path.parent), "/", str(Path.home())):
+        assert output_folder_problem(text) is not None, text
+        with pytest.raises(Exception, match="folder"):
+            output_folder(text)
+    assert output_folder_problem("results/run") is None
+
+
+def test_train_force_keeps_a_folder_of_the_users_own_files(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    """Found by a new user: ``--out . --force`` deleted the current folder's files, then
+    crashed. Refused now in one line, exit 2, every file kept, for ``.`` and for a folder of
+    the user's own."""
+    from agents.training.run import main
+
+    (tmp_path / "precious.txt").write_text("a thesis")
+    (tmp_path / "sub").mkdir()
+    monkeypatch.chdir(tmp_path)
+    for out in (".", str(tmp_path)):
+        assert main(["--out", out, "--force", "--total-steps", "64"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "current folder" in err, err
+    inner = tmp_path / "sub"
+    (inner / "notes.md").write_text("notes")
+    assert main(["--out", str(inner), "--force", "--total-steps", "64", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not one" in err and "notes.md" in err, err
+    assert (tmp_path / "precious.txt").read_text() == "a thesis"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["precious.txt", "sub"]
+    assert [p.name for p in inner.iterdir()] == ["notes.md"]
+
+
 @pytest.mark.parametrize("where", ["file", "proc"])
 def test_train_refuses_an_unusable_out_in_one_line(where: str, tmp_path: Path, capsys) -> None:
     """Was a traceback and exit 1 (found by a new user): now one line and exit 2, before any

@@ -7,14 +7,20 @@ from pathlib import Path
 
 import pytest
 
-from agents.training.folder_rules import FolderState, inspect, overwrite_plan, resume_problem
+from agents.training.folder_rules import (
+    FolderState,
+    inspect,
+    is_run_folder,
+    overwrite_plan,
+    resume_problem,
+)
 
 
 def _run(tmp: Path, name: str = "run", model: bool = True) -> Path:
     """A run folder as train.py leaves it: config, a checkpoint, and the final model."""
     run = tmp / name
     (run / "checkpoints").mkdir(parents=True)
-    (run / "config.yaml").write_text("algo: ppo\n")
+    (run / "config.yaml").write_text("algo: ppo\ntotal_steps: 2048\n")
     (run / "checkpoints" / "step_2048.zip").write_text("checkpoint")
     (run / "unshielded" / "checkpoints").mkdir(parents=True)
     (run / "unshielded" / "checkpoints" / "step_2048.zip").write_text("checkpoint")
@@ -105,3 +111,25 @@ def test_a_finished_model_resumes_only_into_its_own_run(tmp_path: Path) -> None:
     away = inspect(tmp_path / "elsewhere", model, lambda z: None)
     problem = resume_problem(away, 100, False)
     assert "is a finished run's model; it resumes only into its own run folder" in problem
+
+
+def test_force_empties_only_a_training_runs_folder(tmp_path: Path) -> None:
+    """A new user's ``--out . --force`` (or any folder of their own files) was emptied without a
+    word: --force now clears only a folder holding a run's config.yaml."""
+    mine = tmp_path / "mine"
+    (mine / "sub").mkdir(parents=True)
+    (mine / "precious.txt").write_text("a thesis")
+    state = inspect(mine, None, lambda z: None)
+    assert state.out_nonempty and not state.out_is_run
+    problem, clear = overwrite_plan(state, force=False)
+    assert not clear and "holds files that no training run wrote" in problem
+    assert "--force" in problem and "pass --force" not in problem
+    problem, clear = overwrite_plan(state, force=True)
+    assert not clear and "empties only a training run's folder" in problem
+    assert "precious.txt, sub/" in problem
+    (mine / "config.yaml").write_text("learning_rate: 0.1\n")  # someone else's config
+    assert not is_run_folder(mine) and overwrite_plan(inspect(mine, None, lambda z: None), True)[0]
+    (mine / "config.yaml").write_text("{not: yaml")
+    assert not is_run_folder(mine)
+    assert (mine / "precious.txt").read_text() == "a thesis"  # the rules never delete
+    assert is_run_folder(_run(tmp_path)) and not is_run_folder(tmp_path / "absent")

@@ -31,6 +31,10 @@ class FolderState:
     :param out_has_model: ``out`` holds a finished run's ``model.zip``.
     :param trained_steps: the control steps that model was trained for (``None``: unreadable).
     :param resume_inside_out: ``resume`` lies inside ``out``.
+    :param out_is_run: ``out`` is a training run's folder (it holds the ``config.yaml`` a run
+        writes first, with the run's ``algo`` and ``total_steps``): the only kind of folder
+        ``--force`` empties.
+    :param out_entries: a few of the names in ``out`` (for the message that refuses it).
     """
 
     out: Path
@@ -44,6 +48,30 @@ class FolderState:
     out_has_model: bool = False
     trained_steps: int | None = None
     resume_inside_out: bool = False
+    out_is_run: bool = False
+    out_entries: tuple[str, ...] = ()
+
+
+#: The keys of a run's saved config.yaml that mark a folder as a training run's.
+RUN_CONFIG_KEYS = ("algo", "total_steps")
+
+
+def is_run_folder(folder: Path) -> bool:
+    """Whether ``folder`` holds a training run's ``config.yaml`` (a YAML mapping with
+    :data:`RUN_CONFIG_KEYS`), which ``train.py`` writes before anything else."""
+    import yaml
+
+    path = Path(folder) / "config.yaml"
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    return isinstance(data, dict) and all(key in data for key in RUN_CONFIG_KEYS)
+
+
+def _entries(folder: Path, n: int = 4) -> tuple[str, ...]:
+    names = sorted(p.name + ("/" if p.is_dir() else "") for p in folder.iterdir())
+    return tuple(names[:n]) + (("...",) if len(names) > n else ())
 
 
 def is_comparison(checkpoint: Path) -> bool:
@@ -60,8 +88,9 @@ def inspect(
         resumed into its own run folder, which holds a ``model.zip``).
     """
     nonempty = out.is_dir() and any(out.iterdir())
+    run, entries = (is_run_folder(out), _entries(out)) if nonempty else (False, ())
     if resume is None:
-        return FolderState(out, nonempty)
+        return FolderState(out, nonempty, out_is_run=run, out_entries=entries)
     run_dir = run_folder(resume)
     own = out.resolve() == run_dir.resolve()
     finished = resume.name == "model.zip"
@@ -71,7 +100,7 @@ def inspect(
     steps = trained_steps(out / "model.zip") if extends else None
     return FolderState(
         out, nonempty, resume, resume.is_file(), run_dir, own, finished, comparison, has_model,
-        steps, resume.resolve().is_relative_to(out.resolve()),
+        steps, resume.resolve().is_relative_to(out.resolve()), run, entries,
     )  # fmt: skip
 
 
@@ -118,11 +147,18 @@ def overwrite_plan(state: FolderState, force: bool) -> tuple[str | None, bool]:
     """``(why the run must not write into --out, or None; whether to empty it first)``.
 
     A non-empty folder other than the resumed run's own is overwritten only with ``--force``,
-    and never when it holds the checkpoint being resumed.
+    only if it is a training run's folder (:func:`is_run_folder`: ``--force`` never empties a
+    folder of the user's own files), and never when it holds the checkpoint being resumed.
     """
     if state.own_folder or not state.out_nonempty:
         return None, False
     out = state.out
+    if not force and not state.out_is_run and not state.resume_inside_out:
+        return (
+            f"output folder {str(out)!r} holds files that no training run wrote "
+            f"({', '.join(state.out_entries)}): choose another --out (--force empties only a "
+            "run's folder)"
+        ), False
     if not force:
         hint = "pass --force to overwrite" + (
             f", or resume into the run's own folder (--out {state.run_dir})"
@@ -134,5 +170,12 @@ def overwrite_plan(state: FolderState, force: bool) -> tuple[str | None, bool]:
         return (
             f"--force would delete {str(out)!r}, which holds the checkpoint to resume; choose "
             "another --out"
+        ), False
+    if not state.out_is_run:
+        held = ", ".join(state.out_entries)
+        return (
+            f"--force empties only a training run's folder, and {str(out)!r} is not one (it "
+            f"has no run's config.yaml; it holds {held}): choose another --out, or empty it "
+            "yourself"
         ), False
     return None, True
