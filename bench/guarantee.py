@@ -4,9 +4,10 @@
 
 1. **The audit's configurations**: each configuration of the table in the README's "The
    guarantee, and where it holds" (lightly damped tubes of all four materials, a wide pressure
-   range, a randomised damping) under maximum pressure, bang-bang at the control rate and
-   every five control steps, random actions and a chirp, ``--episodes`` episodes each through
-   ``gym.make("soft_tube_gym/SoftTubeShielded-v0")`` from the default reset. Counted: physics
+   range, a randomised damping, a tight max-stretch barrier) under maximum pressure,
+   bang-bang at the control rate and every five control steps, random actions and a chirp,
+   ``--episodes`` episodes each through ``gym.make("soft_tube_gym/SoftTubeShielded-v0")`` from
+   the default reset. Counted: physics
    steps, unsafe physics steps (the environment's own count: ``W > W_safe`` on the plant),
    control steps flagged with a failure, and the largest ``W / W_safe``.
 2. **Random shields**: ``--examples`` random tubes (four materials, moduli 3 kPa to 300 kPa,
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from shields.barriers import MaxStretchBarrier
 from soft_tube_gym.results import ResultRecord
 
 CONFIGS: list[tuple[str, dict[str, Any]]] = [
@@ -41,6 +43,10 @@ CONFIGS: list[tuple[str, dict[str, Any]]] = [
     ("pressure_range_pa=(-1e6, 1e7)", {"pressure_range_pa": (-1e6, 1e7)}),
     ('randomize={"eta": 0.9}', {"randomize": {"eta": 0.9}}),
     ("the calibrated tube", {}),
+    # a tight stretch limit makes the backup's terminal set small (V <= ~50 J/m^3) and the
+    # viability check's rollouts long: the cost column shows it
+    ('extra_barriers=[MaxStretchBarrier("lam_z", 1.05)]',
+     {"extra_barriers": [MaxStretchBarrier("lam_z", 1.05)]}),
 ]  # fmt: skip
 POLICIES = ("max", "bang", "bang5", "random", "chirp")
 

@@ -114,7 +114,8 @@ def first_run() -> str:
         f"Measured by {_cmd(d)} (`docs/results/first_run.json`, commit {d['commit']}) on "
         f"{describe_machine(d['machine'])}: on a fresh clone, `{d['train_command']}` took "
         f"**{_minsec(d['first_s'])}** the first time (building `.venv`{compile_s}) and "
-        f"**{_minsec(d['warm_s'])}** the second.\n"
+        f"**{_minsec(d['warm_s'])}** the second (the same command with `--force`: its folder "
+        "holds the first run now).\n"
     )
 
 

@@ -23,6 +23,7 @@ from soft_tube_gym.envs.soft_tube import SubstepResult
 from soft_tube_gym.envs.vector import BatchResult
 from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.physics.validation import real
 
 _COMMON = ("nominal_params", "physics_dt", "substeps", "pressure_range", "w_safe")
 _PROTOCOL = (*_COMMON, "set_substep_integrator")
@@ -88,6 +89,16 @@ class ShieldOptions:
     model_params: TubeParams | Literal["plant"] | None = None
     intervention_penalty: float = 0.0
     modulus_uncertainty: float | None = None
+
+    def __post_init__(self) -> None:
+        # the gains are checked here, by the names the user typed (MaterialBarrier would name
+        # its own fields); the other options need the environment (ShieldConfig.build)
+        for name in ("alpha1", "alpha2"):
+            object.__setattr__(self, name, real(name, getattr(self, name), "positive"))
+        if self.w_safe_j_m3 is not None:
+            object.__setattr__(
+                self, "w_safe_j_m3", real("w_safe_j_m3", self.w_safe_j_m3, "positive")
+            )
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
@@ -383,6 +394,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         intervention_penalty: float = _DEFAULT.intervention_penalty,
         modulus_uncertainty: float | None = _DEFAULT.modulus_uncertainty,
     ) -> None:
+        """Wrap ``env`` (a ``SoftTube-v0``); the keywords are the shield's options, each
+        described with its default and units in :class:`ShieldOptions`."""
         options = ShieldOptions.from_arguments(locals())
         gym.utils.RecordConstructorArgs.__init__(self, **options.as_kwargs())
         if isinstance(env, gym.vector.VectorEnv):
@@ -514,6 +527,8 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         intervention_penalty: float = _DEFAULT.intervention_penalty,
         modulus_uncertainty: float | None = _DEFAULT.modulus_uncertainty,
     ) -> None:
+        """Wrap ``env`` (a ``SoftTubeVectorEnv``); the keywords are the shield's options, each
+        described with its default and units in :class:`ShieldOptions`."""
         options = ShieldOptions.from_arguments(locals())
         _refuse_second_shield(env)
         super().__init__(env)

@@ -26,7 +26,7 @@ SHIELDED_ENV_ID = "soft_tube_gym/SoftTubeShielded-v0"
 if ENV_ID not in registry:
     register(
         id=ENV_ID,
-        entry_point="soft_tube_gym.envs.soft_tube:SoftTubeEnv",
+        entry_point="soft_tube_gym.envs.soft_tube:make_soft_tube",
         vector_entry_point="soft_tube_gym.envs.vector:SoftTubeVectorEnv",
         # Gymnasium's passive checker keeps the first reset's data for its first step and
         # crashes on that step (TypeError) when the first reset was refused, even after a good

@@ -122,3 +122,27 @@ def test_names_a_new_user_mistyped_are_accepted_or_answered_with_the_closest() -
         alpha1=1000.0, autoreset_mode="SameStep",
     )  # fmt: skip
     assert vec.unwrapped.num_envs == 2
+
+
+def test_a_mistyped_keyword_of_the_bare_env_is_answered_with_the_closest() -> None:
+    """Found by a new user: SoftTube-v0 (single, batched and sync-vectorised) answered a typo
+    with Python's TypeError naming an internal class (SoftTubeConfig.__init__) and nothing
+    close; a negative shield gain was named as MaterialBarrier's field."""
+    import gymnasium as gym
+
+    import soft_tube_gym
+    from shields import MaterialSafetyShield
+
+    with pytest.raises(
+        TypeError, match=r"^SoftTube-v0 .* 'dampng_pa_s' \(did you mean 'damping_pa_s'"
+    ):
+        gym.make(soft_tube_gym.ENV_ID, dampng_pa_s=100.0)
+    for mode in ("vector_entry_point", "sync"):
+        with pytest.raises(TypeError, match=r"'matrial' \(did you mean 'material'") as err:
+            gym.make_vec(soft_tube_gym.ENV_ID, num_envs=2, vectorization_mode=mode, matrial="gent")
+        assert "SoftTubeConfig" not in str(err.value)
+    env = gym.make(soft_tube_gym.ENV_ID, render_mode="rgb_array")  # the entry point's metadata
+    assert env.render_mode == "rgb_array" and type(env.unwrapped).__name__ == "SoftTubeEnv"
+    for name, value, words in [("alpha1", -5.0, "> 0"), ("alpha2", float("nan"), "finite")]:
+        with pytest.raises(ValueError, match=rf"^{name} must be {words}, got"):
+            MaterialSafetyShield(env.unwrapped, **{name: value})

@@ -5,7 +5,7 @@ from __future__ import annotations
 import difflib
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
@@ -29,6 +29,26 @@ def _pair(name: str, value: Any) -> tuple[float, float]:
     if not lo < hi:
         raise ValueError(f"{name} must have low < high, got {value!r}")
     return lo, hi
+
+
+def check_keywords(owner: str, given: Iterable[str], accepted: Iterable[str]) -> None:
+    """Refuse a keyword ``owner`` does not take with a ``TypeError`` naming it, the closest
+    accepted one ("did you mean"), and the accepted ones (Python's own message names an
+    internal class, and suggests nothing).
+
+    :param owner: what the user called, e.g. ``"SoftTube-v0"``.
+    :param given: the keywords passed.
+    :param accepted: the keywords ``owner`` takes.
+    """
+    accepted = sorted(accepted)
+    unknown = sorted(set(given) - set(accepted))
+    if not unknown:
+        return
+    close = difflib.get_close_matches(unknown[0], accepted, n=2)
+    hint = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
+    raise TypeError(
+        f"{owner} got an unexpected keyword argument {unknown[0]!r}{hint}; it takes {accepted}"
+    )
 
 
 #: The paper's critical strain energy, J/m^3 (its Fig. 2a: W of the silicone at a stretch of 2).

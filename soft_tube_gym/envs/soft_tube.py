@@ -14,6 +14,7 @@ from soft_tube_gym.envs.config import (
     Reference,
     ShieldingProtocolMixin,
     SoftTubeConfig,
+    check_keywords,
     check_reset_options,
     reset_state,
     reset_targets,
@@ -557,3 +558,18 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         d = self.__dict__.copy()
         d["_renderer"] = None
         return d
+
+
+def make_soft_tube(**kwargs: Any) -> SoftTubeEnv:
+    """The entry point of ``soft_tube_gym/SoftTube-v0``: ``SoftTubeEnv(**kwargs)``, with a
+    keyword it does not take refused by name and the closest one it does ("did you mean"),
+    where Python's own ``TypeError`` would suggest nothing."""
+    import inspect
+
+    params = inspect.signature(SoftTubeEnv.__init__).parameters
+    check_keywords("SoftTube-v0", kwargs, [name for name in params if name != "self"])
+    return SoftTubeEnv(**kwargs)
+
+
+#: ``gym.make`` reads the render modes from the entry point
+make_soft_tube.metadata = SoftTubeEnv.metadata  # type: ignore[attr-defined]

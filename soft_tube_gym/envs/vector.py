@@ -15,6 +15,7 @@ from soft_tube_gym.envs import task
 from soft_tube_gym.envs.config import (
     ShieldingProtocolMixin,
     SoftTubeConfig,
+    check_keywords,
     check_reset_options,
     float_array,
     reset_state,
@@ -134,6 +135,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError(f"the batched environment does not render, got {render_mode!r}")
+        own = ("num_envs", "max_episode_steps", "autoreset_mode", "render_mode")
+        config_keys = [f.name for f in dataclasses.fields(SoftTubeConfig) if f.init]
+        check_keywords("SoftTubeVectorEnv", kwargs, (*own, *config_keys))
         self.config = SoftTubeConfig(**kwargs)
         if max_episode_steps is not None:
             self.config = _with_horizon(self.config, max_episode_steps, "episode_s" in kwargs)
