@@ -29,9 +29,11 @@ from hypothesis import strategies as st
 import soft_tube_gym  # noqa: F401
 from bench.guarantee import NOMINAL_KINDS, nominal_pressures
 from shields import HOCBFShield, MaterialBarrier, Status
+from shields.kernels import VIABILITY_ROUNDOFF
 from shields.qp import FAILURE
 from shields.viability import terminal_level
 from soft_tube_gym.physics import TubeParams, rk4_step, state_derivative
+from soft_tube_gym.physics import kernels as K
 from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean, Ogden
 from soft_tube_gym.physics.params import TubeGeometry
 from soft_tube_gym.physics.stability import check_rk4
@@ -233,13 +235,22 @@ def test_the_search_never_misses_a_viable_input(depth: str) -> None:
         mu = tube.material.shear_modulus_pa
         p_scale = mu * tube.geometry.wall_thickness_m / tube.geometry.inner_radius_m
         lo, hi = (-1e6, 1e7) if wide else (-0.35 * p_scale, 1.4 * p_scale)
-        shield = accepted(tube, MaterialBarrier(w_safe_j_m3=0.3 * mu), lo, hi)
+        barrier_level = 0.3 * mu
+        shield = accepted(tube, MaterialBarrier(w_safe_j_m3=barrier_level), lo, hi)
+        packed = tube.packed()
         rng = np.random.default_rng(seed)
         run = shield.run(REST, np.where((np.arange(600) // 50) % 2 == 0, hi, lo))
+        # the kernels' margins subtract a round-off allowance (VIABILITY_ROUNDOFF of h at
+        # rest): a state the NumPy reference integrates is viable up to that allowance, i.e.
+        # its backup rollout keeps W <= W_safe, even where the kernels' own next state sits on
+        # the set's boundary (margin ~1e-13) and NumPy's last bits land just across it
+        allowance = VIABILITY_ROUNDOFF * barrier_level
         for k in rng.choice(600, 1, replace=False):
             s = run.states[k]
             assert shield.viability_margin(s) >= 0.0
-            assert shield.viability_margin(rk4_step(tube, s, 0.0, shield.dt)) >= 0.0
+            # exact with the shield's own integrator: the second state of the certifying rollout
+            assert shield.viability_margin(K.rk4_step(packed, s, 0.0, shield.dt)) >= 0.0
+            assert shield.viability_margin(rk4_step(tube, s, 0.0, shield.dt)) >= -allowance
             u_nom = float(rng.uniform(lo, hi))
             nxt, res = shield.step(s, u_nom)
             assert not (res.status & FAILURE)
@@ -247,7 +258,10 @@ def test_the_search_never_misses_a_viable_input(depth: str) -> None:
             near = np.concatenate([-np.geomspace(1e-3, -lo, 12), [0.0], np.geomspace(1e-3, hi, 12)])
             scan = np.union1d(np.linspace(lo, hi, 25), near)
             ok = np.array(
-                [shield.viability_margin(rk4_step(tube, s, u, shield.dt)) >= 0 for u in scan]
+                [
+                    shield.viability_margin(rk4_step(tube, s, u, shield.dt)) >= -allowance
+                    for u in scan
+                ]
             )
             assert ok[scan == 0.0].all()  # the scan ran, and found the backup viable
             hocbf = Status.ACTIVE | Status.SAMPLED_CORRECTED | Status.FALLBACK_NOMINAL
