@@ -11,7 +11,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from soft_tube_gym.envs.task import STRETCH_LIMITS
+from soft_tube_gym.envs.task import STRETCH_LIMITS, task_record
 from soft_tube_gym.physics.materials import MATERIALS, OGDEN_1972, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 from soft_tube_gym.physics.validation import real
@@ -264,6 +264,14 @@ class SoftTubeConfig:
     def max_episode_steps(self) -> int:
         """Control steps in one episode."""
         return round(self.episode_s / self.control_period_s)
+
+    def task_constants(self) -> np.ndarray:
+        """The task's constants as the kernels read them
+        (:func:`soft_tube_gym.envs.task.task_record`): target span, control period (s),
+        action-rate penalty and ``W_safe`` (J/m^3)."""
+        return task_record(
+            self.target_span, self.control_period_s, self.action_rate_penalty, self.w_safe_j_m3
+        )
 
     def draw_targets(self, rng: np.random.Generator) -> np.ndarray:
         """The target ``lam_t*`` at each control step of one episode (length ``steps + 1``)."""

@@ -320,13 +320,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._targets: list[float] = [1.0] * (self.config.max_episode_steps + 1)
         self._max_steps = self.config.max_episode_steps
         self._lam_t = 1.0
-        #: the task's constants as the kernels read them (:func:`task.task_record`)
-        self._task_constants = task.task_record(
-            self.config.target_span,
-            self.config.control_period_s,
-            self.config.action_rate_penalty,
-            self.config.w_safe_j_m3,
-        )
+        #: the task's constants as the kernels read them
+        self._task_constants = self.config.task_constants()
         self._k = 0
         self._last_action = 0.0
         self._err_int = 0.0

@@ -155,13 +155,8 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._P = np.tile(self.config.params.packed(), (n, 1))
         #: the task's kernels for this material (compiled for its kind only, on first use)
         self._task = task.chain(self._P)
-        #: the task's constants as the kernels read them (:func:`task.task_record`)
-        self._task_constants = task.task_record(
-            self.config.target_span,
-            self.config.control_period_s,
-            self.config.action_rate_penalty,
-            self.config.w_safe_j_m3,
-        )
+        #: the task's constants as the kernels read them
+        self._task_constants = self.config.task_constants()
         self._targets = np.ones((n, self.max_episode_steps + 1))
         self._k = np.zeros(n, dtype=np.int64)
         self._last_action = np.zeros(n)
