@@ -135,6 +135,13 @@ class OSQPProjector:
             np.full(self.m + 1, -np.inf),
             np.full(self.m + 1, np.inf),
             **self._settings(),
+            # the projection re-estimates its step size rho every 25 iterations, a fixed
+            # interval (its maintainers' advice for a solve that does not depend on the
+            # machine's timing, osqp/osqp#378): with OSQP 1.1.3's own choice (50 here) the
+            # projection onto u >= 2839.999 Pa with the rows -u <= -2838.87, -u <= 0 stalled
+            # for 100,000 iterations; at 25 it converges in 150 (tests/test_qp.py keeps the
+            # case). The least-violation problem keeps OSQP's choice, which solves its cases.
+            adaptive_rho_interval=25,
         )
         return solver
 

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from shields import OSQPProjector, Status, project_closed_form
@@ -58,6 +58,10 @@ def _close(x: float, y: float, rel: float = 1e-6) -> bool:
 
 @settings(max_examples=300)
 @given(feasible_problems())
+# OSQP stalled on this one (100,000 iterations, twice) with its own rho interval; see
+# OSQPProjector._settings
+@example((np.array([-1.0, -1.0]), np.array([-2838.87274588, 0.0]), -2.098e-109, 2839.999,
+          math.inf, 2840.0))  # fmt: skip
 def test_closed_form_equals_osqp_on_feasible_problems(problem) -> None:
     a, b, u_nom, lo, hi, _ = problem
     cf = project_closed_form(a, b, u_nom, lo, hi)
