@@ -350,6 +350,19 @@ def diagnosis() -> str:
     return "\n".join(lines) + "\n"
 
 
+def benchmark() -> str:
+    """The graded benchmark's headroom table (``benchmark.json``)."""
+    from agents.benchmark import render as render_benchmark
+
+    d = _load("benchmark.json")
+    wall = sum(t["wall_s"] for t in d["tasks"].values())
+    return (
+        f"Produced by {_cmd(d)} at commit {d['commit']} (`docs/results/benchmark.json`; "
+        f"{d['episodes']} held-out episodes per task, the PID tuned on {d['tuning_episodes']}; "
+        f"{wall / 60:.0f} min in all):\n\n" + render_benchmark(d)
+    )
+
+
 def nmpc() -> str:
     """The NMPC at each horizon against the PID (``nmpc.json``)."""
     n = _load("nmpc.json")
@@ -733,6 +746,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "constrained": constrained,
     "materials": materials,
     "nmpc": nmpc,
+    "benchmark": benchmark,
     "diagnosis": diagnosis,
     "predictive": predictive,
     "bench": bench,

@@ -1,7 +1,8 @@
 """soft-tube-gym: a pressurised hyperelastic tube, its material-safety shield, and RL on it.
 
-Importing the package registers ``soft_tube_gym/SoftTube-v0`` (the bare tube) and
-``soft_tube_gym/SoftTubeShielded-v0`` (the tube inside the material-safety shield) with Gymnasium;
+Importing the package registers ``soft_tube_gym/SoftTube-v0`` (the bare tube),
+``soft_tube_gym/SoftTubeShielded-v0`` (the tube inside the material-safety shield) and the
+benchmark's task variants (:mod:`soft_tube_gym.tasks`) with Gymnasium;
 ``gym.make("soft_tube_gym:soft_tube_gym/SoftTube-v0")`` works without the import.
 """
 
@@ -35,6 +36,18 @@ if ENV_ID not in registry:
         # no max_episode_steps: the horizon is the environment's own episode_s, which it
         # truncates itself, so that its termination penalty and its truncation agree
     )
+# the benchmark's task variants (soft_tube_gym.tasks): SoftTube-v0 with preset keywords
+from soft_tube_gym.tasks import TASKS  # noqa: E402
+
+for _task in TASKS.values():
+    if _task.id not in registry:
+        register(
+            id=_task.id,
+            entry_point="soft_tube_gym.envs.soft_tube:make_soft_tube",
+            vector_entry_point="soft_tube_gym.envs.vector:SoftTubeVectorEnv",
+            kwargs=dict(_task.kwargs),
+            disable_env_checker=True,  # see SoftTube-v0's
+        )
 if SHIELDED_ENV_ID not in registry:
     # entry points given by name: importing soft_tube_gym does not import the shield layer
     register(
@@ -52,6 +65,7 @@ __all__ = [
     "NeoHookean",
     "StrainEnergy",
     "TubeGeometry",
+    "TASKS",
     "TubeParams",
     "__version__",
 ]

@@ -273,6 +273,9 @@ VARIANTS = {
         "action_rate_penalty": 0.2,
         "randomize": {"mu": 0.2, "eta": 0.3},
     },
+    # the benchmark's tasks (soft_tube_gym.tasks): measured, delayed observations, factor
+    # ranges, moving references and previews, the same in both forms
+    **{name: dict(t.kwargs) for name, t in soft_tube_gym.TASKS.items() if t.kwargs},
 }
 
 

@@ -10,7 +10,7 @@ import pytest
 @pytest.mark.parametrize(
     ("kwargs", "names"),
     [
-        ({"randomize": True}, ["randomize", "{'mu': 0.2, 'eta': 0.5}"]),
+        ({"randomize": True}, ["randomize", "{'mu': 0.2, 'eta': (0.3, 3.0)}"]),
         ({"randomize": ["mu"]}, ["randomize", "mapping"]),
         ({"material_params": "x"}, ["material_params", "mu_pa"]),
         ({"material_params": {"foo": 1.0}}, ["material_params", "foo", "mu_pa"]),

@@ -88,6 +88,9 @@ class PIDPolicy:
     :param kp: proportional gain in Pa per unit stretch.
     :param ki: integral gain in Pa per (unit stretch * s).
     :param kd: derivative gain in Pa * s per unit stretch.
+    :param lookahead: the feedforward's target this many control steps ahead, read from the
+        observation's preview (an environment with ``preview_steps >= lookahead``); 0: the
+        current target. The error term always uses the current target.
     """
 
     def __init__(
@@ -99,7 +102,11 @@ class PIDPolicy:
         pressure_range: tuple[float, float] = (-2000.0, 8000.0),
         control_period_s: float = 0.01,
         inverse: StaticInverse | None = None,
+        lookahead: int = 0,
     ) -> None:
+        if isinstance(lookahead, bool) or not isinstance(lookahead, int) or lookahead < 0:
+            raise ValueError(f"lookahead must be an integer >= 0, got {lookahead!r}")
+        self.lookahead = lookahead
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.lo, self.hi = pressure_range
         self.dt = control_period_s
@@ -129,7 +136,14 @@ class PIDPolicy:
         :meth:`__call__` is this law on one tube with :attr:`integral` as its state."""
         lam_t, dlam_t, target = obs[:, 0], obs[:, 2], obs[:, 4]
         e = target - lam_t
-        u_ff = np.interp(target, self.inverse.lam_t, self.inverse.pressure_pa)
+        if self.lookahead and obs.shape[1] < 9 + self.lookahead:
+            raise ValueError(
+                f"the PID's feedforward looks {self.lookahead} steps ahead, but the observation "
+                f"previews {obs.shape[1] - 9} (make the environment with preview_steps >= "
+                f"{self.lookahead})"
+            )
+        ahead = obs[:, 8 + self.lookahead] if self.lookahead else target
+        u_ff = np.interp(ahead, self.inverse.lam_t, self.inverse.pressure_pa)
         u = u_ff + self.kp * e + self.ki * integral - self.kd * dlam_t
         inside = (self.lo < u) & (u < self.hi)
         unwinding = ((u >= self.hi) & (e < 0)) | ((u <= self.lo) & (e > 0))

@@ -92,6 +92,9 @@ class NMPCPolicy:
     :param pressure_range: the pressures of actions ``-1`` and ``+1`` (Pa); the NMPC's bounds.
     :param control_period_s: the control period (s): one shooting interval.
     :param config: horizon, model resolution and solver settings.
+    :param preview_steps: read this many future targets from the observation (entries
+        ``9 ..``, an environment with ``preview_steps``): the node ``k`` steps ahead tracks the
+        target of that step (the last previewed one beyond). 0: the current target, held.
     """
 
     def __init__(
@@ -102,14 +105,30 @@ class NMPCPolicy:
         control_period_s: float = 0.01,
         config: NMPCConfig | None = None,
         extra_options: dict[str, Any] | None = None,
+        preview_steps: int = 0,
     ) -> None:
         self.config = config = config or NMPCConfig()
         rho = config.rate_weight
+        n = config.horizon_steps
+        if (
+            isinstance(preview_steps, bool)
+            or not isinstance(preview_steps, int)
+            or preview_steps < 0
+        ):
+            raise ValueError(f"preview_steps must be an integer >= 0, got {preview_steps!r}")
+        self.preview_steps = preview_steps
 
-        def cost(S: Any, V: Any, P: Any) -> Any:  # P = (target, previous input fraction)
+        def held(S: Any, V: Any, P: Any) -> Any:  # P = (target, previous input fraction)
             total, v_prev = 0, P[1]
-            for k in range(config.horizon_steps):
+            for k in range(n):
                 total += (S[0, k + 1] - P[0]) ** 2 + rho * (V[k] - v_prev) ** 2
+                v_prev = V[k]
+            return total
+
+        def previewed(S: Any, V: Any, P: Any) -> Any:  # P = (target at nodes 1..N, v_prev)
+            total, v_prev = 0, P[n]
+            for k in range(n):
+                total += (S[0, k + 1] - P[k]) ** 2 + rho * (V[k] - v_prev) ** 2
                 v_prev = V[k]
             return total
 
@@ -120,8 +139,8 @@ class NMPCPolicy:
             control_period_s,
             config.horizon_steps,
             config.substeps,
-            cost,
-            n_params=2,
+            previewed if preview_steps else held,
+            n_params=n + 1 if preview_steps else 2,
             max_iter=config.max_iter,
             tol=config.tol,
             extra_options=extra_options,
@@ -136,19 +155,74 @@ class NMPCPolicy:
         self._v_prev = math.nan
         self.last_plan: np.ndarray | None = None
 
-    def plan(self, state: np.ndarray, target: float) -> tuple[np.ndarray, bool]:
-        """Solve from ``state`` toward ``target``; returns the planned pressures (Pa) and
-        whether IPOPT converged."""
+    def plan(self, state: np.ndarray, target: float | np.ndarray) -> tuple[np.ndarray, bool]:
+        """Solve from ``state`` toward ``target`` (one stretch, held; or, with
+        ``preview_steps``, the targets of the next steps, the last held to the horizon);
+        returns the planned pressures (Pa) and whether IPOPT converged."""
         v_prev = self._v_prev if not math.isnan(self._v_prev) else 0.0
-        plan, ok = self.problem.solve(state, np.array([float(target), v_prev]), v_prev)
+        if self.preview_steps:
+            t = np.asarray(target, dtype=float).reshape(-1)
+            n = self.config.horizon_steps
+            targets = t[np.minimum(np.arange(n), t.size - 1)]
+            p = np.concatenate([targets, [v_prev]])
+        else:
+            p = np.array([float(target), v_prev])
+        plan, ok = self.problem.solve(state, p, v_prev)
         self.last_plan = plan
         return plan, ok
 
+    def state_of(self, obs: np.ndarray) -> np.ndarray:
+        """The state the plan starts from: the observation's (measured) one."""
+        return np.asarray(obs[:4], dtype=float)
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        plan, _ = self.plan(np.asarray(obs[:4], dtype=float), float(obs[4]))
+        k = self.preview_steps
+        target = np.asarray(obs[9 : 9 + k], dtype=float) if k else float(obs[4])
+        if k and target.size != k:
+            raise ValueError(
+                f"the NMPC reads {k} previewed targets, but the observation has "
+                f"{len(obs) - 9} (make the environment with preview_steps={k})"
+            )
+        plan, _ = self.plan(self.state_of(obs), target)
         u = float(plan[0])
         self._v_prev = (u - self.lo) / (self.hi - self.lo)
         return np.array([2.0 * self._v_prev - 1.0], dtype=np.float32)
+
+
+class PrivilegedNMPC(NMPCPolicy):
+    """The NMPC that knows what the policy may not: each episode's true plant (rebuilt when
+    the plant changes) and the true state, read from the environment (:meth:`bind`, which
+    :func:`agents.evaluation.evaluate.evaluate` calls after every reset as ``on_reset``). The
+    benchmark's privileged reference: the best a controller can do with the task's preview.
+
+    :param w_safe: the limit its constraint keeps (J/m^3): the shield's level, so that the
+        plan is one the shield lets through.
+    :param kwargs: :class:`NMPCPolicy`'s other arguments (``params`` is the plant's).
+    """
+
+    def __init__(self, w_safe: float, **kwargs: Any) -> None:
+        self._kwargs = {"w_safe": w_safe, **kwargs}
+        self._env: Any = None
+        self._params: TubeParams | None = None
+        self.builds = 0
+
+    def bind(self, env: Any) -> None:
+        """Read the plant of the episode just reset and follow its state."""
+        base = env.unwrapped
+        if base.params != self._params:
+            stats = getattr(self, "stats", None)
+            NMPCPolicy.__init__(self, base.params, **self._kwargs)
+            if stats is not None:  # the statistics run over every episode
+                self.problem.stats = self.stats = stats
+            self._params = base.params
+            self.builds += 1
+        self._env = base
+        self.reset()
+
+    def state_of(self, obs: np.ndarray) -> np.ndarray:
+        if self._env is None:
+            raise RuntimeError("PrivilegedNMPC.bind(env) must be called after every reset")
+        return np.asarray(self._env.state, dtype=float).copy()
 
 
 def evaluate_nmpc(

@@ -39,6 +39,7 @@ import numpy as np
 import soft_tube_gym  # noqa: F401  (registers the environment)
 from agents.controllers.baselines import StaticInverse
 from shields.wrapper import MaterialSafetyShield
+from soft_tube_gym.physics.params import TubeParams
 
 HELDOUT_SEED = 100_000
 TUNING_SEED = 200_000
@@ -137,11 +138,17 @@ def evaluate(
     shield_class: Callable[..., gym.Env] | None = None,
     settle_s: float = SETTLE_S,
     policy_wrapper: Callable[[gym.Env], gym.Env] | None = None,
+    on_reset: Callable[[gym.Env], None] | None = None,
+    reach: Callable[[TubeParams], float] | None = None,
 ) -> tuple[EvalMetrics, EpisodeTrace]:
     """Run ``policy`` on the held-out episodes; returns metrics and the first episode's trace
     (``shield_class``, ``policy_wrapper``: see :func:`make_eval_env`; ``settle_s``, s: where
-    the steady-state error starts counting after a target change). The metrics are of the
-    pressure the wrapped environment received (``info["pressure_command"]``)."""
+    the steady-state error starts counting after a target change; ``on_reset``: called with
+    the environment after every reset, for a privileged policy that reads the plant, e.g.
+    :meth:`agents.controllers.nmpc.PrivilegedNMPC.bind`; ``reach``: the largest reachable
+    ``lam_t`` of an episode's plant, for the reachable RMSE, by default the nominal tube's
+    inside ``W_safe`` for every episode). The metrics are of the pressure the wrapped
+    environment received (``info["pressure_command"]``)."""
     if not (isinstance(settle_s, int | float) and math.isfinite(settle_s) and settle_s >= 0):
         raise ValueError(f"settle_s must be a finite number of seconds >= 0, got {settle_s!r}")
     env = make_eval_env(shield, env_kwargs, shield_kwargs, shield_class, policy_wrapper)
@@ -155,8 +162,14 @@ def evaluate(
     trace = EpisodeTrace(max_safe_stretch=lam_safe)
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
+        if reach is not None:
+            lam_safe = reach(base.params)
+            if ep == 0:
+                trace.max_safe_stretch = lam_safe
         if reset_policy is not None:
             reset_policy()
+        if on_reset is not None:
+            on_reset(env)
         ep_unsafe, since_change, last_target, last_u, ep_tv = 0, 0, info["target"], None, 0.0
         while True:
             obs, r, term, trunc, info = env.step(policy(obs))

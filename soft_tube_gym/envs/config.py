@@ -16,8 +16,43 @@ from soft_tube_gym.physics.materials import MATERIALS, OGDEN_1972, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 from soft_tube_gym.physics.validation import real
 
-Reference = Literal["piecewise", "sine"]
+Reference = Literal["piecewise", "sine", "ramp", "chirp", "moving"]
+#: The target sequences :meth:`SoftTubeConfig.draw_targets` draws (see its docstring).
+REFERENCES = ("piecewise", "sine", "ramp", "chirp", "moving")
+#: The kinds a ``"moving"`` reference draws one of per episode.
+MOVING_KINDS = ("ramp", "sine", "chirp")
+#: A chirp's instantaneous frequency sweeps between a start drawn here (Hz) ...
+CHIRP_START_HZ = (0.2, 0.5)
+#: ... and an end drawn here (Hz): up to a period of 0.5 s, about three time constants of the
+#: calibrated tube (0.15 s), where a controller that sees only the current target lags.
+CHIRP_END_HZ = (1.0, 2.0)
 RANDOMIZABLE = ("mu", "eta")
+#: The longest measurement delay, control steps (the delay line is kept in every env).
+MAX_OBS_DELAY_STEPS = 50
+#: The most future targets an observation can preview.
+MAX_PREVIEW_STEPS = 100
+
+
+def _factor_range(key: str, value: Any) -> tuple[float, float, bool]:
+    """``randomize[key]`` as ``(low factor, high factor, log-uniform)``: a fraction ``f`` is
+    the factor range ``[1 - f, 1 + f]``, drawn uniformly; a pair ``(low, high)`` of positive
+    factors is drawn log-uniformly (each octave as likely: a damping x[0.3, 3] is as often
+    halved as doubled)."""
+    if isinstance(value, (tuple, list)):
+        lo, hi = _pair(f"randomize[{key!r}]", value)
+        if lo <= 0:
+            raise ValueError(
+                f"randomize[{key!r}] as a pair must be positive factors (low, high), e.g. "
+                f"(0.3, 3.0), got {value!r}"
+            )
+        return lo, hi, True
+    f = real(f"randomize[{key!r}]", value)
+    if not 0 <= f < 1:
+        raise ValueError(
+            f"randomize[{key!r}] must be a fraction in [0, 1) or a pair of factors "
+            f"(low, high), got {value!r}"
+        )
+    return 1.0 - f, 1.0 + f, False
 
 
 def _pair(name: str, value: Any) -> tuple[float, float]:
@@ -169,9 +204,13 @@ class SoftTubeConfig:
     pressure_range_pa: tuple[float, float] = (-2000.0, 8000.0)
     randomize: dict | None = None
     obs_noise_std: float = 0.0
+    obs_delay_steps: int = 0
+    preview_steps: int = 0
     action_rate_penalty: float = 0.0
     params: TubeParams = field(init=False)
     substeps: int = field(init=False)
+    #: ``randomize`` as ``{key: (low factor, high factor, log-uniform)}``
+    factor_ranges: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         geometry = self.geometry
@@ -234,24 +273,38 @@ class SoftTubeConfig:
         object.__setattr__(
             self, "pressure_range_pa", _pair("pressure_range_pa", self.pressure_range_pa)
         )
-        if self.reference not in ("piecewise", "sine"):
-            raise ValueError(f"reference must be 'piecewise' or 'sine', got {self.reference!r}")
+        if self.reference not in REFERENCES:
+            close = difflib.get_close_matches(str(self.reference), REFERENCES, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(
+                f"reference must be one of {list(REFERENCES)}, got {self.reference!r}{hint}"
+            )
         for name in ("obs_noise_std", "action_rate_penalty"):
             object.__setattr__(self, name, real(name, getattr(self, name), "non_negative"))
+        for name, top in (("obs_delay_steps", MAX_OBS_DELAY_STEPS),
+                          ("preview_steps", MAX_PREVIEW_STEPS)):  # fmt: skip
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or not 0 <= v <= top:
+                raise ValueError(
+                    f"{name} must be a whole number of control steps in [0, {top}], got {v!r}"
+                )
+            object.__setattr__(self, name, int(v))
         if self.randomize is not None and not isinstance(self.randomize, Mapping):
             raise ValueError(
-                "randomize must be a mapping of fractions, e.g. {'mu': 0.2, 'eta': 0.5} "
-                f"(keys {RANDOMIZABLE}), got {self.randomize!r}"
+                "randomize must be a mapping of fractions or factor pairs, e.g. {'mu': 0.2, "
+                f"'eta': (0.3, 3.0)}} (keys {RANDOMIZABLE}), got {self.randomize!r}"
             )
         rnd = dict(self.randomize or {})
-        for key, frac in rnd.items():
+        ranges = {}
+        for key, value in rnd.items():
             if key not in RANDOMIZABLE:
                 raise ValueError(f"randomize keys must be in {RANDOMIZABLE}, got {key!r}")
-            f = real(f"randomize[{key!r}]", frac)
-            if not 0 <= f < 1:
-                raise ValueError(f"randomize[{key!r}] must be a fraction in [0, 1), got {frac!r}")
-            rnd[key] = f
+            ranges[key] = _factor_range(key, value)
+            lo, hi, log = ranges[key]
+            # a fraction is kept exactly as given: its draws are 1 + U(-f, f), bit for bit
+            rnd[key] = (lo, hi) if log else real(f"randomize[{key!r}]", value)
         object.__setattr__(self, "randomize", rnd)
+        object.__setattr__(self, "factor_ranges", ranges)
         _check_integrator(self.plant_corners, self.physics_dt_s, self.w_safe_j_m3,
                           self.pressure_range_pa[1], self.control_period_s)  # fmt: skip
 
@@ -270,18 +323,56 @@ class SoftTubeConfig:
         (:func:`soft_tube_gym.envs.task.task_record`): target span, control period (s),
         action-rate penalty and ``W_safe`` (J/m^3)."""
         return task_record(
-            self.target_span, self.control_period_s, self.action_rate_penalty, self.w_safe_j_m3
-        )
+            self.target_span, self.control_period_s, self.action_rate_penalty,
+            self.w_safe_j_m3, self.measured, self.reference == "piecewise",
+        )  # fmt: skip
+
+    @property
+    def measured(self) -> bool:
+        """Whether the observation is a measurement (``obs_noise_std > 0`` or
+        ``obs_delay_steps > 0``) rather than the state itself."""
+        return self.obs_noise_std > 0 or self.obs_delay_steps > 0
+
+    @property
+    def observation_size(self) -> int:
+        """Entries of one observation: the task's 9 and ``preview_steps`` future targets."""
+        return 9 + self.preview_steps
 
     def draw_targets(self, rng: np.random.Generator) -> np.ndarray:
-        """The target ``lam_t*`` at each control step of one episode (length ``steps + 1``)."""
+        """The target ``lam_t*`` at each control step of one episode (length ``steps + 1``),
+        every one inside ``target_range``:
+
+        * ``"piecewise"``: constant segments of ``target_hold_s`` each, at uniform levels;
+        * ``"sine"``: a sine over the whole range, period uniform in 2-4 s, random phase;
+        * ``"ramp"``: straight lines between uniform levels at knots ``target_hold_s`` apart;
+        * ``"chirp"``: a sine over the whole range whose frequency sweeps linearly from
+          :data:`CHIRP_START_HZ` to :data:`CHIRP_END_HZ` (each end uniform in its range) over
+          the episode, random phase;
+        * ``"moving"``: one of ``"ramp"``, ``"sine"``, ``"chirp"`` per episode, uniformly.
+        """
         n = self.max_episode_steps + 1
+        kind = self.reference
+        if kind == "moving":
+            kind = MOVING_KINDS[int(rng.integers(len(MOVING_KINDS)))]
         lo, hi = self.target_range
-        if self.reference == "sine":
-            t = np.arange(n) * self.control_period_s
+        t = np.arange(n) * self.control_period_s
+        if kind == "sine":
             period = rng.uniform(2.0, 4.0)
             phase = rng.uniform(0.0, 2 * np.pi)
             return lo + (hi - lo) * 0.5 * (1.0 + np.sin(2 * np.pi * t / period + phase))
+        if kind == "chirp":
+            f0, f1 = rng.uniform(*CHIRP_START_HZ), rng.uniform(*CHIRP_END_HZ)
+            phase = rng.uniform(0.0, 2 * np.pi)
+            rate = (f1 - f0) / max(t[-1], self.control_period_s)  # Hz/s
+            angle = 2 * np.pi * (f0 * t + 0.5 * rate * t**2) + phase
+            return lo + (hi - lo) * 0.5 * (1.0 + np.sin(angle))
+        if kind == "ramp":
+            knots, levels = [0], [rng.uniform(lo, hi)]
+            while knots[-1] < n - 1:
+                step = max(1, round(rng.uniform(*self.target_hold_s) / self.control_period_s))
+                knots.append(knots[-1] + step)
+                levels.append(rng.uniform(lo, hi))
+            return np.interp(np.arange(n), knots, levels)
         out = np.empty(n)
         k = 0
         while k < n:
@@ -290,35 +381,73 @@ class SoftTubeConfig:
             k += length
         return out
 
+    def preview(self, targets: np.ndarray, k: int | np.ndarray) -> np.ndarray:
+        """The observation's preview at control step ``k``: the targets of steps
+        ``k + 1 .. k + preview_steps`` (the last target held past the episode), clipped to
+        the observation bounds ``[0, 5]``, float32. ``targets``: one episode's, ``(steps + 1,)``,
+        or one row per tube with ``k`` per tube; returns ``(preview_steps,)`` or
+        ``(n, preview_steps)``."""
+        last = targets.shape[-1] - 1
+        ahead = np.arange(1, self.preview_steps + 1)
+        if targets.ndim == 1:
+            out = targets[np.minimum(k + ahead, last)]
+        else:
+            idx = np.minimum(np.asarray(k)[:, None] + ahead[None, :], last)
+            out = np.take_along_axis(targets, idx, axis=1)
+        return np.clip(out, 0.0, 5.0).astype(np.float32)
+
     @property
     def plant_corners(self) -> tuple[TubeParams, ...]:
         """The plants at the corners of the randomised range (see :meth:`draw_params`)."""
         p = self.params
-        mu_f = (self.randomize or {}).get("mu", 0.0)
-        eta_f = (self.randomize or {}).get("eta", 0.0)
         mu = p.material.shear_modulus_pa
+        mu_lo, mu_hi, _ = self.factor_ranges.get("mu", (1.0, 1.0, False))
+        eta_lo, eta_hi, _ = self.factor_ranges.get("eta", (1.0, 1.0, False))
         out = []
-        for fm in sorted({-mu_f, mu_f}):
-            for fe in sorted({-eta_f, eta_f}):
+        for fm in sorted({mu_lo, mu_hi}):
+            for fe in sorted({eta_lo, eta_hi}):
                 out.append(
                     p.replace(
-                        material=p.material.with_shear_modulus(mu * (1.0 + fm)),
-                        damping_pa_s=p.damping_pa_s * (1.0 + fe),
+                        material=p.material.with_shear_modulus(mu * fm),
+                        damping_pa_s=p.damping_pa_s * fe,
                     )
-                    if (fm or fe)
+                    if (fm != 1.0 or fe != 1.0)
                     else p
                 )
         return tuple(out)
 
+    @property
+    def factor_spread(self) -> tuple[float, float]:
+        """``(the largest modulus factor - 1, 1 - the smallest damping factor)`` of the
+        randomised range: what a fixed-model shield must cover (0 for a key not
+        randomised)."""
+        spread = []
+        for key, end in (("mu", 1), ("eta", 0)):
+            lo, hi, log = self.factor_ranges.get(key, (1.0, 1.0, False))
+            if not log:  # the fraction itself, exactly as given
+                spread.append(float(self.randomize.get(key, 0.0)))
+            else:
+                spread.append(max(hi - 1.0, 0.0) if end else max(1.0 - lo, 0.0))
+        return spread[0], spread[1]
+
     def draw_params(self, rng: np.random.Generator) -> TubeParams:
-        """The plant's parameters for one episode (the nominal ones unless randomised)."""
+        """The plant's parameters for one episode (the nominal ones unless randomised): the
+        modulus factor, then the damping factor, each from its :attr:`factor_ranges` entry
+        (uniform for a fraction, log-uniform for a pair; an entry not given is 1, though its
+        draw is still made, so that adding a key never changes the other's draws)."""
         p = self.params
         if not self.randomize:
             return p
-        mu_f = self.randomize.get("mu", 0.0)
-        eta_f = self.randomize.get("eta", 0.0)
-        mu = p.material.shear_modulus_pa * (1.0 + rng.uniform(-mu_f, mu_f))
-        eta = p.damping_pa_s * (1.0 + rng.uniform(-eta_f, eta_f))
+        factors = []
+        for key in RANDOMIZABLE:
+            lo, hi, log = self.factor_ranges.get(key, (1.0, 1.0, False))
+            if log:
+                factors.append(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+            else:  # the draw of a fraction f, as 1 + U(-f, f)
+                f = float(self.randomize.get(key, 0.0))
+                factors.append(1.0 + rng.uniform(-f, f))
+        mu = p.material.shear_modulus_pa * factors[0]
+        eta = p.damping_pa_s * factors[1]
         return p.replace(material=p.material.with_shear_modulus(mu), damping_pa_s=eta)
 
 
@@ -416,16 +545,18 @@ class ShieldingProtocolMixin:
     @property
     def modulus_spread(self) -> float:
         """The fraction by which an episode's shear modulus may exceed the nominal one
-        (``randomize["mu"]``, 0 without randomisation): a shield with a fixed model sizes its
-        robust margin from it."""
-        return float(self.config.randomize.get("mu", 0.0))
+        (``randomize["mu"] = f`` gives ``f``; a pair ``(low, high)`` gives ``high - 1``; 0
+        without randomisation): a shield with a fixed model sizes its robust margin from
+        it."""
+        return self.config.factor_spread[0]
 
     @property
     def damping_spread(self) -> float:
-        """The fraction by which an episode's damping may differ from the nominal one
-        (``randomize["eta"]``, 0 without randomisation): a shield with a fixed model takes the
-        lowest damping of that range."""
-        return float(self.config.randomize.get("eta", 0.0))
+        """The fraction by which an episode's damping may fall below the nominal one
+        (``randomize["eta"] = g`` gives ``g``; a pair ``(low, high)`` gives ``1 - low``; 0
+        without randomisation): a shield with a fixed model takes the lowest damping of that
+        range."""
+        return self.config.factor_spread[1]
 
     @property
     def plant_corners(self) -> tuple[TubeParams, ...]:

@@ -19,13 +19,12 @@ from soft_tube_gym.envs.config import (
     reset_state,
     reset_targets,
 )
+from soft_tube_gym.envs.measure import DelayLine
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics.materials import StrainEnergy
 from soft_tube_gym.physics.params import TubeGeometry, TubeParams
 
 S0 = np.array([1.0, 1.0, 0.0, 0.0])
-#: the observation noise when there is none (``obs_noise_std = 0``)
-_NO_NOISE = np.zeros(4)
 
 
 class SubstepResult(NamedTuple):
@@ -111,7 +110,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     ## Observation Space
 
-    ``Box(9,)`` float32, clipped to its finite bounds:
+    ``Box(9 + preview_steps,)`` float32, clipped to its finite bounds:
 
     | idx | observation            | min  | max | unit |
     |-----|------------------------|------|-----|------|
@@ -124,10 +123,18 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     | 6   | ``W / W_safe``         | 0    | 20  | -    |
     | 7   | previous action        | -1   | 1   | -    |
     | 8   | error integral         | -1   | 1   | s    |
+    | 9.. | next targets (preview) | 0    | 5   | -    |
 
-    The error integral is ``int (lam_t* - lam_t) dt`` since the target last changed.
+    The error integral is ``int (lam_t* - lam_t) dt`` since the target last changed
+    (piecewise targets) or since the reset (moving references). Entries ``9 ..
+    8 + preview_steps`` are the targets of the next ``preview_steps`` control steps (none by
+    default).
 
-    Gaussian noise of standard deviation ``obs_noise_std`` is added to entries 0-3 if set.
+    **Measured observations.** With ``obs_noise_std > 0`` or ``obs_delay_steps > 0`` entries
+    0-3 are a measurement: the state ``obs_delay_steps`` control steps back plus Gaussian noise
+    of standard deviation ``obs_noise_std`` on each; entries 5, 6 and 8 are computed from it,
+    ``W`` with the nominal material (the policy knows neither the true state nor, under
+    ``randomize``, the plant). Otherwise every entry is the state's, exactly.
 
     ## Rewards
 
@@ -211,12 +218,17 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
       earlier: change the horizon with ``episode_s``.)
     * ``target_range`` (``(1.0, 2.0)``): the range of the target stretch ``lam_t*``.
     * ``target_hold_s`` (``(0.5, 1.5)``): how long each piecewise-constant target holds, s.
-    * ``reference`` (``"piecewise"``): ``"piecewise"`` or ``"sine"`` targets.
+    * ``reference`` (``"piecewise"``): the targets, ``"piecewise"`` (constant segments),
+      ``"sine"``, ``"ramp"``, ``"chirp"`` or ``"moving"`` (one of the last three per episode);
+      see :meth:`~soft_tube_gym.envs.config.SoftTubeConfig.draw_targets`.
     * ``pressure_range_pa`` (``(-2000.0, 8000.0)``): the pressures actions ``-1`` and ``+1``
       map to, Pa.
-    * ``randomize`` (``None``: off): per-episode spread of the plant, as fractions, e.g.
-      ``{"mu": 0.2, "eta": 0.5}`` (shear modulus within +-20 %, damping within +-50 %).
+    * ``randomize`` (``None``: off): per-episode spread of the plant, a fraction or a pair of
+      factors per key, e.g. ``{"mu": 0.2, "eta": (0.3, 3.0)}``: shear modulus uniform within
+      +-20 %, damping log-uniform between 0.3 and 3 times the nominal.
     * ``obs_noise_std`` (``0.0``): Gaussian noise on the observed state (observation units).
+    * ``obs_delay_steps`` (``0``): the observed state is this many control steps old.
+    * ``preview_steps`` (``0``): the observation ends with the next this-many targets.
     * ``action_rate_penalty`` (``0.0``): reward penalty per unit of ``|a - a_prev| / 2``.
 
     For example ``gym.make("soft_tube_gym/SoftTube-v0", material="gent",
@@ -246,6 +258,11 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
       initial state and the targets can be given to ``reset``).
       Rendering redrawn to scale with the shield shown, ``render_fps`` the control rate,
       ``human`` returning ``None`` (the dynamics, spaces and rewards are unchanged).
+      Measured observations (``obs_delay_steps``; with ``obs_noise_std`` the error, ``W /
+      W_safe`` and the error integral now come from the noisy stretches, where they had
+      leaked the true state), previews, the references ``ramp``, ``chirp`` and ``moving``,
+      factor pairs in ``randomize``; the error integral of a ``sine`` reference runs from the
+      reset (it had restarted at every step, so it was always 0). Defaults unchanged.
     """
 
     #: ``render_fps`` is the control rate, so that a recorded video plays in real time (each
@@ -272,6 +289,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         pressure_range_pa: tuple[float, float] = (-2000.0, 8000.0),
         randomize: Mapping[str, float] | None = None,
         obs_noise_std: float = 0.0,
+        obs_delay_steps: int = 0,
+        preview_steps: int = 0,
         action_rate_penalty: float = 0.0,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -296,6 +315,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             pressure_range_pa=pressure_range_pa,
             randomize=randomize,
             obs_noise_std=obs_noise_std,
+            obs_delay_steps=obs_delay_steps,
+            preview_steps=preview_steps,
             action_rate_penalty=action_rate_penalty,
         )
         self.render_mode = render_mode
@@ -303,7 +324,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             **type(self).metadata,
             "render_fps": max(1, round(1.0 / self.config.control_period_s)),
         }
-        self.observation_space = task.observation_space()
+        self.observation_space = task.observation_space(self.config.preview_steps)
         self.action_space = task.action_space()
         self._renderer: Any = None
         #: what the next frame shows besides the state: nominal and applied pressure (Pa),
@@ -311,6 +332,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._shown = (0.0, 0.0, float(self.config.w_safe_j_m3), False, False)
         self.params: TubeParams = self.config.params
         self._packed = self.params.packed()
+        #: the nominal tube's packed parameters: a measured observation's model of W
+        self._packed_nominal = self._packed.copy()
+        #: the measured states, ``obs_delay_steps`` control steps back
+        self._delay = DelayLine(1, self.config.obs_delay_steps)
         #: the task's kernels for this material (compiled for its kind only, on first use)
         self._task = task.chain(self._packed)
         #: the default integrator, bound to this environment's kernels
@@ -360,19 +385,21 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             targets = reset_targets(options["targets"], self._max_steps)
         self._targets = targets.tolist()
         self.state = reset_state(options["state"]) if options and "state" in options else S0.copy()
-        lt, lz, dlt, dlz = self.state.tolist()
+        lt, lz = float(self.state[0]), float(self.state[1])
         self._lam_t = lt
         self._k = 0
         self._last_action = 0.0
         self._err_int = 0.0
         self._trail = [(lt, lz)]
-        w = float(self._task.strain_energy(self._packed, lt, lz))
-        obs = np.empty(task.OBS_SIZE, dtype=np.float32)
-        n = self._noise()
-        self._task.observe(
-            lt + n[0], lz + n[1], dlt + n[2], dlz + n[3], self.target, w, self.w_safe,
-            0.0, 0.0, obs,
+        self._delay.fill(slice(None), self.state)
+        obs = np.empty(self.config.observation_size, dtype=np.float32)
+        w = float(
+            self._task.observe_reset(
+                self._packed, self._packed_nominal, self._task_constants, self.state,
+                self._measurement(self.state), self.target, obs,
+            )
         )  # fmt: skip
+        self._add_preview(obs)
         info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
         info["unsafe_physics_steps"] = 0
         self._refused_reset = False
@@ -400,12 +427,16 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         last = len(self._targets) - 1
         target = self._targets[min(self._k, last)]
         previous = self._targets[min(self._k - 1, last)]
-        obs = np.empty(task.OBS_SIZE, dtype=np.float32)
+        obs = np.empty(self.config.observation_size, dtype=np.float32)
         self._lam_t = float(s[0])
+        if self.config.measured:
+            self._delay.push(s[None, :])
         r, code, self._err_int, w_end = self._task.task_step(
-            self._packed, self._task_constants, s, res.ok, self._noise(), target, previous,
-            self._err_int, a, self._last_action, self._max_steps - self._k, obs,
+            self._packed, self._packed_nominal, self._task_constants, s, res.ok,
+            self._measurement(s), target, previous, self._err_int, a, self._last_action,
+            self._max_steps - self._k, obs,
         )  # fmt: skip
+        self._add_preview(obs)
         self._last_action = a
         info = self._info(
             w_end,
@@ -464,13 +495,22 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             raise ValueError(f"action must be finite, got {x!r}")
         return min(max(x, -1.0), 1.0)
 
-    def _noise(self) -> np.ndarray:
-        """Observation noise on the four state entries, ``(4,)`` (zeros unless
-        ``obs_noise_std``)."""
+    def _measurement(self, s: np.ndarray) -> np.ndarray:
+        """What the policy observes of the state ``s`` (just pushed on the delay line):
+        ``s`` itself, or the state ``obs_delay_steps`` control steps back plus Gaussian noise
+        of ``obs_noise_std`` on each entry."""
+        if not self.config.measured:
+            return s
+        m = self._delay.delayed()[0].copy()
         std = self.config.obs_noise_std
         if std > 0:
-            return self.np_random.normal(0.0, std, size=4)
-        return _NO_NOISE
+            m += self.np_random.normal(0.0, std, size=4)
+        return m
+
+    def _add_preview(self, obs: np.ndarray) -> None:
+        """Fill the preview entries of ``obs`` (after the task's 9): the next targets."""
+        if self.config.preview_steps:
+            obs[task.OBS_SIZE :] = self.config.preview(np.asarray(self._targets), self._k)
 
     def _info(
         self,

@@ -55,8 +55,20 @@ _jit_inline = nb.njit(cache=True, nogil=True, error_model="numpy", inline="alway
 KERNEL_DEPENDS = (_physics_kernels,)
 
 
-def observation_space() -> spaces.Box:
-    return spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+#: Bounds of a previewed target (the stretch bounds of :data:`OBS_NAMES`' ``target``).
+PREVIEW_BOUNDS = (0.0, 5.0)
+
+
+def observation_space(preview_steps: int = 0) -> spaces.Box:
+    """The observation's space: :data:`OBS_NAMES`, then ``preview_steps`` future targets."""
+    lo = np.concatenate([OBS_LOW, np.full(preview_steps, PREVIEW_BOUNDS[0], np.float32)])
+    hi = np.concatenate([OBS_HIGH, np.full(preview_steps, PREVIEW_BOUNDS[1], np.float32)])
+    return spaces.Box(lo, hi, dtype=np.float32)
+
+
+def observation_names(preview_steps: int = 0) -> tuple[str, ...]:
+    """The name of every observation entry, the preview's as ``target_ahead_<k>``."""
+    return OBS_NAMES + tuple(f"target_ahead_{k}" for k in range(1, preview_steps + 1))
 
 
 def action_space() -> spaces.Box:
@@ -103,16 +115,24 @@ def observe(
 
 
 #: The task's constants, one record per environment (:func:`task_record`): the target span
-#: (stretch), the control period (s), the action-rate penalty (per unit of action change) and
-#: ``W_safe`` (J/m^3). A record built once, so that :func:`task_step` reads them by name.
+#: (stretch), the control period (s), the action-rate penalty (per unit of action change),
+#: ``W_safe`` (J/m^3), whether the observation is a measurement (1.0) or the state (0.0), and
+#: whether the error integral restarts when the target changes (1.0, piecewise-constant
+#: targets) or runs over the episode (0.0, moving references, whose target changes at every
+#: step). A record built once, so that :func:`task_step` reads them by name.
 TASK_DTYPE = np.dtype(
     [("span", np.float64), ("period_s", np.float64), ("action_rate_penalty", np.float64),
-     ("w_safe", np.float64)]
+     ("w_safe", np.float64), ("measured", np.float64), ("integral_restarts", np.float64)]
 )  # fmt: skip
 
 
 def task_record(
-    span: float, period_s: float, action_rate_penalty: float, w_safe: float
+    span: float,
+    period_s: float,
+    action_rate_penalty: float,
+    w_safe: float,
+    measured: bool = False,
+    integral_restarts: bool = True,
 ) -> np.ndarray:
     """The :data:`TASK_DTYPE` record (an array of one) of an environment's task constants.
 
@@ -120,19 +140,58 @@ def task_record(
     :param period_s: the control period in s.
     :param action_rate_penalty: the reward's cost per unit of ``|a - a_prev|``.
     :param w_safe: the critical strain energy in J/m^3 (the observation's ``W / W_safe``).
+    :param measured: the observation is a measurement (noisy or delayed stretches): its
+        error, ``W / W_safe`` and error integral are computed from the measured stretches, the
+        energy with the nominal material (the plant's own is unknown to the policy). Without
+        it they are the state's, exactly.
+    :param integral_restarts: the error integral restarts at 0 when the target changes
+        (piecewise-constant targets); otherwise it runs from the reset (a moving reference).
     """
     out = np.zeros(1, dtype=TASK_DTYPE)
-    out[0] = (span, period_s, action_rate_penalty, w_safe)
+    out[0] = (span, period_s, action_rate_penalty, w_safe, float(measured),
+              float(integral_restarts))  # fmt: skip
     return out
+
+
+@_jit
+def observed_energy(
+    p: np.ndarray, p_obs: np.ndarray, task: np.ndarray, s: np.ndarray, m: np.ndarray, w: float
+) -> tuple[float, float]:
+    """The ``lam_t`` and ``W`` (J/m^3) an observation is computed from: the state's own
+    (``w`` = the plant's ``W`` at ``s``) or, for a measured observation, the measured ``m``'s
+    with the nominal model ``p_obs``."""
+    if task[0].measured == 0.0:
+        return s[0] if math.isfinite(s[0]) else 0.0, w
+    w_obs = strain_energy(p_obs, m[0], m[1]) if m[0] > 0.0 and m[1] > 0.0 else math.inf
+    return m[0] if math.isfinite(m[0]) else 0.0, w_obs if not math.isnan(w_obs) else math.inf
+
+
+@_jit
+def observe_reset(
+    p: np.ndarray,
+    p_obs: np.ndarray,
+    task: np.ndarray,
+    s: np.ndarray,
+    m: np.ndarray,
+    target: float,
+    out: np.ndarray,
+) -> float:
+    """Write the observation after a reset into ``out`` (see :func:`task_step` for ``p``,
+    ``p_obs``, ``task``, ``s`` and ``m``); returns the plant's ``W`` at ``s`` (J/m^3)."""
+    w = strain_energy(p, s[0], s[1])
+    _, w_obs = observed_energy(p, p_obs, task, s, m, w)
+    observe(m[0], m[1], m[2], m[3], target, w_obs, task[0].w_safe, 0.0, 0.0, out)
+    return w
 
 
 @_jit
 def task_step(
     p: np.ndarray,
+    p_obs: np.ndarray,
     task: np.ndarray,
     s: np.ndarray,
     ok: bool,
-    noise: np.ndarray,
+    m: np.ndarray,
     target: float,
     previous_target: float,
     error_integral: float,
@@ -144,10 +203,13 @@ def task_step(
     """Reward, termination, error integral and observation after one control step.
 
     :param p: the packed tube parameters (for ``W``).
+    :param p_obs: the packed parameters a measured observation computes its ``W`` with (the
+        nominal tube's; unread unless ``task.measured``).
     :param task: the environment's :data:`TASK_DTYPE` record (an array of one).
     :param s: the state after the control step, ``(4,)``; ``ok``: whether every physics step
         of it was physically valid.
-    :param noise: observation noise added to the observed state only, ``(4,)``.
+    :param m: the observed state, ``(4,)``: ``s`` itself, or (``task.measured``) the
+        measurement (delayed and noisy stretches and rates).
     :param target: this step's target ``lam_t*``; ``previous_target``: the last step's.
     :param error_integral: ``int (lam_t* - lam_t) dt`` so far (stretch * s).
     :param action: this step's action in ``[-1, 1]``; ``previous_action``: the last one.
@@ -162,8 +224,8 @@ def task_step(
     * reward: ``-min(|lam_t - lam_t*|, 5) / span - c |a - a_prev| / 2``, and on termination
       ``-steps_left`` (the worst in-range reward for each step the episode would still have
       had, so that ending early never pays);
-    * error integral: ``int (lam_t* - lam_t) dt`` since the target last changed, clipped to
-      ``+-ERROR_INTEGRAL_LIMIT``.
+    * error integral: ``int (lam_t* - lam_t) dt`` since the target last changed (since the
+      reset if ``task.integral_restarts`` is 0), clipped to ``+-ERROR_INTEGRAL_LIMIT``.
 
     Returns ``(reward, code, error_integral, W at the end in J/m^3)``.
     """
@@ -179,8 +241,8 @@ def task_step(
     w = strain_energy(p, s0, s1) if code != 1 else math.inf
     if math.isnan(w):
         w = math.inf
-    lam = s0 if math.isfinite(s0) else 0.0
-    if target == previous_target:
+    lam, w_obs = observed_energy(p, p_obs, task, s, m, w)
+    if target == previous_target or c.integral_restarts == 0.0:
         acc = error_integral + (target - lam) * c.period_s
     else:
         acc = 0.0
@@ -191,18 +253,18 @@ def task_step(
     r = -min(err, 5.0) / c.span - c.action_rate_penalty * 0.5 * abs(action - previous_action)
     if code != 0:
         r -= max(steps_left, 0)
-    observe(s0 + noise[0], s1 + noise[1], s2 + noise[2], s3 + noise[3], target, w, c.w_safe,
-            action, acc, out)  # fmt: skip
+    observe(m[0], m[1], m[2], m[3], target, w_obs, c.w_safe, action, acc, out)
     return r, code, acc, w
 
 
 @_jit
 def task_step_batch(
     P: np.ndarray,
+    p_obs: np.ndarray,
     task: np.ndarray,
     S: np.ndarray,
     ok: np.ndarray,
-    noise: np.ndarray,
+    M: np.ndarray,
     target: np.ndarray,
     previous_target: np.ndarray,
     error_integral: np.ndarray,
@@ -214,16 +276,17 @@ def task_step_batch(
     code: np.ndarray,
     w_end: np.ndarray,
 ) -> None:
-    """:func:`task_step` for every tube (row ``i`` of each array; ``P`` of one row is shared):
-    fills ``obs``, ``reward``, ``code`` and ``w_end``, and updates ``error_integral`` in
-    place."""
+    """:func:`task_step` for every tube (row ``i`` of each array; ``P`` of one row is shared;
+    ``p_obs`` is one tube's packed parameters, shared): fills ``obs``, ``reward``, ``code``
+    and ``w_end``, and updates ``error_integral`` in place. ``obs`` may have more columns than
+    :data:`OBS_SIZE`: only the first ones are written."""
     shared = P.shape[0] == 1
     p = P[0]
     for i in range(S.shape[0]):
         if not shared:
             p = P[i]
         reward[i], code[i], error_integral[i], w_end[i] = task_step(
-            p, task, S[i], ok[i], noise[i], target[i], previous_target[i], error_integral[i],
+            p, p_obs, task, S[i], ok[i], M[i], target[i], previous_target[i], error_integral[i],
             action[i], previous_action[i], steps_left[i], obs[i],
         )  # fmt: skip
 

@@ -21,8 +21,10 @@ from soft_tube_gym.envs.config import (
     reset_state,
     reset_targets,
 )
+from soft_tube_gym.envs.measure import DelayLine
 from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
+from soft_tube_gym.physics.params import TubeParams
 
 
 class BatchResult(NamedTuple):
@@ -146,13 +148,19 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self.max_episode_steps = self.config.max_episode_steps
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.single_observation_space = task.observation_space()
+        self.single_observation_space = task.observation_space(self.config.preview_steps)
         self.single_action_space = task.action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         n = self.num_envs
         self.states = np.tile(S0, (n, 1))
         self._P = np.tile(self.config.params.packed(), (n, 1))
+        #: each tube's plant this episode (the nominal one unless ``randomize``)
+        self.plants: list[TubeParams] = [self.config.params] * n
+        #: the nominal tube's packed parameters: a measured observation's model of W
+        self._P_nominal = self.config.params.packed()
+        #: the measured states, ``obs_delay_steps`` control steps back
+        self._delay = DelayLine(n, self.config.obs_delay_steps)
         #: the task's kernels for this material (compiled for its kind only, on first use)
         self._task = task.chain(self._P)
         #: the task's constants as the kernels read them
@@ -163,7 +171,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._err_int = np.zeros(n)
         self._rows = np.arange(n)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
-        self._obs = np.zeros((n, task.OBS_SIZE), dtype=np.float32)
+        self._obs = np.zeros((n, self.config.observation_size), dtype=np.float32)
         self._rngs = [np.random.default_rng() for _ in range(n)]
         #: the default integrator, bound to this environment's kernels
         self._hold = HoldBatchIntegrator(self._task)
@@ -181,7 +189,8 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     def _reset_one(self, i: int) -> None:
         rng = self._rngs[i]
         self._targets[i] = self.config.draw_targets(rng)  # horizon + 1 entries, as the row
-        self._P[i] = self.config.draw_params(rng).packed()
+        self.plants[i] = self.config.draw_params(rng)
+        self._P[i] = self.plants[i].packed()
         self.states[i] = S0
         self._k[i] = 0
         self._last_action[i] = 0.0
@@ -274,15 +283,20 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         last = self._targets.shape[1] - 1
         targets = self._targets[self._rows, np.minimum(self._k, last)]
         previous = self._targets[self._rows, np.minimum(self._k - 1, last)]
-        obs = np.empty((n, task.OBS_SIZE), dtype=np.float32)
+        obs = np.empty((n, cfg.observation_size), dtype=np.float32)
         rewards = np.empty(n)
         code = np.empty(n, dtype=np.int64)
         w_end = np.empty(n)
+        if cfg.measured:
+            self._delay.push(self.states)
         self._task.task_step_batch(
-            self._P, self._task_constants, self.states, np.asarray(ok, dtype=np.bool_),
-            self._noise(~resetting), targets, previous, self._err_int, a, self._last_action,
-            cfg.max_episode_steps - self._k, obs, rewards, code, w_end,
+            self._P, self._P_nominal, self._task_constants, self.states,
+            np.asarray(ok, dtype=np.bool_), self._measurements(~resetting), targets, previous,
+            self._err_int, a, self._last_action, cfg.max_episode_steps - self._k, obs,
+            rewards, code, w_end,
         )  # fmt: skip
+        if cfg.preview_steps:
+            obs[:, task.OBS_SIZE :] = cfg.preview(self._targets, self._k)
         self._last_action = a
         terminated = code != 0
         truncated = (self._k >= self.max_episode_steps) & ~terminated
@@ -354,9 +368,12 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     )
 
     def get_state(self) -> dict[str, Any]:
-        """Everything that determines the next steps: tubes, targets, counters, generators."""
+        """Everything that determines the next steps: tubes, targets, counters, generators,
+        the measurement's delay line."""
         state = {name: np.copy(getattr(self, name)) for name in self._STATE_FIELDS}
         state["rngs"] = [rng.bit_generator.state for rng in self._rngs]
+        state["delay"] = self._delay.get_state()
+        state["plants"] = list(self.plants)
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -369,38 +386,44 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             setattr(self, name, np.copy(state[name]))
         for rng, rs in zip(self._rngs, state["rngs"], strict=True):
             rng.bit_generator.state = rs
+        if "delay" in state:  # absent in a state saved before the delay line existed
+            self._delay.set_state(state["delay"])
+        if "plants" in state:
+            self.plants = list(state["plants"])
 
     # --- helpers --------------------------------------------------------------------------------
     def _current_targets(self) -> np.ndarray:
         return self._targets[self._rows, np.minimum(self._k, self._targets.shape[1] - 1)]
 
-    def _noise(self, which: np.ndarray) -> np.ndarray:
-        """Observation noise ``(N, 4)``, drawn from each tube's generator where ``which``."""
-        noise = np.zeros((self.num_envs, 4))
+    def _measurements(self, which: np.ndarray) -> np.ndarray:
+        """What the policy observes of every tube's state (just pushed on the delay line),
+        ``(N, 4)``: the states themselves, or the states ``obs_delay_steps`` control steps
+        back plus noise, drawn from each tube's generator where ``which`` (as the single
+        environment's)."""
+        if not self.config.measured:
+            return self.states
+        m = self._delay.delayed().copy()
         std = self.config.obs_noise_std
         if std > 0:
             for i in np.flatnonzero(which):
-                noise[i] = self._rngs[i].normal(0.0, std, size=4)
-        return noise
+                m[i] += self._rngs[i].normal(0.0, std, size=4)
+        return m
 
     def _reset_obs(self, i: int, out: np.ndarray) -> None:
         """The observation of tube ``i`` after its reset (as the single env's reset)."""
-        nz = np.zeros(4)
-        if self.config.obs_noise_std > 0:
-            nz = self._rngs[i].normal(0.0, self.config.obs_noise_std, size=4)
-        lt, lz, dlt, dlz = self.states[i].tolist()
-        self._task.observe(
-            lt + nz[0],
-            lz + nz[1],
-            dlt + nz[2],
-            dlz + nz[3],
-            float(self._targets[i, 0]),
-            self._task.strain_energy(self._P[i], lt, lz),
-            self.config.w_safe_j_m3,
-            0.0,
-            0.0,
-            out,
-        )
+        s = self.states[i]
+        self._delay.fill(i, s)
+        m = s
+        if self.config.measured:
+            m = s.copy()
+            if self.config.obs_noise_std > 0:
+                m += self._rngs[i].normal(0.0, self.config.obs_noise_std, size=4)
+        self._task.observe_reset(
+            self._P[i], self._P_nominal, self._task_constants, s, m,
+            float(self._targets[i, 0]), out,
+        )  # fmt: skip
+        if self.config.preview_steps:
+            out[task.OBS_SIZE :] = self.config.preview(self._targets[i], 0)
 
     def _step_values(self, w_end, w_max, ok, u_last, u_mean, u_cmd, n_unsafe, targets):
         """The per-tube info of a step, the single environment's keys and types."""

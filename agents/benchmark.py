@@ -1,0 +1,359 @@
+"""The graded benchmark: per task, how much a controller can still win (the headroom).
+
+``python -m agents.benchmark [--tasks NAME ...] [--episodes 10] [--tuning-episodes 16]
+[--json docs/results/benchmark.json]``
+
+For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
+shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
+task draws them, plants):
+
+1. **PID, retuned on the task.** :data:`~agents.controllers.baselines.PID_GRID` is searched
+   on the task's own tuning episodes (seeds ``TUNING_SEED + i``, disjoint from the held-out
+   ones, the task's plants included), scored by the RMSE against the reachable target; with a
+   preview, the feedforward's lookahead is then searched with the best gains.
+2. **NMPC, nominal.** The tracking NMPC (:mod:`agents.controllers.nmpc`) with the nominal
+   model, from the observed (measured) state, with the task's preview.
+3. **NMPC, privileged: the reference.** The same NMPC with each episode's true plant and
+   true state and the task's preview (:class:`~agents.controllers.nmpc.PrivilegedNMPC`).
+
+Both NMPCs plan under the shield's own limit (its level of ``W`` in the nominal material's
+terms), so that their plans are ones the shield lets through. The **headroom** is the best
+non-privileged controller's RMSE against the reachable target minus the privileged
+reference's, as a fraction of the former: what an agent that infers the plant and anticipates
+could still win. The table gives both tracking RMSEs, the return, the episode cost, the
+intervention rate and the wall time of every controller.
+
+The reachable target of an episode is ``min(target, lam_reach)``, ``lam_reach`` the
+largest stretch that episode's plant holds inside the task's shield (its robust margins
+included) with at most the top of the pressure range: the part of the error no controller
+under that shield can remove is left out of the RMSE against it.
+
+The NMPC takes tens of milliseconds per control step: 10 held-out episodes of 3 tasks take
+about half an hour on 2 cores. Requires the extra ``mpc`` (CasADi).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+from agents.controllers.baselines import PID_GRID, PIDPolicy, StaticInverse
+from agents.controllers.nmpc import NMPCConfig, NMPCPolicy, PrivilegedNMPC
+from agents.evaluation.evaluate import HELDOUT_SEED, TUNING_SEED, evaluate
+from shields import MaterialSafetyShield, VectorMaterialSafetyShield
+from soft_tube_gym.cli import parser
+from soft_tube_gym.envs.config import SoftTubeConfig
+from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.physics.stability import check_rk4
+from soft_tube_gym.tasks import TASKS, task_kwargs
+
+#: A task whose headroom is below this fraction of its best classical baseline's RMSE
+#: against the reachable target tells an agent too little (the issue's bar).
+HEADROOM_BAR = 0.10
+#: The NMPCs' horizon, control steps (0.1 s at 100 Hz, as :class:`NMPCConfig`'s default).
+HORIZON_STEPS = 10
+#: Every task is this environment with the task's keywords.
+ENV_ID = "soft_tube_gym/SoftTube-v0"
+
+
+@dataclass(frozen=True)
+class TaskSetup:
+    """What the benchmark reads of one task: its keywords, config and shield's limit.
+
+    :param name: the task's name.
+    :param kwargs: its environment keywords.
+    :param config: its validated environment configuration.
+    :param shield_level_j_m3: the default shield's limit on ``W`` of its model (J/m^3): the
+        modulus and damping margins taken off ``W_safe`` for a randomised plant.
+    """
+
+    name: str
+    kwargs: dict[str, Any]
+    config: SoftTubeConfig
+    shield_level_j_m3: float
+
+    def plant_level_j_m3(self, plant: TubeParams) -> float:
+        """The shield's limit in ``plant``'s own ``W`` (J/m^3): its barrier holds the nominal
+        material's ``W <= level``, and ``W`` is linear in the modulus, so for the plant it is
+        ``W <= level * mu_plant / mu_nominal``."""
+        mu = self.config.params.material.shear_modulus_pa
+        return self.shield_level_j_m3 * plant.material.shear_modulus_pa / mu
+
+    def reach(self, plant: TubeParams) -> float:
+        """The largest ``lam_t`` that ``plant`` holds at equilibrium inside the shield's limit
+        with at most the top of the pressure range: the reachable target's clamp, per
+        episode (what the task's shield lets any controller reach on that plant)."""
+        return _reach(plant, self.plant_level_j_m3(plant), self.config.pressure_range_pa[1])
+
+    @classmethod
+    def of(cls, name: str, kwargs: dict[str, Any] | None = None) -> TaskSetup:
+        """The registered task ``name``, or (``kwargs``) ``SoftTube-v0`` with those keywords
+        under that name (a variant being tried)."""
+        kwargs = task_kwargs(name) if kwargs is None else dict(kwargs)
+        config = SoftTubeConfig(**kwargs)
+        shield = MaterialSafetyShield(gym.make(ENV_ID, **kwargs))
+        level = float(shield.config.barriers[0].w_safe_j_m3)
+        shield.close()
+        return cls(name, kwargs, config, level)
+
+
+@functools.lru_cache(maxsize=4096)
+def _reach(plant: TubeParams, w_safe: float, max_pressure_pa: float) -> float:
+    return StaticInverse.build(plant).max_reachable_stretch(w_safe, max_pressure_pa)
+
+
+def batch_score(setup: TaskSetup, pid: PIDPolicy, episodes: int, seed: int) -> float:
+    """The PID's RMSE against the reachable target over ``episodes`` episodes of the task
+    under its default shield, run as one batch (tube ``i`` is the single environment seeded
+    ``seed + i``, step for step), for the tuning search."""
+    n = episodes
+    vec = VectorMaterialSafetyShield(
+        gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **setup.kwargs)
+    )
+    obs, _ = vec.reset(seed=seed)
+    reach = np.array([setup.reach(plant) for plant in vec.unwrapped.plants])
+    integral = np.zeros(n)
+    sq, count = 0.0, 0
+    for _ in range(setup.config.max_episode_steps):
+        obs, _, term, _, info = vec.step(pid.batch(obs.astype(np.float64), integral))
+        lam_t = info["target"] + info["tracking_error"]
+        sq += float(np.sum((lam_t - np.minimum(info["target"], reach)) ** 2))
+        count += n
+        if term.any():  # pragma: no cover - the shield keeps the tube in range
+            raise RuntimeError(f"a shielded tube of {setup.name} terminated while tuning")
+    vec.close()
+    return math.sqrt(sq / count)
+
+
+def tune_pid_on_task(
+    setup: TaskSetup,
+    episodes: int,
+    progress: bool = True,
+    grid: dict[str, list[float]] | None = None,
+) -> tuple[dict[str, float], float]:
+    """The PID gains (and lookahead) with the lowest RMSE against the reachable target on the
+    task's tuning episodes: ``grid`` (default :data:`PID_GRID`), then the lookahead
+    ``0 .. preview_steps`` with the best gains. Returns the gains and their tuning RMSE."""
+    cfg = setup.config
+    inverse = StaticInverse.build(cfg.params)
+    g = grid or PID_GRID
+    points = list(itertools.product(g["kp"], g["ki"], g["kd"]))
+    looks = list(range(1, cfg.preview_steps + 1))
+    bar = tqdm(total=len(points) + len(looks), desc=f"PID on {setup.name}", disable=not progress)
+
+    def score(kp: float, ki: float, kd: float, lookahead: int = 0) -> float:
+        pid = PIDPolicy(
+            cfg.params, kp, ki, kd, cfg.pressure_range_pa, cfg.control_period_s, inverse,
+            lookahead,
+        )  # fmt: skip
+        bar.update()
+        return batch_score(setup, pid, episodes, TUNING_SEED)
+
+    table = [(score(*point), point) for point in points]
+    best_rmse, (kp, ki, kd) = min(table)
+    best = {"kp": kp, "ki": ki, "kd": kd, "lookahead": 0}
+    for look in looks:
+        rmse = score(kp, ki, kd, look)
+        if rmse < best_rmse:
+            best_rmse, best["lookahead"] = rmse, look
+    bar.close()
+    return best, best_rmse
+
+
+def nmpc_substeps(params: TubeParams, config: SoftTubeConfig, w_safe: float) -> int:
+    """RK4 steps per control step for an NMPC model of ``params``: within RK4's stability
+    limit on that tube (a more damped plant has a faster mode), at least 30."""
+    check = check_rk4(params, config.control_period_s / 30, w_safe, config.pressure_range_pa[1])
+    n = math.ceil(config.control_period_s / (0.9 * check.stable_dt_s))
+    return max(30, n)
+
+
+def _row(metrics: Any, wall_s: float, **extra: Any) -> dict[str, Any]:
+    d = metrics.as_dict()
+    d["wall_s"] = wall_s
+    d["ms_per_control_step"] = 1e3 * wall_s / max(metrics.control_steps, 1)
+    d.update(extra)
+    return d
+
+
+def benchmark_task(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dict[str, Any]:
+    """Every row of one task (see the module docstring) and its headroom."""
+    cfg = setup.config
+    rows: dict[str, Any] = {}
+    common = {
+        "episodes": episodes, "env_kwargs": setup.kwargs, "seed": HELDOUT_SEED,
+        "reach": setup.reach,
+    }  # fmt: skip
+
+    t = time.perf_counter()
+    gains, tuning_rmse = tune_pid_on_task(setup, tuning_episodes)
+    tuning_s = time.perf_counter() - t
+    pid = PIDPolicy(
+        cfg.params, gains["kp"], gains["ki"], gains["kd"], cfg.pressure_range_pa,
+        cfg.control_period_s, lookahead=int(gains["lookahead"]),
+    )  # fmt: skip
+    t = time.perf_counter()
+    m, _ = evaluate(pid, True, reset_policy=pid.reset, **common)
+    rows["pid_retuned"] = _row(
+        m, time.perf_counter() - t, gains=gains, tuning_rmse=tuning_rmse, tuning_s=tuning_s
+    )
+
+    nominal_cfg = NMPCConfig(
+        horizon_steps=HORIZON_STEPS,
+        substeps=nmpc_substeps(cfg.params, cfg, setup.shield_level_j_m3),
+    )
+    nominal = NMPCPolicy(
+        cfg.params, setup.shield_level_j_m3, cfg.pressure_range_pa, cfg.control_period_s,
+        nominal_cfg, preview_steps=cfg.preview_steps,
+    )  # fmt: skip
+    t = time.perf_counter()
+    m, _ = evaluate(nominal, True, reset_policy=nominal.reset, **common)
+    rows["nmpc_nominal"] = _row(
+        m, time.perf_counter() - t, substeps=nominal_cfg.substeps,
+        failed_solves=nominal.stats.failures,
+    )  # fmt: skip
+
+    privileged = _PlantNMPC(setup)
+    t = time.perf_counter()
+    m, _ = evaluate(privileged, True, on_reset=privileged.bind, **common)
+    rows["nmpc_privileged"] = _row(
+        m, time.perf_counter() - t, failed_solves=privileged.stats.failures,
+        model_builds=privileged.builds,
+    )  # fmt: skip
+
+    classical = {k: rows[k] for k in ("pid_retuned", "nmpc_nominal")}
+    best = min(classical, key=lambda k: classical[k]["reachable_rmse"])
+    ref = rows["nmpc_privileged"]
+    headroom = {
+        "best_classical": best,
+        "reference": "nmpc_privileged",
+        **{
+            metric: (classical[best][metric] - ref[metric]) / classical[best][metric]
+            for metric in ("reachable_rmse", "tracking_rmse")
+        },
+    }
+    headroom["meets_bar"] = headroom["reachable_rmse"] >= HEADROOM_BAR
+    return {"kwargs": setup.kwargs, "headroom": headroom, "rows": rows}
+
+
+class _PlantNMPC(PrivilegedNMPC):
+    """The privileged NMPC of one task: at every reset the plant's model, with enough RK4
+    substeps for that plant, and the shield's limit in the plant's own ``W`` (``W`` is linear
+    in the modulus, so ``W_nominal <= level`` is ``W_plant <= level * mu_plant / mu``)."""
+
+    def __init__(self, setup: TaskSetup) -> None:
+        cfg = setup.config
+        super().__init__(
+            setup.shield_level_j_m3,
+            pressure_range=cfg.pressure_range_pa,
+            control_period_s=cfg.control_period_s,
+            preview_steps=cfg.preview_steps,
+        )
+        self.setup = setup
+
+    def bind(self, env: Any) -> None:
+        base = env.unwrapped
+        cfg = self.setup.config
+        self._kwargs["w_safe"] = self.setup.plant_level_j_m3(base.params)
+        self._kwargs["config"] = NMPCConfig(
+            horizon_steps=HORIZON_STEPS,
+            substeps=nmpc_substeps(base.params, cfg, self._kwargs["w_safe"]),
+        )
+        super().bind(env)
+
+
+def run(names: Sequence[str], episodes: int, tuning_episodes: int) -> dict[str, Any]:
+    """The benchmark of ``names`` (see the module docstring) as one JSON-ready document."""
+    setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
+    tasks = {}
+    for setup in setups:
+        t = time.perf_counter()
+        tasks[setup.name] = benchmark_task(setup, episodes, tuning_episodes)
+        tasks[setup.name]["wall_s"] = time.perf_counter() - t
+    return {
+        "episodes": episodes,
+        "tuning_episodes": tuning_episodes,
+        "heldout_seed": HELDOUT_SEED,
+        "tuning_seed": TUNING_SEED,
+        "headroom_bar": HEADROOM_BAR,
+        "tasks": tasks,
+    }
+
+
+def render(doc: dict[str, Any]) -> str:
+    """The README's benchmark table (Markdown) from the JSON this command writes."""
+    lines = [
+        "| task | controller | RMSE vs reachable | tracking RMSE | return | episode cost | "
+        "intervention rate | ms per step |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    names = {
+        "pid_retuned": "PID, retuned on the task",
+        "nmpc_nominal": "NMPC, nominal model",
+        "nmpc_privileged": "NMPC, true plant and state (reference)",
+    }
+    for task, d in doc["tasks"].items():
+        for key, r in d["rows"].items():
+            lines.append(
+                f"| `{task}` | {names.get(key, key)} | {r['reachable_rmse']:.4f} | "
+                f"{r['tracking_rmse']:.4f} | {r['mean_return']:.1f} | "
+                f"{r['mean_episode_cost']:.1f} | {r['intervention_rate']:.3f} | "
+                f"{r['ms_per_control_step']:.2f} |"
+            )
+    lines.append("")
+    for task, d in doc["tasks"].items():
+        h = d["headroom"]
+        verdict = "meets" if h["meets_bar"] else "**does not meet**"
+        lines.append(
+            f"- `{task}`: headroom {h['reachable_rmse']:.1%} against the reachable target "
+            f"({h['tracking_rmse']:.1%} in tracking RMSE) over the best classical controller "
+            f"({names[h['best_classical']]}); {verdict} the {doc['headroom_bar']:.0%} bar."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = parser("python -m agents.benchmark", __doc__)
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS), help="task names (default all)")
+    ap.add_argument("--episodes", type=int, default=10, help="held-out episodes per task")
+    ap.add_argument(
+        "--tuning-episodes", type=int, default=16, help="tuning episodes of the PID search"
+    )
+    ap.add_argument("--json", type=Path, required=True, help="write the results here")
+    args = ap.parse_args(argv)
+    from shields.ocp import casadi
+    from soft_tube_gym.results import ResultRecord
+
+    record = ResultRecord.start("python -m agents.benchmark", argv)  # before the tree can change
+    try:
+        for name in ("episodes", "tuning_episodes"):
+            if getattr(args, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+        for name in args.tasks:
+            task_kwargs(name)  # every name checked before any work
+        if args.json.is_dir():
+            raise ValueError(f"--json {args.json} is a folder; give a file name")
+        casadi()
+    except (ValueError, ImportError) as e:
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
+    doc = run(args.tasks, args.episodes, args.tuning_episodes)
+    record.write(args.json, doc)
+    print(render(doc))
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""What the policy measures: the state delayed by whole control steps, plus noise.
+
+One :class:`DelayLine` per environment (one row per tube), used the same way by the single
+and the batched form, so that both observe exactly the same numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class DelayLine:
+    """The last ``delay + 1`` states of ``n`` tubes, a ring: :meth:`push` the states after a
+    control step, :meth:`delayed` reads the ones ``delay`` control steps earlier (the start
+    state, repeated, until the episode is that long).
+
+    :param n: tubes.
+    :param delay: the measurement delay, control steps (0: the current state).
+    """
+
+    def __init__(self, n: int, delay: int) -> None:
+        self.delay = int(delay)
+        self.buffer = np.zeros((self.delay + 1, n, 4))
+        self.position = 0
+
+    def fill(self, rows: np.ndarray | slice, states: np.ndarray) -> None:
+        """At a reset of ``rows``: every slot of those tubes holds their start ``states``
+        (``(len(rows), 4)``, or one state for all)."""
+        self.buffer[:, rows] = states
+
+    def push(self, states: np.ndarray) -> None:
+        """Append every tube's state after a control step, ``(n, 4)``."""
+        self.position = (self.position + 1) % (self.delay + 1)
+        self.buffer[self.position] = states
+
+    def delayed(self) -> np.ndarray:
+        """The states ``delay`` control steps before the last push, ``(n, 4)`` (a view)."""
+        return self.buffer[(self.position + 1) % (self.delay + 1)]
+
+    def get_state(self) -> dict[str, np.ndarray | int]:
+        return {"buffer": self.buffer.copy(), "position": self.position}
+
+    def set_state(self, state: dict[str, np.ndarray | int]) -> None:
+        buffer = np.asarray(state["buffer"])
+        if buffer.shape != self.buffer.shape:
+            raise ValueError(
+                f"delay line state has shape {buffer.shape}, this env's has {self.buffer.shape}"
+            )
+        self.buffer = buffer.copy()
+        self.position = int(state["position"])

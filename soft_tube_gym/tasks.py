@@ -1,0 +1,111 @@
+"""The benchmark's tasks: registered variants of the tube, each harder in one physical way.
+
+Every task is ``SoftTube-v0``'s environment with preset keywords (any of them can still be
+overridden in ``gym.make``); its id is registered with Gymnasium when ``soft_tube_gym`` is
+imported, with the same single and batched entry points. :data:`TASKS` lists them; each
+:class:`Task` says what makes it hard and why that is physical, and the table below is what
+differs from ``SoftTube-v0``.
+
+| task                      | plant per episode | observation          | targets          |
+|---------------------------|-------------------|----------------------|------------------|
+| ``SoftTube-v0``           | nominal           | the state, exactly   | piecewise        |
+| ``SoftTubeUnknownPlant-v0`` | mu x[0.6, 1.4], eta x[0.3, 3] | 10 ms late, noisy | piecewise |
+| ``SoftTubeTracking-v0``   | as UnknownPlant   | as UnknownPlant, 10 ahead | ramp/sine/chirp |
+
+(``eta``, the damping, is drawn log-uniformly; the observation's noise is on its stretches
+and rates, and its error, ``W / W_safe`` and error integral come from the measurement.)
+
+Use one with a shield exactly as ``SoftTube-v0``::
+
+    env = MaterialSafetyShield(gym.make("soft_tube_gym/SoftTubeUnknownPlant-v0"))
+    env = gym.make("soft_tube_gym/SoftTubeShielded-v0", **task_kwargs("SoftTubeUnknownPlant-v0"))
+
+The default shield is robust over a task's randomised range: its model takes the lowest
+damping of the range and its barrier the modulus margin of the stiffest plant (see
+docs/model.md section 9).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+#: Gymnasium's namespace of every task id.
+NAMESPACE = "soft_tube_gym"
+#: The unknown plant's ranges: modulus factor (uniform in log), damping factor (log-uniform).
+_UNKNOWN_PLANT = {"mu": (0.6, 1.4), "eta": (0.3, 3.0)}
+#: The measurement's noise, standard deviation in observation units (stretch, 1/s).
+_NOISE = 0.005
+
+
+@dataclass(frozen=True)
+class Task:
+    """One registered task.
+
+    :param name: the id without the namespace, e.g. ``"SoftTubeUnknownPlant-v0"``.
+    :param kwargs: the keywords of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv` it sets.
+    :param hard: what makes it hard, one line.
+    :param physical: why that is physical, one line.
+    """
+
+    name: str
+    kwargs: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    hard: str = ""
+    physical: str = ""
+
+    @property
+    def id(self) -> str:
+        """The registered id, ``soft_tube_gym/<name>``."""
+        return f"{NAMESPACE}/{self.name}"
+
+
+def _task(name: str, hard: str, physical: str, **kwargs: Any) -> Task:
+    return Task(name, MappingProxyType(copy.deepcopy(kwargs)), hard, physical)
+
+
+#: Every task, by name (the id without the namespace).
+TASKS: dict[str, Task] = {
+    t.name: t
+    for t in (
+        _task(
+            "SoftTube-v0",
+            "nothing beyond the tube: the nominal plant, its exact state, piecewise targets",
+            "the calibrated tube of the paper",
+        ),
+        _task(
+            "SoftTubeUnknownPlant-v0",
+            "every episode is another tube, and the policy sees neither its parameters nor its "
+            "exact state: a stretch measured one control step (10 ms) late, with noise",
+            "elastomers vary by batch and cure (modulus +-40 %), damping depends on the "
+            "temperature and the fluid (x[0.3, 3]), and stretch sensors are noisy and sampled",
+            randomize=_UNKNOWN_PLANT,
+            obs_noise_std=_NOISE,
+            obs_delay_steps=1,
+        ),
+        _task(
+            "SoftTubeTracking-v0",
+            "the unknown plant of SoftTubeUnknownPlant-v0 follows a moving target (ramps, "
+            "sines, chirps up to 2 Hz, against the tube's 0.15 s time constant), the next 10 "
+            "targets shown: anticipate, and infer the plant while it moves",
+            "a soft actuator follows a planned trajectory, known ahead, not set points",
+            reference="moving",
+            preview_steps=10,
+            randomize=_UNKNOWN_PLANT,
+            obs_noise_std=_NOISE,
+            obs_delay_steps=1,
+        ),
+    )
+}
+
+
+def task_kwargs(name: str) -> dict[str, Any]:
+    """The keywords of task ``name`` (with or without the namespace), as a new dict.
+
+    :raises ValueError: naming the tasks there are.
+    """
+    name = name.removeprefix(f"{NAMESPACE}/")
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; the tasks are {sorted(TASKS)}")
+    return copy.deepcopy(dict(TASKS[name].kwargs))

@@ -1,0 +1,186 @@
+"""The graded benchmark (agents.benchmark): its fast PID scorer against the plain evaluation,
+the privileged NMPC's plant and state, the previewing controllers, and the command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import require_extra
+
+from agents import benchmark as B
+from agents.controllers.baselines import PIDPolicy
+from agents.evaluation.evaluate import TUNING_SEED, evaluate
+from shields import MaterialSafetyShield
+from soft_tube_gym.physics.params import TubeParams
+
+
+@pytest.mark.parametrize("name", ["SoftTubeUnknownPlant-v0", "SoftTubeTracking-v0"])
+def test_the_batched_pid_score_is_the_plain_evaluation(name: str) -> None:
+    """The tuning search scores a PID on a batch of tubes; the same PID through
+    agents.evaluation.evaluate, one episode at a time, gives the same RMSE against the
+    reachable target (the fast path against the plain reference)."""
+    setup = B.TaskSetup.of(name)
+    cfg = setup.config
+    pid = PIDPolicy(cfg.params, 2e4, 1e4, 100.0, lookahead=min(cfg.preview_steps, 5))
+    fast = B.batch_score(setup, pid, 3, TUNING_SEED)
+    plain, _ = evaluate(
+        pid, True, episodes=3, seed=TUNING_SEED, env_kwargs=setup.kwargs,
+        reset_policy=pid.reset, reach=setup.reach,
+    )  # fmt: skip
+    assert fast == pytest.approx(plain.reachable_rmse, rel=1e-6)
+
+
+def test_the_reachable_stretch_is_where_the_shield_holds_each_plant() -> None:
+    """At maximum pressure under the task's shield a plant settles at the benchmark's
+    reachable stretch for it (independently: the tube itself, stepped 2 s)."""
+    setup = B.TaskSetup.of("SoftTubeUnknownPlant-v0")
+    env = MaterialSafetyShield(gym.make(B.TASKS[setup.name].id, episode_s=2.0))
+    reached = []
+    for seed in (0, 1, 2):
+        env.reset(seed=seed)
+        for _ in range(200):
+            env.step(np.array([1.0], np.float32))
+        lam, plant = float(env.unwrapped.state[0]), env.unwrapped.params
+        reached.append((lam, setup.reach(plant)))
+    for lam, reach in reached:
+        assert reach - 0.01 < lam <= reach + 1e-3, reached
+    # below the bare tube's 1.705: the robust margins cost reach. (The same for every modulus
+    # here: W and the equilibrium pressure both scale with it, so the equilibrium curve and
+    # the shield's limit on it do not move, while the pressure range does not bind.)
+    assert all(r < 1.7 for _, r in reached)
+
+
+def test_the_tuning_search_finds_the_grid_point_with_the_lowest_score() -> None:
+    setup = B.TaskSetup.of("SoftTubeTracking-v0")
+    grid = {"kp": [1e4, 2e4], "ki": [0.0], "kd": [0.0, 300.0]}
+    best, rmse = B.tune_pid_on_task(setup, 2, progress=False, grid=grid)
+    cfg = setup.config
+    scores = {}
+    for kp in grid["kp"]:
+        for kd in grid["kd"]:
+            pid = PIDPolicy(cfg.params, kp, 0.0, kd)
+            scores[(kp, kd)] = B.batch_score(setup, pid, 2, TUNING_SEED)
+    kp, kd = min(scores, key=scores.get)
+    assert (best["kp"], best["kd"]) == (kp, kd)
+    assert rmse <= scores[(kp, kd)]  # the lookahead search can only improve it
+    # anticipation pays on a moving reference: the tuned lookahead is ahead of the target
+    assert best["lookahead"] > 0 and rmse < scores[(kp, kd)]
+
+
+def test_the_pid_lookahead_reads_the_preview_and_refuses_without_one() -> None:
+    p = TubeParams()
+    obs = np.zeros((1, 12))
+    obs[0, :5] = [1.2, 1.0, 0.0, 0.0, 1.2]
+    obs[0, 9:] = [1.3, 1.4, 1.5]
+    near, far = PIDPolicy(p, 0.0, 0.0, 0.0, lookahead=1), PIDPolicy(p, 0.0, 0.0, 0.0, lookahead=3)
+    now = PIDPolicy(p, 0.0, 0.0, 0.0)
+    a = [float(c.batch(obs.copy(), np.zeros(1))[0, 0]) for c in (now, near, far)]
+    assert a[0] < a[1] < a[2]  # feedforward of 1.2, 1.3, 1.5
+    with pytest.raises(ValueError, match="preview_steps >= 4"):
+        PIDPolicy(p, 0.0, 0.0, 0.0, lookahead=4).batch(obs.copy(), np.zeros(1))
+
+
+def test_the_nmpc_substeps_keep_rk4_stable_on_a_damped_plant() -> None:
+    from soft_tube_gym.physics.stability import check_rk4
+
+    cfg = B.TaskSetup.of("SoftTubeUnknownPlant-v0").config
+    damped = cfg.params.replace(damping_pa_s=3.0 * cfg.params.damping_pa_s)
+    n = B.nmpc_substeps(damped, cfg, 7900.0)
+    assert n > 30
+    assert check_rk4(damped, cfg.control_period_s / n, 7900.0, 8000.0).stable
+    assert B.nmpc_substeps(cfg.params, cfg, 7900.0) == 30
+
+
+def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys) -> None:
+    out = tmp_path / "b.json"
+    assert B.main(["--tasks", "SoftTubeTraking-v0", "--json", str(out)]) == 2
+    assert "SoftTubeTracking-v0" in capsys.readouterr().err
+    assert B.main(["--episodes", "0", "--json", str(out)]) == 2
+    assert B.main(["--json", str(tmp_path)]) == 2
+    assert not out.exists()
+
+
+def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:
+    row = {
+        "reachable_rmse": 0.1, "tracking_rmse": 0.2, "mean_return": -30.0,
+        "mean_episode_cost": 0.0, "intervention_rate": 0.01, "ms_per_control_step": 1.0,
+    }  # fmt: skip
+    doc = {
+        "headroom_bar": 0.1,
+        "tasks": {
+            "A-v0": {
+                "rows": {"pid_retuned": row, "nmpc_privileged": row},
+                "headroom": {"best_classical": "pid_retuned", "reachable_rmse": 0.05,
+                             "tracking_rmse": 0.02, "meets_bar": False},
+            },
+        },
+    }  # fmt: skip
+    text = B.render(doc)
+    assert "`A-v0`" in text and "5.0%" in text and "**does not meet**" in text
+
+
+def test_the_privileged_nmpc_reads_the_true_plant_and_state() -> None:
+    """On the unknown plant (a delayed, noisy observation), the privileged NMPC plans from the
+    environment's true state and rebuilds its model for each episode's plant, with the
+    shield's limit scaled to that plant's modulus."""
+    require_extra("casadi", "mpc")
+    setup = B.TaskSetup.of("SoftTubeUnknownPlant-v0")
+    policy = B._PlantNMPC(setup)
+    env = gym.make(B.TASKS[setup.name].id)
+    obs, _ = env.reset(seed=3)
+    policy.bind(env)
+    base = env.unwrapped
+    assert policy._params == base.params and policy.builds == 1
+    ratio = base.params.material.shear_modulus_pa / setup.config.params.material.shear_modulus_pa
+    assert ratio != 1.0
+    assert policy._kwargs["w_safe"] == pytest.approx(setup.shield_level_j_m3 * ratio)
+    for _ in range(3):
+        obs, *_ = env.step(policy(obs))
+    np.testing.assert_array_equal(policy.state_of(obs), base.state)
+    assert not np.allclose(obs[:4], base.state)  # the observation is not the state
+    env.reset(seed=4)
+    policy.bind(env)
+    assert policy.builds == 2 and policy._params == base.params
+
+
+def test_a_previewing_nmpc_anticipates_a_target_step() -> None:
+    """A target step 6 control steps ahead: the NMPC that reads the preview plans to raise
+    the pressure before the step (the plan's inputs 0-4 act before it); the one that holds
+    the current target plans to stay at rest."""
+    require_extra("casadi", "mpc")
+    from agents.controllers.nmpc import NMPCConfig, NMPCPolicy
+
+    p = TubeParams()
+    env = gym.make("soft_tube_gym/SoftTube-v0", preview_steps=10)
+    targets = np.r_[np.full(6, 1.0), np.full(295, 1.4)]
+    obs, _ = env.reset(seed=0, options={"targets": targets})
+    cfg = NMPCConfig(horizon_steps=10)
+    ahead = NMPCPolicy(p, 7900.0, config=cfg, preview_steps=10)
+    held = NMPCPolicy(p, 7900.0, config=cfg)
+    ahead(obs), held(obs)
+    assert ahead.last_plan is not None and held.last_plan is not None
+    assert max(ahead.last_plan[:5]) > 3000.0  # Pa, before the step
+    assert max(abs(held.last_plan)) < 100.0
+    with pytest.raises(ValueError, match="preview_steps=10"):
+        ahead(obs[:9])
+
+
+@pytest.mark.long
+def test_the_benchmark_command_writes_its_table(tmp_path) -> None:
+    """The whole command on one task at a tiny budget: the JSON has every row, a headroom
+    and the record's command; the table renders from it."""
+    require_extra("casadi", "mpc")
+    out = tmp_path / "bench.json"
+    argv = ["--tasks", "SoftTube-v0", "--episodes", "1", "--tuning-episodes", "2", "--json"]
+    assert B.main([*argv, str(out)]) == 0
+    doc = json.loads(out.read_text())
+    task = doc["tasks"]["SoftTube-v0"]
+    assert set(task["rows"]) == {"pid_retuned", "nmpc_nominal", "nmpc_privileged"}
+    for row in task["rows"].values():
+        assert row["unsafe_physics_steps"] == 0 and math.isfinite(row["reachable_rmse"])
+    assert "agents.benchmark" in doc["command"]
+    assert "`SoftTube-v0`" in B.render(doc)

@@ -1,0 +1,240 @@
+"""The benchmark's task variants (soft_tube_gym.tasks) and the options they are made of:
+measured (noisy, delayed) observations, previews, moving references and factor ranges."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import soft_tube_gym
+from shields import MaterialSafetyShield, VectorMaterialSafetyShield
+from soft_tube_gym.envs.config import CHIRP_END_HZ, CHIRP_START_HZ, SoftTubeConfig
+from soft_tube_gym.physics.materials import NeoHookean
+from soft_tube_gym.tasks import TASKS, task_kwargs
+
+ENV_ID = "soft_tube_gym/SoftTube-v0"
+
+
+@pytest.mark.parametrize("name", list(TASKS))
+def test_every_task_is_registered_and_passes_the_checkers(name: str) -> None:
+    task = TASKS[name]
+    env = gym.make(task.id)
+    assert env.spec is not None and env.spec.id == task.id
+    for key, value in task.kwargs.items():
+        assert getattr(env.unwrapped.config, key) == SoftTubeConfig(**{key: value}).__dict__[key]
+    assert task.hard and task.physical
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    gym_check_env(MaterialSafetyShield(gym.make(task.id)), skip_render_check=True)
+    # the same task, batched, by the registered vector entry point
+    vec = gym.make_vec(task.id, num_envs=2, vectorization_mode="vector_entry_point")
+    assert vec.single_observation_space == env.observation_space
+
+
+def test_task_kwargs_can_be_overridden_and_unknown_tasks_are_named() -> None:
+    env = gym.make("soft_tube_gym/SoftTubeUnknownPlant-v0", obs_delay_steps=3)
+    assert env.unwrapped.config.obs_delay_steps == 3
+    assert env.unwrapped.config.obs_noise_std == 0.005  # the task's, kept
+    assert task_kwargs("soft_tube_gym/SoftTubeTracking-v0")["preview_steps"] == 10
+    with pytest.raises(ValueError, match="SoftTubeTracking-v0"):
+        task_kwargs("SoftTubeTraking-v0")
+    shielded = gym.make(soft_tube_gym.SHIELDED_ENV_ID, **task_kwargs("SoftTubeUnknownPlant-v0"))
+    assert shielded.unwrapped.config.randomize == {"mu": (0.6, 1.4), "eta": (0.3, 3.0)}
+
+
+def test_a_delayed_observation_shows_the_state_of_earlier_control_steps() -> None:
+    """Without noise, entries 0-3 at step k are the true state after step k - d (the start
+    state until then), and the derived entries are computed from them."""
+    d = 2
+    env = gym.make(ENV_ID, obs_delay_steps=d)
+    obs, _ = env.reset(seed=0)
+    states = [env.unwrapped.state.copy()] * (d + 1)
+    base = env.unwrapped
+    for k in range(40):
+        obs, *_ = env.step(np.array([0.2 if k < 20 else -0.5], np.float32))
+        states.append(base.state.copy())
+        seen = states[-1 - d]
+        np.testing.assert_allclose(obs[:4], seen.astype(np.float32), rtol=1e-6)
+        assert obs[5] == pytest.approx(base.target - seen[0], abs=1e-6)
+        w = base.params.material.energy(seen[0], seen[1])
+        assert obs[6] == pytest.approx(w / base.w_safe, rel=1e-5)
+    assert not np.allclose(obs[:4], base.state.astype(np.float32))  # it does lag
+
+
+def test_a_measured_observation_uses_the_nominal_material_not_the_plant() -> None:
+    """Under randomize with noise, W / W_safe is the nominal model's energy at the noisy
+    stretches: it must not reveal the plant's modulus."""
+    env = gym.make(ENV_ID, randomize={"mu": (0.6, 1.4)}, obs_noise_std=0.01)
+    base = env.unwrapped
+    obs, _ = env.reset(seed=5)
+    nominal = base.config.params.material
+    assert base.params.material.shear_modulus_pa != nominal.shear_modulus_pa
+    for _ in range(30):
+        obs, *_ = env.step(np.array([0.1], np.float32))
+        lt, lz = float(obs[0]), float(obs[1])
+        # float32 stretches: the energy to float32's resolution
+        assert obs[6] == pytest.approx(nominal.energy(lt, lz) / base.w_safe, rel=1e-4, abs=1e-6)
+        assert abs(obs[0] - base.state[0]) > 0  # noisy
+    plant_w = base.params.material.energy(lt, lz) / base.w_safe
+    assert abs(obs[6] - plant_w) > 1e-3  # the plant's energy would differ
+
+
+def test_without_noise_or_delay_the_observation_is_the_state_exactly() -> None:
+    env = gym.make(ENV_ID, randomize={"mu": 0.3})
+    base = env.unwrapped
+    env.reset(seed=1)
+    for _ in range(10):
+        obs, *_ = env.step(np.array([0.5], np.float32))
+    assert not base.config.measured
+    np.testing.assert_array_equal(obs[:4], base.state.astype(np.float32))
+    w = base.params.material.energy(base.state[0], base.state[1])  # the plant's own W
+    assert obs[6] == np.float32(w / base.w_safe)
+
+
+def test_the_preview_shows_the_next_targets_held_at_the_end() -> None:
+    env = gym.make(ENV_ID, preview_steps=4, episode_s=0.1)  # 10 control steps
+    targets = 1.0 + 0.05 * np.arange(11)
+    obs, _ = env.reset(seed=0, options={"targets": targets})
+    assert obs.shape == (13,) and env.observation_space.shape == (13,)
+    np.testing.assert_allclose(obs[9:], targets[1:5].astype(np.float32))
+    for k in range(1, 11):
+        obs, *_ = env.step(np.array([0.0], np.float32))
+        ahead = targets[np.minimum(np.arange(k + 1, k + 5), 10)]
+        np.testing.assert_allclose(obs[9:], ahead.astype(np.float32))
+        assert obs[4] == np.float32(targets[k])
+
+
+@pytest.mark.parametrize("reference", ["sine", "ramp", "chirp", "moving"])
+def test_moving_references_stay_in_range_and_are_seeded(reference: str) -> None:
+    config = SoftTubeConfig(reference=reference)
+    lo, hi = config.target_range
+    for seed in range(20):
+        t = config.draw_targets(np.random.default_rng(seed))
+        assert t.shape == (config.max_episode_steps + 1,)
+        assert np.all((t >= lo - 1e-12) & (t <= hi + 1e-12))
+        assert np.array_equal(t, config.draw_targets(np.random.default_rng(seed)))
+        assert np.count_nonzero(np.diff(t)) > 0.9 * (t.size - 1)  # it moves at every step
+
+
+def test_a_ramp_is_straight_between_knots_and_a_chirp_speeds_up() -> None:
+    ramp = SoftTubeConfig(reference="ramp").draw_targets(np.random.default_rng(3))
+    second = np.diff(ramp, 2)
+    # straight lines: the second difference is zero but at the knots (0.5-1.5 s apart)
+    assert np.count_nonzero(np.abs(second) > 1e-12) <= 3 * 2
+    config = SoftTubeConfig(reference="chirp")
+    chirp = config.draw_targets(np.random.default_rng(4))
+    mid = 0.5 * sum(config.target_range)
+    crossings = np.flatnonzero(np.diff(np.sign(chirp - mid)) != 0) * config.control_period_s
+    gaps = np.diff(crossings)  # half periods
+    assert gaps[-1] < gaps[0]
+    assert 1 / (2 * gaps[0]) < CHIRP_START_HZ[1] * 1.5
+    assert 1 / (2 * gaps[-1]) > CHIRP_END_HZ[0] * 0.7
+
+
+def test_moving_draws_each_kind_and_the_error_integral_runs() -> None:
+    config = SoftTubeConfig(reference="moving")
+    kinds = set()
+    for seed in range(30):
+        t = config.draw_targets(np.random.default_rng(seed))
+        curvature = np.abs(np.diff(t, 2))
+        kinds.add("ramp" if np.count_nonzero(curvature > 1e-12) < 10 else "curved")
+    assert kinds == {"ramp", "curved"}
+    env = gym.make(ENV_ID, reference="moving")
+    env.reset(seed=0)
+    for _ in range(20):
+        obs, *_ = env.step(np.array([-1.0], np.float32))
+    assert obs[8] > 0.05  # the target is above lam_t = 1 all along: the integral grows
+
+
+def test_factor_pairs_are_drawn_log_uniformly_and_fractions_as_before() -> None:
+    config = SoftTubeConfig(randomize={"mu": 0.2, "eta": (0.3, 3.0)})
+    rng = np.random.default_rng(0)
+    eta0 = config.params.damping_pa_s
+    mu0 = config.params.material.shear_modulus_pa
+    draws = [config.draw_params(rng) for _ in range(4000)]
+    log_eta = np.log([p.damping_pa_s / eta0 for p in draws])
+    assert log_eta.min() >= math.log(0.3) and log_eta.max() <= math.log(3.0)
+    # log-uniform: the log factor's mean and spread are the interval's
+    assert abs(log_eta.mean() - 0.5 * math.log(0.9)) < 0.04
+    assert abs(log_eta.std() - math.log(10) / math.sqrt(12)) < 0.03
+    # a fraction is the draw it always was: 1 + U(-f, f), then the damping's draw
+    rng = np.random.default_rng(7)
+    u = np.random.default_rng(7).uniform(-0.2, 0.2)
+    assert config.draw_params(rng).material.shear_modulus_pa == mu0 * (1.0 + u)
+    assert config.factor_spread == pytest.approx((0.2, 0.7))
+    corners = config.plant_corners
+    assert sorted(p.damping_pa_s / eta0 for p in corners) == pytest.approx([0.3, 0.3, 3.0, 3.0])
+    with pytest.raises(ValueError, match=r"randomize\['eta'\]"):
+        SoftTubeConfig(randomize={"eta": (0.0, 2.0)})
+    with pytest.raises(ValueError, match=r"randomize\['eta'\]"):
+        SoftTubeConfig(randomize={"eta": (2.0, 1.0)})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"obs_delay_steps": -1}, "obs_delay_steps"),
+        ({"obs_delay_steps": 1.5}, "obs_delay_steps"),
+        ({"preview_steps": True}, "preview_steps"),
+        ({"preview_steps": 1000}, "preview_steps"),
+        ({"reference": "chrip"}, "did you mean 'chirp'"),
+    ],
+)
+def test_bad_task_options_are_named(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        gym.make(ENV_ID, **kwargs)
+
+
+def test_the_delay_line_survives_a_batched_checkpoint() -> None:
+    kw = {"obs_delay_steps": 3, "obs_noise_std": 0.01}
+    vec = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", **kw)
+    vec.reset(seed=2)
+    a = np.full((3, 1), 0.7, np.float32)
+    for _ in range(5):
+        vec.step(a)
+    saved = vec.unwrapped.get_state()
+    after = [vec.step(a)[0] for _ in range(4)]
+    vec.unwrapped.set_state(saved)
+    again = [vec.step(a)[0] for _ in range(4)]
+    np.testing.assert_array_equal(np.stack(after), np.stack(again))
+
+
+@pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.kwargs])
+def test_the_default_shield_keeps_every_task_safe(name: str) -> None:
+    """The default shield on each task, under the policies that push hardest (maximum
+    pressure, bang-bang, random) on 48 tubes (randomised plants where the task draws them):
+    no physics step with W > W_safe, and the worst W over every physics step below W_safe.
+    (The shield sees the true state; the task's measurement only perturbs the policy.)"""
+    n, steps = 48, 400
+    vec = VectorMaterialSafetyShield(
+        gym.make_vec(TASKS[name].id, num_envs=n, vectorization_mode="vector_entry_point")
+    )
+    vec.reset(seed=123)
+    rng = np.random.default_rng(0)
+    w_safe = vec.unwrapped.w_safe
+    unsafe, worst, plants = 0, 0.0, set()
+    for k in range(steps):
+        a = np.ones((n, 1), np.float32)
+        a[n // 3 : 2 * n // 3] = 1.0 if (k // 15) % 2 == 0 else -1.0
+        a[2 * n // 3 :] = rng.uniform(-1, 1, (n - 2 * n // 3, 1))
+        _, _, _, _, info = vec.step(a)
+        unsafe += int(info["unsafe_physics_steps"].sum())
+        worst = max(worst, float(info["strain_energy_max"].max()) / w_safe)
+        plants.update(vec.unwrapped._P[:, 1].tolist())  # the modulus coefficient
+    assert unsafe == 0 and worst <= 1.0
+    assert worst > 0.95  # the policies did push the tubes to the boundary
+    if "randomize" in TASKS[name].kwargs:
+        assert len(plants) > n  # new plants were drawn at the resets
+
+
+def test_a_stiffer_nominal_model_would_not_cover_the_unknown_plant() -> None:
+    """The shield's robust margin is what keeps the unknown-plant task safe: the same shield
+    told there is no modulus spread is refused by name (a plant 40 % stiffer than its model
+    could leave the safe set)."""
+    env = gym.make("soft_tube_gym/SoftTubeUnknownPlant-v0")
+    with pytest.raises(ValueError, match="modulus_uncertainty"):
+        MaterialSafetyShield(env, modulus_uncertainty=0.0)
+    assert isinstance(env.unwrapped.config.params.material, NeoHookean)
