@@ -49,7 +49,7 @@ MOVED = {
     for room, modules in {
         "training": ("run", "rl_zoo", "sweep"),
         "controllers": ("tune_pid", "nmpc"),
-        "evaluation": ("experiments", "compare_shields", "diagnose", "videos"),
+        "evaluation": ("experiments", "compare_shields", "diagnose", "videos", "benchmark"),
     }.items()
     for m in modules
 }
@@ -352,7 +352,7 @@ def diagnosis() -> str:
 
 def benchmark() -> str:
     """The graded benchmark's headroom table (``benchmark.json``)."""
-    from agents.benchmark import render as render_benchmark
+    from agents.evaluation.benchmark import render as render_benchmark
 
     d = _load("benchmark.json")
     wall = sum(t["wall_s"] for t in d["tasks"].values())
@@ -746,7 +746,6 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "constrained": constrained,
     "materials": materials,
     "nmpc": nmpc,
-    "benchmark": benchmark,
     "diagnosis": diagnosis,
     "predictive": predictive,
     "bench": bench,

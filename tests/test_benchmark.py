@@ -1,5 +1,5 @@
-"""The graded benchmark (agents.benchmark): its fast PID scorer against the plain evaluation,
-the privileged NMPC's plant and state, the previewing controllers, and the command."""
+"""The graded benchmark (agents.evaluation.benchmark): its fast PID scorer against the plain
+evaluation, the privileged NMPC's plant and state, the previewing controllers, the command."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from conftest import require_extra
 
-from agents import benchmark as B
 from agents.controllers.baselines import PIDPolicy
+from agents.evaluation import benchmark as B
 from agents.evaluation.evaluate import TUNING_SEED, evaluate
 from shields import MaterialSafetyShield
 from soft_tube_gym.physics.params import TubeParams
@@ -182,5 +182,5 @@ def test_the_benchmark_command_writes_its_table(tmp_path) -> None:
     assert set(task["rows"]) == {"pid_retuned", "nmpc_nominal", "nmpc_privileged"}
     for row in task["rows"].values():
         assert row["unsafe_physics_steps"] == 0 and math.isfinite(row["reachable_rmse"])
-    assert "agents.benchmark" in doc["command"]
+    assert "agents.evaluation.benchmark" in doc["command"]
     assert "`SoftTube-v0`" in B.render(doc)

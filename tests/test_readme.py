@@ -72,9 +72,10 @@ def test_no_measured_number_outside_the_generated_blocks(page: Path) -> None:
     found = set(re.findall(r"(?<![\w.])\d+\.\d{2,}|\d{1,3},\d{3}", text))
     # versions (torch 2.13, gymnasium 0.28), the paper's arXiv id, and settings: the largest
     # safely reachable stretch (checked below), a stretch limit, W_safe in J/m^3, the paper's
-    # radii (mm), Ecoflex's specific gravity, the control period and horizons (s)
+    # radii (mm), Ecoflex's specific gravity, the control period and horizons (s), the
+    # unknown plant's measurement noise (checked below)
     allowed = {"2.13", "0.28", "2509.23623", "1.05", "7,900", "1.705", "10.21", "14.43",
-               "1.07", "0.01", "0.05"}  # fmt: skip
+               "1.07", "0.01", "0.05", "0.005"}  # fmt: skip
     assert found <= allowed, sorted(found - allowed)
 
 
@@ -98,6 +99,10 @@ def test_computed_numbers_in_the_readme_match_the_code() -> None:
     assert f"(default: a\n  twentieth of the range's half-width, {bound:.0f} Pa)" in text
     assert DEFAULT_SCALE == 1 / 20 and f"at most {bound:.0f} Pa" in text
     assert f"target change: {SETTLE_S:g} s, two of the tube's time" in text
+    from soft_tube_gym.tasks import TASKS
+
+    noise = TASKS["SoftTubeUnknownPlant-v0"].kwargs["obs_noise_std"]
+    assert f"one control step late with noise {noise:g}" in text
 
 
 def test_result_files_are_not_ignored_by_git() -> None:

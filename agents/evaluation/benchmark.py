@@ -1,7 +1,7 @@
 """The graded benchmark: per task, how much a controller can still win (the headroom).
 
-``python -m agents.benchmark [--tasks NAME ...] [--episodes 10] [--tuning-episodes 16]
-[--json docs/results/benchmark.json]``
+``python -m agents.evaluation.benchmark [--tasks NAME ...] [--episodes 10]
+[--tuning-episodes 16] [--json docs/results/benchmark.json]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -324,7 +324,7 @@ def render(doc: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = parser("python -m agents.benchmark", __doc__)
+    ap = parser("python -m agents.evaluation.benchmark", __doc__)
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), help="task names (default all)")
     ap.add_argument("--episodes", type=int, default=10, help="held-out episodes per task")
     ap.add_argument(
@@ -335,7 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     from shields.ocp import casadi
     from soft_tube_gym.results import ResultRecord
 
-    record = ResultRecord.start("python -m agents.benchmark", argv)  # before the tree can change
+    record = ResultRecord.start(
+        "python -m agents.evaluation.benchmark", argv
+    )  # before the tree can change
     try:
         for name in ("episodes", "tuning_episodes"):
             if getattr(args, name) < 1:
