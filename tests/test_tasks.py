@@ -34,6 +34,23 @@ def test_every_task_is_registered_and_passes_the_checkers(name: str) -> None:
     assert vec.single_observation_space == env.observation_space
 
 
+@pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.kwargs])
+def test_every_task_is_seeded(name: str) -> None:
+    """The same seed gives the same plant, targets, noise and so observations; another seed
+    another episode."""
+    actions = np.random.default_rng(0).uniform(-1, 1, (50, 1)).astype(np.float32)
+
+    def run(seed: int) -> tuple[np.ndarray, float]:
+        env = gym.make(TASKS[name].id)
+        obs = [env.reset(seed=seed)[0]]
+        obs += [env.step(a)[0] for a in actions]
+        return np.stack(obs), env.unwrapped.params.damping_pa_s
+
+    (a, eta_a), (b, eta_b), (c, eta_c) = run(7), run(7), run(8)
+    np.testing.assert_array_equal(a, b)
+    assert eta_a == eta_b != eta_c and not np.array_equal(a, c)
+
+
 def test_task_kwargs_can_be_overridden_and_unknown_tasks_are_named() -> None:
     env = gym.make("soft_tube_gym/SoftTubeUnknownPlant-v0", obs_delay_steps=3)
     assert env.unwrapped.config.obs_delay_steps == 3
