@@ -169,13 +169,17 @@ class ShieldConfig:
         spread = 0.0 if model_params == "plant" else float(getattr(base, "modulus_spread", 0.0))
         u = spread if modulus_uncertainty is None else _fraction(modulus_uncertainty)
         if u < spread:
+            given = getattr(getattr(base, "config", None), "randomize", {}).get("mu", spread)
+            # a margin of 1 or more is only taken from the randomisation (the option is a
+            # fraction), so advise it only where it can be passed
+            option = f", pass modulus_uncertainty>={spread:g}" if spread < 1 else ""
             raise ValueError(
-                f"the environment randomises the shear modulus by +-{spread:g} (randomize="
-                f"{{'mu': {spread:g}}}) but the shield's model is fixed with "
-                f"modulus_uncertainty={u:g}: a plant up to {spread:.0%} stiffer than the model "
-                "would leave the safe set. Leave modulus_uncertainty unset (it is then sized "
-                f"from the randomisation), pass modulus_uncertainty>={spread:g}, or use "
-                "model_params='plant' (the shield reads each episode's plant)"
+                f"the environment randomises the shear modulus up to {1 + spread:g} times the "
+                f"nominal (randomize={{'mu': {given!r}}}) but the shield's model is fixed "
+                f"with modulus_uncertainty={u:g}: a plant up to {spread:.0%} stiffer than the "
+                "model would leave the safe set. Leave modulus_uncertainty unset (it is then "
+                f"sized from the randomisation){option}, or use model_params='plant' (the "
+                "shield reads each episode's plant)"
             )
         # Robust margin: the strain energies here are linear in the modulus, so a plant whose
         # modulus is at most (1 + u) times the model's has W_plant <= (1 + u) W_model at the

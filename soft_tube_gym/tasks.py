@@ -28,6 +28,7 @@ docs/model.md section 9).
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -40,18 +41,33 @@ _UNKNOWN_PLANT = {"mu": (0.6, 1.4), "eta": (0.3, 3.0)}
 _NOISE = 0.005
 
 
+def _freeze(value: Any) -> Any:
+    """A read-only copy: mappings become mapping proxies (recursively)."""
+    if isinstance(value, Mapping):
+        return MappingProxyType({k: _freeze(v) for k, v in value.items()})
+    return copy.deepcopy(value)
+
+
+def _thaw(value: Any) -> Any:
+    """A plain, mutable copy of :func:`_freeze`'s result (mapping proxies become dicts)."""
+    if isinstance(value, Mapping):
+        return {k: _thaw(v) for k, v in value.items()}
+    return copy.deepcopy(value)
+
+
 @dataclass(frozen=True)
 class Task:
     """One registered task.
 
     :param name: the id without the namespace, e.g. ``"SoftTubeUnknownPlant-v0"``.
-    :param kwargs: the keywords of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv` it sets.
+    :param settings: the keywords of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv` it
+        sets, read-only (:attr:`kwargs` gives a copy to change or pass on).
     :param hard: what makes it hard, one line.
     :param physical: why that is physical, one line.
     """
 
     name: str
-    kwargs: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    settings: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     hard: str = ""
     physical: str = ""
 
@@ -60,44 +76,51 @@ class Task:
         """The registered id, ``soft_tube_gym/<name>``."""
         return f"{NAMESPACE}/{self.name}"
 
+    @property
+    def kwargs(self) -> dict[str, Any]:
+        """The task's keywords as a new plain dict (changing it changes no task)."""
+        return _thaw(self.settings)
+
 
 def _task(name: str, hard: str, physical: str, **kwargs: Any) -> Task:
-    return Task(name, MappingProxyType(copy.deepcopy(kwargs)), hard, physical)
+    return Task(name, _freeze(kwargs), hard, physical)
 
 
-#: Every task, by name (the id without the namespace).
-TASKS: dict[str, Task] = {
-    t.name: t
-    for t in (
-        _task(
-            "SoftTube-v0",
-            "nothing beyond the tube: the nominal plant, its exact state, piecewise targets",
-            "the calibrated tube of the paper",
-        ),
-        _task(
-            "SoftTubeUnknownPlant-v0",
-            "every episode is another tube, and the policy sees neither its parameters nor its "
-            "exact state: a stretch measured one control step (10 ms) late, with noise",
-            "elastomers vary by batch and cure (modulus +-40 %), damping depends on the "
-            "temperature and the fluid (x[0.3, 3]), and stretch sensors are noisy and sampled",
-            randomize=_UNKNOWN_PLANT,
-            obs_noise_std=_NOISE,
-            obs_delay_steps=1,
-        ),
-        _task(
-            "SoftTubeTracking-v0",
-            "the unknown plant of SoftTubeUnknownPlant-v0 follows a moving target (ramps, "
-            "sines, chirps up to 2 Hz, against the tube's 0.15 s time constant), the next 10 "
-            "targets shown: anticipate, and infer the plant while it moves",
-            "a soft actuator follows a planned trajectory, known ahead, not set points",
-            reference="moving",
-            preview_steps=10,
-            randomize=_UNKNOWN_PLANT,
-            obs_noise_std=_NOISE,
-            obs_delay_steps=1,
-        ),
-    )
-}
+#: Every task, by name (the id without the namespace); read-only.
+TASKS: Mapping[str, Task] = MappingProxyType(
+    {
+        t.name: t
+        for t in (
+            _task(
+                "SoftTube-v0",
+                "nothing beyond the tube: the nominal plant, its exact state, piecewise targets",
+                "the calibrated tube of the paper",
+            ),
+            _task(
+                "SoftTubeUnknownPlant-v0",
+                "every episode is another tube, and the policy sees neither its parameters nor its "
+                "exact state: a stretch measured one control step (10 ms) late, with noise",
+                "elastomers vary by batch and cure (modulus +-40 %), damping depends on the "
+                "temperature and the fluid (x[0.3, 3]), and stretch sensors are noisy and sampled",
+                randomize=_UNKNOWN_PLANT,
+                obs_noise_std=_NOISE,
+                obs_delay_steps=1,
+            ),
+            _task(
+                "SoftTubeTracking-v0",
+                "the unknown plant of SoftTubeUnknownPlant-v0 follows a moving target (ramps, "
+                "sines, chirps up to 2 Hz, against the tube's 0.15 s time constant), the next 10 "
+                "targets shown: anticipate, and infer the plant while it moves",
+                "a soft actuator follows a planned trajectory, known ahead, not set points",
+                reference="moving",
+                preview_steps=10,
+                randomize=_UNKNOWN_PLANT,
+                obs_noise_std=_NOISE,
+                obs_delay_steps=1,
+            ),
+        )
+    }
+)
 
 
 def task_kwargs(name: str) -> dict[str, Any]:
@@ -106,6 +129,12 @@ def task_kwargs(name: str) -> dict[str, Any]:
     :raises ValueError: naming the tasks there are.
     """
     name = name.removeprefix(f"{NAMESPACE}/")
+    if name == "SoftTubeShielded-v0":
+        raise ValueError(
+            "SoftTubeShielded-v0 is the tube inside the shield, not a task: pass a task's "
+            "keywords to it, gym.make('soft_tube_gym/SoftTubeShielded-v0', "
+            f"**task_kwargs(name)), name one of {sorted(TASKS)}"
+        )
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; the tasks are {sorted(TASKS)}")
-    return copy.deepcopy(dict(TASKS[name].kwargs))
+    return TASKS[name].kwargs

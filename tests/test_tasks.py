@@ -255,3 +255,37 @@ def test_a_stiffer_nominal_model_would_not_cover_the_unknown_plant() -> None:
     with pytest.raises(ValueError, match="modulus_uncertainty"):
         MaterialSafetyShield(env, modulus_uncertainty=0.0)
     assert isinstance(env.unwrapped.config.params.material, NeoHookean)
+
+
+def test_the_tasks_are_read_only_and_hand_out_copies() -> None:
+    with pytest.raises(TypeError):
+        TASKS["Mine-v0"] = TASKS["SoftTube-v0"]  # type: ignore[index]
+    task = TASKS["SoftTubeUnknownPlant-v0"]
+    with pytest.raises(TypeError):
+        task.settings["randomize"]["mu"] = (0.9, 1.1)
+    mine = task.kwargs
+    mine["randomize"]["mu"] = (0.9, 1.1)
+    assert task_kwargs(task.name)["randomize"]["mu"] == (0.6, 1.4)
+    with pytest.raises(ValueError, match="not a task"):
+        task_kwargs("soft_tube_gym/SoftTubeShielded-v0")
+
+
+def test_randomize_refuses_text_and_takes_an_array_pair() -> None:
+    for bad in ("0.2", ("0.6", "1.4")):
+        with pytest.raises(ValueError, match="text"):
+            SoftTubeConfig(randomize={"mu": bad})
+    config = SoftTubeConfig(randomize={"mu": np.array([0.6, 1.4])})
+    assert config.randomize["mu"] == (0.6, 1.4)
+
+
+def test_a_wide_modulus_range_is_refused_without_impossible_advice() -> None:
+    """A fixed model with too small a margin for a range up to 2x stiffer: the message
+    names the range as given and does not advise a modulus_uncertainty of 1 or more, which
+    the option refuses (the default, sized from the range, takes it)."""
+    kwargs = {"randomize": {"mu": (0.9, 2.0)}}
+    with pytest.raises(ValueError, match=r"\(0\.9, 2\.0\)") as err:
+        MaterialSafetyShield(gym.make(ENV_ID, **kwargs), modulus_uncertainty=0.5)
+    assert "modulus_uncertainty>=" not in str(err.value)
+    assert "unset" in str(err.value)
+    shield = MaterialSafetyShield(gym.make(ENV_ID, **kwargs))
+    assert shield.config.modulus_uncertainty == pytest.approx(1.0)

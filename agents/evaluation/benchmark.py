@@ -1,7 +1,7 @@
 """The graded benchmark: per task, how much a controller can still win (the headroom).
 
-``python -m agents.evaluation.benchmark [--tasks NAME ...] [--episodes 10]
-[--tuning-episodes 16] [--json docs/results/benchmark.json]``
+``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
+[--tuning-episodes 16]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -20,8 +20,11 @@ Both NMPCs plan under the shield's own limit (its level of ``W`` in the nominal 
 terms), so that their plans are ones the shield lets through. The **headroom** is the best
 non-privileged controller's RMSE against the reachable target minus the privileged
 reference's, as a fraction of the former: what an agent that infers the plant and anticipates
-could still win. The table gives both tracking RMSEs, the return, the episode cost, the
-intervention rate and the wall time of every controller.
+could still win. A task whose headroom is under 10 % (:data:`HEADROOM_BAR`) tells an agent
+too little, and the table says so. It gives both tracking RMSEs, the return, the episode
+cost (control steps with a physics step over ``W_safe``), the intervention rate (the fraction
+of physics steps at which the shield changed the pressure) and the wall time per control
+step of every controller.
 
 The reachable target of an episode is ``min(target, lam_reach)``, ``lam_reach`` the
 largest stretch that episode's plant holds inside the task's shield (its robust margins
@@ -311,13 +314,23 @@ def render(doc: dict[str, Any]) -> str:
                 f"{r['mean_episode_cost']:.1f} | {r['intervention_rate']:.3f} | "
                 f"{r['ms_per_control_step']:.2f} |"
             )
-    lines.append("")
+    lines += [
+        "",
+        "Episode cost: control steps with a physics step over `W_safe`, per episode; "
+        "intervention rate: the fraction of physics steps at which the shield changed the "
+        "pressure; ms per step: wall time per control step, solver included.",
+        "",
+    ]
+
+    def pct(x: float) -> str:
+        return f"{round(x, 4) + 0.0:.1%}"  # no "-0.0%" for a headroom of -1e-7
+
     for task, d in doc["tasks"].items():
         h = d["headroom"]
         verdict = "meets" if h["meets_bar"] else "**does not meet**"
         lines.append(
-            f"- `{task}`: headroom {h['reachable_rmse']:.1%} against the reachable target "
-            f"({h['tracking_rmse']:.1%} in tracking RMSE) over the best classical controller "
+            f"- `{task}`: headroom {pct(h['reachable_rmse'])} against the reachable target "
+            f"({pct(h['tracking_rmse'])} in tracking RMSE) over the best classical controller "
             f"({names[h['best_classical']]}); {verdict} the {doc['headroom_bar']:.0%} bar."
         )
     return "\n".join(lines) + "\n"
@@ -325,11 +338,16 @@ def render(doc: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m agents.evaluation.benchmark", __doc__)
-    ap.add_argument("--tasks", nargs="+", default=list(TASKS), help="task names (default all)")
-    ap.add_argument("--episodes", type=int, default=10, help="held-out episodes per task")
     ap.add_argument(
-        "--tuning-episodes", type=int, default=16, help="tuning episodes of the PID search"
+        "--tasks", nargs="+", default=list(TASKS), help=f"task names (default all: {list(TASKS)})"
     )
+    ap.add_argument(
+        "--episodes", type=int, default=10, help="held-out episodes per task (default 10)"
+    )
+    ap.add_argument(
+        "--tuning-episodes", type=int, default=16,
+        help="tuning episodes of the PID search (default 16)",
+    )  # fmt: skip
     ap.add_argument("--json", type=Path, required=True, help="write the results here")
     args = ap.parse_args(argv)
     from shields.ocp import casadi

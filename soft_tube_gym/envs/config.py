@@ -38,7 +38,16 @@ def _factor_range(key: str, value: Any) -> tuple[float, float, bool]:
     the factor range ``[1 - f, 1 + f]``, drawn uniformly; a pair ``(low, high)`` of positive
     factors is drawn log-uniformly (each octave as likely: a damping x[0.3, 3] is as often
     halved as doubled)."""
-    if isinstance(value, (tuple, list)):
+    if isinstance(value, str | bytes) or (
+        isinstance(value, tuple | list | np.ndarray)
+        and any(isinstance(v, str | bytes) for v in np.asarray(value, dtype=object).ravel())
+    ):
+        raise ValueError(
+            f"randomize[{key!r}] must be a number or a pair of numbers, got the text {value!r}"
+        )
+    if isinstance(value, np.ndarray) and value.shape == (2,):
+        value = tuple(value.tolist())
+    if isinstance(value, tuple | list):
         lo, hi = _pair(f"randomize[{key!r}]", value)
         if lo <= 0:
             raise ValueError(

@@ -227,8 +227,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
       factors per key, e.g. ``{"mu": 0.2, "eta": (0.3, 3.0)}``: shear modulus uniform within
       +-20 %, damping log-uniform between 0.3 and 3 times the nominal.
     * ``obs_noise_std`` (``0.0``): Gaussian noise on the observed state (observation units).
-    * ``obs_delay_steps`` (``0``): the observed state is this many control steps old.
-    * ``preview_steps`` (``0``): the observation ends with the next this-many targets.
+    * ``obs_delay_steps`` (``0``): the observed state is this many control steps old
+      (0 to 50).
+    * ``preview_steps`` (``0``): the observation ends with the next this-many targets
+      (0 to 100).
     * ``action_rate_penalty`` (``0.0``): reward penalty per unit of ``|a - a_prev| / 2``.
 
     For example ``gym.make("soft_tube_gym/SoftTube-v0", material="gent",
