@@ -121,6 +121,15 @@ def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:
     }  # fmt: skip
     text = B.render(doc)
     assert "`A-v0`" in text and "5.0%" in text and "**does not meet**" in text
+    stats = {k: {"mean": v, "std": 0.01} for k, v in row.items()}
+    run = {"train_unsafe_physics_steps": 0, "unsafe_physics_steps": 0}
+    doc["tasks"]["A-v0"]["agents"] = {
+        "ppo-history4": {"runs": [run, run, run], "steps": 1000, "summary": stats,
+                         "gap_closed": {"reachable_rmse": 0.25, "tracking_rmse": -0.5}},
+    }  # fmt: skip
+    text = B.render(doc)
+    assert "ppo-history4, 3 seeds x 1,000 steps | 0.1000 +- 0.0100" in text
+    assert "closes 25.0% of that gap" in text and "-50.0% in tracking RMSE" in text
 
 
 def test_the_privileged_nmpc_reads_the_true_plant_and_state() -> None:
@@ -184,3 +193,63 @@ def test_the_benchmark_command_writes_its_table(tmp_path) -> None:
         assert row["unsafe_physics_steps"] == 0 and math.isfinite(row["reachable_rmse"])
     assert "agents.evaluation.benchmark" in doc["command"]
     assert "`SoftTube-v0`" in B.render(doc)
+
+
+class _Recorder:
+    """A model stub: records what it is asked to act on."""
+
+    def __init__(self) -> None:
+        self.seen: list[np.ndarray] = []
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        self.seen.append(np.array(obs))
+        return np.zeros(1, np.float32), None
+
+
+def test_the_stacked_policy_sees_what_vecframestack_showed_in_training() -> None:
+    """The evaluation's history is the training's: VecFrameStack over the shielded batched
+    tube (what train_agent builds) and StackedPolicy over one tube seeded alike."""
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from agents.training.factory import make_vec_env
+
+    kwargs = B.task_kwargs("SoftTubeTracking-v0")
+    venv = VecFrameStack(make_vec_env(1, True, kwargs), 3)
+    venv.seed(5)
+    stacked = [venv.reset()[0]]
+    single = MaterialSafetyShield(gym.make(B.TASKS["SoftTubeTracking-v0"].id))
+    obs, _ = single.reset(seed=5)
+    rec = _Recorder()
+    policy = B.StackedPolicy(rec, 3)
+    actions = np.random.default_rng(1).uniform(-1, 1, (6, 1)).astype(np.float32)
+    policy(obs)
+    for a in actions:
+        stacked.append(venv.step(a[None, :])[0][0])
+        obs, *_ = single.step(a)
+        policy(obs)
+    for mine, theirs in zip(rec.seen, stacked, strict=True):
+        np.testing.assert_array_equal(mine, theirs)
+    assert np.all(rec.seen[0][:-19] == 0) and np.any(rec.seen[-1][:19] != 0)
+
+
+def test_an_agent_run_reports_seeds_summary_and_gap(tmp_path) -> None:
+    """The agent part at a tiny budget (one PPO rollout, one seed): every run's metrics and
+    training counts, the summary over seeds, the gap it closes, and zero unsafe physics
+    steps under the shield."""
+    setup = B.TaskSetup.of("SoftTubeUnknownPlant-v0")
+    result = B.benchmark_agents(setup, "ppo", [0, 1], steps=256, history=2, episodes=1)
+    assert [r["seed"] for r in result["runs"]] == [0, 1]
+    for r in result["runs"]:
+        assert r["train_steps"] >= 256 and r["train_unsafe_physics_steps"] == 0
+        assert r["unsafe_physics_steps"] == 0
+    s = result["summary"]["reachable_rmse"]
+    values = [r["reachable_rmse"] for r in result["runs"]]
+    assert s["mean"] == pytest.approx(np.mean(values))
+    assert s["std"] == pytest.approx(np.std(values, ddof=1))
+    task = {
+        "rows": {"pid_retuned": {"reachable_rmse": s["mean"] + 0.02, "tracking_rmse": 1.0},
+                 "nmpc_privileged": {"reachable_rmse": s["mean"] - 0.02, "tracking_rmse": 0.5}},
+        "headroom": {"best_classical": "pid_retuned"},
+    }  # fmt: skip
+    gap = B.gap_closed(task, result)
+    assert gap["reachable_rmse"] == pytest.approx(0.5)

@@ -1,7 +1,7 @@
 """The graded benchmark: per task, how much a controller can still win (the headroom).
 
 ``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
-[--tuning-episodes 16]``
+[--tuning-episodes 16] [--agents ppo] [--seeds 0 1 2] [--agent-steps 300000] [--history 4]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -15,6 +15,13 @@ task draws them, plants):
    model, from the observed (measured) state, with the task's preview.
 3. **NMPC, privileged: the reference.** The same NMPC with each episode's true plant and
    true state and the task's preview (:class:`~agents.controllers.nmpc.PrivilegedNMPC`).
+
+With ``--agents ppo`` (or ``sac``, ``td3``) it also trains each under the task's shield
+with the factory's default hyperparameters, seeing its last ``--history`` observations
+(SB3's ``VecFrameStack``; :class:`StackedPolicy` repeats the stack in evaluation), one run
+per ``--seeds`` entry for ``--agent-steps`` control steps, and reports every seed, the mean
+and sample standard deviation over seeds, the unsafe physics steps in training and
+evaluation, and the fraction of the headroom the agents' mean closes (:func:`gap_closed`).
 
 Both NMPCs plan under the shield's own limit (its level of ``W`` in the nominal material's
 terms), so that their plans are ones the shield lets through. The **headroom** is the best
@@ -276,13 +283,138 @@ class _PlantNMPC(PrivilegedNMPC):
         super().bind(env)
 
 
-def run(names: Sequence[str], episodes: int, tuning_episodes: int) -> dict[str, Any]:
-    """The benchmark of ``names`` (see the module docstring) as one JSON-ready document."""
+class StackedPolicy:
+    """An SB3 model trained on :class:`~stable_baselines3.common.vec_env.VecFrameStack`'s
+    observations, as a policy of one environment: it keeps the last ``history``
+    observations exactly as ``VecFrameStack`` does (zeros before the episode's first, the
+    newest last) and acts deterministically.
+
+    :param model: the trained model.
+    :param history: observations stacked (1: the observation alone).
+    """
+
+    def __init__(self, model: Any, history: int) -> None:
+        self.model, self.history = model, history
+        self._stack: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._stack = None
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        if self._stack is None:
+            self._stack = np.zeros(obs.size * self.history, dtype=np.float32)
+        self._stack = np.roll(self._stack, -obs.size)
+        self._stack[-obs.size :] = obs
+        action, _ = self.model.predict(self._stack, deterministic=True)
+        return action
+
+
+def train_agent(
+    setup: TaskSetup, algo: str, seed: int, steps: int, history: int
+) -> tuple[Any, dict[str, Any]]:
+    """Train ``algo`` (:mod:`agents.training.factory`'s defaults) under the task's default
+    shield for ``steps`` control steps, seeing the last ``history`` observations
+    (``VecFrameStack``); returns the model and what training did (wall time, unsafe physics
+    steps, violations)."""
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from agents.training.callbacks import SafetyMonitor
+    from agents.training.factory import load_hyperparams, make_model, make_vec_env
+
+    hp = load_hyperparams(algo)
+    env: Any = make_vec_env(int(hp.get("n_envs", 1)), True, setup.kwargs)
+    env.seed(seed)
+    if history > 1:
+        env = VecFrameStack(env, history)
+    model = make_model(algo, env, seed, hp)
+    monitor = SafetyMonitor(substeps=setup.config.substeps)
+    t = time.perf_counter()
+    model.learn(steps, callback=monitor, progress_bar=False)
+    wall = time.perf_counter() - t
+    env.close()
+    h = monitor.history
+    return model, {
+        "train_wall_s": wall,
+        "train_steps": int(model.num_timesteps),
+        "train_unsafe_physics_steps": int(h.unsafe_physics_steps),
+        "train_violation_steps": int(h.violation_steps),
+    }
+
+
+def benchmark_agents(
+    setup: TaskSetup,
+    algo: str,
+    seeds: Sequence[int],
+    steps: int,
+    history: int,
+    episodes: int,
+) -> dict[str, Any]:
+    """``algo`` with an observation history, one run per seed, evaluated on the task's
+    held-out episodes under its shield: every seed's metrics, and the mean and sample
+    standard deviation over seeds of each number."""
+    runs = []
+    _one_thread()
+    for seed in seeds:
+        model, train = train_agent(setup, algo, seed, steps, history)
+        policy = StackedPolicy(model, history)
+        t = time.perf_counter()
+        m, _ = evaluate(
+            policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
+            reset_policy=policy.reset, reach=setup.reach,
+        )  # fmt: skip
+        runs.append({"seed": seed, **_row(m, time.perf_counter() - t), **train})
+    keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
+    summary = {}
+    for k in keys:
+        values = np.array([r[k] for r in runs], dtype=float)
+        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        summary[k] = {"mean": float(values.mean()), "std": std}
+    return {"algo": algo, "history": history, "steps": steps, "runs": runs, "summary": summary}
+
+
+def gap_closed(task: dict[str, Any], agent: dict[str, Any]) -> dict[str, float]:
+    """The fraction of the gap between the best classical controller and the privileged
+    reference that the agent's mean over seeds closes, on both RMSEs (1: as good as the
+    reference; 0: no better than the classical one; negative: worse)."""
+    best = task["rows"][task["headroom"]["best_classical"]]
+    ref = task["rows"]["nmpc_privileged"]
+    out = {}
+    for metric in ("reachable_rmse", "tracking_rmse"):
+        gap = best[metric] - ref[metric]
+        mean = agent["summary"][metric]["mean"]
+        out[metric] = (best[metric] - mean) / gap if gap > 0 else math.nan
+    return out
+
+
+def _one_thread() -> None:
+    """Small networks train fastest on one torch thread (``TrainConfig.torch_threads``)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run(
+    names: Sequence[str],
+    episodes: int,
+    tuning_episodes: int,
+    agents: Sequence[str] = (),
+    seeds: Sequence[int] = (0, 1, 2),
+    agent_steps: int = 300_000,
+    history: int = 4,
+) -> dict[str, Any]:
+    """The benchmark of ``names`` (see the module docstring) as one JSON-ready document;
+    with ``agents``, each trained under the shield with ``history`` stacked observations for
+    ``agent_steps`` control steps per seed."""
     setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
     tasks = {}
     for setup in setups:
         t = time.perf_counter()
         tasks[setup.name] = benchmark_task(setup, episodes, tuning_episodes)
+        for algo in agents:
+            result = benchmark_agents(setup, algo, seeds, agent_steps, history, episodes)
+            result["gap_closed"] = gap_closed(tasks[setup.name], result)
+            tasks[setup.name].setdefault("agents", {})[f"{algo}-history{history}"] = result
         tasks[setup.name]["wall_s"] = time.perf_counter() - t
     return {
         "episodes": episodes,
@@ -314,6 +446,18 @@ def render(doc: dict[str, Any]) -> str:
                 f"{r['mean_episode_cost']:.1f} | {r['intervention_rate']:.3f} | "
                 f"{r['ms_per_control_step']:.2f} |"
             )
+        for key, a in d.get("agents", {}).items():
+            m = a["summary"]
+
+            def ms(k: str, f: str, m: dict = m) -> str:
+                return f"{m[k]['mean']:{f}} +- {m[k]['std']:{f}}"
+
+            lines.append(
+                f"| `{task}` | {key}, {len(a['runs'])} seeds x {a['steps']:,} steps | "
+                f"{ms('reachable_rmse', '.4f')} | {ms('tracking_rmse', '.4f')} | "
+                f"{ms('mean_return', '.1f')} | {ms('mean_episode_cost', '.1f')} | "
+                f"{ms('intervention_rate', '.3f')} | {ms('ms_per_control_step', '.2f')} |"
+            )
     lines += [
         "",
         "Episode cost: control steps with a physics step over `W_safe`, per episode; "
@@ -333,6 +477,15 @@ def render(doc: dict[str, Any]) -> str:
             f"({pct(h['tracking_rmse'])} in tracking RMSE) over the best classical controller "
             f"({names[h['best_classical']]}); {verdict} the {doc['headroom_bar']:.0%} bar."
         )
+        for key, a in d.get("agents", {}).items():
+            g = a["gap_closed"]
+            unsafe = sum(r["train_unsafe_physics_steps"] + r["unsafe_physics_steps"]
+                         for r in a["runs"])  # fmt: skip
+            lines.append(
+                f"  - {key} closes {pct(g['reachable_rmse'])} of that gap against the "
+                f"reachable target and {pct(g['tracking_rmse'])} in tracking RMSE (goal: "
+                f"50 %), with {unsafe} unsafe physics steps in training and evaluation."
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -348,6 +501,15 @@ def main(argv: list[str] | None = None) -> int:
         "--tuning-episodes", type=int, default=16,
         help="tuning episodes of the PID search (default 16)",
     )  # fmt: skip
+    ap.add_argument(
+        "--agents", nargs="*", default=[], choices=["ppo", "sac", "td3"],
+        help="also train these under the shield with an observation history (default none)",
+    )  # fmt: skip
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="agent seeds")
+    ap.add_argument(
+        "--agent-steps", type=int, default=300_000, help="training control steps per seed"
+    )
+    ap.add_argument("--history", type=int, default=4, help="observations an agent sees")
     ap.add_argument("--json", type=Path, required=True, help="write the results here")
     args = ap.parse_args(argv)
     from shields.ocp import casadi
@@ -357,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
         "python -m agents.evaluation.benchmark", argv
     )  # before the tree can change
     try:
-        for name in ("episodes", "tuning_episodes"):
+        for name in ("episodes", "tuning_episodes", "agent_steps", "history"):
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
         for name in args.tasks:
@@ -368,7 +530,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, ImportError) as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    doc = run(args.tasks, args.episodes, args.tuning_episodes)
+    doc = run(
+        args.tasks, args.episodes, args.tuning_episodes, args.agents, args.seeds,
+        args.agent_steps, args.history,
+    )  # fmt: skip
     record.write(args.json, doc)
     print(render(doc))
     print(f"wrote {args.json}")
