@@ -746,6 +746,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "constrained": constrained,
     "materials": materials,
     "nmpc": nmpc,
+    "benchmark": benchmark,
     "diagnosis": diagnosis,
     "predictive": predictive,
     "bench": bench,
