@@ -169,7 +169,7 @@ class ShieldConfig:
         spread = 0.0 if model_params == "plant" else float(getattr(base, "modulus_spread", 0.0))
         u = spread if modulus_uncertainty is None else _fraction(modulus_uncertainty)
         if u < spread:
-            given = getattr(getattr(base, "config", None), "randomize", {}).get("mu", spread)
+            given = _randomized(base, "mu", spread)
             # a margin of 1 or more is only taken from the randomisation (the option is a
             # fraction), so advise it only where it can be passed
             option = f", pass modulus_uncertainty>={spread:g}" if spread < 1 else ""
@@ -210,8 +210,9 @@ class ShieldConfig:
             model_params = nominal.replace(damping_pa_s=lowest_eta) if eta_f else nominal
         elif model_params != "plant" and model_params.damping_pa_s > lowest_eta * (1 + 1e-12):
             plant = (
-                f"the environment randomises the damping by +-{eta_f:g} (randomize={{'eta': "
-                f"{eta_f:g}}}, down to {lowest_eta:.6g} Pa s)"
+                f"the environment randomises the damping down to {1 - eta_f:g} times the "
+                f"nominal (randomize={{'eta': {_randomized(base, 'eta', eta_f)!r}}}, "
+                f"{lowest_eta:.6g} Pa s)"
                 if eta_f
                 else f"the plant's damping is damping_pa_s={lowest_eta:.6g} Pa s"
             )
@@ -242,7 +243,8 @@ class ShieldConfig:
                 need = err.needed_pa_s / (1.0 - spread)
                 raise ValueError(
                     f"{err} -- here damping_pa_s={err.damping_pa_s:.4g} is the lowest damping "
-                    f"of randomize={{'eta': {spread:g}}}, (1 - {spread:g}) x "
+                    f"of randomize={{'eta': {_randomized(base, 'eta', spread)!r}}}, "
+                    f"(1 - {spread:g}) x "
                     f"damping_pa_s={nominal.damping_pa_s:.4g}: use damping_pa_s >= "
                     f"{math.ceil(need * 100) / 100:.4g}, or a smaller randomize['eta']"
                 ) from None
@@ -303,6 +305,12 @@ class ShieldConfig:
         array): ``intervention_penalty * intervention / (p_max - p_min)``."""
         lo, hi = pressure_range
         return self.intervention_penalty * intervention / (hi - lo)
+
+
+def _randomized(base: Any, key: str, spread: float) -> Any:
+    """``randomize[key]`` as the user gave it to ``base`` (a fraction or a pair of factors),
+    for a message; ``spread`` for an environment without a config."""
+    return getattr(getattr(base, "config", None), "randomize", {}).get(key, spread)
 
 
 def _fraction(value: Any) -> float:

@@ -289,3 +289,14 @@ def test_a_wide_modulus_range_is_refused_without_impossible_advice() -> None:
     assert "unset" in str(err.value)
     shield = MaterialSafetyShield(gym.make(ENV_ID, **kwargs))
     assert shield.config.modulus_uncertainty == pytest.approx(1.0)
+
+
+def test_a_too_damped_fixed_model_names_the_damping_range_as_given() -> None:
+    """The damping's twin of the message above: a factor pair is named as given."""
+    from soft_tube_gym.physics.params import TubeParams
+
+    env = gym.make(ENV_ID, randomize={"eta": (0.3, 3.0)})
+    with pytest.raises(
+        ValueError, match=r"0\.3 times the nominal \(randomize=\{'eta': \(0\.3, 3\.0\)\}"
+    ):
+        MaterialSafetyShield(env, model_params=TubeParams())

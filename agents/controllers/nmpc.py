@@ -118,17 +118,15 @@ class NMPCPolicy:
             raise ValueError(f"preview_steps must be an integer >= 0, got {preview_steps!r}")
         self.preview_steps = preview_steps
 
-        def held(S: Any, V: Any, P: Any) -> Any:  # P = (target, previous input fraction)
-            total, v_prev = 0, P[1]
-            for k in range(n):
-                total += (S[0, k + 1] - P[0]) ** 2 + rho * (V[k] - v_prev) ** 2
-                v_prev = V[k]
-            return total
+        # P = (the target, the previous input fraction), or with a preview (the target at
+        # each node 1..N, the previous input fraction)
+        targets = n if preview_steps else 1
 
-        def previewed(S: Any, V: Any, P: Any) -> Any:  # P = (target at nodes 1..N, v_prev)
-            total, v_prev = 0, P[n]
+        def cost(S: Any, V: Any, P: Any) -> Any:
+            total, v_prev = 0, P[targets]
             for k in range(n):
-                total += (S[0, k + 1] - P[k]) ** 2 + rho * (V[k] - v_prev) ** 2
+                target = P[k] if preview_steps else P[0]
+                total += (S[0, k + 1] - target) ** 2 + rho * (V[k] - v_prev) ** 2
                 v_prev = V[k]
             return total
 
@@ -139,8 +137,8 @@ class NMPCPolicy:
             control_period_s,
             config.horizon_steps,
             config.substeps,
-            previewed if preview_steps else held,
-            n_params=n + 1 if preview_steps else 2,
+            cost,
+            n_params=targets + 1,
             max_iter=config.max_iter,
             tol=config.tol,
             extra_options=extra_options,

@@ -353,8 +353,10 @@ def benchmark_agents(
     """``algo`` with an observation history, one run per seed, evaluated on the task's
     held-out episodes under its shield: every seed's metrics, and the mean and sample
     standard deviation over seeds of each number."""
+    import torch
+
+    torch.set_num_threads(1)  # small networks train fastest on one (TrainConfig.torch_threads)
     runs = []
-    _one_thread()
     for seed in seeds:
         model, train = train_agent(setup, algo, seed, steps, history)
         policy = StackedPolicy(model, history)
@@ -385,13 +387,6 @@ def gap_closed(task: dict[str, Any], agent: dict[str, Any]) -> dict[str, float]:
         mean = agent["summary"][metric]["mean"]
         out[metric] = (best[metric] - mean) / gap if gap > 0 else math.nan
     return out
-
-
-def _one_thread() -> None:
-    """Small networks train fastest on one torch thread (``TrainConfig.torch_threads``)."""
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def run(

@@ -153,9 +153,11 @@ def evaluate(
         raise ValueError(f"settle_s must be a finite number of seconds >= 0, got {settle_s!r}")
     env = make_eval_env(shield, env_kwargs, shield_kwargs, shield_class, policy_wrapper)
     base = env.unwrapped
-    lam_safe = StaticInverse.build(base.nominal_params).max_reachable_stretch(
-        base.w_safe, base.pressure_range[1]
-    )
+    lam_safe = math.nan  # each episode's, from reach
+    if reach is None:
+        lam_safe = StaticInverse.build(base.nominal_params).max_reachable_stretch(
+            base.w_safe, base.pressure_range[1]
+        )
     sq, sq_reach, n_ctrl, unsafe, bad_eps, n_int, dev_sum, ret = 0.0, 0.0, 0, 0, 0, 0, 0.0, 0.0
     cost, ss_sum, n_ss, tv_sum = 0.0, 0.0, 0, 0.0
     settle_steps = math.ceil(settle_s / base.config.control_period_s - 1e-9)

@@ -11,7 +11,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from soft_tube_gym.envs.task import STRETCH_LIMITS, task_record
+from soft_tube_gym.envs.task import OBS_SIZE, PREVIEW_BOUNDS, STRETCH_LIMITS, task_record
 from soft_tube_gym.physics.materials import MATERIALS, OGDEN_1972, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 from soft_tube_gym.physics.validation import real
@@ -345,7 +345,7 @@ class SoftTubeConfig:
     @property
     def observation_size(self) -> int:
         """Entries of one observation: the task's 9 and ``preview_steps`` future targets."""
-        return 9 + self.preview_steps
+        return OBS_SIZE + self.preview_steps
 
     def draw_targets(self, rng: np.random.Generator) -> np.ndarray:
         """The target ``lam_t*`` at each control step of one episode (length ``steps + 1``),
@@ -403,7 +403,7 @@ class SoftTubeConfig:
         else:
             idx = np.minimum(np.asarray(k)[:, None] + ahead[None, :], last)
             out = np.take_along_axis(targets, idx, axis=1)
-        return np.clip(out, 0.0, 5.0).astype(np.float32)
+        return np.clip(out, *PREVIEW_BOUNDS).astype(np.float32)
 
     @property
     def plant_corners(self) -> tuple[TubeParams, ...]:
@@ -430,14 +430,12 @@ class SoftTubeConfig:
         """``(the largest modulus factor - 1, 1 - the smallest damping factor)`` of the
         randomised range: what a fixed-model shield must cover (0 for a key not
         randomised)."""
-        spread = []
-        for key, end in (("mu", 1), ("eta", 0)):
-            lo, hi, log = self.factor_ranges.get(key, (1.0, 1.0, False))
-            if not log:  # the fraction itself, exactly as given
-                spread.append(float(self.randomize.get(key, 0.0)))
-            else:
-                spread.append(max(hi - 1.0, 0.0) if end else max(1.0 - lo, 0.0))
-        return spread[0], spread[1]
+        # a fraction is its own spread, exactly as given; a pair's is read off its ends
+        mu_lo, mu_hi, mu_log = self.factor_ranges.get("mu", (1.0, 1.0, False))
+        eta_lo, eta_hi, eta_log = self.factor_ranges.get("eta", (1.0, 1.0, False))
+        mu = max(mu_hi - 1.0, 0.0) if mu_log else float(self.randomize.get("mu", 0.0))
+        eta = max(1.0 - eta_lo, 0.0) if eta_log else float(self.randomize.get("eta", 0.0))
+        return mu, eta
 
     def draw_params(self, rng: np.random.Generator) -> TubeParams:
         """The plant's parameters for one episode (the nominal ones unless randomised): the

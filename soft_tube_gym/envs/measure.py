@@ -9,6 +9,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def measurement(delayed: np.ndarray, rng: np.random.Generator, std: float) -> np.ndarray:
+    """One tube's measurement: a copy of its ``delayed`` state ``(4,)`` plus Gaussian noise
+    of standard deviation ``std`` on each entry, drawn from ``rng`` (none drawn for 0)."""
+    m = delayed.copy()
+    if std > 0:
+        m += rng.normal(0.0, std, size=4)
+    return m
+
+
 class DelayLine:
     """The last ``delay + 1`` states of ``n`` tubes, a ring: :meth:`push` the states after a
     control step, :meth:`delayed` reads the ones ``delay`` control steps earlier (the start

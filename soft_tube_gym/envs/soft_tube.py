@@ -19,7 +19,7 @@ from soft_tube_gym.envs.config import (
     reset_state,
     reset_targets,
 )
-from soft_tube_gym.envs.measure import DelayLine
+from soft_tube_gym.envs.measure import DelayLine, measurement
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics.materials import StrainEnergy
 from soft_tube_gym.physics.params import TubeGeometry, TubeParams
@@ -345,6 +345,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._integrator: SubstepIntegrator = self._hold
         self.state = S0.copy()
         self._targets: list[float] = [1.0] * (self.config.max_episode_steps + 1)
+        self._target_array = np.asarray(self._targets)
         self._max_steps = self.config.max_episode_steps
         self._lam_t = 1.0
         #: the task's constants as the kernels read them
@@ -386,6 +387,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         if options and "targets" in options:
             targets = reset_targets(options["targets"], self._max_steps)
         self._targets = targets.tolist()
+        #: the same targets as an array, for the preview
+        self._target_array = np.asarray(targets, dtype=np.float64)
         self.state = reset_state(options["state"]) if options and "state" in options else S0.copy()
         lt, lz = float(self.state[0]), float(self.state[1])
         self._lam_t = lt
@@ -503,16 +506,12 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         of ``obs_noise_std`` on each entry."""
         if not self.config.measured:
             return s
-        m = self._delay.delayed()[0].copy()
-        std = self.config.obs_noise_std
-        if std > 0:
-            m += self.np_random.normal(0.0, std, size=4)
-        return m
+        return measurement(self._delay.delayed()[0], self.np_random, self.config.obs_noise_std)
 
     def _add_preview(self, obs: np.ndarray) -> None:
         """Fill the preview entries of ``obs`` (after the task's 9): the next targets."""
         if self.config.preview_steps:
-            obs[task.OBS_SIZE :] = self.config.preview(np.asarray(self._targets), self._k)
+            obs[task.OBS_SIZE :] = self.config.preview(self._target_array, self._k)
 
     def _info(
         self,

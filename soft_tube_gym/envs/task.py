@@ -66,11 +66,6 @@ def observation_space(preview_steps: int = 0) -> spaces.Box:
     return spaces.Box(lo, hi, dtype=np.float32)
 
 
-def observation_names(preview_steps: int = 0) -> tuple[str, ...]:
-    """The name of every observation entry, the preview's as ``target_ahead_<k>``."""
-    return OBS_NAMES + tuple(f"target_ahead_{k}" for k in range(1, preview_steps + 1))
-
-
 def action_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
@@ -155,7 +150,7 @@ def task_record(
 
 @_jit
 def observed_energy(
-    p: np.ndarray, p_obs: np.ndarray, task: np.ndarray, s: np.ndarray, m: np.ndarray, w: float
+    p_obs: np.ndarray, task: np.ndarray, s: np.ndarray, m: np.ndarray, w: float
 ) -> tuple[float, float]:
     """The ``lam_t`` and ``W`` (J/m^3) an observation is computed from: the state's own
     (``w`` = the plant's ``W`` at ``s``) or, for a measured observation, the measured ``m``'s
@@ -179,7 +174,7 @@ def observe_reset(
     """Write the observation after a reset into ``out`` (see :func:`task_step` for ``p``,
     ``p_obs``, ``task``, ``s`` and ``m``); returns the plant's ``W`` at ``s`` (J/m^3)."""
     w = strain_energy(p, s[0], s[1])
-    _, w_obs = observed_energy(p, p_obs, task, s, m, w)
+    _, w_obs = observed_energy(p_obs, task, s, m, w)
     observe(m[0], m[1], m[2], m[3], target, w_obs, task[0].w_safe, 0.0, 0.0, out)
     return w
 
@@ -241,7 +236,7 @@ def task_step(
     w = strain_energy(p, s0, s1) if code != 1 else math.inf
     if math.isnan(w):
         w = math.inf
-    lam, w_obs = observed_energy(p, p_obs, task, s, m, w)
+    lam, w_obs = observed_energy(p_obs, task, s, m, w)
     if target == previous_target or c.integral_restarts == 0.0:
         acc = error_integral + (target - lam) * c.period_s
     else:

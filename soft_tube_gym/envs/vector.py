@@ -21,7 +21,7 @@ from soft_tube_gym.envs.config import (
     reset_state,
     reset_targets,
 )
-from soft_tube_gym.envs.measure import DelayLine
+from soft_tube_gym.envs.measure import DelayLine, measurement
 from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics.params import TubeParams
@@ -402,11 +402,10 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         environment's)."""
         if not self.config.measured:
             return self.states
-        m = self._delay.delayed().copy()
-        std = self.config.obs_noise_std
-        if std > 0:
-            for i in np.flatnonzero(which):
-                m[i] += self._rngs[i].normal(0.0, std, size=4)
+        delayed = self._delay.delayed()
+        m = delayed.copy()
+        for i in np.flatnonzero(which):
+            m[i] = measurement(delayed[i], self._rngs[i], self.config.obs_noise_std)
         return m
 
     def _reset_obs(self, i: int, out: np.ndarray) -> None:
@@ -415,9 +414,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._delay.fill(i, s)
         m = s
         if self.config.measured:
-            m = s.copy()
-            if self.config.obs_noise_std > 0:
-                m += self._rngs[i].normal(0.0, self.config.obs_noise_std, size=4)
+            m = measurement(s, self._rngs[i], self.config.obs_noise_std)
         self._task.observe_reset(
             self._P[i], self._P_nominal, self._task_constants, s, m,
             float(self._targets[i, 0]), out,
