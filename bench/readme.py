@@ -189,6 +189,33 @@ def randomized() -> str:
     )
 
 
+def thickness() -> str:
+    d = _load("thickness.json")
+    rows = d["rows"]
+    inside = [r for r in rows if r["plant_wall"] >= r["model_wall"]]
+    thinner = [r for r in rows if r["plant_wall"] < r["model_wall"]]
+    ratio = {(r["plant_wall"] / r["model_wall"]): r["worst_w_ratio"] for r in inside}
+    near = min(k for k in ratio if k > 1)
+    far = max(ratio)
+    out = (
+        f"Measured by {_cmd(d)} ({d['tubes']} tubes under maximum, bang-bang and random "
+        f"pressures, {rows[0]['physics_steps']:,} physics steps per pair, "
+        "`docs/results/thickness.json`): every plant at least as thick as the model had "
+        f"**{sum(r['unsafe_physics_steps'] for r in inside)} unsafe physics steps**, with the "
+        f"largest `W / W_safe` {ratio[near]:.7f} for a wall {near:.5g} times the model's and "
+        f"{ratio[far]:.4f} at {far:.3g} times"
+    )
+    if thinner:
+        worst = max(thinner, key=lambda r: r["worst_w_ratio"])
+        out += (
+            f", while a model {worst['model_wall'] / worst['plant_wall']:.3g} times as thick as "
+            f"the plant let it over `W_safe` (largest `W / W_safe` {worst['worst_w_ratio']:.7f}, "
+            f"on {worst['unsafe_physics_steps'] / worst['physics_steps']:.0%} of its physics "
+            "steps)"
+        )
+    return out + ".\n"
+
+
 def _mean(rows: dict, name: str, key: str) -> float:
     return float(np.mean(rows[name][key]))
 
@@ -742,6 +769,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "paper": paper,
     "dip": dip,
     "randomized": randomized,
+    "thickness": thickness,
     "agents": agents,
     "constrained": constrained,
     "materials": materials,

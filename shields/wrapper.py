@@ -68,8 +68,8 @@ class ShieldOptions:
     :param sampled_data: the check of the next RK4 state and the viable set (default on: zero
         violations).
     :param model_params: the shield's model of the plant (default: the env's nominal
-        params, at the lowest damping of a randomised range; ``"plant"``: the plant's own
-        per-episode params, a matched model).
+        params, at the lowest damping and the thinnest wall of a randomised range;
+        ``"plant"``: the plant's own per-episode params, a matched model).
     :param intervention_penalty: reward penalty per unit of mean ``|u_safe - u_nom|`` normalised
         by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
     :param modulus_uncertainty: robust option: the plant's modulus may exceed the model's by
@@ -202,12 +202,31 @@ class ShieldConfig:
         penalty = float(options.intervention_penalty)
         if not (math.isfinite(penalty) and penalty >= 0):
             raise ValueError(f"intervention_penalty must be finite and >= 0, got {penalty!r}")
-        # a plant randomised per episode can be less damped than a fixed model: the model
-        # takes the lowest damping of the range (see docs/model.md section 9)
+        # a plant randomised per episode can be less damped, or thinner-walled, than a fixed
+        # model: the model takes the lowest damping and the thinnest wall of the range (a
+        # thinner wall takes more stretch from the same pressure; docs/model.md section 9)
         nominal = base.nominal_params
         lowest_eta = nominal.damping_pa_s * (1.0 - eta_f)
+        thin_f = 0.0 if model_params == "plant" else float(getattr(base, "thickness_spread", 0.0))
+        thinnest = nominal.geometry.with_wall_factor(1.0 - thin_f)
         if model_params is None:
             model_params = nominal.replace(damping_pa_s=lowest_eta) if eta_f else nominal
+            if thin_f:
+                model_params = model_params.replace(geometry=thinnest)
+        elif (
+            model_params != "plant"
+            and thin_f
+            and model_params.geometry.wall_thickness_m > thinnest.wall_thickness_m * (1 + 1e-12)
+        ):
+            raise ValueError(
+                f"the environment randomises the wall thickness down to {1 - thin_f:g} times "
+                f"the nominal (randomize={{'thickness': {_randomized(base, 'thickness', thin_f)!r}"
+                f"}}, {thinnest.wall_thickness_m:.6g} m) but the shield's fixed model has a "
+                f"{model_params.geometry.wall_thickness_m:.6g} m wall: a thinner plant would "
+                "stretch further under the same pressure than the model predicts. Leave "
+                "model_params unset (it then takes the thinnest wall), pass one with a wall of "
+                f"at most {thinnest.wall_thickness_m:.6g} m, or use model_params='plant'"
+            )
         elif model_params != "plant" and model_params.damping_pa_s > lowest_eta * (1 + 1e-12):
             plant = (
                 f"the environment randomises the damping down to {1 - eta_f:g} times the "

@@ -6,14 +6,19 @@ imported, with the same single and batched entry points. :data:`TASKS` lists the
 :class:`Task` says what makes it hard and why that is physical, and the table below is what
 differs from ``SoftTube-v0``.
 
-| task                      | plant per episode | observation          | targets          |
-|---------------------------|-------------------|----------------------|------------------|
-| ``SoftTube-v0``           | nominal           | the state, exactly   | piecewise        |
-| ``SoftTubeUnknownPlant-v0`` | mu x[0.6, 1.4], eta x[0.3, 3] | 10 ms late, noisy | piecewise |
-| ``SoftTubeTracking-v0``   | as UnknownPlant   | as UnknownPlant, 10 ahead | ramp/sine/chirp |
+================================  =========================  ==================  ===============
+task                              plant per episode          observation         targets
+================================  =========================  ==================  ===============
+``SoftTube-v0``                   nominal                    the state, exactly  piecewise
+``SoftTubeUnknownPlant-v0``       mu x[0.6, 1.4],            10 ms late, noisy   piecewise
+                                  eta x[0.3, 3], wall +-15 %
+``SoftTubeTracking-v0``           as UnknownPlant            as UnknownPlant,    ramp, sine,
+                                                             10 targets ahead    chirp
+================================  =========================  ==================  ===============
 
-(``eta``, the damping, is drawn log-uniformly; the observation's noise is on its stretches
-and rates, and its error, ``W / W_safe`` and error integral come from the measurement.)
+(``mu`` and ``eta``, the damping, are drawn log-uniformly, the wall thickness uniformly; the
+observation's noise is on its stretches and rates, and its error, ``W / W_safe`` and error
+integral come from the measurement.)
 
 Use one with a shield exactly as ``SoftTube-v0``::
 
@@ -21,8 +26,8 @@ Use one with a shield exactly as ``SoftTube-v0``::
     env = gym.make("soft_tube_gym/SoftTubeShielded-v0", **task_kwargs("SoftTubeUnknownPlant-v0"))
 
 The default shield is robust over a task's randomised range: its model takes the lowest
-damping of the range and its barrier the modulus margin of the stiffest plant (see
-docs/model.md section 9).
+damping and the thinnest wall of the range and its barrier the modulus margin of the stiffest
+plant (see docs/model.md section 9).
 """
 
 from __future__ import annotations
@@ -35,8 +40,9 @@ from typing import Any
 
 #: Gymnasium's namespace of every task id.
 NAMESPACE = "soft_tube_gym"
-#: The unknown plant's ranges: modulus factor (uniform in log), damping factor (log-uniform).
-_UNKNOWN_PLANT = {"mu": (0.6, 1.4), "eta": (0.3, 3.0)}
+#: The unknown plant's ranges: modulus factor and damping factor (each log-uniform), wall
+#: thickness within +-15 % (uniform).
+_UNKNOWN_PLANT = {"mu": (0.6, 1.4), "eta": (0.3, 3.0), "thickness": 0.15}
 #: The measurement's noise, standard deviation in observation units (stretch, 1/s).
 _NOISE = 0.005
 
@@ -101,7 +107,8 @@ TASKS: Mapping[str, Task] = MappingProxyType(
                 "every episode is another tube, and the policy sees neither its parameters nor its "
                 "exact state: a stretch measured one control step (10 ms) late, with noise",
                 "elastomers vary by batch and cure (modulus +-40 %), damping depends on the "
-                "temperature and the fluid (x[0.3, 3]), and stretch sensors are noisy and sampled",
+                "temperature and the fluid (x[0.3, 3]), a cast wall varies in thickness "
+                "(+-15 %), and stretch sensors are noisy and sampled",
                 randomize=_UNKNOWN_PLANT,
                 obs_noise_std=_NOISE,
                 obs_delay_steps=1,

@@ -73,9 +73,9 @@ def test_no_measured_number_outside_the_generated_blocks(page: Path) -> None:
     # versions (torch 2.13, gymnasium 0.28), the paper's arXiv id, and settings: the largest
     # safely reachable stretch (checked below), a stretch limit, W_safe in J/m^3, the paper's
     # radii (mm), Ecoflex's specific gravity, the control period and horizons (s), the
-    # unknown plant's measurement noise (checked below)
+    # unknown plant's measurement noise and wall-thickness spread (checked below)
     allowed = {"2.13", "0.28", "2509.23623", "1.05", "7,900", "1.705", "10.21", "14.43",
-               "1.07", "0.01", "0.05", "0.005"}  # fmt: skip
+               "1.07", "0.01", "0.05", "0.005", "0.15"}  # fmt: skip
     assert found <= allowed, sorted(found - allowed)
 
 
@@ -103,6 +103,8 @@ def test_computed_numbers_in_the_readme_match_the_code() -> None:
 
     noise = TASKS["SoftTubeUnknownPlant-v0"].kwargs["obs_noise_std"]
     assert f"one control step late with noise {noise:g}" in text
+    spread = TASKS["SoftTubeUnknownPlant-v0"].kwargs["randomize"]["thickness"]
+    assert f'"thickness": {spread:g}}}' in text and f"+-{spread:.0%}".replace("%", " %") in text
 
 
 def test_result_files_are_not_ignored_by_git() -> None:

@@ -59,7 +59,11 @@ def test_task_kwargs_can_be_overridden_and_unknown_tasks_are_named() -> None:
     with pytest.raises(ValueError, match="SoftTubeTracking-v0"):
         task_kwargs("SoftTubeTraking-v0")
     shielded = gym.make(soft_tube_gym.SHIELDED_ENV_ID, **task_kwargs("SoftTubeUnknownPlant-v0"))
-    assert shielded.unwrapped.config.randomize == {"mu": (0.6, 1.4), "eta": (0.3, 3.0)}
+    assert shielded.unwrapped.config.randomize == {
+        "mu": (0.6, 1.4),
+        "eta": (0.3, 3.0),
+        "thickness": 0.15,
+    }
 
 
 def test_a_delayed_observation_shows_the_state_of_earlier_control_steps() -> None:
@@ -181,7 +185,7 @@ def test_factor_pairs_are_drawn_log_uniformly_and_fractions_as_before() -> None:
     rng = np.random.default_rng(7)
     u = np.random.default_rng(7).uniform(-0.2, 0.2)
     assert config.draw_params(rng).material.shear_modulus_pa == mu0 * (1.0 + u)
-    assert config.factor_spread == pytest.approx((0.2, 0.7))
+    assert config.factor_spread == pytest.approx((0.2, 0.7, 0.0))
     corners = config.plant_corners
     assert sorted(p.damping_pa_s / eta0 for p in corners) == pytest.approx([0.3, 0.3, 3.0, 3.0])
     with pytest.raises(ValueError, match=r"randomize\['eta'\]"):
@@ -255,6 +259,66 @@ def test_a_stiffer_nominal_model_would_not_cover_the_unknown_plant() -> None:
     with pytest.raises(ValueError, match="modulus_uncertainty"):
         MaterialSafetyShield(env, modulus_uncertainty=0.0)
     assert isinstance(env.unwrapped.config.params.material, NeoHookean)
+
+
+def test_a_thickness_factor_moves_the_outer_radius_and_keeps_the_other_draws() -> None:
+    """``randomize["thickness"]`` scales the wall (the inner radius and the length stay) in a
+    third draw after the modulus and the damping, so that the plants drawn without it are the
+    ones drawn before; the corners span all three ranges."""
+    plain = SoftTubeConfig(randomize={"mu": 0.2, "eta": (0.3, 3.0)})
+    thick = SoftTubeConfig(randomize={"mu": 0.2, "eta": (0.3, 3.0), "thickness": 0.15})
+    g0 = plain.params.geometry
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    factors = []
+    for _ in range(2000):
+        a, b = plain.draw_params(r1), thick.draw_params(r2)
+        r1.uniform()  # the thickness config made one draw more
+        assert b.damping_pa_s == a.damping_pa_s
+        assert b.material.shear_modulus_pa == a.material.shear_modulus_pa
+        assert a.geometry == g0
+        assert b.geometry.inner_radius_m == g0.inner_radius_m
+        assert b.geometry.length_m == g0.length_m
+        factors.append(b.geometry.wall_thickness_m / g0.wall_thickness_m)
+    assert 0.85 <= min(factors) < 0.86 and 1.14 < max(factors) <= 1.15
+    assert abs(np.mean(factors) - 1.0) < 0.01  # a fraction: uniform on [1 - f, 1 + f]
+    assert thick.factor_spread == pytest.approx((0.2, 0.7, 0.15))
+    walls = sorted({p.geometry.wall_thickness_m / g0.wall_thickness_m for p in thick.plant_corners})
+    assert len(thick.plant_corners) == 8 and walls == pytest.approx([0.85, 1.15])
+    with pytest.raises(ValueError, match=r"randomize\['thickness'\]"):
+        SoftTubeConfig(randomize={"thickness": 1.2})
+    with pytest.raises(ValueError, match="randomize keys"):
+        SoftTubeConfig(randomize={"wall": 0.1})
+
+
+def test_the_fixed_model_takes_the_thinnest_wall() -> None:
+    """Under a wall-thickness range the default shield's model has the thinnest wall of it
+    (a thinner plant stretches further under the same pressure); a fixed model with a
+    thicker wall is refused by name, and such a model does let thin plants over W_safe, which
+    is why (the measurement of docs/model.md section 9)."""
+    kw = {"randomize": {"thickness": 0.15}}
+    env = gym.make(ENV_ID, **kw)
+    shield = MaterialSafetyShield(env)
+    g0 = env.unwrapped.nominal_params.geometry
+    model = shield.config.model_params
+    assert model.geometry.wall_thickness_m == pytest.approx(0.85 * g0.wall_thickness_m)
+    with pytest.raises(ValueError, match="wall thickness down to 0.85"):
+        MaterialSafetyShield(gym.make(ENV_ID, **kw), model_params=env.unwrapped.nominal_params)
+    # the thinnest plant of the range, under a shield whose model has the nominal wall
+    # (allowed when the plant is fixed): it crosses W_safe, the default model's does not
+    thin = {"geometry": {"outer_radius_m": g0.inner_radius_m + 0.85 * g0.wall_thickness_m}}
+    unsafe = {}
+    for name, params in (("nominal wall", env.unwrapped.nominal_params), ("thinnest", model)):
+        vec = VectorMaterialSafetyShield(
+            gym.make_vec(ENV_ID, num_envs=8, vectorization_mode="vector_entry_point", **thin),
+            model_params=params,
+        )
+        vec.reset(seed=0)
+        count = 0
+        for _ in range(150):
+            *_, info = vec.step(np.ones((8, 1), np.float32))
+            count += int(info["unsafe_physics_steps"].sum())
+        unsafe[name] = count
+    assert unsafe["nominal wall"] > 0 and unsafe["thinnest"] == 0, unsafe
 
 
 def test_the_tasks_are_read_only_and_hand_out_copies() -> None:

@@ -26,7 +26,9 @@ CHIRP_START_HZ = (0.2, 0.5)
 #: ... and an end drawn here (Hz): up to a period of 0.5 s, about three time constants of the
 #: calibrated tube (0.15 s), where a controller that sees only the current target lags.
 CHIRP_END_HZ = (1.0, 2.0)
-RANDOMIZABLE = ("mu", "eta")
+#: What ``randomize`` can spread: the shear modulus, the damping and the wall thickness (the
+#: outer radius moves, the inner one and the length stay).
+RANDOMIZABLE = ("mu", "eta", "thickness")
 #: The longest measurement delay, control steps (the delay line is kept in every env).
 MAX_OBS_DELAY_STEPS = 50
 #: The most future targets an observation can preview.
@@ -408,54 +410,63 @@ class SoftTubeConfig:
     @property
     def plant_corners(self) -> tuple[TubeParams, ...]:
         """The plants at the corners of the randomised range (see :meth:`draw_params`)."""
+        ends = [sorted({lo, hi}) for lo, hi, _ in (self._range(k) for k in RANDOMIZABLE)]
+        return tuple(self._plant(fm, fe, ft) for fm in ends[0] for fe in ends[1] for ft in ends[2])
+
+    def _range(self, key: str) -> tuple[float, float, bool]:
+        return self.factor_ranges.get(key, (1.0, 1.0, False))
+
+    def _plant(self, f_mu: float, f_eta: float, f_thickness: float) -> TubeParams:
+        """The nominal plant with its modulus, damping and wall thickness scaled."""
         p = self.params
-        mu = p.material.shear_modulus_pa
-        mu_lo, mu_hi, _ = self.factor_ranges.get("mu", (1.0, 1.0, False))
-        eta_lo, eta_hi, _ = self.factor_ranges.get("eta", (1.0, 1.0, False))
-        out = []
-        for fm in sorted({mu_lo, mu_hi}):
-            for fe in sorted({eta_lo, eta_hi}):
-                out.append(
-                    p.replace(
-                        material=p.material.with_shear_modulus(mu * fm),
-                        damping_pa_s=p.damping_pa_s * fe,
-                    )
-                    if (fm != 1.0 or fe != 1.0)
-                    else p
-                )
-        return tuple(out)
+        if f_mu == 1.0 and f_eta == 1.0 and f_thickness == 1.0:
+            return p
+        return p.replace(
+            material=p.material.with_shear_modulus(p.material.shear_modulus_pa * f_mu),
+            damping_pa_s=p.damping_pa_s * f_eta,
+            geometry=p.geometry.with_wall_factor(f_thickness),
+        )
 
     @property
-    def factor_spread(self) -> tuple[float, float]:
-        """``(the largest modulus factor - 1, 1 - the smallest damping factor)`` of the
-        randomised range: what a fixed-model shield must cover (0 for a key not
-        randomised)."""
+    def factor_spread(self) -> tuple[float, float, float]:
+        """``(the largest modulus factor - 1, 1 - the smallest damping factor, 1 - the
+        smallest thickness factor)`` of the randomised range: what a fixed-model shield must
+        cover (0 for a key not randomised)."""
         # a fraction is its own spread, exactly as given; a pair's is read off its ends
-        mu_lo, mu_hi, mu_log = self.factor_ranges.get("mu", (1.0, 1.0, False))
-        eta_lo, eta_hi, eta_log = self.factor_ranges.get("eta", (1.0, 1.0, False))
+        mu_lo, mu_hi, mu_log = self._range("mu")
         mu = max(mu_hi - 1.0, 0.0) if mu_log else float(self.randomize.get("mu", 0.0))
-        eta = max(1.0 - eta_lo, 0.0) if eta_log else float(self.randomize.get("eta", 0.0))
-        return mu, eta
+        lower = []
+        for key in ("eta", "thickness"):
+            lo, _, log = self._range(key)
+            lower.append(max(1.0 - lo, 0.0) if log else float(self.randomize.get(key, 0.0)))
+        return mu, lower[0], lower[1]
 
     def draw_params(self, rng: np.random.Generator) -> TubeParams:
         """The plant's parameters for one episode (the nominal ones unless randomised): the
-        modulus factor, then the damping factor, each from its :attr:`factor_ranges` entry
-        (uniform for a fraction, log-uniform for a pair; an entry not given is 1, though its
-        draw is still made, so that adding a key never changes the other's draws)."""
-        p = self.params
+        modulus factor, then the damping factor, then the thickness factor, each from its
+        :attr:`factor_ranges` entry (uniform for a fraction, log-uniform for a pair). The
+        modulus and damping draws are always made (an entry not given is 1), the thickness
+        draw only when it is given, so that adding a key never changes the others' draws."""
         if not self.randomize:
-            return p
-        factors = []
-        for key in RANDOMIZABLE:
-            lo, hi, log = self.factor_ranges.get(key, (1.0, 1.0, False))
+            return self.params
+        keys = RANDOMIZABLE if "thickness" in self.randomize else RANDOMIZABLE[:2]
+        factors = [1.0, 1.0, 1.0]
+        for i, key in enumerate(keys):
+            lo, hi, log = self._range(key)
             if log:
-                factors.append(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+                factors[i] = math.exp(rng.uniform(math.log(lo), math.log(hi)))
             else:  # the draw of a fraction f, as 1 + U(-f, f)
                 f = float(self.randomize.get(key, 0.0))
-                factors.append(1.0 + rng.uniform(-f, f))
-        mu = p.material.shear_modulus_pa * factors[0]
-        eta = p.damping_pa_s * factors[1]
-        return p.replace(material=p.material.with_shear_modulus(mu), damping_pa_s=eta)
+                factors[i] = 1.0 + rng.uniform(-f, f)
+        p = self.params
+        # the modulus and damping as before (a factor of exactly 1 still replaces them)
+        out = p.replace(
+            material=p.material.with_shear_modulus(p.material.shear_modulus_pa * factors[0]),
+            damping_pa_s=p.damping_pa_s * factors[1],
+        )
+        if factors[2] != 1.0:
+            out = out.replace(geometry=p.geometry.with_wall_factor(factors[2]))
+        return out
 
 
 #: The keys ``reset(options=...)`` takes (besides the batched form's ``reset_mask``).
@@ -566,7 +577,16 @@ class ShieldingProtocolMixin:
         return self.config.factor_spread[1]
 
     @property
+    def thickness_spread(self) -> float:
+        """The fraction by which an episode's wall may be thinner than the nominal one
+        (``randomize["thickness"] = f`` gives ``f``; a pair ``(low, high)`` gives
+        ``1 - low``; 0 without randomisation): a shield with a fixed model takes the thinnest
+        wall of that range."""
+        return self.config.factor_spread[2]
+
+    @property
     def plant_corners(self) -> tuple[TubeParams, ...]:
-        """The plants at the corners of the randomised range (``mu`` and ``eta`` each at its
-        lowest and highest), or the nominal plant alone without randomisation."""
+        """The plants at the corners of the randomised range (``mu``, ``eta`` and
+        ``thickness`` each at its lowest and highest), or the nominal plant alone without
+        randomisation."""
         return self.config.plant_corners

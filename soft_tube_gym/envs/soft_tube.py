@@ -224,8 +224,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     * ``pressure_range_pa`` (``(-2000.0, 8000.0)``): the pressures actions ``-1`` and ``+1``
       map to, Pa.
     * ``randomize`` (``None``: off): per-episode spread of the plant, a fraction or a pair of
-      factors per key, e.g. ``{"mu": 0.2, "eta": (0.3, 3.0)}``: shear modulus uniform within
-      +-20 %, damping log-uniform between 0.3 and 3 times the nominal.
+      factors per key, e.g. ``{"mu": 0.2, "eta": (0.3, 3.0), "thickness": 0.15}``: shear
+      modulus uniform within +-20 %, damping log-uniform between 0.3 and 3 times the nominal,
+      wall thickness uniform within +-15 % (the outer radius moves).
     * ``obs_noise_std`` (``0.0``): Gaussian noise on the observed state (observation units).
     * ``obs_delay_steps`` (``0``): the observed state is this many control steps old
       (0 to 50).

@@ -91,6 +91,16 @@ class TubeGeometry:
         """Mean radius ``Rm = (Ro + Ri) / 2`` in m."""
         return 0.5 * (self.outer_radius_m + self.inner_radius_m)
 
+    def with_wall_factor(self, factor: float) -> TubeGeometry:
+        """The same tube with its wall thickness scaled by ``factor`` (dimensionless, > 0):
+        the inner radius and the length stay, the outer radius moves (a batch cast thicker or
+        thinner in the same core)."""
+        factor = real("factor", factor, "positive")
+        if factor == 1.0:
+            return self
+        outer = self.inner_radius_m + factor * self.wall_thickness_m
+        return TubeGeometry(self.inner_radius_m, outer, self.length_m)
+
     @property
     def projected_areas_m2(self) -> tuple[float, float]:
         """The paper's projected areas ``A = [Z t, 2 pi Rm t]`` in m^2 (force = A * stress)."""
