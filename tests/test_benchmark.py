@@ -22,7 +22,9 @@ from soft_tube_gym.physics.params import TubeParams
 def test_the_batched_pid_score_is_the_plain_evaluation(name: str) -> None:
     """The tuning search scores a PID on a batch of tubes; the same PID through
     agents.evaluation.evaluate, one episode at a time, gives the same RMSE against the
-    reachable target (the fast path against the plain reference)."""
+    reachable target (the fast path against the plain reference), to the summation order:
+    both feed the environment float32 actions (float64 ones had differed by 1e-8, which the
+    shield's switching grew to 5e-6 of the score)."""
     setup = B.TaskSetup.of(name)
     cfg = setup.config
     pid = PIDPolicy(cfg.params, 2e4, 1e4, 100.0, lookahead=min(cfg.preview_steps, 5))
@@ -31,7 +33,7 @@ def test_the_batched_pid_score_is_the_plain_evaluation(name: str) -> None:
         pid, True, episodes=3, seed=TUNING_SEED, env_kwargs=setup.kwargs,
         reset_policy=pid.reset, reach=setup.reach,
     )  # fmt: skip
-    assert fast == pytest.approx(plain.reachable_rmse, rel=1e-6)
+    assert fast == pytest.approx(plain.reachable_rmse, rel=1e-12)
 
 
 def test_the_reachable_stretch_is_where_the_shield_holds_each_plant() -> None:

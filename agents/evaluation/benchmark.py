@@ -136,7 +136,10 @@ def batch_score(setup: TaskSetup, pid: PIDPolicy, episodes: int, seed: int) -> f
     integral = np.zeros(n)
     sq, count = 0.0, 0
     for _ in range(setup.config.max_episode_steps):
-        obs, _, term, _, info = vec.step(pid.batch(obs.astype(np.float64), integral))
+        # float32, the action space's type, as PIDPolicy.__call__ gives the single env: the
+        # score is then that of the controller evaluated, bit for bit
+        action = pid.batch(obs.astype(np.float64), integral).astype(np.float32)
+        obs, _, term, _, info = vec.step(action)
         lam_t = info["target"] + info["tracking_error"]
         sq += float(np.sum((lam_t - np.minimum(info["target"], reach)) ** 2))
         count += n
