@@ -124,14 +124,24 @@ def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:
     text = B.render(doc)
     assert "`A-v0`" in text and "5.0%" in text and "**does not meet**" in text
     stats = {k: {"mean": v, "std": 0.01} for k, v in row.items()}
-    run = {"train_unsafe_physics_steps": 0, "unsafe_physics_steps": 0}
+    run = {"train_unsafe_physics_steps": 0, "unsafe_physics_steps": 0, "train_wall_s": 90.0}
     doc["tasks"]["A-v0"]["agents"] = {
         "ppo-history4": {"runs": [run, run, run], "steps": 1000, "summary": stats,
                          "gap_closed": {"reachable_rmse": 0.25, "tracking_rmse": -0.5}},
     }  # fmt: skip
     text = B.render(doc)
     assert "ppo-history4, 3 seeds x 1,000 steps | 0.1000 +- 0.0100" in text
+    # a task under the bar: its gap (tiny, or none: nan) is not scored, and said so
+    assert "is not scored against the gap" in text and "closes" not in text
+    doc["tasks"]["A-v0"]["headroom"].update(reachable_rmse=0.2, meets_bar=True)
+    text = B.render(doc)
     assert "closes 25.0% of that gap" in text and "-50.0% in tracking RMSE" in text
+    assert "1.5 min of training per seed" in text
+    doc["tasks"]["A-v0"]["agents"]["ppo-history4"]["gap_closed"] = {
+        "reachable_rmse": math.nan, "tracking_rmse": math.nan,
+    }  # fmt: skip
+    text = B.render(doc)
+    assert "is not scored against the gap" in text and "nan" not in text
 
 
 def test_the_privileged_nmpc_reads_the_true_plant_and_state() -> None:

@@ -479,10 +479,16 @@ def render(doc: dict[str, Any]) -> str:
             g = a["gap_closed"]
             unsafe = sum(r["train_unsafe_physics_steps"] + r["unsafe_physics_steps"]
                          for r in a["runs"])  # fmt: skip
+            train_min = np.mean([r["train_wall_s"] for r in a["runs"]]) / 60
+            closes = (
+                f"closes {pct(g['reachable_rmse'])} of that gap against the reachable target "
+                f"and {pct(g['tracking_rmse'])} in tracking RMSE (goal: 50 %)"
+                if h["meets_bar"] and math.isfinite(g["reachable_rmse"])
+                else "is not scored against the gap (the task's headroom is under the bar)"
+            )
             lines.append(
-                f"  - {key} closes {pct(g['reachable_rmse'])} of that gap against the "
-                f"reachable target and {pct(g['tracking_rmse'])} in tracking RMSE (goal: "
-                f"50 %), with {unsafe} unsafe physics steps in training and evaluation."
+                f"  - {key} {closes}, with {unsafe} unsafe physics steps in training and "
+                f"evaluation; {train_min:.1f} min of training per seed."
             )
     return "\n".join(lines) + "\n"
 
