@@ -298,23 +298,55 @@ class ShieldConfig:
         k = SK.chain(p_model)
         return float(k.backup_margin(p_model, self.packed_barriers, SK.State(*s), b))
 
-    def refuse_start(self, margin: float, state: np.ndarray, p_model: np.ndarray) -> None:
+    def plant_margin(self, plant: TubeParams | None, state: np.ndarray, dt: float) -> float:
+        """The viability margin of ``state`` for the episode's ``plant`` under the backup, in
+        the barrier's own terms: the plant's geometry, density and damping with the fixed
+        model's material (whose ``W`` the barrier bounds). ``inf`` for a matched model
+        (``model_params="plant"``) or without the sampled-data check. A start the model
+        could hold can still be beyond the plant: a wall thicker than the model's carries
+        more hoop inertia per unit area, which fast start rates turn into an overshoot."""
+        if self.viable_set is None or self.model_params == "plant" or plant is None:
+            return math.inf
+        as_model = plant.replace(material=self.model_params.material)
+        if as_model == self.model_params:  # the model's own margin, already checked
+            return math.inf
+        return self.viability_margin(as_model.packed(), state, dt)
+
+    def refuse_start(
+        self,
+        margin: float,
+        state: np.ndarray,
+        p_model: np.ndarray,
+        plant_margin: float = math.inf,
+    ) -> None:
         """Refuse a start state outside the certified viable set (margin < 0), saying whether
-        it is over a barrier already or only heading there."""
-        if margin >= 0.0:
+        it is over a barrier already or only heading there, or one from which the episode's
+        own plant would overshoot under the backup (``plant_margin`` < 0)."""
+        if margin >= 0.0 and plant_margin >= 0.0:
             return
         s = np.asarray(state, dtype=np.float64).reshape(4)
+        level = float(self.barriers[0].w_safe_j_m3)
+        if margin >= 0.0:
+            raise ValueError(
+                f"options['state']={s.tolist()} is outside what the shield can keep safe on "
+                "this episode's plant: its model could brake the tube from there, but the "
+                "plant (its wall, damping or modulus drawn by randomize) would overshoot under "
+                f"the same backup (deepest h along the way {plant_margin:.4g} J/m^3, against "
+                f"the shield's level of {level:.6g} J/m^3, W_safe less its robust margins). "
+                "Start with a smaller rate or nearer rest, e.g. [1.0, 1.0, 0.0, 0.0]"
+            )
         h = float(SK.chain(p_model).h_min_at(p_model, self.packed_barriers, s))
         where = f"options['state']={s.tolist()} is outside the shield's viable set: "
         if not h >= 0.0:
             raise ValueError(
                 where + f"it is already over a barrier (smallest h = {h:.4g}, in J/m^3 for the "
-                "material barrier: W above the shield's W_safe). Start at a lower stretch, e.g. "
-                "[1.0, 1.0, 0.0, 0.0]"
+                f"material barrier: W above the shield's limit of {level:.6g} J/m^3, W_safe "
+                "less any robust margins). Start at a lower stretch, e.g. [1.0, 1.0, 0.0, 0.0]"
             )
         raise ValueError(
-            where + "from it even the backup (zero pressure) overshoots: W would exceed "
-            f"W_safe before the tube reaches the backup's terminal set (deepest h along the "
+            where + "from it even the backup (zero pressure) overshoots: W would exceed the "
+            f"shield's limit of {level:.6g} J/m^3 (W_safe less any robust margins) before the "
+            "tube reaches the backup's terminal set (deepest h along the "
             f"way {margin:.4g} J/m^3), so the shield could not keep it safe. Start with a smaller "
             "rate or nearer rest, e.g. [1.0, 1.0, 0.0, 0.0]"
         )
@@ -517,7 +549,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             cfg = self.config
             p_model = base._packed if cfg.packed_model is None else cfg.packed_model
             margin = cfg.viability_margin(p_model, base.state, base.physics_dt)
-            cfg.refuse_start(margin, base.state, p_model)
+            plant = cfg.plant_margin(getattr(base, "params", None), base.state, base.physics_dt)
+            cfg.refuse_start(margin, base.state, p_model, plant)
         self._refused = None
         return obs, info
 
@@ -623,6 +656,11 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
                     cfg.viability_margin(p_model, base.states[i], base.physics_dt),
                     base.states[i],
                     p_model,
+                    cfg.plant_margin(
+                        base.plants[i] if hasattr(base, "plants") else None,
+                        base.states[i],
+                        base.physics_dt,
+                    ),
                 )
         self._refused = None
         return obs, info

@@ -321,6 +321,57 @@ def test_the_fixed_model_takes_the_thinnest_wall() -> None:
     assert unsafe["nominal wall"] > 0 and unsafe["thinnest"] == 0, unsafe
 
 
+def test_a_fast_start_is_checked_against_the_episodes_own_plant() -> None:
+    """A wall thicker than the model's carries more hoop inertia per unit area: from a start
+    rate the model could brake (about 1200 1/s), a stiff, lightly damped plant with a wall 1.15
+    times the nominal had overshot to 1.37 W_safe under zero pressure (an attack with its own
+    integrator found it). ``reset`` now checks the start under the backup on the episode's
+    plant too and refuses it by name, single and batched; the fastest start it accepts is
+    kept safe under zero, minimum and maximum pressure."""
+    task = MaterialSafetyShield(gym.make("soft_tube_gym/SoftTubeUnknownPlant-v0"))
+    model, level = task.config.model_params, task.config.barriers[0].w_safe_j_m3
+    nominal = task.unwrapped.nominal_params
+    plant = {
+        "geometry": nominal.geometry.with_wall_factor(1.15),
+        "material_params": {"mu_pa": 1.4 * nominal.material.shear_modulus_pa},
+        "damping_pa_s": 0.3 * nominal.damping_pa_s,
+    }
+    env = MaterialSafetyShield(gym.make(ENV_ID, **plant), model_params=model, w_safe_j_m3=level)
+    start = [1.2, 1.0, -1207.0, 0.0]
+    p_model = env.config.packed_model
+    assert env.config.viability_margin(p_model, np.array(start), 1e-4) >= 0  # the model's
+    with pytest.raises(ValueError, match="this episode's plant"):
+        env.reset(seed=0, options={"state": start})
+    vec = VectorMaterialSafetyShield(
+        gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", **plant),
+        model_params=model, w_safe_j_m3=level,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="this episode's plant"):
+        vec.reset(seed=0, options={"state": start})
+
+    def accepted(rate: float) -> bool:
+        try:
+            env.reset(seed=0, options={"state": [1.2, 1.0, -rate, 0.0]})
+        except ValueError:
+            return False
+        return True
+
+    lo, hi = 0.0, 1207.0
+    for _ in range(25):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if accepted(mid) else (lo, mid)
+    assert 100.0 < lo < 1200.0  # well above what a policy reaches from rest (about 90 1/s)
+    w_safe = env.unwrapped.w_safe
+    for action in (-1.0, -0.6, 1.0):  # minimum, zero and maximum pressure
+        env.reset(seed=0, options={"state": [1.2, 1.0, -lo, 0.0]})
+        worst = 0.0
+        for _ in range(40):
+            *_, info = env.step(np.array([action], np.float32))
+            assert info["unsafe_physics_steps"] == 0
+            worst = max(worst, info["strain_energy_max"] / w_safe)
+        assert worst > 0.9  # the start did load the tube near its limit
+
+
 def test_the_tasks_are_read_only_and_hand_out_copies() -> None:
     with pytest.raises(TypeError):
         TASKS["Mine-v0"] = TASKS["SoftTube-v0"]  # type: ignore[index]
