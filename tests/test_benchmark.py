@@ -137,6 +137,7 @@ def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:
     text = B.render(doc)
     assert "closes 25.0% of that gap" in text and "-50.0% in tracking RMSE" in text
     assert "1.5 min of training per seed" in text
+    assert "**not met**, on 0 of the 1 tasks with headroom" in text  # one task, -50 %: not met
     doc["tasks"]["A-v0"]["agents"]["ppo-history4"]["gap_closed"] = {
         "reachable_rmse": math.nan, "tracking_rmse": math.nan,
     }  # fmt: skip

@@ -39,7 +39,8 @@ included) with at most the top of the pressure range: the part of the error no c
 under that shield can remove is left out of the RMSE against it.
 
 The NMPC takes tens of milliseconds per control step: 10 held-out episodes of 3 tasks take
-about half an hour on 2 cores. Requires the extra ``mpc`` (CasADi).
+about half an hour on 2 cores, and about an hour with ``--agents ppo`` over 3 seeds (each
+seed's 300,000 steps train in about 3 minutes). Requires the extra ``mpc`` (CasADi).
 """
 
 from __future__ import annotations
@@ -490,6 +491,22 @@ def render(doc: dict[str, Any]) -> str:
                 f"  - {key} {closes}, with {unsafe} unsafe physics steps in training and "
                 f"evaluation; {train_min:.1f} min of training per seed."
             )
+    scored = [
+        (task, key, a["gap_closed"])
+        for task, d in doc["tasks"].items()
+        if d["headroom"]["meets_bar"]
+        for key, a in d.get("agents", {}).items()
+    ]
+    if scored:
+        met = {t for t, _, g in scored if min(g["reachable_rmse"], g["tracking_rmse"]) >= 0.5}
+        tasks_scored = {t for t, _, _ in scored}
+        verdict = "**met**" if len(met) >= 2 else "**not met**"
+        lines += [
+            "",
+            f"Goal (an agent closes half the gap on both RMSEs, on at least two tasks with "
+            f"headroom): {verdict}, on {len(met)} of the {len(tasks_scored)} tasks with "
+            "headroom.",
+        ]
     return "\n".join(lines) + "\n"
 
 
