@@ -6,15 +6,15 @@ imported, with the same single and batched entry points. :data:`TASKS` lists the
 :class:`Task` says what makes it hard and why that is physical, and the table below is what
 differs from ``SoftTube-v0``.
 
-================================  =========================  ==================  ===============
-task                              plant per episode          observation         targets
-================================  =========================  ==================  ===============
-``SoftTube-v0``                   nominal                    the state, exactly  piecewise
-``SoftTubeUnknownPlant-v0``       mu x[0.6, 1.4],            10 ms late, noisy   piecewise
-                                  eta x[0.3, 3], wall +-15 %
-``SoftTubeTracking-v0``           as UnknownPlant            as UnknownPlant,    ramp, sine,
-                                                             10 targets ahead    chirp
-================================  =========================  ==================  ===============
+===========================  ============================  ==================  ===========
+task                         plant per episode             observation         targets
+===========================  ============================  ==================  ===========
+``SoftTube-v0``              nominal                       the state, exactly  piecewise
+``SoftTubeUnknownPlant-v0``  mu x[0.6, 1.4],               10 ms late, noisy   piecewise
+                             eta x[0.3, 3], wall +-15 %
+``SoftTubeTracking-v0``      as UnknownPlant               as UnknownPlant,    ramp, sine,
+                                                           10 targets ahead    chirp
+===========================  ============================  ==================  ===========
 
 (``mu`` and ``eta``, the damping, are drawn log-uniformly, the wall thickness uniformly; the
 observation's noise is on its stretches and rates, and its error, ``W / W_safe`` and error
