@@ -19,7 +19,6 @@ measured too: the tuned PID's held-out RMSE on the nominal plant under either sh
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import sys
 from pathlib import Path
@@ -29,6 +28,7 @@ import numpy as np
 
 import soft_tube_gym  # noqa: F401
 from shields import VectorMaterialSafetyShield
+from soft_tube_gym.cli import parser
 from soft_tube_gym.physics.params import (
     CALIBRATED_ETA_PA_S,
     CALIBRATED_MU_PA,
@@ -146,12 +146,7 @@ def render(doc: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        allow_abbrev=False,
-        prog="python -m bench.mismatch",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    ap = parser("python -m bench.mismatch", __doc__)
     ap.add_argument("--envs", type=int, default=32)
     ap.add_argument("--steps", type=int, default=300, help="control steps per corner")
     ap.add_argument("--json", type=Path, help="write every number to this file")

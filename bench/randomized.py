@@ -15,7 +15,6 @@ plant), the violation rate over physics steps, and the tracking RMSE."""
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from agents.controllers.baselines import MaxPressurePolicy
 from agents.controllers.tune_pid import tuned_pid
 from agents.evaluation.evaluate import evaluate, make_eval_env
 from agents.training.saved import load_agent
+from soft_tube_gym.cli import parser
 from soft_tube_gym.results import ResultRecord
 
 RANDOMIZE = {"mu": 0.2, "eta": 0.5}
@@ -41,12 +41,7 @@ class RandomPolicy:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        allow_abbrev=False,
-        prog="python -m bench.randomized",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    ap = parser("python -m bench.randomized", __doc__)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument(
         "--model",

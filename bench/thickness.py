@@ -14,7 +14,6 @@ one need not.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 
 import soft_tube_gym  # noqa: F401  (registers the ids)
 from shields import VectorMaterialSafetyShield
+from soft_tube_gym.cli import parser
 from soft_tube_gym.physics.params import TubeGeometry
 from soft_tube_gym.results import ResultRecord
 
@@ -59,12 +59,7 @@ def run(model_wall: float, plant_wall: float, tubes: int, steps: int) -> dict[st
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        allow_abbrev=False,
-        prog="python -m bench.thickness",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    ap = parser("python -m bench.thickness", __doc__)
     ap.add_argument("--tubes", type=int, default=24)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--model-walls", type=float, nargs="+", default=[0.85, 1.0])

@@ -10,7 +10,6 @@ gains with the lowest tracking RMSE are written to ``agents/controllers/pid_gain
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from tqdm import tqdm
 
 from agents.controllers.baselines import PID_GRID, PIDPolicy, StaticInverse, tune_pid
 from agents.evaluation.evaluate import TUNING_SEED, evaluate
+from soft_tube_gym.cli import parser
 from soft_tube_gym.envs.config import SoftTubeConfig
 from soft_tube_gym.physics.params import TubeParams
 
@@ -44,12 +44,7 @@ def tuned_pid(config: SoftTubeConfig, inverse: StaticInverse | None = None) -> P
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        allow_abbrev=False,
-        prog="python -m agents.controllers.tune_pid",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    ap = parser("python -m agents.controllers.tune_pid", __doc__)
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--write", action="store_true", help=f"write {GAINS_FILE.name}")
     args = ap.parse_args(argv)

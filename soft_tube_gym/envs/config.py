@@ -458,15 +458,7 @@ class SoftTubeConfig:
             else:  # the draw of a fraction f, as 1 + U(-f, f)
                 f = float(self.randomize.get(key, 0.0))
                 factors[i] = 1.0 + rng.uniform(-f, f)
-        p = self.params
-        # the modulus and damping as before (a factor of exactly 1 still replaces them)
-        out = p.replace(
-            material=p.material.with_shear_modulus(p.material.shear_modulus_pa * factors[0]),
-            damping_pa_s=p.damping_pa_s * factors[1],
-        )
-        if factors[2] != 1.0:
-            out = out.replace(geometry=p.geometry.with_wall_factor(factors[2]))
-        return out
+        return self._plant(*factors)
 
 
 #: The keys ``reset(options=...)`` takes (besides the batched form's ``reset_mask``).
