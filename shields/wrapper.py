@@ -12,7 +12,9 @@ import gymnasium as gym
 import numpy as np
 
 from shields import kernels as SK
+from shields import supply as SX
 from shields.barriers import Barrier, Form, MaterialBarrier
+from shields.supply import SupplyFilter
 from shields.viability import (
     DampingTooSmall,
     ViableSet,
@@ -141,6 +143,8 @@ class ShieldConfig:
     viable_set: ViableSet | None
     packed_barriers: np.ndarray = field(repr=False)
     packed_model: np.ndarray | None = field(repr=False)
+    #: with a valve, the backup filter on its command (:mod:`shields.supply`), else None
+    supply: SupplyFilter | None = field(repr=False, default=None)
 
     @classmethod
     def build(cls, base: Any, protocol: tuple[str, ...], options: ShieldOptions) -> ShieldConfig:
@@ -160,6 +164,9 @@ class ShieldConfig:
                 f"missing {missing}"
             )
         w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
+        valve = getattr(base, "valve", None)
+        if valve is not None:
+            _check_supplied(base, options)
         if model_params is not None and model_params != "plant":
             if not isinstance(model_params, TubeParams):
                 raise ValueError(
@@ -267,7 +274,12 @@ class ShieldConfig:
                     f"damping_pa_s={nominal.damping_pa_s:.4g}: use damping_pa_s >= "
                     f"{math.ceil(need * 100) / 100:.4g}, or a smaller randomize['eta']"
                 ) from None
+        supply = None
+        if valve is not None:
+            assert viable is not None  # sampled_data is required with a valve
+            supply = SupplyFilter.build(nominal, valve, viable, max(abs(lo), abs(hi)))
         return cls(
+            supply=supply,
             barriers=barriers,
             input_bounds=(lo, hi),
             modulus_uncertainty=u,
@@ -351,6 +363,26 @@ class ShieldConfig:
             "rate or nearer rest, e.g. [1.0, 1.0, 0.0, 0.0]"
         )
 
+    def refuse_supplied_start(self, p: np.ndarray, state: np.ndarray, dt: float, n: int) -> None:
+        """With a valve: refuse a start ``[lam_t, lam_z, dlam_t, dlam_z, chamber_pa]`` from
+        which the backup (the valve vented) does not keep the tube safe."""
+        assert self.supply is not None
+        lo, hi = self.input_bounds
+        rec = self.supply.record(lo, hi, dt)
+        s = np.asarray(state, dtype=np.float64).reshape(5)
+        margin = float(SX.chain(p).start_margin(p, self.packed_barriers, s, rec, n))
+        if margin >= 0.0:
+            return
+        level = float(self.barriers[0].w_safe_j_m3)
+        raise ValueError(
+            f"options['state']={s.tolist()} is outside what the shield of a tube with a valve "
+            "can keep safe: with the valve vented from there (command 0 Pa), W would exceed "
+            f"the shield's limit of {level:.6g} J/m^3 or the tube would not come to rest "
+            f"within the backup's horizon (deepest h along the way {margin:.4g} J/m^3). "
+            "Start with a lower chamber pressure, a smaller rate or nearer rest, e.g. "
+            "[1.0, 1.0, 0.0, 0.0, 0.0]"
+        )
+
     def penalty(self, intervention: Any, pressure_range: tuple[float, float]) -> Any:
         """The reward penalty for a mean intervention ``|u_safe - u_nom|`` (Pa, float or
         array): ``intervention_penalty * intervention / (p_max - p_min)``."""
@@ -399,6 +431,35 @@ def _refuse_second_shield(env: Any) -> None:
                 "MaterialSafetyShield(env, extra_barriers=[MaxStretchBarrier('lam_z', 1.05)])"
             )
         layer = getattr(layer, "env", None)
+
+
+def _check_supplied(base: Any, options: ShieldOptions) -> None:
+    """Refuse the options that the backup filter of a tube with a valve (:mod:`shields.supply`)
+    cannot honour, by name: it needs the plant to be its model, and it has no HOCBF gains or
+    forms (its check is the rollout itself)."""
+    corners = getattr(base, "plant_corners", ())
+    if len(corners) > 1:
+        raise ValueError(
+            "the shield of a tube with a valve needs the plant to be its model (it certifies "
+            "each command by simulating it), but this environment randomises the plant "
+            f"(randomize={dict(base.config.randomize)!r}): drop randomize, or the valve"
+        )
+    if options.model_params is not None and options.model_params != "plant":
+        raise ValueError(
+            "the shield of a tube with a valve takes the plant as its model: leave "
+            f"model_params unset, got {options.model_params!r}"
+        )
+    changed = [
+        name
+        for name in ("alpha1", "alpha2", "form", "sampled_data", "modulus_uncertainty")
+        if getattr(options, name) != getattr(_DEFAULT, name)
+    ]
+    if changed:
+        raise ValueError(
+            f"{changed} do not apply to the shield of a tube with a valve: it is a backup "
+            "filter on the valve's command (docs/model.md section 13), not an HOCBF-QP on the "
+            "pressure; leave them at their defaults"
+        )
 
 
 def _check_feasible_at_rest(model: TubeParams, lo: float, w_safe: float) -> None:
@@ -485,7 +546,53 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         #: the kernels for the plant's and the model's material kinds (compiled on first use)
         model = self.config.packed_model
         self._kernels = SK.chain(base._packed, base._packed if model is None else model)
+        if self.config.supply is not None:
+            self._integrate = self._integrate_supplied
+            self._kernels = SX.chain(base._packed)
+            self._supply_dt = math.nan  # the physics step the supply record was made for
         self._refused: str | None = None  # why step() needs a reset first (a refused start)
+
+    def _extras(self, u_nom: float) -> dict[str, Any]:
+        """The step's ``info`` entries from the kernels' statistics record: ``shield``, and the
+        intervention at the top level too, as a cost signal (Monitor's info_keywords)."""
+        # unpacked in the order of SK.BATCH_DTYPE (checked by _STATS_ORDER below): a dict
+        # literal costs half of dict(zip(names, values)) on this per-step path
+        _, _, _, u_safe, u_mean, intervened, steps, dev, dev_max, h_min, status, slack = (
+            self._stats.item()
+        )
+        shield = {
+            "u_nom": u_nom,
+            "u_safe": u_safe,
+            "u_safe_mean": u_mean,
+            "intervened": intervened,
+            "intervention_steps": steps,
+            "intervention": dev,
+            "intervention_max": dev_max,
+            "h_min": h_min,
+            "status": status,
+            "slack": slack,
+            "penalty": dev * self._penalty_per_pa,
+        }
+        return {"shield": shield, "intervention": 1.0 if intervened else 0.0,
+                "intervention_pa": dev}  # fmt: skip
+
+    def _integrate_supplied(
+        self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
+    ) -> SubstepResult:
+        """The control step of a tube with a valve: the backup filter on its command."""
+        cfg = self.config
+        if dt != self._supply_dt:
+            lo, hi = cfg.input_bounds
+            self._supply = cfg.supply.record(lo, hi, dt)
+            self._supply_dt = dt
+        lt, lz, dlt, dlz, pc, pc_mean = self._kernels.filtered_hold_state(
+            p_plant, cfg.packed_barriers, s, u_nom, n, w_safe, self._supply, self._stats
+        )
+        w_max, n_unsafe, ok = self._stats.item()[:3]
+        extras = self._extras(u_nom)
+        return SubstepResult(
+            np.array([lt, lz, dlt, dlz, pc]), w_max, n_unsafe, ok, pc, pc_mean, extras
+        )
 
     def _integrate_substeps(
         self, p_plant: np.ndarray, s: np.ndarray, u_nom: float, dt: float, n: int, w_safe: float
@@ -507,30 +614,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._work,
             self._stats,
         )
-        # unpacked in the order of SK.BATCH_DTYPE (checked by _STATS_ORDER below): a dict
-        # literal costs half of dict(zip(names, values)) on this per-step path
-        _, _, _, u_safe, u_mean, intervened, steps, dev, dev_max, h_min, status, slack = (
-            self._stats.item()
-        )
-        shield = {
-            "u_nom": u_nom,
-            "u_safe": u_safe,
-            "u_safe_mean": u_mean,
-            "intervened": intervened,
-            "intervention_steps": steps,
-            "intervention": dev,
-            "intervention_max": dev_max,
-            "h_min": h_min,
-            "status": status,
-            "slack": slack,
-            "penalty": dev * self._penalty_per_pa,
-        }
-        # the intervention at the top level too, as a cost signal (Monitor's info_keywords)
-        extras = {
-            "shield": shield,
-            "intervention": 1.0 if intervened else 0.0,
-            "intervention_pa": dev,
-        }
+        extras = self._extras(u_nom)
+        u_safe, u_mean = extras["shield"]["u_safe"], extras["shield"]["u_safe_mean"]
         return SubstepResult(
             np.array([lt, lz, dlt, dlz]), w_max, n_unsafe, ok, u_safe, u_mean, extras
         )
@@ -544,7 +629,12 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         until a reset succeeds."""
         self._refused = "reset() has not succeeded since a start state was refused"
         obs, info = self.env.reset(seed=seed, options=options)
-        if options and "state" in options:
+        if options and "state" in options and self.config.supply is not None:
+            base = self.env.unwrapped
+            self.config.refuse_supplied_start(
+                base._packed, base.state, base.physics_dt, base.substeps
+            )
+        elif options and "state" in options:
             base = self.env.unwrapped
             cfg = self.config
             p_model = base._packed if cfg.packed_model is None else cfg.packed_model
@@ -604,17 +694,59 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         #: the kernels for the plant's and the model's material kinds (compiled on first use)
         model = self.config.packed_model
         self._kernels = SK.chain(base._P, base._P if model is None else model)
+        self._integrate = self._integrate_qp
+        if self.config.supply is not None:
+            self._integrate = self._integrate_supplied
+            self._kernels = SX.chain(base._P)
         self._refused: str | None = None  # why step() needs a reset first (a refused start)
 
-    def _integrate(
+    def _integrate_supplied(
+        self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
+    ) -> BatchResult:
+        """The control step of tubes with a valve: the backup filter on each command."""
+        cfg = self.config
+        assert cfg.supply is not None
+        N = S.shape[0]
+        S_out = np.empty_like(S)
+        chamber_mean = np.empty(N)
+        out = np.empty(N, dtype=SK.BATCH_DTYPE)
+        lo, hi = cfg.input_bounds
+        rec = cfg.supply.record(lo, hi, dt)
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        args = (P, cfg.packed_barriers, S, U, n, w_safe, rec, S_out, chamber_mean, out)
+        if N >= PARALLEL_MIN_ROWS:
+            self._kernels.filtered_hold_batch_parallel(*args)
+        else:
+            self._kernels.filtered_hold_batch(*args)
+        return self._result(S_out, U, out, S_out[:, 4].copy(), chamber_mean)
+
+    def _result(
+        self, S_out: np.ndarray, U: np.ndarray, out: np.ndarray, u_last: Any, u_mean: Any
+    ) -> BatchResult:
+        """The batch result of a shielded control step from the kernels' statistics."""
+        shield = {"u_nom": U.copy(), **{name: out[name].copy() for name in _STATS_NAMES}}
+        shield["penalty"] = self.config.penalty(shield["intervention"], self._pressure_range)
+        return BatchResult(
+            S_out,
+            out["w_max"].copy(),
+            out["n_unsafe"].copy(),
+            out["ok"].copy(),
+            np.asarray(u_last, dtype=np.float64).copy(),
+            np.asarray(u_mean, dtype=np.float64).copy(),
+            {
+                "shield": shield,
+                "intervention": shield["intervened"].astype(np.float64),
+                "intervention_pa": shield["intervention"].copy(),
+            },
+        )
+
+    def _integrate_qp(
         self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
     ) -> BatchResult:
         cfg = self.config
-        base_range = self._pressure_range
         N = S.shape[0]
         S_out = np.empty_like(S)
         out = np.empty(N, dtype=SK.BATCH_DTYPE)
-        lo, hi = cfg.input_bounds
         P_model = P if cfg.packed_model is None else cfg.packed_model[None, :]
         bounds = cfg.bounds(dt)
         args = (P, P_model, cfg.packed_barriers, S, U, bounds, n, w_safe, S_out, out)
@@ -622,21 +754,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             self._kernels.shielded_hold_batch_parallel(*args)
         else:
             self._kernels.shielded_hold_batch(*args)
-        shield = {"u_nom": U.copy(), **{name: out[name].copy() for name in _STATS_NAMES}}
-        shield["penalty"] = self.config.penalty(shield["intervention"], base_range)
-        return BatchResult(
-            S_out,
-            out["w_max"].copy(),
-            out["n_unsafe"].copy(),
-            out["ok"].copy(),
-            shield["u_safe"].copy(),
-            shield["u_safe_mean"].copy(),
-            {
-                "shield": shield,
-                "intervention": shield["intervened"].astype(np.float64),
-                "intervention_pa": shield["intervention"].copy(),
-            },
-        )
+        return self._result(S_out, U, out, out["u_safe"], out["u_safe_mean"])
 
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
@@ -651,6 +769,11 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
             cfg = self.config
             rows = options.get("reset_mask", np.ones(base.num_envs, dtype=np.bool_))
             for i in np.flatnonzero(rows):
+                if cfg.supply is not None:
+                    cfg.refuse_supplied_start(
+                        base._P[i], base.states[i], base.physics_dt, base.substeps
+                    )
+                    continue
                 p_model = base._P[i] if cfg.packed_model is None else cfg.packed_model
                 cfg.refuse_start(
                     cfg.viability_margin(p_model, base.states[i], base.physics_dt),

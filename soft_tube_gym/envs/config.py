@@ -15,6 +15,7 @@ from soft_tube_gym.envs.task import OBS_SIZE, PREVIEW_BOUNDS, STRETCH_LIMITS, ta
 from soft_tube_gym.physics.materials import MATERIALS, OGDEN_1972, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 from soft_tube_gym.physics.validation import real
+from soft_tube_gym.physics.valve import Valve
 
 Reference = Literal["piecewise", "sine", "ramp", "chirp", "moving"]
 #: The target sequences :meth:`SoftTubeConfig.draw_targets` draws (see its docstring).
@@ -218,6 +219,7 @@ class SoftTubeConfig:
     obs_delay_steps: int = 0
     preview_steps: int = 0
     action_rate_penalty: float = 0.0
+    valve: Valve | dict | bool | None = None
     params: TubeParams = field(init=False)
     substeps: int = field(init=False)
     #: ``randomize`` as ``{key: (low factor, high factor, log-uniform)}``
@@ -316,6 +318,7 @@ class SoftTubeConfig:
             rnd[key] = (lo, hi) if log else real(f"randomize[{key!r}]", value)
         object.__setattr__(self, "randomize", rnd)
         object.__setattr__(self, "factor_ranges", ranges)
+        object.__setattr__(self, "valve", Valve.from_value(self.valve))
         _check_integrator(self.plant_corners, self.physics_dt_s, self.w_safe_j_m3,
                           self.pressure_range_pa[1], self.control_period_s)  # fmt: skip
 
@@ -346,8 +349,51 @@ class SoftTubeConfig:
 
     @property
     def observation_size(self) -> int:
-        """Entries of one observation: the task's 9 and ``preview_steps`` future targets."""
-        return OBS_SIZE + self.preview_steps
+        """Entries of one observation: the task's 9, the chamber pressure with a ``valve``,
+        and ``preview_steps`` future targets."""
+        return OBS_SIZE + self.supplied + self.preview_steps
+
+    @property
+    def preview_start(self) -> int:
+        """The observation's index of the first previewed target (after the chamber
+        pressure, with a valve)."""
+        return OBS_SIZE + self.supplied
+
+    @property
+    def supplied(self) -> bool:
+        """Whether the action commands a valve (``valve`` given) rather than the pressure."""
+        return self.valve is not None
+
+    @property
+    def state_size(self) -> int:
+        """Entries of the state: the tube's 4, and the chamber pressure (Pa) with a valve."""
+        return 5 if self.valve is not None else 4
+
+    def start_state(self) -> np.ndarray:
+        """The default start: at rest, undeformed (and an empty chamber, 0 Pa)."""
+        return np.array([1.0, 1.0, 0.0, 0.0, 0.0][: self.state_size])
+
+    def check_state(self, value: Any) -> np.ndarray:
+        """``options["state"]`` for this configuration (:func:`reset_state`): 4 numbers, or
+        with a valve 4 (an empty chamber) or 5 (the chamber pressure in Pa, inside
+        ``pressure_range_pa``, last)."""
+        if self.valve is None:
+            return reset_state(value)
+        s = float_array(value, "options['state'] must be 4 or 5 numbers")
+        if s.shape == (4,):
+            return np.append(reset_state(s), 0.0)
+        if s.shape != (5,):
+            raise ValueError(
+                "options['state'] must be [lam_t, lam_z, dlam_t, dlam_z] or, with a valve, "
+                f"[lam_t, lam_z, dlam_t, dlam_z, chamber_pa], got shape {s.shape}"
+            )
+        lo, hi = self.pressure_range_pa
+        if not (math.isfinite(s[4]) and lo <= s[4] <= hi):
+            raise ValueError(
+                f"options['state'][4], the chamber pressure, must be in pressure_range_pa = "
+                f"({lo!r}, {hi!r}) Pa (the valve cannot reach outside it), got {float(s[4])!r}"
+            )
+        return np.append(reset_state(s[:4]), s[4])
 
     def draw_targets(self, rng: np.random.Generator) -> np.ndarray:
         """The target ``lam_t*`` at each control step of one episode (length ``steps + 1``),
@@ -575,6 +621,11 @@ class ShieldingProtocolMixin:
         ``1 - low``; 0 without randomisation): a shield with a fixed model takes the thinnest
         wall of that range."""
         return self.config.factor_spread[2]
+
+    @property
+    def valve(self) -> Valve | None:
+        """The pneumatic supply (``valve=...``), or None: the action is the pressure itself."""
+        return self.config.valve
 
     @property
     def plant_corners(self) -> tuple[TubeParams, ...]:

@@ -10,11 +10,13 @@ import numpy as np
 
 
 def measurement(delayed: np.ndarray, rng: np.random.Generator, std: float) -> np.ndarray:
-    """One tube's measurement: a copy of its ``delayed`` state ``(4,)`` plus Gaussian noise
-    of standard deviation ``std`` on each entry, drawn from ``rng`` (none drawn for 0)."""
+    """One tube's measurement: a copy of its ``delayed`` state (``(4,)``, or ``(5,)`` with the
+    chamber pressure last) plus Gaussian noise of standard deviation ``std`` on each of the
+    tube's four entries, drawn from ``rng`` (none drawn for 0; the chamber pressure, in Pa,
+    is measured without it)."""
     m = delayed.copy()
     if std > 0:
-        m += rng.normal(0.0, std, size=4)
+        m[:4] += rng.normal(0.0, std, size=4)
     return m
 
 
@@ -25,11 +27,12 @@ class DelayLine:
 
     :param n: tubes.
     :param delay: the measurement delay, control steps (0: the current state).
+    :param width: entries of a state (4, or 5 with a valve's chamber pressure).
     """
 
-    def __init__(self, n: int, delay: int) -> None:
+    def __init__(self, n: int, delay: int, width: int = 4) -> None:
         self.delay = int(delay)
-        self.buffer = np.zeros((self.delay + 1, n, 4))
+        self.buffer = np.zeros((self.delay + 1, n, width))
         self.position = 0
 
     def fill(self, rows: np.ndarray | slice, states: np.ndarray) -> None:

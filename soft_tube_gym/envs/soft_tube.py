@@ -16,11 +16,11 @@ from soft_tube_gym.envs.config import (
     SoftTubeConfig,
     check_keywords,
     check_reset_options,
-    reset_state,
     reset_targets,
 )
 from soft_tube_gym.envs.measure import DelayLine, measurement
 from soft_tube_gym.physics import kernels as PK
+from soft_tube_gym.physics import valve as PV
 from soft_tube_gym.physics.materials import StrainEnergy
 from soft_tube_gym.physics.params import TubeGeometry, TubeParams
 
@@ -75,6 +75,44 @@ class HoldIntegrator:
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (HoldIntegrator, (self.kernels,))  # the chain pickles by name
+
+
+class SuppliedHoldIntegrator:
+    """The default substep integrator of a tube with a valve (``valve=...``): the valve
+    command held over all ``n`` physics steps, the chamber pressure following it
+    (:func:`soft_tube_gym.physics.valve.hold_supplied`). States are ``(5,)``, the chamber
+    pressure (Pa) last; the reported pressures are the chamber's.
+
+    :param kernels: a kernel chain of :mod:`soft_tube_gym.physics.valve`.
+    :param valve: the valve's ``[tau, r]`` (:meth:`~soft_tube_gym.physics.valve.Valve.packed`).
+    """
+
+    __slots__ = ("_hold", "kernels", "valve")
+
+    def __init__(self, kernels: Any, valve: np.ndarray) -> None:
+        self.kernels = kernels
+        self.valve = valve
+        self._hold = kernels.hold_supplied_state
+
+    def __call__(
+        self, p: np.ndarray, s: np.ndarray, u: float, dt: float, n: int, w_safe: float
+    ) -> SubstepResult:
+        lt, lz, dlt, dlz, pc, pc_mean, w_max, n_unsafe, ok = self._hold(
+            p, s, float(s[4]), u, dt, n, w_safe, self.valve
+        )
+        return SubstepResult(
+            np.array([lt, lz, dlt, dlz, pc]), w_max, int(n_unsafe), ok, pc, pc_mean
+        )
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (SuppliedHoldIntegrator, (self.kernels, self.valve))
+
+
+def _default_integrator(config: SoftTubeConfig, packed: np.ndarray) -> Any:
+    """The environment's own integrator for its configuration and plant."""
+    if config.valve is None:
+        return HoldIntegrator(task.chain(packed))
+    return SuppliedHoldIntegrator(PV.chain(packed), config.valve.packed())
 
 
 def hold_integrator(
@@ -233,6 +271,15 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     * ``preview_steps`` (``0``): the observation ends with the next this-many targets
       (0 to 100).
     * ``action_rate_penalty`` (``0.0``): reward penalty per unit of ``|a - a_prev| / 2``.
+    * ``valve`` (``None``): a pneumatic supply between the action and the tube, ``True`` for
+      the defaults or a dict ``{"time_constant_s": 0.03, "flow_pa_s": 1e5}``. The action then
+      commands a valve, and the chamber pressure ``p_c`` (Pa), the state's fifth entry,
+      follows it as ``dp_c/dt = clip((u_v - p_c) / tau, -r, r)`` (a lag of time constant
+      ``tau``, s, whose rate the valve's flow bounds at ``r``, Pa/s; docs/model.md section
+      13). The observation gains the measured ``p_c`` as a fraction of the pressure range
+      (entry 9, in ``[-1, 1]``; the preview follows it), ``info["pressure"]`` and
+      ``info["pressure_mean"]`` are the chamber's and ``info["pressure_command"]`` the
+      valve's, and ``options["state"]`` may end with the chamber pressure (default 0 Pa).
 
     For example ``gym.make("soft_tube_gym/SoftTube-v0", material="gent",
     material_params={"mu_pa": 2.6e4, "jm": 10.0}, w_safe_j_m3=6000.0, episode_s=5.0)``.
@@ -242,8 +289,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     ``reset(seed=..., options={...})`` takes ``"targets"`` (the target ``lam_t*`` at each
     control step from the reset: 1 to ``horizon + 1`` finite stretches, the last one held) and
     ``"state"`` (the initial ``[lam_t, lam_z, dlam_t, dlam_z]``, stretches in ``(0.2, 5)``,
-    rates in 1/s; default at rest). Random draws are made as without options (the same seed
-    gives the same plant), then replaced. Unknown keys raise ``ValueError``.
+    rates in 1/s; default at rest; with a ``valve``, optionally a fifth entry, the chamber
+    pressure in Pa inside ``pressure_range_pa``). Random draws are made as without options
+    (the same seed gives the same plant), then replaced. Unknown keys raise ``ValueError``.
 
     ## Shielding protocol
 
@@ -295,6 +343,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         obs_delay_steps: int = 0,
         preview_steps: int = 0,
         action_rate_penalty: float = 0.0,
+        valve: Mapping[str, float] | bool | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -321,13 +370,16 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             obs_delay_steps=obs_delay_steps,
             preview_steps=preview_steps,
             action_rate_penalty=action_rate_penalty,
+            valve=valve,
         )
         self.render_mode = render_mode
         self.metadata = {
             **type(self).metadata,
             "render_fps": max(1, round(1.0 / self.config.control_period_s)),
         }
-        self.observation_space = task.observation_space(self.config.preview_steps)
+        self.observation_space = task.observation_space(
+            self.config.preview_steps, self.config.supplied
+        )
         self.action_space = task.action_space()
         self._renderer: Any = None
         #: what the next frame shows besides the state: nominal and applied pressure (Pa),
@@ -338,13 +390,15 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         #: the nominal tube's packed parameters: a measured observation's model of W
         self._packed_nominal = self._packed.copy()
         #: the measured states, ``obs_delay_steps`` control steps back
-        self._delay = DelayLine(1, self.config.obs_delay_steps)
+        self._delay = DelayLine(1, self.config.obs_delay_steps, self.config.state_size)
         #: the task's kernels for this material (compiled for its kind only, on first use)
         self._task = task.chain(self._packed)
         #: the default integrator, bound to this environment's kernels
-        self._hold = HoldIntegrator(self._task)
+        self._hold = _default_integrator(self.config, self._packed)
         self._integrator: SubstepIntegrator = self._hold
-        self.state = S0.copy()
+        #: the state: ``[lam_t, lam_z, dlam_t, dlam_z]`` (stretches, 1/s), and with a valve
+        #: the chamber pressure (Pa) last
+        self.state = self.config.start_state()
         self._targets: list[float] = [1.0] * (self.config.max_episode_steps + 1)
         self._target_array = np.asarray(self._targets)
         self._max_steps = self.config.max_episode_steps
@@ -382,7 +436,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         chain = task.chain(self._packed)  # memoised: the same chain unless the kind changed
         if chain is not self._task:
             default = self._integrator is self._hold
-            self._task, self._hold = chain, HoldIntegrator(chain)
+            self._task, self._hold = chain, _default_integrator(self.config, self._packed)
             if default:
                 self._integrator = self._hold
         if options and "targets" in options:
@@ -390,7 +444,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._targets = targets.tolist()
         #: the same targets as an array, for the preview
         self._target_array = np.asarray(targets, dtype=np.float64)
-        self.state = reset_state(options["state"]) if options and "state" in options else S0.copy()
+        given = options and "state" in options
+        self.state = (
+            self.config.check_state(options["state"]) if given else self.config.start_state()
+        )
         lt, lz = float(self.state[0]), float(self.state[1])
         self._lam_t = lt
         self._k = 0
@@ -406,7 +463,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             )
         )  # fmt: skip
         self._add_preview(obs)
-        info = self._info(w, w, True, 0.0, 0.0, 0.0, None)
+        pc = self.chamber_pressure
+        info = self._info(w, w, True, pc, pc, 0.0, None)
         info["unsafe_physics_steps"] = 0
         self._refused_reset = False
         if self.render_mode is not None:
@@ -509,10 +567,21 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             return s
         return measurement(self._delay.delayed()[0], self.np_random, self.config.obs_noise_std)
 
+    @property
+    def chamber_pressure(self) -> float:
+        """The chamber pressure, Pa: with a valve, the state's last entry; without, 0 at a
+        reset (the pressure is the command itself)."""
+        return float(self.state[4]) if self.config.supplied else 0.0
+
     def _add_preview(self, obs: np.ndarray) -> None:
-        """Fill the preview entries of ``obs`` (after the task's 9): the next targets."""
-        if self.config.preview_steps:
-            obs[task.OBS_SIZE :] = self.config.preview(self._target_array, self._k)
+        """Fill the entries of ``obs`` after the task's 9: with a valve, the measured chamber
+        pressure as a fraction of the pressure range; then the next targets."""
+        cfg = self.config
+        if cfg.supplied:
+            pc = self._delay.delayed()[0, 4] if cfg.measured else self.state[4]
+            obs[task.OBS_SIZE] = min(max(task.pressure_to_action(pc, cfg.pressure_range_pa), -1), 1)
+        if cfg.preview_steps:
+            obs[cfg.preview_start :] = cfg.preview(self._target_array, self._k)
 
     def _info(
         self,

@@ -59,11 +59,20 @@ KERNEL_DEPENDS = (_physics_kernels,)
 PREVIEW_BOUNDS = (0.0, 5.0)
 
 
-def observation_space(preview_steps: int = 0) -> spaces.Box:
-    """The observation's space: :data:`OBS_NAMES`, then ``preview_steps`` future targets."""
-    lo = np.concatenate([OBS_LOW, np.full(preview_steps, PREVIEW_BOUNDS[0], np.float32)])
-    hi = np.concatenate([OBS_HIGH, np.full(preview_steps, PREVIEW_BOUNDS[1], np.float32)])
+def observation_space(preview_steps: int = 0, supplied: bool = False) -> spaces.Box:
+    """The observation's space: :data:`OBS_NAMES`, then with a valve (``supplied``) the
+    chamber pressure as a fraction of the pressure range in ``[-1, 1]``, then
+    ``preview_steps`` future targets."""
+    extra = np.ones(int(supplied), np.float32)
+    lo = np.concatenate([OBS_LOW, -extra, np.full(preview_steps, PREVIEW_BOUNDS[0], np.float32)])
+    hi = np.concatenate([OBS_HIGH, extra, np.full(preview_steps, PREVIEW_BOUNDS[1], np.float32)])
     return spaces.Box(lo, hi, dtype=np.float32)
+
+
+def pressure_to_action(pressure: Any, pressure_range: tuple[float, float]) -> Any:
+    """The inverse of :func:`action_to_pressure`: Pa onto ``[-1, 1]`` (not clipped)."""
+    lo, hi = pressure_range
+    return (pressure - lo) / (hi - lo) * 2.0 - 1.0
 
 
 def action_space() -> spaces.Box:

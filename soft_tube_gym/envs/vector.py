@@ -18,12 +18,11 @@ from soft_tube_gym.envs.config import (
     check_keywords,
     check_reset_options,
     float_array,
-    reset_state,
     reset_targets,
 )
 from soft_tube_gym.envs.measure import DelayLine, measurement
-from soft_tube_gym.envs.soft_tube import S0
 from soft_tube_gym.physics import kernels as PK
+from soft_tube_gym.physics import valve as PV
 from soft_tube_gym.physics.params import TubeParams
 
 
@@ -75,6 +74,36 @@ class HoldBatchIntegrator:
         hold = k.hold_batch_parallel if S.shape[0] >= PK.PARALLEL_MIN_ROWS else k.hold_batch
         hold(P, S, U, dt, n, w_safe, S_out, out)
         return BatchResult(S_out, out["w_max"], out["n_unsafe"], out["ok"], U.copy(), U.copy(), {})
+
+
+class SuppliedBatchIntegrator:
+    """The default batch integrator with a valve: each tube's valve command held over all
+    ``n`` physics steps, its chamber pressure following it (states ``(N, 5)``, the chamber
+    pressure last; the reported pressures are the chambers').
+
+    :param kernels: a kernel chain of :mod:`soft_tube_gym.physics.valve`.
+    :param valve: the valve's ``[tau, r]``.
+    """
+
+    __slots__ = ("kernels", "valve")
+
+    def __init__(self, kernels: Any, valve: np.ndarray) -> None:
+        self.kernels = kernels
+        self.valve = valve
+
+    def __call__(
+        self, P: np.ndarray, S: np.ndarray, U: np.ndarray, dt: float, n: int, w_safe: float
+    ) -> BatchResult:
+        S_out = np.empty_like(S)
+        out = np.empty(S.shape[0], dtype=PV.SUPPLIED_DTYPE)
+        k = self.kernels
+        big = S.shape[0] >= PK.PARALLEL_MIN_ROWS
+        hold = k.hold_supplied_batch_parallel if big else k.hold_supplied_batch
+        hold(P, S, np.ascontiguousarray(U, dtype=np.float64), dt, n, w_safe, self.valve, S_out, out)
+        return BatchResult(
+            S_out, out["w_max"], out["n_unsafe"], out["ok"], S_out[:, 4].copy(),
+            out["chamber_mean"].copy(), {},
+        )  # fmt: skip
 
 
 def hold_batch_integrator(
@@ -148,19 +177,22 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self.max_episode_steps = self.config.max_episode_steps
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.single_observation_space = task.observation_space(self.config.preview_steps)
+        self.single_observation_space = task.observation_space(
+            self.config.preview_steps, self.config.supplied
+        )
         self.single_action_space = task.action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         n = self.num_envs
-        self.states = np.tile(S0, (n, 1))
+        #: every tube's state (``(N, 4)``, or ``(N, 5)`` with a valve's chamber pressure last)
+        self.states = np.tile(self.config.start_state(), (n, 1))
         self._P = np.tile(self.config.params.packed(), (n, 1))
         #: each tube's plant this episode (the nominal one unless ``randomize``)
         self.plants: list[TubeParams] = [self.config.params] * n
         #: the nominal tube's packed parameters: a measured observation's model of W
         self._P_nominal = self.config.params.packed()
         #: the measured states, ``obs_delay_steps`` control steps back
-        self._delay = DelayLine(n, self.config.obs_delay_steps)
+        self._delay = DelayLine(n, self.config.obs_delay_steps, self.config.state_size)
         #: the task's kernels for this material (compiled for its kind only, on first use)
         self._task = task.chain(self._P)
         #: the task's constants as the kernels read them
@@ -174,7 +206,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._obs = np.zeros((n, self.config.observation_size), dtype=np.float32)
         self._rngs = [np.random.default_rng() for _ in range(n)]
         #: the default integrator, bound to this environment's kernels
-        self._hold = HoldBatchIntegrator(self._task)
+        self._hold: BatchIntegrator = HoldBatchIntegrator(self._task)
+        if self.config.valve is not None:
+            self._hold = SuppliedBatchIntegrator(PV.chain(self._P), self.config.valve.packed())
         self._integrator: BatchIntegrator = self._hold
 
     # --- the shielding protocol, batched ------------------------------------------------------
@@ -191,7 +225,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._targets[i] = self.config.draw_targets(rng)  # horizon + 1 entries, as the row
         self.plants[i] = self.config.draw_params(rng)
         self._P[i] = self.plants[i].packed()
-        self.states[i] = S0
+        self.states[i] = self.config.start_state()
         self._k[i] = 0
         self._last_action[i] = 0.0
         self._err_int[i] = 0.0
@@ -219,7 +253,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             if given_targets is not None:
                 self._targets[i] = reset_targets(given_targets[i], self.max_episode_steps)
             if given_states is not None:
-                self.states[i] = reset_state(given_states[i])
+                self.states[i] = self.config.check_state(given_states[i])
             self._reset_obs(i, obs[i])
         self._obs = obs.copy()
         return obs, _with_masks(self._reset_values(mask), mask)
@@ -230,7 +264,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         if not options or key not in options:
             return None
         arr = float_array(options[key], f"options[{key!r}] must be numeric")
-        one = arr.ndim <= 1 if key == "targets" else arr.shape == (4,)
+        one = arr.ndim <= 1 if key == "targets" else arr.ndim == 1
         if one:
             return [arr] * self.num_envs
         if arr.ndim == 2 and arr.shape[0] == self.num_envs:
@@ -295,8 +329,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             self._err_int, a, self._last_action, cfg.max_episode_steps - self._k, obs,
             rewards, code, w_end,
         )  # fmt: skip
-        if cfg.preview_steps:
-            obs[:, task.OBS_SIZE :] = cfg.preview(self._targets, self._k)
+        self._add_extras(obs, np.arange(n))
         self._last_action = a
         terminated = code != 0
         truncated = (self._k >= self.max_episode_steps) & ~terminated
@@ -419,8 +452,25 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             self._P[i], self._P_nominal, self._task_constants, s, m,
             float(self._targets[i, 0]), out,
         )  # fmt: skip
-        if self.config.preview_steps:
-            out[task.OBS_SIZE :] = self.config.preview(self._targets[i], 0)
+        cfg = self.config
+        if cfg.supplied:
+            pc = self.states[i, 4]
+            out[task.OBS_SIZE] = min(max(task.pressure_to_action(pc, cfg.pressure_range_pa), -1), 1)
+        if cfg.preview_steps:
+            out[cfg.preview_start :] = cfg.preview(self._targets[i], 0)
+
+    def _add_extras(self, obs: np.ndarray, rows: np.ndarray) -> None:
+        """Fill the entries after the task's 9 of every tube's observation after a step, as
+        the single environment's: the measured chamber pressure (with a valve), then the
+        preview."""
+        cfg = self.config
+        if cfg.supplied:
+            pc = self._delay.delayed()[:, 4] if cfg.measured else self.states[:, 4]
+            obs[:, task.OBS_SIZE] = np.clip(
+                task.pressure_to_action(pc, cfg.pressure_range_pa), -1, 1
+            )
+        if cfg.preview_steps:
+            obs[:, cfg.preview_start :] = cfg.preview(self._targets, self._k)
 
     def _step_values(self, w_end, w_max, ok, u_last, u_mean, u_cmd, n_unsafe, targets):
         """The per-tube info of a step, the single environment's keys and types."""
@@ -448,14 +498,15 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             w0[i] = self._task.strain_energy(self._P[i], self.states[i, 0], self.states[i, 1])
         targets = self._current_targets().astype(np.float64)
         zeros = np.zeros(n)
+        chamber = self.states[:, 4].copy() if self.config.supplied else zeros
         return {
             # as the single environment's reset: 1.0 for a start over the boundary
             "cost": np.where(w0 > self.config.w_safe_j_m3, 1.0, 0.0),
             "h": self.config.w_safe_j_m3 - w0,
             "strain_energy": w0,
             "strain_energy_max": w0.copy(),
-            "pressure": zeros.copy(),
-            "pressure_mean": zeros.copy(),
+            "pressure": chamber.copy(),
+            "pressure_mean": chamber.copy(),
             "pressure_command": zeros.copy(),
             "target": targets,
             "tracking_error": self.states[:, 0] - targets,

@@ -312,20 +312,22 @@ def acceleration(p: np.ndarray, s: State, u: float) -> tuple[float, float]:
 
 
 @_jit_inline
-def rk4(p: np.ndarray, s: State, u: float, dt: float) -> State:
-    """One classical RK4 step with ``u`` (Pa) held over ``dt`` (s); returns the next state."""
+def rk4_varying(p: np.ndarray, s: State, u0: float, um: float, u1: float, dt: float) -> State:
+    """One classical RK4 step of ``dt`` (s) with the pressure ``u0`` at its start, ``um`` at
+    its midpoint and ``u1`` at its end (Pa): a time-varying input, such as a valve's chamber
+    (:mod:`soft_tube_gym.physics.valve`). Returns the next state."""
     lt, lz, dlt, dlz = s
-    a1t, a1z = acceleration(p, s, u)
+    a1t, a1z = acceleration(p, s, u0)
     h = 0.5 * dt
     v2t = dlt + h * a1t
     v2z = dlz + h * a1z
-    a2t, a2z = acceleration(p, State(lt + h * dlt, lz + h * dlz, v2t, v2z), u)
+    a2t, a2z = acceleration(p, State(lt + h * dlt, lz + h * dlz, v2t, v2z), um)
     v3t = dlt + h * a2t
     v3z = dlz + h * a2z
-    a3t, a3z = acceleration(p, State(lt + h * v2t, lz + h * v2z, v3t, v3z), u)
+    a3t, a3z = acceleration(p, State(lt + h * v2t, lz + h * v2z, v3t, v3z), um)
     v4t = dlt + dt * a3t
     v4z = dlz + dt * a3z
-    a4t, a4z = acceleration(p, State(lt + dt * v3t, lz + dt * v3z, v4t, v4z), u)
+    a4t, a4z = acceleration(p, State(lt + dt * v3t, lz + dt * v3z, v4t, v4z), u1)
     c = dt / 6.0
     return State(
         lt + c * (dlt + 2.0 * v2t + 2.0 * v3t + v4t),
@@ -333,6 +335,12 @@ def rk4(p: np.ndarray, s: State, u: float, dt: float) -> State:
         dlt + c * (a1t + 2.0 * a2t + 2.0 * a3t + a4t),
         dlz + c * (a1z + 2.0 * a2z + 2.0 * a3z + a4z),
     )
+
+
+@_jit_inline
+def rk4(p: np.ndarray, s: State, u: float, dt: float) -> State:
+    """One classical RK4 step with ``u`` (Pa) held over ``dt`` (s); returns the next state."""
+    return rk4_varying(p, s, u, u, u, dt)
 
 
 @_jit_inline
