@@ -14,6 +14,9 @@ task                         plant per episode             observation         t
                              eta x[0.3, 3], wall +-15 %
 ``SoftTubeTracking-v0``      as UnknownPlant               as UnknownPlant,    ramp, sine,
                                                            10 targets ahead    chirp
+``SoftTubePneumatic-v0``     nominal, driven through a     10 ms late, noisy,  piecewise
+                             valve: a 30 ms lag, flow      with the chamber
+                             limited to 100 kPa/s          pressure
 ===========================  ============================  ==================  ===========
 
 (``mu`` and ``eta``, the damping, are drawn log-uniformly, the wall thickness uniformly; the
@@ -27,7 +30,9 @@ Use one with a shield exactly as ``SoftTube-v0``::
 
 The default shield is robust over a task's randomised range: its model takes the lowest
 damping and the thinnest wall of the range and its barrier the modulus margin of the stiffest
-plant (see docs/model.md section 9).
+plant (see docs/model.md section 9). On ``SoftTubePneumatic-v0`` it is the backup filter on
+the valve's command (docs/model.md section 13), which needs the plant to be its model: that
+task's plant is the nominal tube.
 """
 
 from __future__ import annotations
@@ -122,6 +127,17 @@ TASKS: Mapping[str, Task] = MappingProxyType(
                 reference="moving",
                 preview_steps=10,
                 randomize=_UNKNOWN_PLANT,
+                obs_noise_std=_NOISE,
+                obs_delay_steps=1,
+            ),
+            _task(
+                "SoftTubePneumatic-v0",
+                "the action commands a valve, not the pressure: the chamber lags the command by "
+                "30 ms and its pressure changes at most 100 kPa/s (a 10 kPa step takes 0.1 s), "
+                "all measured one control step late with noise: anticipate the supply",
+                "soft pneumatic actuators are inflated through proportional valves and supply "
+                "lines, whose lag and choked flow are the actuator's slowest dynamics",
+                valve=True,
                 obs_noise_std=_NOISE,
                 obs_delay_steps=1,
             ),

@@ -37,7 +37,7 @@ def test_every_task_is_registered_and_passes_the_checkers(name: str) -> None:
 @pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.kwargs])
 def test_every_task_is_seeded(name: str) -> None:
     """The same seed gives the same plant, targets, noise and so observations; another seed
-    another episode."""
+    another episode (and another plant, where the task draws them)."""
     actions = np.random.default_rng(0).uniform(-1, 1, (50, 1)).astype(np.float32)
 
     def run(seed: int) -> tuple[np.ndarray, float]:
@@ -48,7 +48,8 @@ def test_every_task_is_seeded(name: str) -> None:
 
     (a, eta_a), (b, eta_b), (c, eta_c) = run(7), run(7), run(8)
     np.testing.assert_array_equal(a, b)
-    assert eta_a == eta_b != eta_c and not np.array_equal(a, c)
+    assert eta_a == eta_b and not np.array_equal(a, c)
+    assert (eta_b != eta_c) == ("randomize" in TASKS[name].kwargs)
 
 
 def test_task_kwargs_can_be_overridden_and_unknown_tasks_are_named() -> None:

@@ -69,6 +69,10 @@ from soft_tube_gym.physics.params import TubeParams
 from soft_tube_gym.physics.stability import check_rk4
 from soft_tube_gym.tasks import TASKS, task_kwargs
 
+#: The tasks the benchmark grades: every task but those with a valve, whose chamber pressure
+#: the NMPC baselines do not model yet.
+BENCHMARKED = tuple(name for name, t in TASKS.items() if not t.settings.get("valve"))
+
 #: A task whose headroom is below this fraction of its best classical baseline's RMSE
 #: against the reachable target tells an agent too little (the issue's bar).
 HEADROOM_BAR = 0.10
@@ -513,8 +517,9 @@ def render(doc: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m agents.evaluation.benchmark", __doc__)
     ap.add_argument(
-        "--tasks", nargs="+", default=list(TASKS), help=f"task names (default all: {list(TASKS)})"
-    )
+        "--tasks", nargs="+", default=list(BENCHMARKED),
+        help=f"task names (default every task it can grade: {list(BENCHMARKED)})",
+    )  # fmt: skip
     ap.add_argument(
         "--episodes", type=int, default=10, help="held-out episodes per task (default 10)"
     )
@@ -544,7 +549,12 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
         for name in args.tasks:
-            task_kwargs(name)  # every name checked before any work
+            if task_kwargs(name).get("valve"):  # every name checked before any work
+                raise ValueError(
+                    f"{name} drives the tube through a valve, which the benchmark's NMPC "
+                    "baselines do not model yet (their input is the chamber pressure itself): "
+                    f"grade one of {list(BENCHMARKED)}"
+                )
         if args.json.is_dir():
             raise ValueError(f"--json {args.json} is a folder; give a file name")
         casadi()
