@@ -260,7 +260,7 @@ def barrier_h(B: np.ndarray, s: State, w: float) -> float:
     return h_min
 
 
-@_jit_inline
+@_jit  # a call, not inlined: inlined into a prange loop, numba's parfor analysis fails on it
 def filtered_hold(
     p: np.ndarray,
     B: np.ndarray,
@@ -348,11 +348,10 @@ def _filtered_hold_batch(
     ``(N,)`` (Pa); ``P`` ``(N, P_SIZE)`` or ``(1, P_SIZE)``. Writes the next states to
     ``S_out``, the chamber's mean pressures to ``chamber_mean`` and the statistics to ``out``
     (:data:`shields.kernels.BATCH_DTYPE`)."""
-    c = c_rec[0]
     for i in nb.prange(S.shape[0]):
         p = P[0] if P.shape[0] == 1 else P[i]
         st = State(S[i, 0], S[i, 1], S[i, 2], S[i, 3])
-        nxt, pc, pc_mean = filtered_hold(p, B, st, S[i, 4], U[i], n, w_safe, c, out[i])
+        nxt, pc, pc_mean = filtered_hold(p, B, st, S[i, 4], U[i], n, w_safe, c_rec[0], out[i])
         S_out[i, 0], S_out[i, 1], S_out[i, 2], S_out[i, 3] = nxt
         S_out[i, 4] = pc
         chamber_mean[i] = pc_mean

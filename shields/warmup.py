@@ -11,7 +11,8 @@ yourself::
     python -m shields.warmup --parallel            # also numba's threads (batches >= 256)
 
 It steps the bare, the shielded and the batched shielded environment once each (the batched
-bare one too), which compiles, or loads from the cache, everything those steps call.
+bare one too), and the tube with a valve bare and shielded, which compiles, or loads from the
+cache, everything those steps call.
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ def warm_up(
             "batched": lambda kw=kw, n=n: SoftTubeVectorEnv(num_envs=n, **kw),
             "batched shielded": lambda kw=kw, n=n: VectorMaterialSafetyShield(
                 SoftTubeVectorEnv(num_envs=n, **kw)
+            ),
+            "valve": lambda kw=kw: gym.make(soft_tube_gym.ENV_ID, valve=True, **kw),
+            "valve shielded": lambda kw=kw: MaterialSafetyShield(
+                gym.make(soft_tube_gym.ENV_ID, valve=True, **kw)
             ),
         }
         for form, make in forms.items():

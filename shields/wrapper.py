@@ -79,6 +79,11 @@ class ShieldOptions:
         the plant's (modulus-linear) strain energy below ``W_safe``. Default: sized from the
         environment's randomisation (``randomize={"mu": f}`` gives ``f``; 0 without it or
         with ``model_params="plant"``); a smaller value than the randomisation is refused.
+
+    With a valve (``valve=...``) the shield is a backup filter (:mod:`shields.supply`): only
+    ``w_safe_j_m3``, ``input_bounds``, ``extra_barriers`` and ``intervention_penalty`` apply,
+    and changing ``alpha1``, ``alpha2``, ``form``, ``sampled_data``, ``model_params`` or
+    ``modulus_uncertainty`` from its default is refused.
     """
 
     alpha1: float = 2500.0
@@ -451,9 +456,11 @@ def _check_supplied(base: Any, options: ShieldOptions) -> None:
         )
     changed = [
         name
-        for name in ("alpha1", "alpha2", "form", "sampled_data", "modulus_uncertainty")
+        for name in ("alpha1", "alpha2", "form", "sampled_data")
         if getattr(options, name) != getattr(_DEFAULT, name)
     ]
+    if options.modulus_uncertainty not in (None, 0, 0.0):  # 0 is what its default resolves to
+        changed.append("modulus_uncertainty")
     if changed:
         raise ValueError(
             f"{changed} do not apply to the shield of a tube with a valve: it is a backup "

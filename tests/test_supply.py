@@ -191,7 +191,7 @@ def test_the_single_and_batched_supplied_tubes_agree() -> None:
      ({"valve": "yes"}, None, "valve must be"),
      ({"valve": True}, {"state": [1.0, 1.0, 0.0, 0.0, 9000.0]}, "chamber pressure"),
      ({"valve": True}, {"state": [1.0, 1.0, 0.0]}, "chamber_pa"),
-     ({}, {"state": [1.0, 1.0, 0.0, 0.0, 0.0]}, "lam_t, lam_z, dlam_t, dlam_z")],
+     ({}, {"state": [1.0, 1.0, 0.0, 0.0, 0.0]}, "needs valve=True")],
 )  # fmt: skip
 def test_bad_valves_and_starts_are_refused_by_name(kwargs, options, match) -> None:
     with pytest.raises(ValueError, match=match):
@@ -340,11 +340,14 @@ def test_a_start_the_backup_cannot_hold_is_refused() -> None:
     [({"randomize": {"mu": 0.2}}, {}, "needs the plant to be its model"),
      ({}, {"alpha1": 100.0}, "alpha1"),
      ({}, {"form": "paper"}, "form"),
+     ({}, {"modulus_uncertainty": 0.1}, "modulus_uncertainty"),
      ({}, {"model_params": TubeParams(damping_pa_s=40.0)}, "model_params")],
 )  # fmt: skip
 def test_options_the_supply_shield_cannot_honour_are_refused(env_kwargs, shield_kwargs, match):
     with pytest.raises(ValueError, match=match):
         MaterialSafetyShield(SoftTubeEnv(valve=True, **env_kwargs), **shield_kwargs)
+    # the defaults, given explicitly, are what the filter does anyway
+    MaterialSafetyShield(SoftTubeEnv(valve=True), alpha1=2500.0, modulus_uncertainty=0.0)
 
 
 def test_the_terminal_set_is_reached_by_the_backup_from_the_boundary() -> None:
@@ -366,3 +369,31 @@ def test_the_terminal_set_is_reached_by_the_backup_from_the_boundary() -> None:
     u = ch.backup_command(s[4], State(*s[:4]), w, p, base.substeps, c[0])
     lo, hi = cfg.input_bounds
     assert lo <= u <= hi and (u < 0.0) == (s[4] > 0.0)
+
+
+def test_the_parallel_supply_kernels_equal_the_serial_ones() -> None:
+    """The multi-threaded batch kernels of the valve (used from PARALLEL_MIN_ROWS tubes, the
+    batched shield's included) give the serial kernels' numbers exactly."""
+    rng = np.random.default_rng(5)
+    n = PK.PARALLEL_MIN_ROWS + 11
+    S = np.column_stack([rng.uniform(1.0, 1.5, n), rng.uniform(0.95, 1.05, n),
+                         rng.uniform(-1, 1, n), rng.uniform(-1, 1, n),
+                         rng.uniform(0.0, 4000.0, n)])  # fmt: skip
+    U = rng.uniform(-2000, 8000, n)
+    P = np.tile(TubeParams().packed(), (n, 1))
+    env = MaterialSafetyShield(SoftTubeEnv(valve=True))
+    B, rec = env.config.packed_barriers, env.config.supply.record(-2000.0, 8000.0, 1e-4)
+    valve = PV.Valve().packed()
+    pv, sx = PV.chain(P), SX.chain(P)
+    outs = []
+    pairs = [(pv.hold_supplied_batch, sx.filtered_hold_batch),
+             (pv.hold_supplied_batch_parallel, sx.filtered_hold_batch_parallel)]  # fmt: skip
+    for hold, shielded in pairs:
+        s_plain, plain = np.empty_like(S), np.empty(n, dtype=PV.SUPPLIED_DTYPE)
+        hold(P, S, U, 1e-4, 100, 7900.0, valve, s_plain, plain)
+        s_shield, mean, stats = np.empty_like(S), np.empty(n), np.empty(n, dtype=SK.BATCH_DTYPE)
+        shielded(P, B, S, U, 100, 7900.0, rec, s_shield, mean, stats)
+        outs.append((s_plain, plain, s_shield, mean, stats))
+    for serial, par in zip(*outs, strict=True):
+        np.testing.assert_array_equal(serial, par)
+    assert outs[0][4]["intervened"].any() and not outs[0][4]["intervened"].all()

@@ -378,6 +378,12 @@ class SoftTubeConfig:
         with a valve 4 (an empty chamber) or 5 (the chamber pressure in Pa, inside
         ``pressure_range_pa``, last)."""
         if self.valve is None:
+            if float_array(value, "options['state'] must be 4 numbers").shape == (5,):
+                raise ValueError(
+                    "options['state'] has 5 entries, but this tube has no valve: the fifth, a "
+                    "chamber pressure, needs valve=True (or a dict of its parameters); give "
+                    "[lam_t, lam_z, dlam_t, dlam_z]"
+                )
             return reset_state(value)
         s = float_array(value, "options['state'] must be 4 or 5 numbers")
         if s.shape == (4,):

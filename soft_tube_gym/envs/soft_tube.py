@@ -148,7 +148,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
 
     ## Observation Space
 
-    ``Box(9 + preview_steps,)`` float32, clipped to its finite bounds:
+    ``Box(9 + preview_steps,)`` float32 (``Box(10 + preview_steps,)`` with a ``valve``),
+    clipped to its finite bounds:
 
     | idx | observation            | min  | max | unit |
     |-----|------------------------|------|-----|------|
@@ -161,12 +162,17 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     | 6   | ``W / W_safe``         | 0    | 20  | -    |
     | 7   | previous action        | -1   | 1   | -    |
     | 8   | error integral         | -1   | 1   | s    |
+    | 9   | chamber pressure       | -1   | 1   | -    |
     | 9.. | next targets (preview) | 0    | 5   | -    |
+
+    Entry 9, the chamber pressure, is there only with a ``valve``, mapped onto ``[-1, 1]`` as
+    the action is (-1 is the bottom of ``pressure_range_pa``, +1 its top: 0 Pa reads -0.6 on
+    the default range); the preview then starts at entry 10.
 
     The error integral is ``int (lam_t* - lam_t) dt`` since the target last changed
     (piecewise targets) or since the reset (moving references). Entries ``9 ..
-    8 + preview_steps`` are the targets of the next ``preview_steps`` control steps (none by
-    default).
+    8 + preview_steps`` (``10 ..`` with a valve) are the targets of the next ``preview_steps``
+    control steps (none by default).
 
     **Measured observations.** With ``obs_noise_std > 0`` or ``obs_delay_steps > 0`` entries
     0-3 are a measurement: the state ``obs_delay_steps`` control steps back plus Gaussian noise
@@ -276,10 +282,13 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
       commands a valve, and the chamber pressure ``p_c`` (Pa), the state's fifth entry,
       follows it as ``dp_c/dt = clip((u_v - p_c) / tau, -r, r)`` (a lag of time constant
       ``tau``, s, whose rate the valve's flow bounds at ``r``, Pa/s; docs/model.md section
-      13). The observation gains the measured ``p_c`` as a fraction of the pressure range
-      (entry 9, in ``[-1, 1]``; the preview follows it), ``info["pressure"]`` and
-      ``info["pressure_mean"]`` are the chamber's and ``info["pressure_command"]`` the
-      valve's, and ``options["state"]`` may end with the chamber pressure (default 0 Pa).
+      13). The observation gains the chamber pressure (entry 9, mapped as the action is;
+      measured with the delay of ``obs_delay_steps`` but without the noise, which is on the
+      stretches and rates), ``info["pressure"]`` and ``info["pressure_mean"]`` are the
+      chamber's (what inflates the tube) and ``info["pressure_command"]`` the policy's
+      command to the valve (under a shield, the one before the shield; the shield's is
+      ``info["shield"]["u_safe"]``), and ``options["state"]`` may end with the chamber
+      pressure (default 0 Pa). ``{}`` gives the defaults.
 
     For example ``gym.make("soft_tube_gym/SoftTube-v0", material="gent",
     material_params={"mu_pa": 2.6e4, "jm": 10.0}, w_safe_j_m3=6000.0, episode_s=5.0)``.
