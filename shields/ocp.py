@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.physics.valve import Valve
 
 
 def casadi() -> Any:
@@ -76,21 +77,52 @@ def casadi_energy(params: TubeParams) -> Any:
     return ca.Function("W", [s], [w])
 
 
-def casadi_step(params: TubeParams, period_s: float, substeps: int) -> Any:
-    """``F(s, u)``: one control period of ``substeps`` RK4 steps with ``u`` (Pa) held."""
+def casadi_chamber(pc: Any, u: Any, t: float, valve: Valve) -> Any:
+    """The chamber pressure ``t`` s after ``pc`` with the valve command ``u`` held, as a
+    CasADi expression: :func:`soft_tube_gym.physics.valve.chamber_at`'s closed form (a ramp at
+    the flow limit, then an exponential; docs/model.md section 13)."""
+    ca = casadi()
+    tau, r = valve.time_constant_s, valve.flow_pa_s
+    e = u - pc
+    a = ca.fabs(e)
+    knee = r * tau
+    t_ramp = (a - knee) / r
+    left = ca.if_else(
+        a > knee,
+        ca.if_else(t <= t_ramp, a - r * t, knee * ca.exp(-(t - t_ramp) / tau)),
+        a * math.exp(-t / tau),
+    )
+    return u - ca.sign(e) * left
+
+
+def casadi_step(
+    params: TubeParams, period_s: float, substeps: int, valve: Valve | None = None
+) -> Any:
+    """``F(s, u)``: one control period of ``substeps`` RK4 steps with ``u`` (Pa) held. With a
+    ``valve``, ``s`` has the chamber pressure (Pa) last and ``u`` is the valve's command: each
+    RK4 step reads the chamber from its closed form at the stage times, as the plant does
+    (:func:`soft_tube_gym.physics.valve.supplied_step`)."""
     ca = casadi()
     f = casadi_dynamics(params)
-    s = ca.SX.sym("s", 4)
+    nx = 4 if valve is None else 5
+    s = ca.SX.sym("s", nx)
     u = ca.SX.sym("u")
     h = period_s / substeps
-    x = s
+    x = s[:4]
+    pc = u if valve is None else s[4]
     for _ in range(substeps):
-        k1 = f(x, u)
-        k2 = f(x + 0.5 * h * k1, u)
-        k3 = f(x + 0.5 * h * k2, u)
-        k4 = f(x + h * k3, u)
+        if valve is None:
+            p0 = pm = p1 = u
+        else:
+            p0, pm, p1 = pc, casadi_chamber(pc, u, 0.5 * h, valve), casadi_chamber(pc, u, h, valve)
+        k1 = f(x, p0)
+        k2 = f(x + 0.5 * h * k1, pm)
+        k3 = f(x + 0.5 * h * k2, pm)
+        k4 = f(x + h * k3, p1)
         x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("F", [s, u], [x])
+        pc = p1
+    out = x if valve is None else ca.vertcat(x, pc)
+    return ca.Function("F", [s, u], [out])
 
 
 @dataclass
@@ -131,6 +163,8 @@ class ShootingProblem:
     :param max_iter: IPOPT's iteration limit per solve.
     :param tol: IPOPT's tolerance.
     :param extra_options: more ``nlpsol`` options, overriding the defaults.
+    :param valve: the plant's valve, if it has one: the states then carry the chamber pressure
+        (Pa) fifth, and the inputs are the valve's commands (:func:`casadi_step`).
     """
 
     def __init__(
@@ -146,9 +180,11 @@ class ShootingProblem:
         max_iter: int = 200,
         tol: float = 1e-8,
         extra_options: dict[str, Any] | None = None,
+        valve: Valve | None = None,
     ) -> None:
         ca = casadi()
         n = _positive_int("horizon_steps", horizon_steps)
+        self.nx = nx = 4 if valve is None else 5
         _positive_int("substeps", substeps)
         _positive_int("max_iter", max_iter)
         self.lo, self.hi = (float(x) for x in pressure_range)
@@ -159,24 +195,33 @@ class ShootingProblem:
         if not (math.isfinite(w_safe) and w_safe > 0):
             raise ValueError(f"w_safe must be a finite number > 0 (J/m^3), got {w_safe!r}")
         self.w_safe = float(w_safe)
-        step = casadi_step(params, float(period_s), substeps)
+        step = casadi_step(params, float(period_s), substeps, valve)
+        #: the states as the solver sees them: the chamber pressure (with a valve) as a
+        #: fraction of the pressure span, so that every entry is of order one
+        self._scale = np.ones(nx)
+        if valve is not None:
+            self._scale[4] = self.hi - self.lo
+            raw = ca.SX.sym("x", nx)
+            w = ca.SX.sym("w")
+            k = ca.DM(self._scale)
+            step = ca.Function("Fs", [raw, w], [step(raw * k, w) / k])
         energy = casadi_energy(params)
-        S = ca.SX.sym("S", 4, n + 1)
+        S = ca.SX.sym("S", nx, n + 1)
         V = ca.SX.sym("V", n)
-        P = ca.SX.sym("P", 4 + n_params)
+        P = ca.SX.sym("P", nx + n_params)
         u = self.lo + (self.hi - self.lo) * V
-        g = [S[:, 0] - P[:4]]
-        lbg, ubg = [0.0] * 4, [0.0] * 4
+        g = [S[:, 0] - P[:nx]]
+        lbg, ubg = [0.0] * nx, [0.0] * nx
         for k in range(n):
             g.append(step(S[:, k], u[k]) - S[:, k + 1])
-            lbg += [0.0] * 4
-            ubg += [0.0] * 4
-            g.append(energy(S[:, k + 1]) / self.w_safe)
+            lbg += [0.0] * nx
+            ubg += [0.0] * nx
+            g.append(energy(S[:4, k + 1]) / self.w_safe)
             lbg.append(-ca.inf)
             ubg.append(1.0)
         nlp = {
             "x": ca.vertcat(ca.reshape(S, -1, 1), V),
-            "f": cost(S, V, P[4:]),
+            "f": cost(S, V, P[nx:]),
             "g": ca.vertcat(*g),
             "p": P,
         }
@@ -188,14 +233,18 @@ class ShootingProblem:
             "ipopt.tol": tol,
             "ipopt.warm_start_init_point": "yes",
             "ipopt.mu_init": 1e-3,
-            "ipopt.hessian_approximation": "limited-memory",
+            # L-BFGS, except with a valve: there the optimum often sits on the kink where the
+            # flow limit starts (a command just at the edge of the ramp), which the
+            # limited-memory Hessian does not resolve (measured: no solve converged in 200
+            # iterations on the pneumatic tube; with the exact Hessian they do)
+            "ipopt.hessian_approximation": "limited-memory" if valve is None else "exact",
             **(extra_options or {}),
         }
         self._solver = ca.nlpsol("shooting", "ipopt", nlp, opts)
         self.horizon_steps = n
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._lbx = np.concatenate([np.full(4 * (n + 1), -np.inf), np.zeros(n)])
-        self._ubx = np.concatenate([np.full(4 * (n + 1), np.inf), np.ones(n)])
+        self._lbx = np.concatenate([np.full(nx * (n + 1), -np.inf), np.zeros(n)])
+        self._ubx = np.concatenate([np.full(nx * (n + 1), np.inf), np.ones(n)])
         self.stats = SolveStats()
         self.reset()
 
@@ -213,8 +262,9 @@ class ShootingProblem:
         n = self.horizon_steps
         if self._z is None:
             return np.concatenate([np.tile(s0, n + 1), np.full(n, v0)])
-        states = self._z[: 4 * (n + 1)].reshape(n + 1, 4)
-        v = self._z[4 * (n + 1) :]
+        nx = self.nx
+        states = self._z[: nx * (n + 1)].reshape(n + 1, nx)
+        v = self._z[nx * (n + 1) :]
         if not shift:  # re-solved before an interval has passed: the same plan, from s0
             return np.concatenate([s0, states[1:].ravel(), v])
         shifted = np.vstack([s0, states[2:], states[-1:]])
@@ -229,7 +279,13 @@ class ShootingProblem:
         interval has passed since the last solve (its solution is then shifted by one for the
         warm start). After a failure the plan is the previous one, one step on (or ``v_guess``
         held, with none)."""
-        s0 = np.asarray(state, dtype=float)[:4]
+        s0 = np.asarray(state, dtype=float)[: self.nx]
+        if s0.size != self.nx:
+            raise ValueError(
+                f"the problem's states have {self.nx} entries (the chamber pressure last with "
+                f"a valve), got {np.asarray(state).size}"
+            )
+        s0 = s0 / self._scale
         kw: dict[str, Any] = {
             "x0": self._initial_guess(s0, v_guess, shift),
             "p": np.concatenate([s0, np.asarray(p, dtype=float)]),
@@ -251,7 +307,7 @@ class ShootingProblem:
         self.stats.iterations += int(st.get("iter_count", 0))
         self.stats.statuses[status] = self.stats.statuses.get(status, 0) + 1
         z = np.asarray(sol["x"]).ravel()
-        n = self.horizon_steps
+        n, nx = self.horizon_steps, self.nx
         if ok and np.all(np.isfinite(z)):
             self._z = z
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
@@ -260,9 +316,9 @@ class ShootingProblem:
             self.stats.failures += 1
             ok = False
             if self._z is not None:  # the previous plan, one step on
-                v = self._z[4 * (n + 1) :]
-                self._z = np.concatenate([self._z[: 4 * (n + 1)], v[1:], v[-1:]])
+                v = self._z[nx * (n + 1) :]
+                self._z = np.concatenate([self._z[: nx * (n + 1)], v[1:], v[-1:]])
             self._lam_x = self._lam_g = None
         if self._z is None:
             return np.full(n, self.lo + (self.hi - self.lo) * v_guess), ok
-        return self.lo + (self.hi - self.lo) * self._z[4 * (n + 1) :], ok
+        return self.lo + (self.hi - self.lo) * self._z[nx * (n + 1) :], ok

@@ -103,10 +103,6 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys) -> None:
     assert "SoftTubeTracking-v0" in capsys.readouterr().err
     assert B.main(["--episodes", "0", "--json", str(out)]) == 2
     assert B.main(["--json", str(tmp_path)]) == 2
-    # a task the baselines cannot model is named, and left out of the default
-    assert B.main(["--tasks", "SoftTubePneumatic-v0", "--json", str(out)]) == 2
-    assert "does not model yet" not in (err := capsys.readouterr().err) and "valve" in err
-    assert "SoftTubePneumatic-v0" not in B.BENCHMARKED and "SoftTube-v0" in B.BENCHMARKED
     assert not out.exists()
 
 

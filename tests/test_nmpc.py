@@ -35,6 +35,42 @@ def test_the_casadi_model_is_the_physics(name: str, rng: np.random.Generator) ->
         assert float(energy(s)) == pytest.approx(float(p.material.energy(s[0], s[1])), rel=1e-12)
 
 
+@pytest.mark.parametrize("pc", [0.0, 2500.0, 7000.0])
+def test_the_casadi_model_with_a_valve_is_the_physics(pc: float, rng: np.random.Generator) -> None:
+    """With a valve the model carries the chamber pressure: one control period of its closed
+    form at the RK4 stages equals the compiled kernels' to round-off, in the ramp and the
+    exponential regime."""
+    from soft_tube_gym.physics import valve as PV
+
+    p, valve = TubeParams(), PV.Valve()
+    step = ocp.casadi_step(p, 0.01, 100, valve)
+    for u in (-2000.0, float(rng.uniform(0.0, 8000.0)), 8000.0, pc):
+        s = np.append(rng.uniform([0.95, 0.92, -1.0, -0.5], [1.5, 1.08, 1.0, 0.5]), pc)
+        ref = PV.chain(p.packed()).supplied_rollout(p.packed(), s[:4], pc, np.full(100, u),
+                                                    1e-4, valve.packed())[-1]  # fmt: skip
+        np.testing.assert_allclose(np.asarray(step(s, u)).ravel(), ref, rtol=1e-12, atol=1e-9)
+
+
+def test_the_nmpc_with_a_valve_plans_the_valve_and_stays_safe_under_the_shield() -> None:
+    """On the pneumatic task the NMPC reads the chamber pressure from the observation, and
+    under the shield it is safe and at least as good as the retuned PID on one episode."""
+    import gymnasium as gym
+
+    from shields import MaterialSafetyShield
+
+    env = MaterialSafetyShield(gym.make("soft_tube_gym/SoftTube-v0", valve=True))
+    obs, _ = env.reset(seed=3, options={"state": [1.0, 1.0, 0.0, 0.0, 3000.0]})
+    policy = N.NMPCPolicy(TubeParams(), 7900.0, config=N.NMPCConfig(horizon_steps=5),
+                          valve=env.unwrapped.config.valve)  # fmt: skip
+    np.testing.assert_allclose(policy.state_of(obs), [1.0, 1.0, 0.0, 0.0, 3000.0], atol=1e-3)
+    kw = {"episodes": 1, "env_kwargs": {"valve": True, "episode_s": 1.0}}
+    m, _ = evaluate(policy, True, reset_policy=policy.reset, **kw)
+    pid = PIDPolicy(TubeParams(), 1e4, 0.0, 0.0)
+    m_pid, _ = evaluate(pid, True, reset_policy=pid.reset, **kw)
+    assert m.unsafe_physics_steps == 0 and policy.stats.failures == 0
+    assert m.reachable_rmse < m_pid.reachable_rmse
+
+
 def test_the_plan_keeps_w_below_w_safe_at_its_nodes() -> None:
     """From a state rushing toward the boundary, asked for an unreachable target: the planned
     pressures, integrated by the physics kernels, keep W <= W_safe at every node (to the model's

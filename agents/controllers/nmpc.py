@@ -46,6 +46,7 @@ import numpy as np
 from shields.ocp import ShootingProblem, casadi
 from soft_tube_gym.cli import parser
 from soft_tube_gym.physics.params import TubeParams
+from soft_tube_gym.physics.valve import Valve
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,9 @@ class NMPCPolicy:
     :param preview_steps: read this many future targets from the observation (entries
         ``9 ..``, an environment with ``preview_steps``): the node ``k`` steps ahead tracks the
         target of that step (the last previewed one beyond). 0: the current target, held.
+    :param valve: the plant's valve (``valve=...``), if it has one: the model then carries the
+        chamber pressure as a state, read from the observation's entry 9, and plans the
+        valve's commands (docs/model.md section 13); the preview starts at entry 10.
     """
 
     def __init__(
@@ -106,8 +110,10 @@ class NMPCPolicy:
         config: NMPCConfig | None = None,
         extra_options: dict[str, Any] | None = None,
         preview_steps: int = 0,
+        valve: Valve | None = None,
     ) -> None:
         self.config = config = config or NMPCConfig()
+        self.valve = valve
         rho = config.rate_weight
         n = config.horizon_steps
         if (
@@ -142,6 +148,7 @@ class NMPCPolicy:
             max_iter=config.max_iter,
             tol=config.tol,
             extra_options=extra_options,
+            valve=valve,
         )
         self.lo, self.hi = self.problem.lo, self.problem.hi
         self.stats = self.problem.stats
@@ -170,16 +177,21 @@ class NMPCPolicy:
         return plan, ok
 
     def state_of(self, obs: np.ndarray) -> np.ndarray:
-        """The state the plan starts from: the observation's (measured) one."""
-        return np.asarray(obs[:4], dtype=float)
+        """The state the plan starts from: the observation's (measured) one, with a valve the
+        chamber pressure (entry 9, mapped back to Pa) last."""
+        s = np.asarray(obs[:4], dtype=float)
+        if self.valve is None:
+            return s
+        return np.append(s, self.lo + (float(obs[9]) + 1.0) * 0.5 * (self.hi - self.lo))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         k = self.preview_steps
-        target = np.asarray(obs[9 : 9 + k], dtype=float) if k else float(obs[4])
+        first = 9 if self.valve is None else 10
+        target = np.asarray(obs[first : first + k], dtype=float) if k else float(obs[4])
         if k and target.size != k:
             raise ValueError(
                 f"the NMPC reads {k} previewed targets, but the observation has "
-                f"{len(obs) - 9} (make the environment with preview_steps={k})"
+                f"{len(obs) - first} (make the environment with preview_steps={k})"
             )
         plan, _ = self.plan(self.state_of(obs), target)
         u = float(plan[0])

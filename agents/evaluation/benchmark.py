@@ -69,10 +69,6 @@ from soft_tube_gym.physics.params import TubeParams
 from soft_tube_gym.physics.stability import check_rk4
 from soft_tube_gym.tasks import TASKS, task_kwargs
 
-#: The tasks the benchmark grades: every task but those with a valve, whose chamber pressure
-#: the NMPC baselines do not model yet.
-BENCHMARKED = tuple(name for name, t in TASKS.items() if not t.settings.get("valve"))
-
 #: A task whose headroom is below this fraction of its best classical baseline's RMSE
 #: against the reachable target tells an agent too little (the issue's bar).
 HEADROOM_BAR = 0.10
@@ -233,7 +229,7 @@ def benchmark_task(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dic
     )
     nominal = NMPCPolicy(
         cfg.params, setup.shield_level_j_m3, cfg.pressure_range_pa, cfg.control_period_s,
-        nominal_cfg, preview_steps=cfg.preview_steps,
+        nominal_cfg, preview_steps=cfg.preview_steps, valve=cfg.valve,
     )  # fmt: skip
     t = time.perf_counter()
     m, _ = evaluate(nominal, True, reset_policy=nominal.reset, **common)
@@ -277,6 +273,7 @@ class _PlantNMPC(PrivilegedNMPC):
             pressure_range=cfg.pressure_range_pa,
             control_period_s=cfg.control_period_s,
             preview_steps=cfg.preview_steps,
+            valve=cfg.valve,
         )
         self.setup = setup
 
@@ -517,9 +514,8 @@ def render(doc: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m agents.evaluation.benchmark", __doc__)
     ap.add_argument(
-        "--tasks", nargs="+", default=list(BENCHMARKED),
-        help=f"task names (default every task it can grade: {list(BENCHMARKED)})",
-    )  # fmt: skip
+        "--tasks", nargs="+", default=list(TASKS), help=f"task names (default all: {list(TASKS)})"
+    )
     ap.add_argument(
         "--episodes", type=int, default=10, help="held-out episodes per task (default 10)"
     )
@@ -549,12 +545,7 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
         for name in args.tasks:
-            if task_kwargs(name).get("valve"):  # every name checked before any work
-                raise ValueError(
-                    f"{name} drives the tube through a valve, which the benchmark's NMPC "
-                    "baselines do not model yet (their input is the chamber pressure itself): "
-                    f"grade one of {list(BENCHMARKED)}"
-                )
+            task_kwargs(name)  # every name checked before any work
         if args.json.is_dir():
             raise ValueError(f"--json {args.json} is a folder; give a file name")
         casadi()
