@@ -296,6 +296,13 @@ class ShieldConfig:
             packed_model=None if model_params == "plant" else model_params.packed(),
         )
 
+    def supply_record(self, dt: float) -> np.ndarray:
+        """With a valve, the backup filter's :data:`~shields.supply.SUPPLY_DTYPE` record for the
+        physics step ``dt`` (s) and the input bounds."""
+        assert self.supply is not None
+        lo, hi = self.input_bounds
+        return self.supply.record(lo, hi, dt)
+
     def bounds(self, dt: float) -> np.ndarray:
         """The kernels' :data:`~shields.kernels.BOUNDS_DTYPE` record for the physics step
         ``dt`` (s): the input bounds, the sampled-data switch and the viable set."""
@@ -371,9 +378,7 @@ class ShieldConfig:
     def refuse_supplied_start(self, p: np.ndarray, state: np.ndarray, dt: float, n: int) -> None:
         """With a valve: refuse a start ``[lam_t, lam_z, dlam_t, dlam_z, chamber_pa]`` from
         which the backup (the valve vented) does not keep the tube safe."""
-        assert self.supply is not None
-        lo, hi = self.input_bounds
-        rec = self.supply.record(lo, hi, dt)
+        rec = self.supply_record(dt)
         s = np.asarray(state, dtype=np.float64).reshape(5)
         margin = float(SX.chain(p).start_margin(p, self.packed_barriers, s, rec, n))
         if margin >= 0.0:
@@ -589,8 +594,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """The control step of a tube with a valve: the backup filter on its command."""
         cfg = self.config
         if dt != self._supply_dt:
-            lo, hi = cfg.input_bounds
-            self._supply = cfg.supply.record(lo, hi, dt)
+            self._supply = cfg.supply_record(dt)
             self._supply_dt = dt
         lt, lz, dlt, dlz, pc, pc_mean = self._kernels.filtered_hold_state(
             p_plant, cfg.packed_barriers, s, u_nom, n, w_safe, self._supply, self._stats
@@ -712,13 +716,11 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
     ) -> BatchResult:
         """The control step of tubes with a valve: the backup filter on each command."""
         cfg = self.config
-        assert cfg.supply is not None
         N = S.shape[0]
         S_out = np.empty_like(S)
         chamber_mean = np.empty(N)
         out = np.empty(N, dtype=SK.BATCH_DTYPE)
-        lo, hi = cfg.input_bounds
-        rec = cfg.supply.record(lo, hi, dt)
+        rec = cfg.supply_record(dt)
         U = np.ascontiguousarray(U, dtype=np.float64)
         args = (P, cfg.packed_barriers, S, U, n, w_safe, rec, S_out, chamber_mean, out)
         if N >= PARALLEL_MIN_ROWS:

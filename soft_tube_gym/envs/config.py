@@ -11,7 +11,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from soft_tube_gym.envs.task import OBS_SIZE, PREVIEW_BOUNDS, STRETCH_LIMITS, task_record
+from soft_tube_gym.envs.task import (
+    OBS_SIZE,
+    PREVIEW_BOUNDS,
+    STRETCH_LIMITS,
+    pressure_to_action,
+    task_record,
+)
 from soft_tube_gym.physics.materials import MATERIALS, OGDEN_1972, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 from soft_tube_gym.physics.validation import real
@@ -358,6 +364,11 @@ class SoftTubeConfig:
         """The observation's index of the first previewed target (after the chamber
         pressure, with a valve)."""
         return OBS_SIZE + self.supplied
+
+    def chamber_observation(self, chamber_pa: Any) -> Any:
+        """The observation's chamber-pressure entry (or entries) for ``chamber_pa`` (Pa, a
+        float or an array): mapped onto ``[-1, 1]`` as the action is, clipped."""
+        return np.clip(pressure_to_action(chamber_pa, self.pressure_range_pa), -1.0, 1.0)
 
     @property
     def supplied(self) -> bool:

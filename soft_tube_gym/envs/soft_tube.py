@@ -588,7 +588,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         cfg = self.config
         if cfg.supplied:
             pc = self._delay.delayed()[0, 4] if cfg.measured else self.state[4]
-            obs[task.OBS_SIZE] = min(max(task.pressure_to_action(pc, cfg.pressure_range_pa), -1), 1)
+            obs[task.OBS_SIZE] = cfg.chamber_observation(pc)
         if cfg.preview_steps:
             obs[cfg.preview_start :] = cfg.preview(self._target_array, self._k)
 

@@ -455,7 +455,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         cfg = self.config
         if cfg.supplied:
             pc = self.states[i, 4]
-            out[task.OBS_SIZE] = min(max(task.pressure_to_action(pc, cfg.pressure_range_pa), -1), 1)
+            out[task.OBS_SIZE] = cfg.chamber_observation(pc)
         if cfg.preview_steps:
             out[cfg.preview_start :] = cfg.preview(self._targets[i], 0)
 
@@ -466,9 +466,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         cfg = self.config
         if cfg.supplied:
             pc = self._delay.delayed()[:, 4] if cfg.measured else self.states[:, 4]
-            obs[:, task.OBS_SIZE] = np.clip(
-                task.pressure_to_action(pc, cfg.pressure_range_pa), -1, 1
-            )
+            obs[:, task.OBS_SIZE] = cfg.chamber_observation(pc)
         if cfg.preview_steps:
             obs[:, cfg.preview_start :] = cfg.preview(self._targets, self._k)
 
