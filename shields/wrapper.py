@@ -169,6 +169,14 @@ class ShieldConfig:
                 f"missing {missing}"
             )
         w_safe = base.w_safe if w_safe_j_m3 is None else w_safe_j_m3
+        if w_safe > base.w_safe:
+            raise ValueError(
+                f"w_safe_j_m3={w_safe:.6g} J/m^3 is above the environment's W_safe "
+                f"({base.w_safe:.6g} J/m^3): the shield would let through physics steps that "
+                "the environment counts as unsafe (info['cost']). Give the shield a level at "
+                "or below the environment's, or raise the environment's own (gym.make(..., "
+                f"w_safe_j_m3={w_safe:.6g}))"
+            )
         valve = getattr(base, "valve", None)
         if valve is not None:
             _check_supplied(base, options)

@@ -14,9 +14,10 @@ task                         plant per episode             observation         t
                              eta x[0.3, 3], wall +-15 %
 ``SoftTubeTracking-v0``      as UnknownPlant               as UnknownPlant,    ramp, sine,
                                                            10 targets ahead    chirp
-``SoftTubePneumatic-v0``     nominal, driven through a     10 ms late, noisy,  piecewise
-                             valve: a 30 ms lag, flow      with the chamber
-                             limited to 100 kPa/s          pressure
+``SoftTubePneumatic-v0``     nominal, driven through a     30 ms late, noise   as Tracking
+                             valve: a 30 ms lag, flow      0.01, with the
+                             limited to 100 kPa/s          chamber pressure,
+                                                           10 targets ahead
 ===========================  ============================  ==================  ===========
 
 (``mu`` and ``eta``, the damping, are drawn log-uniformly, the wall thickness uniformly; the
@@ -134,12 +135,17 @@ TASKS: Mapping[str, Task] = MappingProxyType(
                 "SoftTubePneumatic-v0",
                 "the action commands a valve, not the pressure: the chamber lags the command by "
                 "30 ms and its pressure changes at most 100 kPa/s (a 10 kPa step takes 0.1 s), "
-                "all measured one control step late with noise: anticipate the supply",
+                "on the moving targets of SoftTubeTracking-v0 (10 shown ahead), all measured "
+                "three control steps (30 ms) late, the stretches and rates with noise 0.01: "
+                "anticipate the supply and the late sensor",
                 "soft pneumatic actuators are inflated through proportional valves and supply "
-                "lines, whose lag and choked flow are the actuator's slowest dynamics",
+                "lines, whose lag and choked flow are the actuator's slowest dynamics; their "
+                "stretch is sensed by soft strain gauges or cameras, noisy and tens of ms late",
                 valve=True,
-                obs_noise_std=_NOISE,
-                obs_delay_steps=1,
+                reference="moving",
+                preview_steps=10,
+                obs_noise_std=2 * _NOISE,
+                obs_delay_steps=3,
             ),
         )
     }

@@ -336,3 +336,19 @@ def test_both_shields_take_exactly_the_shield_options_with_their_defaults() -> N
     env = MaterialSafetyShield(gym.make(ENV_ID).unwrapped, alpha1=1000.0, sampled_data=False)
     assert env._saved_kwargs == ShieldOptions(alpha1=1000.0, sampled_data=False).as_kwargs()
     assert env.config.barriers[0].alpha1 == 1000.0 and env.config.viable_set is None
+
+
+def test_shield_level_above_the_environments_is_refused() -> None:
+    """A shield asked to keep ``W`` below more than the environment's ``W_safe`` would pass
+    steps the environment counts as unsafe: refused by name, single and batched; the
+    environment's own level and a lower one are accepted."""
+    env = gym.make(ENV_ID)
+    w_safe = env.unwrapped.w_safe
+    with pytest.raises(ValueError, match=r"w_safe_j_m3=8000 J/m\^3 is above the environment"):
+        MaterialSafetyShield(env, w_safe_j_m3=8000.0)
+    vec = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match=r"w_safe_j_m3=8000 J/m\^3 is above the environment"):
+        VectorMaterialSafetyShield(vec, w_safe_j_m3=8000.0)
+    for level in (w_safe, 0.9 * w_safe):
+        assert MaterialSafetyShield(env, w_safe_j_m3=level).barriers[0].w_safe_j_m3 == level
+        assert VectorMaterialSafetyShield(vec, w_safe_j_m3=level).barriers[0].w_safe_j_m3 == level
