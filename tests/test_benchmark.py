@@ -86,6 +86,29 @@ def test_the_pid_lookahead_reads_the_preview_and_refuses_without_one() -> None:
         PIDPolicy(p, 0.0, 0.0, 0.0, lookahead=4).batch(obs.copy(), np.zeros(1))
 
 
+def test_the_pid_lookahead_reads_the_preview_after_a_valves_chamber_entry() -> None:
+    """With a valve the chamber pressure is entry 9 and the preview starts at 10: the PID's
+    feedforward ``k`` steps ahead is the static inverse of the k-th previewed target of a
+    real observation (gains zero: the action is the feedforward alone), never the chamber's
+    entry; a first preview entry that is neither 9 nor 10 is refused by name."""
+    env = gym.make("soft_tube_gym/SoftTube-v0", valve=True, reference="moving", preview_steps=3)
+    cfg = env.unwrapped.config
+    assert cfg.preview_start == 10
+    obs, _ = env.reset(seed=0)
+    for _ in range(40):
+        obs, *_ = env.step(np.array([0.5], np.float32))
+    obs = np.asarray(obs, dtype=np.float64)[None, :]
+    p = cfg.params
+    for k in (1, 2, 3):
+        ahead = PIDPolicy(p, 0.0, 0.0, 0.0, lookahead=k, preview_start=cfg.preview_start)
+        shown = obs.copy()
+        shown[0, 4] = obs[0, 10 + k - 1]  # that previewed target as the current one
+        expected = PIDPolicy(p, 0.0, 0.0, 0.0).batch(shown, np.zeros(1))
+        assert ahead.batch(obs.copy(), np.zeros(1))[0, 0] == expected[0, 0]
+    with pytest.raises(ValueError, match="preview_start must be 9"):
+        PIDPolicy(p, 0.0, 0.0, 0.0, lookahead=1, preview_start=11)
+
+
 def test_the_nmpc_substeps_keep_rk4_stable_on_a_damped_plant() -> None:
     from soft_tube_gym.physics.stability import check_rk4
 
@@ -266,3 +289,68 @@ def test_an_agent_run_reports_seeds_summary_and_gap(tmp_path) -> None:
     }  # fmt: skip
     gap = B.gap_closed(task, result)
     assert gap["reachable_rmse"] == pytest.approx(0.5)
+
+
+def test_a_residual_agent_that_corrects_nothing_is_the_retuned_pid() -> None:
+    """The residual path starts where the PID row is: a model whose correction is zero,
+    evaluated as the benchmark evaluates a residual agent, gives the PID's own metrics to the
+    last bit, on the task with a valve and a preview (the PID's feedforward reads entry 10 on)."""
+    setup = B.TaskSetup.of("SoftTubePneumatic-v0")
+    gains = {"kp": 2e4, "ki": 1e4, "kd": 100.0, "lookahead": 4}
+    pid = B.retuned_pid(setup, gains)
+    assert pid.preview_start == 10 and pid.lookahead == 4
+    common = {
+        "episodes": 1, "env_kwargs": setup.kwargs, "seed": TUNING_SEED, "reach": setup.reach,
+    }  # fmt: skip
+    plain, _ = evaluate(pid, True, reset_policy=pid.reset, **common)
+    from agents.training.residual import ResidualPID
+
+    zero = B.StackedPolicy(_Recorder(), 2)
+    residual, _ = evaluate(
+        zero, True, reset_policy=zero.reset,
+        policy_wrapper=lambda env: ResidualPID(env, 0.3, pid=B.retuned_pid(setup, gains)),
+        **common,
+    )  # fmt: skip
+    assert residual.as_dict() == plain.as_dict()
+
+
+def test_the_residual_agent_trains_on_the_batched_pid_it_is_evaluated_with() -> None:
+    """Training's residual (VectorResidualPID over the shielded batched tube, what
+    train_agent builds) and evaluation's (ResidualPID over one shielded tube) act alike on the
+    same corrections: the same observations step for step over an episode."""
+    from agents.training.factory import make_vec_env
+    from agents.training.residual import ResidualPID
+
+    setup = B.TaskSetup.of("SoftTubePneumatic-v0")
+    gains = {"kp": 3e4, "ki": 2e4, "kd": 50.0, "lookahead": 3}
+    kwargs = {**setup.kwargs, "episode_s": 0.5}
+    venv = make_vec_env(
+        1, True, kwargs, residual_scale=0.3, residual_pid=B.retuned_pid(setup, gains)
+    )
+    venv.seed(7)
+    batched = venv.reset()
+    single = ResidualPID(
+        MaterialSafetyShield(gym.make(B.ENV_ID, **kwargs)), 0.3, pid=B.retuned_pid(setup, gains)
+    )
+    obs, _ = single.reset(seed=7)
+    corrections = np.random.default_rng(2).uniform(-1, 1, (49, 1)).astype(np.float32)
+    for a in corrections:
+        np.testing.assert_array_equal(np.asarray(obs, np.float32), batched[0])
+        batched, _, done, _ = venv.step(a[None, :])
+        obs, _, term, trunc, _ = single.step(a)
+        assert not done[0] and not (term or trunc)
+    np.testing.assert_array_equal(np.asarray(obs, np.float32), batched[0])
+    venv.close()
+
+
+def test_a_residual_agent_run_reports_its_scale_and_stays_safe() -> None:
+    """``ppo-residual`` at a tiny budget: trained and evaluated through the PID, zero unsafe
+    physics steps, the scale recorded."""
+    setup = B.TaskSetup.of("SoftTubeUnknownPlant-v0")
+    pid = B.retuned_pid(setup, {"kp": 2e4, "ki": 1e4, "kd": 100.0, "lookahead": 0})
+    result = B.benchmark_agents(
+        setup, "ppo", [0], steps=256, history=2, episodes=1, residual=pid, residual_scale=0.2
+    )
+    assert result["residual_scale"] == 0.2
+    run = result["runs"][0]
+    assert run["train_unsafe_physics_steps"] == 0 and run["unsafe_physics_steps"] == 0

@@ -91,6 +91,9 @@ class PIDPolicy:
     :param lookahead: the feedforward's target this many control steps ahead, read from the
         observation's preview (an environment with ``preview_steps >= lookahead``); 0: the
         current target. The error term always uses the current target.
+    :param preview_start: the observation's entry of the first previewed target (the
+        environment config's ``preview_start``: 9, or 10 with a valve, whose chamber pressure
+        is entry 9).
     """
 
     def __init__(
@@ -103,10 +106,17 @@ class PIDPolicy:
         control_period_s: float = 0.01,
         inverse: StaticInverse | None = None,
         lookahead: int = 0,
+        preview_start: int = 9,
     ) -> None:
         if isinstance(lookahead, bool) or not isinstance(lookahead, int) or lookahead < 0:
             raise ValueError(f"lookahead must be an integer >= 0, got {lookahead!r}")
+        if preview_start not in (9, 10):
+            raise ValueError(
+                "preview_start must be 9 (the observation's first previewed target) or 10 "
+                f"(with a valve), got {preview_start!r}"
+            )
         self.lookahead = lookahead
+        self.preview_start = preview_start
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.lo, self.hi = pressure_range
         self.dt = control_period_s
@@ -130,19 +140,20 @@ class PIDPolicy:
         return action[0]
 
     def batch(self, obs: np.ndarray, integral: np.ndarray) -> np.ndarray:
-        """The law on a batch of tubes: ``obs`` of shape ``(n, 9)`` (``SoftTube-v0``'s
+        """The law on a batch of tubes: ``obs`` of shape ``(n, 9 + ...)`` (``SoftTube-v0``'s
         observation per tube), ``integral`` of shape ``(n,)`` (each tube's error integral, in
         stretch * s), updated in place; returns the actions, shape ``(n, 1)`` in ``[-1, 1]``.
         :meth:`__call__` is this law on one tube with :attr:`integral` as its state."""
         lam_t, dlam_t, target = obs[:, 0], obs[:, 2], obs[:, 4]
         e = target - lam_t
-        if self.lookahead and obs.shape[1] < 9 + self.lookahead:
+        first = self.preview_start
+        if self.lookahead and obs.shape[1] < first + self.lookahead:
             raise ValueError(
                 f"the PID's feedforward looks {self.lookahead} steps ahead, but the observation "
-                f"previews {obs.shape[1] - 9} (make the environment with preview_steps >= "
-                f"{self.lookahead})"
+                f"previews {max(obs.shape[1] - first, 0)} (make the environment with "
+                f"preview_steps >= {self.lookahead})"
             )
-        ahead = obs[:, 8 + self.lookahead] if self.lookahead else target
+        ahead = obs[:, first + self.lookahead - 1] if self.lookahead else target
         u_ff = np.interp(ahead, self.inverse.lam_t, self.inverse.pressure_pa)
         u = u_ff + self.kp * e + self.ki * integral - self.kd * dlam_t
         inside = (self.lo < u) & (u < self.hi)

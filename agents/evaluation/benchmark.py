@@ -1,7 +1,8 @@
 """The graded benchmark: per task, how much a controller can still win (the headroom).
 
 ``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
-[--tuning-episodes 16] [--agents ppo] [--seeds 0 1 2] [--agent-steps 300000] [--history 4]``
+[--tuning-episodes 16] [--agents ppo ppo-residual] [--seeds 0 1 2] [--agent-steps 300000]
+[--history 4] [--residual-scale 0.3]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -22,6 +23,11 @@ with the factory's default hyperparameters, seeing its last ``--history`` observ
 per ``--seeds`` entry for ``--agent-steps`` control steps, and reports every seed, the mean
 and sample standard deviation over seeds, the unsafe physics steps in training and
 evaluation, and the fraction of the headroom the agents' mean closes (:func:`gap_closed`).
+``ppo-residual`` (or ``sac-residual``, ``td3-residual``) is the same agent whose action
+corrects the task's retuned PID (the PID row's own controller) by at most
+``--residual-scale`` of the action range's half-width (residual policy learning,
+:mod:`agents.training.residual`): it starts where the best classical controller is and
+learns what that lacks.
 
 Both NMPCs plan under the shield's own limit (its level of ``W`` in the nominal material's
 terms), so that their plans are ones the shield lets through. The **headroom** is the best
@@ -45,6 +51,7 @@ seed's 300,000 steps train in about 3 minutes). Requires the extra ``mpc`` (CasA
 
 from __future__ import annotations
 
+import copy
 import functools
 import itertools
 import math
@@ -62,6 +69,7 @@ from tqdm import tqdm
 from agents.controllers.baselines import PID_GRID, PIDPolicy, StaticInverse
 from agents.controllers.nmpc import NMPCConfig, NMPCPolicy, PrivilegedNMPC
 from agents.evaluation.evaluate import HELDOUT_SEED, TUNING_SEED, evaluate
+from agents.training.residual import check_scale
 from shields import MaterialSafetyShield, VectorMaterialSafetyShield
 from soft_tube_gym.cli import parser
 from soft_tube_gym.envs.config import SoftTubeConfig
@@ -76,6 +84,12 @@ HEADROOM_BAR = 0.10
 HORIZON_STEPS = 10
 #: Every task is this environment with the task's keywords.
 ENV_ID = "soft_tube_gym/SoftTube-v0"
+#: The agents ``--agents`` takes: each algorithm alone, or (``-residual``) correcting the
+#: task's retuned PID (:mod:`agents.training.residual`).
+AGENTS = ("ppo", "sac", "td3", "ppo-residual", "sac-residual", "td3-residual")
+#: The residual agents' correction bound, a fraction of the action range's half-width
+#: (0.3: at most 1.5 kPa on the default range; ``--residual-scale``).
+RESIDUAL_SCALE = 0.3
 
 
 @dataclass(frozen=True)
@@ -169,7 +183,7 @@ def tune_pid_on_task(
     def score(kp: float, ki: float, kd: float, lookahead: int = 0) -> float:
         pid = PIDPolicy(
             cfg.params, kp, ki, kd, cfg.pressure_range_pa, cfg.control_period_s, inverse,
-            lookahead,
+            lookahead, cfg.preview_start,
         )  # fmt: skip
         bar.update()
         return batch_score(setup, pid, episodes, TUNING_SEED)
@@ -213,10 +227,7 @@ def benchmark_task(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dic
     t = time.perf_counter()
     gains, tuning_rmse = tune_pid_on_task(setup, tuning_episodes)
     tuning_s = time.perf_counter() - t
-    pid = PIDPolicy(
-        cfg.params, gains["kp"], gains["ki"], gains["kd"], cfg.pressure_range_pa,
-        cfg.control_period_s, lookahead=int(gains["lookahead"]),
-    )  # fmt: skip
+    pid = retuned_pid(setup, gains)
     t = time.perf_counter()
     m, _ = evaluate(pid, True, reset_policy=pid.reset, **common)
     rows["pid_retuned"] = _row(
@@ -315,20 +326,39 @@ class StackedPolicy:
         return action
 
 
+def retuned_pid(setup: TaskSetup, gains: dict[str, float]) -> PIDPolicy:
+    """The task's PID with the gains (and lookahead) that :func:`tune_pid_on_task` found."""
+    cfg = setup.config
+    return PIDPolicy(
+        cfg.params, gains["kp"], gains["ki"], gains["kd"], cfg.pressure_range_pa,
+        cfg.control_period_s, lookahead=int(gains["lookahead"]), preview_start=cfg.preview_start,
+    )  # fmt: skip
+
+
 def train_agent(
-    setup: TaskSetup, algo: str, seed: int, steps: int, history: int
+    setup: TaskSetup,
+    algo: str,
+    seed: int,
+    steps: int,
+    history: int,
+    residual: PIDPolicy | None = None,
+    residual_scale: float = RESIDUAL_SCALE,
 ) -> tuple[Any, dict[str, Any]]:
     """Train ``algo`` (:mod:`agents.training.factory`'s defaults) under the task's default
     shield for ``steps`` control steps, seeing the last ``history`` observations
-    (``VecFrameStack``); returns the model and what training did (wall time, unsafe physics
-    steps, violations)."""
+    (``VecFrameStack``); with ``residual``, its action corrects that PID's by at most
+    ``residual_scale`` of the action range's half-width. Returns the model and what training
+    did (wall time, unsafe physics steps, violations)."""
     from stable_baselines3.common.vec_env import VecFrameStack
 
     from agents.training.callbacks import SafetyMonitor
     from agents.training.factory import load_hyperparams, make_model, make_vec_env
 
     hp = load_hyperparams(algo)
-    env: Any = make_vec_env(int(hp.get("n_envs", 1)), True, setup.kwargs)
+    env: Any = make_vec_env(
+        int(hp.get("n_envs", 1)), True, setup.kwargs,
+        residual_scale=None if residual is None else residual_scale, residual_pid=residual,
+    )  # fmt: skip
     env.seed(seed)
     if history > 1:
         env = VecFrameStack(env, history)
@@ -354,21 +384,32 @@ def benchmark_agents(
     steps: int,
     history: int,
     episodes: int,
+    residual: PIDPolicy | None = None,
+    residual_scale: float = RESIDUAL_SCALE,
 ) -> dict[str, Any]:
-    """``algo`` with an observation history, one run per seed, evaluated on the task's
-    held-out episodes under its shield: every seed's metrics, and the mean and sample
-    standard deviation over seeds of each number."""
+    """``algo`` with an observation history (and, with ``residual``, correcting that PID:
+    see :func:`train_agent`), one run per seed, evaluated on the task's held-out episodes
+    under its shield: every seed's metrics, and the mean and sample standard deviation over
+    seeds of each number."""
     import torch
 
+    from agents.training.residual import ResidualPID
+
     torch.set_num_threads(1)  # small networks train fastest on one (TrainConfig.torch_threads)
+    wrapper = None
+    if residual is not None:
+
+        def wrapper(env: gym.Env) -> gym.Env:
+            return ResidualPID(env, residual_scale, pid=copy.deepcopy(residual))
+
     runs = []
     for seed in seeds:
-        model, train = train_agent(setup, algo, seed, steps, history)
+        model, train = train_agent(setup, algo, seed, steps, history, residual, residual_scale)
         policy = StackedPolicy(model, history)
         t = time.perf_counter()
         m, _ = evaluate(
             policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
-            reset_policy=policy.reset, reach=setup.reach,
+            reset_policy=policy.reset, reach=setup.reach, policy_wrapper=wrapper,
         )  # fmt: skip
         runs.append({"seed": seed, **_row(m, time.perf_counter() - t), **train})
     keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
@@ -377,7 +418,10 @@ def benchmark_agents(
         values = np.array([r[k] for r in runs], dtype=float)
         std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
         summary[k] = {"mean": float(values.mean()), "std": std}
-    return {"algo": algo, "history": history, "steps": steps, "runs": runs, "summary": summary}
+    out = {"algo": algo, "history": history, "steps": steps, "runs": runs, "summary": summary}
+    if residual is not None:
+        out["residual_scale"] = residual_scale
+    return out
 
 
 def gap_closed(task: dict[str, Any], agent: dict[str, Any]) -> dict[str, float]:
@@ -402,19 +446,27 @@ def run(
     seeds: Sequence[int] = (0, 1, 2),
     agent_steps: int = 300_000,
     history: int = 4,
+    residual_scale: float = RESIDUAL_SCALE,
 ) -> dict[str, Any]:
     """The benchmark of ``names`` (see the module docstring) as one JSON-ready document;
-    with ``agents``, each trained under the shield with ``history`` stacked observations for
-    ``agent_steps`` control steps per seed."""
+    with ``agents`` (names of :data:`AGENTS`), each trained under the shield with ``history``
+    stacked observations for ``agent_steps`` control steps per seed, a ``-residual`` one
+    correcting the task's retuned PID by at most ``residual_scale``."""
     setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
     tasks = {}
     for setup in setups:
         t = time.perf_counter()
         tasks[setup.name] = benchmark_task(setup, episodes, tuning_episodes)
-        for algo in agents:
-            result = benchmark_agents(setup, algo, seeds, agent_steps, history, episodes)
+        for agent in agents:
+            algo = agent.removesuffix("-residual")
+            residual = None
+            if agent != algo:  # it corrects the PID of the task's row
+                residual = retuned_pid(setup, tasks[setup.name]["rows"]["pid_retuned"]["gains"])
+            result = benchmark_agents(
+                setup, algo, seeds, agent_steps, history, episodes, residual, residual_scale
+            )
             result["gap_closed"] = gap_closed(tasks[setup.name], result)
-            tasks[setup.name].setdefault("agents", {})[f"{algo}-history{history}"] = result
+            tasks[setup.name].setdefault("agents", {})[f"{agent}-history{history}"] = result
         tasks[setup.name]["wall_s"] = time.perf_counter() - t
     return {
         "episodes": episodes,
@@ -524,8 +576,14 @@ def main(argv: list[str] | None = None) -> int:
         help="tuning episodes of the PID search (default 16)",
     )  # fmt: skip
     ap.add_argument(
-        "--agents", nargs="*", default=[], choices=["ppo", "sac", "td3"],
-        help="also train these under the shield with an observation history (default none)",
+        "--agents", nargs="*", default=[], choices=AGENTS,
+        help="also train these under the shield with an observation history; a -residual one "
+        "corrects the task's retuned PID (default none)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--residual-scale", type=float, default=RESIDUAL_SCALE,
+        help="a residual agent's correction bound, as a fraction of the action range's "
+        f"half-width (default {RESIDUAL_SCALE})",
     )  # fmt: skip
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="agent seeds")
     ap.add_argument(
@@ -544,6 +602,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("episodes", "tuning_episodes", "agent_steps", "history"):
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+        check_scale(args.residual_scale, "--residual-scale")
         for name in args.tasks:
             task_kwargs(name)  # every name checked before any work
         if args.json.is_dir():
@@ -554,7 +613,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     doc = run(
         args.tasks, args.episodes, args.tuning_episodes, args.agents, args.seeds,
-        args.agent_steps, args.history,
+        args.agent_steps, args.history, args.residual_scale,
     )  # fmt: skip
     record.write(args.json, doc)
     print(render(doc))

@@ -16,6 +16,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
+from agents.controllers.baselines import PIDPolicy
 from agents.training.keys import check_keys
 from agents.training.lagrangian import PPOLagrangian
 from agents.training.residual import VectorResidualPID
@@ -59,17 +60,19 @@ def make_vec_env(
     env_kwargs: dict[str, Any] | None = None,
     shield_kwargs: dict[str, Any] | None = None,
     residual_scale: float | None = None,
+    residual_pid: PIDPolicy | None = None,
 ) -> VecEnv:
     """``n_envs`` batched tubes (shielded or not) as an SB3 ``VecEnv``; with
-    ``residual_scale``, the agent's action corrects the tuned PID's
-    (:class:`agents.training.residual.VectorResidualPID`, outside the shield)."""
+    ``residual_scale``, the agent's action corrects a PID's
+    (:class:`agents.training.residual.VectorResidualPID`, outside the shield):
+    ``residual_pid``, by default the tuned PID of ``agents/controllers/pid_gains.yml``."""
     venv = SoftTubeVectorEnv(
         num_envs=n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **(env_kwargs or {})
     )
     if shield:
         venv = VectorMaterialSafetyShield(venv, **(shield_kwargs or {}))
     if residual_scale is not None:
-        venv = VectorResidualPID(venv, residual_scale)
+        venv = VectorResidualPID(venv, residual_scale, pid=residual_pid)
     # VecMonitor: SB3's episode returns and lengths (rollout/ep_rew_mean, ep_len_mean)
     return StatefulVecMonitor(SB3VecEnvAdapter(venv))
 
