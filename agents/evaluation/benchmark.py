@@ -2,7 +2,7 @@
 
 ``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
 [--tuning-episodes 16] [--agents ppo ppo-residual] [--seeds 0 1 2] [--agent-steps 300000]
-[--history 4] [--residual-scale 0.3]``
+[--history 4] [--residual-scale 0.1]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -88,8 +88,8 @@ ENV_ID = "soft_tube_gym/SoftTube-v0"
 #: task's retuned PID (:mod:`agents.training.residual`).
 AGENTS = ("ppo", "sac", "td3", "ppo-residual", "sac-residual", "td3-residual")
 #: The residual agents' correction bound, a fraction of the action range's half-width
-#: (0.3: at most 1.5 kPa on the default range; ``--residual-scale``).
-RESIDUAL_SCALE = 0.3
+#: (0.1: at most 0.5 kPa on the default range; ``--residual-scale``).
+RESIDUAL_SCALE = 0.1
 
 
 @dataclass(frozen=True)
