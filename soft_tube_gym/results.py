@@ -20,11 +20,30 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+#: The tree this package runs from (a clone, or a worktree of one).
+TREE = Path(__file__).resolve().parents[1]
+
+
+def in_tree(arg: str, tree: Path = TREE) -> str:
+    """``arg`` with an absolute path inside ``tree`` written relative to it (also as the
+    value of ``--option=PATH``): a result recorded from a checkout elsewhere (a worktree in a
+    temporary folder) names the command as it runs in any clone."""
+    prefix, sep, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+    path = Path(value)
+    if not path.is_absolute():
+        return arg
+    try:
+        rel = path.resolve().relative_to(tree.resolve())
+    except ValueError:
+        return arg
+    return f"{prefix}{sep}{rel.as_posix()}"
+
 
 def command_line(prog: str, argv: list[str] | None) -> str:
     """The command that produced a result file, as the user typed it (``prog`` plus arguments;
-    ``argv=None``: this process's own arguments)."""
-    return " ".join([prog, *(argv if argv is not None else sys.argv[1:])])
+    ``argv=None``: this process's own arguments), paths inside this tree relative to it
+    (:func:`in_tree`)."""
+    return " ".join([prog, *(in_tree(a) for a in (argv if argv is not None else sys.argv[1:]))])
 
 
 #: Where the result commands write (the recorded JSON and the figures): changes there are

@@ -10,10 +10,12 @@ from pathlib import Path
 import pytest
 
 from soft_tube_gym.results import (
+    TREE,
     ResultRecord,
     atomic_write,
     command_line,
     git_commit,
+    in_tree,
     write_json,
 )
 
@@ -34,6 +36,21 @@ def test_a_record_names_the_command_and_the_commit_first(tmp_path: Path) -> None
     with pytest.raises(ValueError, match=r"\['commit'\]"):
         record.document({"commit": "mine"})
     assert command_line("python -m bench", []) == "python -m bench"  # [] is no arguments
+
+
+def test_a_path_inside_the_tree_is_recorded_relative_to_it(tmp_path: Path) -> None:
+    """A command run from a checkout elsewhere (a worktree in a temporary folder) records
+    its paths inside that tree as any clone would run them; other arguments are kept."""
+    tree = tmp_path / "wt"
+    (tree / "docs" / "results").mkdir(parents=True)
+    out = tree / "docs" / "results" / "b.json"
+    assert in_tree(str(out), tree) == "docs/results/b.json"
+    assert in_tree(f"--json={out}", tree) == "--json=docs/results/b.json"
+    for kept in ("docs/results/b.json", str(tmp_path / "elsewhere.json"), "--agents", "0.1"):
+        assert in_tree(kept, tree) == kept
+    inside = TREE / "docs" / "results" / "benchmark.json"
+    line = command_line("python -m agents.evaluation.benchmark", ["--json", str(inside)])
+    assert line == "python -m agents.evaluation.benchmark --json docs/results/benchmark.json"
 
 
 def test_only_code_changes_make_a_tree_dirty(tmp_path: Path) -> None:
