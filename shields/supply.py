@@ -27,14 +27,17 @@ control step on the command the valve holds for that step (docs/model.md section
    (bisection) is applied. The backup's own command always passes from a state reached this
    way: its rollout is the tail of the one that certified the last step.
 
-The plant must be the shield's model (the state and the chamber pressure are exact): then
+The shield's model is the plant itself (the state and the chamber pressure are exact, and a
+randomised plant is read each episode, as ``model_params="plant"`` does for the HOCBF): then
 every physics step of every applied command was checked before it was applied, and
-``W <= W_safe`` holds at every physics step.
+``W <= W_safe`` holds at every physics step. Over a randomised range the level ``c`` and
+``P_max`` are certified for every plant of the range (:meth:`SupplyFilter.build`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numba as nb
@@ -120,12 +123,26 @@ class SupplyFilter:
     horizon_s: float
 
     @classmethod
-    def build(cls, model: TubeParams, valve: Valve, viable: ViableSet, span_pa: float):
-        """For the tube ``model`` with ``valve`` and the viable set ``viable``; ``span_pa``, the
-        widest chamber pressure (Pa), sizes the horizon: the viable set's, plus the time the
-        valve takes to vent it (a ramp at the flow limit, then 20 time constants)."""
+    def build(
+        cls, plants: Sequence[TubeParams], valve: Valve, viable: ViableSet, span_pa: float
+    ) -> SupplyFilter:
+        """For the tubes ``plants`` (the plant, or the corners of its randomised range) with
+        ``valve`` and the viable set ``viable`` certified for them; ``span_pa``, the widest
+        chamber pressure (Pa), sizes the horizon: the viable set's, plus the time the valve
+        takes to vent it (a ramp at the flow limit, then 20 time constants).
+
+        ``P_max`` is the largest of the plants' :func:`power_bound`. Over a randomised range
+        (modulus, damping, wall thickness; docs/model.md section 13) that is a bound for every
+        plant inside it: ``P_max`` does not depend on the damping, does not grow with the
+        modulus (``W`` is linear in it, so a stiffer tube's ``{W <= c}`` lies inside a softer
+        one's) and does not grow with the wall (each of ``G_t``, ``G_z`` and ``1/m_t`` falls
+        with it and ``m_z`` does not depend on it), so the softest, thinnest corner bounds it.
+        """
+        if not plants:
+            raise ValueError("SupplyFilter.build needs at least one plant")
+        power = max(power_bound(p, viable.level_j_m3) for p in plants)
         vent = span_pa / valve.flow_pa_s + 20.0 * valve.time_constant_s
-        return cls(valve, viable, power_bound(model, viable.level_j_m3), viable.horizon_s + vent)
+        return cls(valve, viable, power, viable.horizon_s + vent)
 
     def record(self, lo: float, hi: float, dt: float) -> np.ndarray:
         """The kernels' :data:`SUPPLY_DTYPE` record for the bounds ``lo``, ``hi`` (Pa) and the

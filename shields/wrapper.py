@@ -82,6 +82,7 @@ class ShieldOptions:
 
     With a valve (``valve=...``) the shield is a backup filter (:mod:`shields.supply`): only
     ``w_safe_j_m3``, ``input_bounds``, ``extra_barriers`` and ``intervention_penalty`` apply,
+    its model is always the plant (each episode's, if randomised: ``model_params="plant"``),
     and changing ``alpha1``, ``alpha2``, ``form``, ``sampled_data``, ``model_params`` or
     ``modulus_uncertainty`` from its default is refused.
     """
@@ -180,6 +181,9 @@ class ShieldConfig:
         valve = getattr(base, "valve", None)
         if valve is not None:
             _check_supplied(base, options)
+            # the backup filter simulates each command on the plant itself: its model is the
+            # plant's own per-episode params (docs/model.md section 13)
+            model_params = "plant"
         if model_params is not None and model_params != "plant":
             if not isinstance(model_params, TubeParams):
                 raise ValueError(
@@ -290,7 +294,8 @@ class ShieldConfig:
         supply = None
         if valve is not None:
             assert viable is not None  # sampled_data is required with a valve
-            supply = SupplyFilter.build(nominal, valve, viable, max(abs(lo), abs(hi)))
+            plants = getattr(base, "plant_corners", (nominal,))
+            supply = SupplyFilter.build(plants, valve, viable, max(abs(lo), abs(hi)))
         return cls(
             supply=supply,
             barriers=barriers,
@@ -453,19 +458,13 @@ def _refuse_second_shield(env: Any) -> None:
 
 def _check_supplied(base: Any, options: ShieldOptions) -> None:
     """Refuse the options that the backup filter of a tube with a valve (:mod:`shields.supply`)
-    cannot honour, by name: it needs the plant to be its model, and it has no HOCBF gains or
-    forms (its check is the rollout itself)."""
-    corners = getattr(base, "plant_corners", ())
-    if len(corners) > 1:
-        raise ValueError(
-            "the shield of a tube with a valve needs the plant to be its model (it certifies "
-            "each command by simulating it), but this environment randomises the plant "
-            f"(randomize={dict(base.config.randomize)!r}): drop randomize, or the valve"
-        )
+    cannot honour, by name: it takes the plant (each episode's, if randomised) as its model,
+    and it has no HOCBF gains or forms (its check is the rollout itself)."""
     if options.model_params is not None and options.model_params != "plant":
         raise ValueError(
-            "the shield of a tube with a valve takes the plant as its model: leave "
-            f"model_params unset, got {options.model_params!r}"
+            "the shield of a tube with a valve takes the plant as its model (it certifies each "
+            "command by simulating it on each episode's plant): leave model_params unset or "
+            f"'plant', got {options.model_params!r}"
         )
     changed = [
         name

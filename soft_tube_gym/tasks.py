@@ -14,10 +14,10 @@ task                         plant per episode             observation         t
                              eta x[0.3, 3], wall +-15 %
 ``SoftTubeTracking-v0``      as UnknownPlant               as UnknownPlant,    ramp, sine,
                                                            10 targets ahead    chirp
-``SoftTubePneumatic-v0``     nominal, driven through a     30 ms late, noise   as Tracking
-                             valve: a 30 ms lag, flow      0.01, with the
-                             limited to 100 kPa/s          chamber pressure,
-                                                           10 targets ahead
+``SoftTubePneumatic-v0``     as UnknownPlant, driven       30 ms late, noise   as Tracking
+                             through a valve: a 30 ms      0.01, with the
+                             lag, flow limited to          chamber pressure,
+                             100 kPa/s                     10 targets ahead
 ===========================  ============================  ==================  ===========
 
 (``mu`` and ``eta``, the damping, are drawn log-uniformly, the wall thickness uniformly; the
@@ -32,8 +32,9 @@ Use one with a shield exactly as ``SoftTube-v0``::
 The default shield is robust over a task's randomised range: its model takes the lowest
 damping and the thinnest wall of the range and its barrier the modulus margin of the stiffest
 plant (see docs/model.md section 9). On ``SoftTubePneumatic-v0`` it is the backup filter on
-the valve's command (docs/model.md section 13), which needs the plant to be its model: that
-task's plant is the nominal tube.
+the valve's command (docs/model.md section 13), which simulates each command on the
+episode's own plant (the shield reads it; the policy does not) with constants certified over
+the whole range.
 """
 
 from __future__ import annotations
@@ -133,17 +134,20 @@ TASKS: Mapping[str, Task] = MappingProxyType(
             ),
             _task(
                 "SoftTubePneumatic-v0",
-                "the action commands a valve, not the pressure: the chamber lags the command by "
-                "30 ms and its pressure changes at most 100 kPa/s (a 10 kPa step takes 0.1 s), "
-                "on the moving targets of SoftTubeTracking-v0 (10 shown ahead), all measured "
-                "three control steps (30 ms) late, the stretches and rates with noise 0.01: "
-                "anticipate the supply and the late sensor",
+                "the unknown plant of SoftTubeUnknownPlant-v0 through a valve, not a pressure: "
+                "the chamber lags the command by 30 ms and its pressure changes at most 100 "
+                "kPa/s (a 10 kPa step takes 0.1 s), on the moving targets of "
+                "SoftTubeTracking-v0 (10 shown ahead), all measured three control steps (30 "
+                "ms) late, the stretches and rates with noise 0.01: infer the plant behind the "
+                "supply and the late sensor, and anticipate both",
                 "soft pneumatic actuators are inflated through proportional valves and supply "
                 "lines, whose lag and choked flow are the actuator's slowest dynamics; their "
-                "stretch is sensed by soft strain gauges or cameras, noisy and tens of ms late",
+                "stretch is sensed by soft strain gauges or cameras, noisy and tens of ms late; "
+                "and the tube behind them varies as SoftTubeUnknownPlant-v0's does",
                 valve=True,
                 reference="moving",
                 preview_steps=10,
+                randomize=_UNKNOWN_PLANT,
                 obs_noise_std=2 * _NOISE,
                 obs_delay_steps=3,
             ),

@@ -36,11 +36,15 @@ def test_the_batched_pid_score_is_the_plain_evaluation(name: str) -> None:
     assert fast == pytest.approx(plain.reachable_rmse, rel=1e-12)
 
 
-def test_the_reachable_stretch_is_where_the_shield_holds_each_plant() -> None:
-    """At maximum pressure under the task's shield a plant settles at the benchmark's
-    reachable stretch for it (independently: the tube itself, stepped 2 s)."""
-    setup = B.TaskSetup.of("SoftTubeUnknownPlant-v0")
+@pytest.mark.parametrize("name", ["SoftTubeUnknownPlant-v0", "SoftTubePneumatic-v0"])
+def test_the_reachable_stretch_is_where_the_shield_holds_each_plant(name: str) -> None:
+    """At maximum pressure (or, with a valve, the valve fully open) under the task's shield a
+    plant settles at the benchmark's reachable stretch for it (independently: the tube
+    itself, stepped 2 s). The fixed model's robust margins cost reach; the valve's shield,
+    whose model is each episode's plant, holds the plant's own ``W_safe``."""
+    setup = B.TaskSetup.of(name)
     env = MaterialSafetyShield(gym.make(B.TASKS[setup.name].id, episode_s=2.0))
+    assert setup.model_is_plant == (name == "SoftTubePneumatic-v0")
     reached = []
     for seed in (0, 1, 2):
         env.reset(seed=seed)
@@ -48,12 +52,17 @@ def test_the_reachable_stretch_is_where_the_shield_holds_each_plant() -> None:
             env.step(np.array([1.0], np.float32))
         lam, plant = float(env.unwrapped.state[0]), env.unwrapped.params
         reached.append((lam, setup.reach(plant)))
+        assert plant != env.unwrapped.nominal_params  # a drawn plant
     for lam, reach in reached:
         assert reach - 0.01 < lam <= reach + 1e-3, reached
-    # below the bare tube's 1.705: the robust margins cost reach. (The same for every modulus
-    # here: W and the equilibrium pressure both scale with it, so the equilibrium curve and
-    # the shield's limit on it do not move, while the pressure range does not bind.)
-    assert all(r < 1.7 for _, r in reached)
+    # W and the equilibrium pressure both scale with the modulus, so where the pressure range
+    # does not bind the limit's stretch is the same for every plant: under the bare tube's
+    # 1.705 with the robust margins, at it without (a thick wall may stop short of it at the
+    # top of the pressure range, as seeds 0 and 1 do on the valve's task).
+    if setup.model_is_plant:
+        assert all(r < 1.706 for _, r in reached) and max(r for _, r in reached) > 1.7
+    else:
+        assert all(r < 1.7 for _, r in reached)
 
 
 def test_the_tuning_search_finds_the_grid_point_with_the_lowest_score() -> None:

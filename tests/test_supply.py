@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from conftest import DEPTH_MATERIALS, DEPTHS, depth_settings
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad, solve_ivp
 
@@ -31,6 +31,8 @@ from soft_tube_gym.physics.kernels import State
 from soft_tube_gym.physics.params import TubeParams
 
 TAU, FLOW = PV.DEFAULT_TIME_CONSTANT_S, PV.DEFAULT_FLOW_PA_S
+#: the ranges of SoftTubeUnknownPlant-v0 (written out: a change there must not pass unseen)
+UNKNOWN_PLANT = {"mu": (0.6, 1.4), "eta": (0.3, 3.0), "thickness": 0.15}
 
 
 def _lag(_t: float, p: np.ndarray, u: float, tau: float, r: float) -> list[float]:
@@ -136,18 +138,64 @@ def test_the_power_bound_holds_over_the_terminal_level_set(depth: str) -> None:
         params = TUBES[kind]
         c = 0.9 * 7900.0 if kind == "neo_hookean" else 0.5 * params.material.shear_modulus_pa
         bound = SX.power_bound(params, c)
-        m = np.asarray(params.mass_diag_kg_m) / np.asarray(params.geometry.projected_areas_m2)
-        worst = 0.0
-        for _ in range(4000 if depth == "long" else 800):
-            lam = np.exp(rng.uniform(-0.8, 0.8, 2))
-            w = float(params.material.energy(lam[0], lam[1]))
-            if not w < c:
-                continue
-            kin = rng.uniform(0, c - w) * rng.dirichlet([1.0, 1.0])
-            dlam = np.sqrt(2 * kin * lam / m) * rng.choice([-1.0, 1.0], 2)
-            assert _lyapunov(params, np.r_[lam, dlam]) <= c * (1 + 1e-9)
-            worst = max(worst, abs(float(np.dot(_power_factors(params, lam), dlam))))
+        worst = _worst_power(params, c, rng, 4000 if depth == "long" else 800)
         assert 0 < worst <= bound, (kind, worst, bound)
+
+
+def _worst_power(params: TubeParams, c: float, rng: np.random.Generator, draws: int) -> float:
+    """The largest ``|G . dlam|`` over ``draws`` random states of ``{V <= c}`` (stretches
+    within ``exp(+-0.8)``, rates drawn up to the kinetic part's limit)."""
+    m = np.asarray(params.mass_diag_kg_m) / np.asarray(params.geometry.projected_areas_m2)
+    worst = 0.0
+    for _ in range(draws):
+        lam = np.exp(rng.uniform(-0.8, 0.8, 2))
+        w = float(params.material.energy(lam[0], lam[1]))
+        if not w < c:
+            continue
+        kin = rng.uniform(0, c - w) * rng.dirichlet([1.0, 1.0])
+        dlam = np.sqrt(2 * kin * lam / m) * rng.choice([-1.0, 1.0], 2)
+        assert _lyapunov(params, np.r_[lam, dlam]) <= c * (1 + 1e-9)
+        worst = max(worst, abs(float(np.dot(_power_factors(params, lam), dlam))))
+    return worst
+
+
+@pytest.mark.parametrize("damping_pa_s", [TubeParams().damping_pa_s, 200.0])
+def test_the_corners_constants_cover_every_plant_of_the_range(damping_pa_s: float) -> None:
+    """Over a randomised range the filter's level ``c`` and ``P_max`` come from the range's
+    corners (docs/model.md section 13): at plants drawn inside the range, the plant's own
+    terminal level is at least ``c``, its own bound at most ``P_max``, and ``|G . dlam|``
+    at random states of its ``{V <= c}`` stays under ``P_max``. At 200 Pa s (60 at the least
+    damped corner) the rate condition binds and ``c`` is under ``W_safe``."""
+    from shields.viability import terminal_level
+
+    env = MaterialSafetyShield(
+        SoftTubeEnv(valve=True, damping_pa_s=damping_pa_s, randomize=UNKNOWN_PLANT)
+    )
+    cfg = env.config
+    level, power = cfg.viable_set.level_j_m3, cfg.supply.power_bound
+    nominal = env.unwrapped.nominal_params
+    assert power == max(SX.power_bound(p, level) for p in env.unwrapped.plant_corners)
+    if damping_pa_s < 1000.0:
+        assert level < 0.9 * env.unwrapped.w_safe
+    rng = np.random.default_rng(7)
+
+    @given(
+        f_mu=st.floats(0.6, 1.4),
+        f_eta=st.floats(0.3, 3.0),
+        f_wall=st.floats(0.85, 1.15),
+    )
+    @settings(max_examples=12, deadline=None)
+    def check(f_mu: float, f_eta: float, f_wall: float) -> None:
+        plant = nominal.replace(
+            material=nominal.material.with_shear_modulus(nominal.material.shear_modulus_pa * f_mu),
+            damping_pa_s=nominal.damping_pa_s * f_eta,
+            geometry=nominal.geometry.with_wall_factor(f_wall),
+        )
+        assert terminal_level([plant], cfg.packed_barriers) >= level
+        assert SX.power_bound(plant, level) <= power
+        assert 0 < _worst_power(plant, level, rng, 300) <= power
+
+    check()
 
 
 # --- the environment -----------------------------------------------------------------------
@@ -247,9 +295,10 @@ def _policy(kind: str, rng: np.random.Generator, k: int, lam_t: float) -> float:
 
 @DEPTHS
 def test_the_supply_shield_keeps_every_physics_step_safe(depth: str) -> None:
-    """The guarantee with a valve, for adversarial policies from certified starts: zero
-    unsafe physics steps by the environment's count, and ``W <= W_safe`` at every physics
-    step of the NumPy reference's replay of the applied commands."""
+    """The guarantee with a valve, for adversarial policies from certified starts, on the
+    nominal tube and on plants drawn from the unknown plant's range: zero unsafe physics steps
+    by the environment's count, and ``W <= W_safe`` at every physics step of the NumPy
+    reference's replay of the applied commands on the episode's own plant."""
 
     @given(
         kind=st.sampled_from(DEPTH_MATERIALS[depth]),
@@ -257,9 +306,10 @@ def test_the_supply_shield_keeps_every_physics_step_safe(depth: str) -> None:
         seed=st.integers(0, 2**16),
         start=st.tuples(st.floats(1.0, 1.6), st.floats(-5.0, 5.0), st.floats(0.0, 6000.0)),
         tau=st.sampled_from([0.01, TAU, 0.1]),
+        randomize=st.sampled_from([None, UNKNOWN_PLANT]),
     )
     @depth_settings(depth, long=40, fast=6)
-    def check(kind, policy, seed, start, tau) -> None:
+    def check(kind, policy, seed, start, tau, randomize) -> None:
         from conftest import TUBES
 
         params = TUBES[kind]
@@ -269,6 +319,7 @@ def test_the_supply_shield_keeps_every_physics_step_safe(depth: str) -> None:
                 valve={"time_constant_s": tau},
                 w_safe_j_m3=_w_safe(params),
                 episode_s=0.5,
+                randomize=randomize,
             )  # fmt: skip
         )
         base = env.unwrapped
@@ -337,8 +388,7 @@ def test_a_start_the_backup_cannot_hold_is_refused() -> None:
 
 @pytest.mark.parametrize(
     ("env_kwargs", "shield_kwargs", "match"),
-    [({"randomize": {"mu": 0.2}}, {}, "needs the plant to be its model"),
-     ({}, {"alpha1": 100.0}, "alpha1"),
+    [({}, {"alpha1": 100.0}, "alpha1"),
      ({}, {"form": "paper"}, "form"),
      ({}, {"modulus_uncertainty": 0.1}, "modulus_uncertainty"),
      ({}, {"model_params": TubeParams(damping_pa_s=40.0)}, "model_params")],

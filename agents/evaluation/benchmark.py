@@ -101,17 +101,23 @@ class TaskSetup:
     :param config: its validated environment configuration.
     :param shield_level_j_m3: the default shield's limit on ``W`` of its model (J/m^3): the
         modulus and damping margins taken off ``W_safe`` for a randomised plant.
+    :param model_is_plant: whether the shield's model is each episode's plant (with a valve,
+        :mod:`shields.supply`): its limit is then on the plant's own ``W``.
     """
 
     name: str
     kwargs: dict[str, Any]
     config: SoftTubeConfig
     shield_level_j_m3: float
+    model_is_plant: bool = False
 
     def plant_level_j_m3(self, plant: TubeParams) -> float:
-        """The shield's limit in ``plant``'s own ``W`` (J/m^3): its barrier holds the nominal
-        material's ``W <= level``, and ``W`` is linear in the modulus, so for the plant it is
-        ``W <= level * mu_plant / mu_nominal``."""
+        """The shield's limit in ``plant``'s own ``W`` (J/m^3): a fixed model's barrier holds
+        the nominal material's ``W <= level``, and ``W`` is linear in the modulus, so for the
+        plant it is ``W <= level * mu_plant / mu_nominal``; a shield whose model is the plant
+        holds ``level`` itself."""
+        if self.model_is_plant:
+            return self.shield_level_j_m3
         mu = self.config.params.material.shear_modulus_pa
         return self.shield_level_j_m3 * plant.material.shear_modulus_pa / mu
 
@@ -129,8 +135,9 @@ class TaskSetup:
         config = SoftTubeConfig(**kwargs)
         shield = MaterialSafetyShield(gym.make(ENV_ID, **kwargs))
         level = float(shield.config.barriers[0].w_safe_j_m3)
+        model_is_plant = shield.config.model_params == "plant"
         shield.close()
-        return cls(name, kwargs, config, level)
+        return cls(name, kwargs, config, level, model_is_plant)
 
 
 @functools.lru_cache(maxsize=4096)
