@@ -3,6 +3,7 @@ evaluation, the privileged NMPC's plant and state, the previewing controllers, t
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 
@@ -135,7 +136,34 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys) -> None:
     assert "SoftTubeTracking-v0" in capsys.readouterr().err
     assert B.main(["--episodes", "0", "--json", str(out)]) == 2
     assert B.main(["--json", str(tmp_path)]) == 2
+    for bad, named in (["sca=100"], "'sca' is not one of"), (["sac=0"], ">= 1"), (["1e5"], "1e5"):
+        assert B.main(["--agent-steps", *bad, "--json", str(out)]) == 2
+        assert named in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_agent_budgets_are_per_algorithm_with_a_default(monkeypatch) -> None:
+    """``--agent-steps``: one budget for all, overridden per algorithm (its residual form
+    shares it), later values winning; run() trains each agent for its own budget."""
+    assert B.parse_agent_steps([]) == {"": B.AGENT_STEPS}
+    assert B.parse_agent_steps(["1000", "sac=200", "td3=50", "sac=300"]) == {
+        "": 1000, "sac": 300, "td3": 50,
+    }  # fmt: skip
+    calls = []
+
+    def fake(setup, algo, seeds, steps, *args):
+        calls.append((algo, steps))
+        return {"summary": {}, "runs": [], "steps": steps}
+
+    rows = {"pid_retuned": {"reachable_rmse": 1.0, "tracking_rmse": 1.0,
+                            "gains": {"kp": 1e4, "ki": 0.0, "kd": 0.0, "lookahead": 0}},
+            "nmpc_privileged": {"reachable_rmse": 0.5, "tracking_rmse": 0.5}}  # fmt: skip
+    task = {"rows": rows, "headroom": {"best_classical": "pid_retuned"}}
+    monkeypatch.setattr(B, "benchmark_agents", fake)
+    monkeypatch.setattr(B, "benchmark_task", lambda *a: copy.deepcopy(task))
+    monkeypatch.setattr(B, "gap_closed", lambda *a: {})
+    B.run(["SoftTube-v0"], 1, 1, ["ppo", "sac-residual", "td3"], [0], {"": 64, "sac": 32}, 2)
+    assert calls == [("ppo", 64), ("sac", 32), ("td3", 64)]
 
 
 def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:

@@ -1,8 +1,8 @@
 """The graded benchmark: per task, how much a controller can still win (the headroom).
 
 ``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
-[--tuning-episodes 16] [--agents ppo ppo-residual] [--seeds 0 1 2] [--agent-steps 300000]
-[--history 4] [--residual-scale 0.1]``
+[--tuning-episodes 16] [--agents ppo ppo-residual] [--seeds 0 1 2]
+[--agent-steps 300000 [sac=100000 ...]] [--history 4] [--residual-scale 0.1]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -20,7 +20,8 @@ task draws them, plants):
 With ``--agents ppo`` (or ``sac``, ``td3``) it also trains each under the task's shield
 with the factory's default hyperparameters, seeing its last ``--history`` observations
 (SB3's ``VecFrameStack``; :class:`StackedPolicy` repeats the stack in evaluation), one run
-per ``--seeds`` entry for ``--agent-steps`` control steps, and reports every seed, the mean
+per ``--seeds`` entry for ``--agent-steps`` control steps (one budget for all, or one per
+algorithm, ``sac=100000``, which its residual form shares), and reports every seed, the mean
 and sample standard deviation over seeds, the unsafe physics steps in training and
 evaluation, and the fraction of the headroom the agents' mean closes (:func:`gap_closed`).
 ``ppo-residual`` (or ``sac-residual``, ``td3-residual``) is the same agent whose action
@@ -57,7 +58,7 @@ import itertools
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -445,20 +446,52 @@ def gap_closed(task: dict[str, Any], agent: dict[str, Any]) -> dict[str, float]:
     return out
 
 
+#: Training control steps per seed of every agent, unless ``--agent-steps`` says otherwise.
+AGENT_STEPS = 300_000
+
+
+def parse_agent_steps(values: Sequence[str]) -> dict[str, int]:
+    """``--agent-steps``: each value a budget for every agent (``300000``) or for one
+    algorithm and its residual form (``sac=100000``); later values win. Returns the budget
+    by algorithm, with the default under ``""``.
+
+    :raises ValueError: naming the value that is not a positive integer or an algorithm.
+    """
+    algos = sorted({a.removesuffix("-residual") for a in AGENTS})
+    budget = {"": AGENT_STEPS}
+    for value in values:
+        algo, sep, steps = value.rpartition("=")
+        if sep and algo not in algos:
+            raise ValueError(f"--agent-steps {value!r}: {algo!r} is not one of {algos}")
+        try:
+            n = int(steps)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ValueError(
+                f"--agent-steps {value!r}: give a number of control steps >= 1, for every "
+                f"agent (300000) or one algorithm (sac=100000)"
+            )
+        budget[algo] = n
+    return budget
+
+
 def run(
     names: Sequence[str],
     episodes: int,
     tuning_episodes: int,
     agents: Sequence[str] = (),
     seeds: Sequence[int] = (0, 1, 2),
-    agent_steps: int = 300_000,
+    agent_steps: int | Mapping[str, int] = AGENT_STEPS,
     history: int = 4,
     residual_scale: float = RESIDUAL_SCALE,
 ) -> dict[str, Any]:
     """The benchmark of ``names`` (see the module docstring) as one JSON-ready document;
     with ``agents`` (names of :data:`AGENTS`), each trained under the shield with ``history``
-    stacked observations for ``agent_steps`` control steps per seed, a ``-residual`` one
-    correcting the task's retuned PID by at most ``residual_scale``."""
+    stacked observations for ``agent_steps`` control steps per seed (one number, or a budget
+    per algorithm as :func:`parse_agent_steps` gives), a ``-residual`` one correcting the
+    task's retuned PID by at most ``residual_scale``."""
+    budget = {"": agent_steps} if isinstance(agent_steps, int) else dict(agent_steps)
     setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
     tasks = {}
     for setup in setups:
@@ -469,8 +502,9 @@ def run(
             residual = None
             if agent != algo:  # it corrects the PID of the task's row
                 residual = retuned_pid(setup, tasks[setup.name]["rows"]["pid_retuned"]["gains"])
+            steps = budget.get(algo, budget[""])
             result = benchmark_agents(
-                setup, algo, seeds, agent_steps, history, episodes, residual, residual_scale
+                setup, algo, seeds, steps, history, episodes, residual, residual_scale
             )
             result["gap_closed"] = gap_closed(tasks[setup.name], result)
             tasks[setup.name].setdefault("agents", {})[f"{agent}-history{history}"] = result
@@ -594,8 +628,10 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="agent seeds")
     ap.add_argument(
-        "--agent-steps", type=int, default=300_000, help="training control steps per seed"
-    )
+        "--agent-steps", nargs="+", default=[], metavar="[ALGO=]STEPS",
+        help=f"training control steps per seed: for every agent, or (sac=100000) for one "
+        f"algorithm and its residual form (default {AGENT_STEPS:_} for all)",
+    )  # fmt: skip
     ap.add_argument("--history", type=int, default=4, help="observations an agent sees")
     ap.add_argument("--json", type=Path, required=True, help="write the results here")
     args = ap.parse_args(argv)
@@ -606,9 +642,10 @@ def main(argv: list[str] | None = None) -> int:
         "python -m agents.evaluation.benchmark", argv
     )  # before the tree can change
     try:
-        for name in ("episodes", "tuning_episodes", "agent_steps", "history"):
+        for name in ("episodes", "tuning_episodes", "history"):
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+        budget = parse_agent_steps(args.agent_steps)
         check_scale(args.residual_scale, "--residual-scale")
         for name in args.tasks:
             task_kwargs(name)  # every name checked before any work
@@ -620,7 +657,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     doc = run(
         args.tasks, args.episodes, args.tuning_episodes, args.agents, args.seeds,
-        args.agent_steps, args.history, args.residual_scale,
+        budget, args.history, args.residual_scale,
     )  # fmt: skip
     record.write(args.json, doc)
     print(render(doc))
