@@ -377,6 +377,12 @@ def diagnosis() -> str:
     return "\n".join(lines) + "\n"
 
 
+def _jobs(d: dict) -> str:
+    """How the benchmark's task times add up: one task at a time, or ``jobs`` at a time."""
+    jobs = int(d.get("jobs", 1))
+    return "in all" if jobs == 1 else f"of task time, {jobs} tasks at a time"
+
+
 def benchmark() -> str:
     """The graded benchmark's headroom table (``benchmark.json``)."""
     from agents.evaluation.benchmark import render as render_benchmark
@@ -386,7 +392,7 @@ def benchmark() -> str:
     return (
         f"Produced by {_cmd(d)} at commit {d['commit']} (`docs/results/benchmark.json`; "
         f"{d['episodes']} held-out episodes per task, the PID tuned on {d['tuning_episodes']}; "
-        f"{wall / 60:.0f} min in all):\n\n" + render_benchmark(d)
+        f"{wall / 60:.0f} min {_jobs(d)}):\n\n" + render_benchmark(d)
     )
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -136,6 +137,7 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys) -> None:
     assert "SoftTubeTracking-v0" in capsys.readouterr().err
     assert B.main(["--episodes", "0", "--json", str(out)]) == 2
     assert B.main(["--json", str(tmp_path)]) == 2
+    assert B.main(["--jobs", "0", "--json", str(out)]) == 2
     for bad, named in (["sca=100"], "'sca' is not one of"), (["sac=0"], ">= 1"), (["1e5"], "1e5"):
         assert B.main(["--agent-steps", *bad, "--json", str(out)]) == 2
         assert named in capsys.readouterr().err
@@ -266,6 +268,29 @@ def test_the_benchmark_command_writes_its_table(tmp_path) -> None:
         assert row["unsafe_physics_steps"] == 0 and math.isfinite(row["reachable_rmse"])
     assert "agents.evaluation.benchmark" in doc["command"]
     assert "`SoftTube-v0`" in B.render(doc)
+
+
+def _without_times(doc: Any) -> Any:
+    """``doc`` without its wall times (every key naming a time of the run)."""
+    if isinstance(doc, dict):
+        return {
+            k: _without_times(v) for k, v in doc.items()
+            if not any(t in k for t in ("wall_s", "ms_per", "tuning_s"))
+        }  # fmt: skip
+    return doc
+
+
+@pytest.mark.long
+def test_tasks_run_in_parallel_give_the_sequential_results() -> None:
+    """``--jobs 2``: two tasks, each in a process of its own, give every number of the
+    sequential run but the wall times (each task is seeded by itself)."""
+    require_extra("casadi", "mpc")
+    names = ["SoftTube-v0", "SoftTubeUnknownPlant-v0"]
+    one = B.run(names, 1, 2, jobs=1)
+    two = B.run(names, 1, 2, jobs=2)
+    assert one["jobs"] == 1 and two["jobs"] == 2 and list(two["tasks"]) == names
+    assert _without_times(two["tasks"]) == _without_times(one["tasks"])
+    assert two["tasks"]["SoftTube-v0"]["rows"]["pid_retuned"]["reachable_rmse"] > 0
 
 
 class _Recorder:

@@ -2,7 +2,7 @@
 
 ``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
 [--tuning-episodes 16] [--agents ppo ppo-residual] [--seeds 0 1 2]
-[--agent-steps 300000 [sac=100000 ...]] [--history 4] [--residual-scale 0.1]``
+[--agent-steps 300000 [sac=100000 ...]] [--history 4] [--residual-scale 0.1] [--jobs 1]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -485,38 +485,68 @@ def run(
     agent_steps: int | Mapping[str, int] = AGENT_STEPS,
     history: int = 4,
     residual_scale: float = RESIDUAL_SCALE,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """The benchmark of ``names`` (see the module docstring) as one JSON-ready document;
     with ``agents`` (names of :data:`AGENTS`), each trained under the shield with ``history``
     stacked observations for ``agent_steps`` control steps per seed (one number, or a budget
     per algorithm as :func:`parse_agent_steps` gives), a ``-residual`` one correcting the
-    task's retuned PID by at most ``residual_scale``."""
+    task's retuned PID by at most ``residual_scale``. With ``jobs`` > 1, that many tasks run
+    at a time, each in a process of its own (every task is seeded by itself, so the results
+    are those of ``jobs=1``; only the wall times differ)."""
     budget = {"": agent_steps} if isinstance(agent_steps, int) else dict(agent_steps)
     setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
-    tasks = {}
-    for setup in setups:
-        t = time.perf_counter()
-        tasks[setup.name] = benchmark_task(setup, episodes, tuning_episodes)
-        for agent in agents:
-            algo = agent.removesuffix("-residual")
-            residual = None
-            if agent != algo:  # it corrects the PID of the task's row
-                residual = retuned_pid(setup, tasks[setup.name]["rows"]["pid_retuned"]["gains"])
-            steps = budget.get(algo, budget[""])
-            result = benchmark_agents(
-                setup, algo, seeds, steps, history, episodes, residual, residual_scale
-            )
-            result["gap_closed"] = gap_closed(tasks[setup.name], result)
-            tasks[setup.name].setdefault("agents", {})[f"{agent}-history{history}"] = result
-        tasks[setup.name]["wall_s"] = time.perf_counter() - t
+    args = (episodes, tuning_episodes, tuple(agents), tuple(seeds), budget, history,
+            residual_scale)  # fmt: skip
+    if jobs > 1 and len(setups) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn: a fresh interpreter per worker (torch's and numba's threads do not fork)
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(jobs, len(setups)), mp_context=ctx) as pool:
+            futures = [pool.submit(_run_task, setup, *args) for setup in setups]
+            docs = [f.result() for f in futures]
+    else:
+        docs = [_run_task(setup, *args) for setup in setups]
+    tasks = {setup.name: doc for setup, doc in zip(setups, docs, strict=True)}
     return {
         "episodes": episodes,
         "tuning_episodes": tuning_episodes,
         "heldout_seed": HELDOUT_SEED,
         "tuning_seed": TUNING_SEED,
         "headroom_bar": HEADROOM_BAR,
+        "jobs": jobs,
         "tasks": tasks,
     }
+
+
+def _run_task(
+    setup: TaskSetup,
+    episodes: int,
+    tuning_episodes: int,
+    agents: Sequence[str],
+    seeds: Sequence[int],
+    budget: Mapping[str, int],
+    history: int,
+    residual_scale: float,
+) -> dict[str, Any]:
+    """One task of :func:`run`: its rows and headroom, then every agent."""
+    t = time.perf_counter()
+    doc = benchmark_task(setup, episodes, tuning_episodes)
+    for agent in agents:
+        algo = agent.removesuffix("-residual")
+        residual = None
+        if agent != algo:  # it corrects the PID of the task's row
+            residual = retuned_pid(setup, doc["rows"]["pid_retuned"]["gains"])
+        steps = budget.get(algo, budget[""])
+        result = benchmark_agents(
+            setup, algo, seeds, steps, history, episodes, residual, residual_scale
+        )
+        result["gap_closed"] = gap_closed(doc, result)
+        doc.setdefault("agents", {})[f"{agent}-history{history}"] = result
+    doc["wall_s"] = time.perf_counter() - t
+    return doc
 
 
 def render(doc: dict[str, Any]) -> str:
@@ -633,6 +663,11 @@ def main(argv: list[str] | None = None) -> int:
         f"algorithm and its residual form (default {AGENT_STEPS:_} for all)",
     )  # fmt: skip
     ap.add_argument("--history", type=int, default=4, help="observations an agent sees")
+    ap.add_argument(
+        "--jobs", type=int, default=1,
+        help="tasks run at a time, each in a process of its own (default 1; the results do not "
+        "change, the wall times do)",
+    )  # fmt: skip
     ap.add_argument("--json", type=Path, required=True, help="write the results here")
     args = ap.parse_args(argv)
     from shields.ocp import casadi
@@ -642,7 +677,7 @@ def main(argv: list[str] | None = None) -> int:
         "python -m agents.evaluation.benchmark", argv
     )  # before the tree can change
     try:
-        for name in ("episodes", "tuning_episodes", "history"):
+        for name in ("episodes", "tuning_episodes", "history", "jobs"):
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
         budget = parse_agent_steps(args.agent_steps)
@@ -657,7 +692,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     doc = run(
         args.tasks, args.episodes, args.tuning_episodes, args.agents, args.seeds,
-        budget, args.history, args.residual_scale,
+        budget, args.history, args.residual_scale, args.jobs,
     )  # fmt: skip
     record.write(args.json, doc)
     print(render(doc))
