@@ -269,13 +269,14 @@ class ShieldConfig:
         reference = nominal if model_params == "plant" else model_params
         _check_feasible_at_rest(reference, lo, barriers[0].w_safe_j_m3)
         packed_barriers = np.stack([b.packed() for b in barriers])
+        # the tubes the viable set (and, with a valve, the filter's constants) must hold for
+        corners = getattr(base, "plant_corners", (nominal,))
+        plants = corners if model_params == "plant" else [model_params]
         viable = None
         if sampled_data:
             require_backup_in_bounds(
                 lo, hi, "input_bounds" if input_bounds else "pressure_range_pa"
             )
-            corners = getattr(base, "plant_corners", (nominal,))
-            plants = corners if model_params == "plant" else [model_params]
             try:
                 viable = viable_set(plants, packed_barriers)
             except DampingTooSmall as err:
@@ -294,7 +295,6 @@ class ShieldConfig:
         supply = None
         if valve is not None:
             assert viable is not None  # sampled_data is required with a valve
-            plants = getattr(base, "plant_corners", (nominal,))
             supply = SupplyFilter.build(plants, valve, viable, max(abs(lo), abs(hi)))
         return cls(
             supply=supply,

@@ -166,6 +166,9 @@ def test_agent_budgets_are_per_algorithm_with_a_default(monkeypatch) -> None:
     monkeypatch.setattr(B, "gap_closed", lambda *a: {})
     B.run(["SoftTube-v0"], 1, 1, ["ppo", "sac-residual", "td3"], [0], {"": 64, "sac": 32}, 2)
     assert calls == [("ppo", 64), ("sac", 32), ("td3", 64)]
+    calls.clear()  # a mapping without a default: the others take AGENT_STEPS
+    B.run(["SoftTube-v0"], 1, 1, ["ppo", "sac"], [0], {"sac": 32}, 2)
+    assert calls == [("ppo", B.AGENT_STEPS), ("sac", 32)]
 
 
 def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:

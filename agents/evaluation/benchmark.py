@@ -490,11 +490,12 @@ def run(
     """The benchmark of ``names`` (see the module docstring) as one JSON-ready document;
     with ``agents`` (names of :data:`AGENTS`), each trained under the shield with ``history``
     stacked observations for ``agent_steps`` control steps per seed (one number, or a budget
-    per algorithm as :func:`parse_agent_steps` gives), a ``-residual`` one correcting the
+    per algorithm as :func:`parse_agent_steps` gives, :data:`AGENT_STEPS` for an algorithm it
+    leaves out), a ``-residual`` one correcting the
     task's retuned PID by at most ``residual_scale``. With ``jobs`` > 1, that many tasks run
     at a time, each in a process of its own (every task is seeded by itself, so the results
     are those of ``jobs=1``; only the wall times differ)."""
-    budget = {"": agent_steps} if isinstance(agent_steps, int) else dict(agent_steps)
+    budget = {"": agent_steps} if isinstance(agent_steps, int) else {"": AGENT_STEPS, **agent_steps}
     setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
     args = (episodes, tuning_episodes, tuple(agents), tuple(seeds), budget, history,
             residual_scale)  # fmt: skip
