@@ -41,6 +41,22 @@ def test_static_inverse_holds_the_stretch() -> None:
     assert inv.energy_j_m3[i - 1] <= 7900.0 <= inv.energy_j_m3[i]
 
 
+def test_a_tubes_static_inverse_is_solved_once_and_shared_read_only() -> None:
+    """Every run, baseline and evaluation of one tube asks for its table (about 1 s of root
+    solves each): the second request is the first one's table, equal to a fresh solve, and
+    nobody can change it under the others."""
+    p = TubeParams(damping_pa_s=1234.0)  # a tube no other test asks for
+    first = StaticInverse.build(p)
+    assert StaticInverse.build(p) is first
+    assert StaticInverse.build(p, n=200) is not first  # another table of the same tube
+    fresh = StaticInverse._solve(p, 3.0, 400)
+    assert fresh is not first
+    for name in ("lam_t", "lam_z", "pressure_pa", "energy_j_m3"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(fresh, name))
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(first, name)[0] = 0.0
+
+
 def test_the_reachable_target_respects_the_pressure_range() -> None:
     """The reachable RMSE's clamp: the safe set's edge when the pressure range reaches it (the
     default tube: unchanged), else the equilibrium at the top pressure, held there by it."""
@@ -280,6 +296,7 @@ def test_interrupted_training_keeps_a_checkpoint_and_resumes(tmp_path, monkeypat
     assert (out / "config.yaml").is_file() and (out / "config.resumed.yaml").is_file()
 
 
+@pytest.mark.long
 def test_resumed_ppo_run_equals_an_uninterrupted_one(tmp_path) -> None:
     """A PPO run resumed from a checkpoint ends with exactly the parameters of the same run
     trained without interruption (checkpoints at rollout starts carry env and RNG state)."""

@@ -51,6 +51,7 @@ def test_the_casadi_model_with_a_valve_is_the_physics(pc: float, rng: np.random.
         np.testing.assert_allclose(np.asarray(step(s, u)).ravel(), ref, rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.long
 def test_the_nmpc_with_a_valve_plans_the_valve_and_stays_safe_under_the_shield() -> None:
     """On the pneumatic task the NMPC reads the chamber pressure from the observation, and
     under the shield it is safe and at least as good as the retuned PID on one episode."""

@@ -6,6 +6,7 @@ usable with or without the shield, and evaluated on the same held-out targets as
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -34,6 +35,21 @@ class StaticInverse:
 
     @classmethod
     def build(cls, params: TubeParams, lam_t_max: float = 3.0, n: int = 400) -> StaticInverse:
+        """The table for the tube ``params``: ``n`` points of ``lam_t`` from 1 to ``lam_t_max``
+        (or the limit point).
+
+        The table is solved once per tube in a process and then shared (``n`` root solves,
+        about 1 s): every run, baseline and evaluation of one tube asks for the same one. Its
+        arrays are read-only for that reason.
+        """
+        try:
+            hash(params)
+        except TypeError:  # a tube with an unhashable part: solved each time, not shared
+            return cls._solve(params, float(lam_t_max), int(n))
+        return _shared_table(params, float(lam_t_max), int(n))
+
+    @classmethod
+    def _solve(cls, params: TubeParams, lam_t_max: float, n: int) -> StaticInverse:
         grid = np.linspace(1.0, lam_t_max, n)
         lz_out, u_out, w_out, lt_out = [], [], [], []
         for lt in grid:
@@ -53,7 +69,10 @@ class StaticInverse:
                 f"this tube ({params.material!r}): no lam_z in (0.3, 3) balances the forces "
                 "at lam_t = 1"
             )
-        return cls(np.array(lt_out), np.array(lz_out), np.array(u_out), np.array(w_out))
+        arrays = [np.array(a) for a in (lt_out, lz_out, u_out, w_out)]
+        for a in arrays:
+            a.flags.writeable = False
+        return cls(*arrays)
 
     def pressure(self, lam_t: float) -> float:
         """Equilibrium pressure for ``lam_t`` (Pa), clamped to the table's range."""
@@ -76,6 +95,13 @@ class StaticInverse:
             else float(np.interp(max_pressure_pa, self.pressure_pa, self.lam_t))
         )
         return min(self.max_safe_stretch(w_safe), by_pressure)
+
+
+@functools.lru_cache(maxsize=128)
+def _shared_table(params: TubeParams, lam_t_max: float, n: int) -> StaticInverse:
+    """:meth:`StaticInverse.build`'s shared tables, one per tube (a benchmark's randomised
+    plants are a few hundred tubes)."""
+    return StaticInverse._solve(params, lam_t_max, n)
 
 
 class PIDPolicy:
