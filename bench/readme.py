@@ -388,11 +388,15 @@ def benchmark() -> str:
     from agents.evaluation.benchmark import render as render_benchmark
 
     d = _load("benchmark.json")
-    wall = sum(t["wall_s"] for t in d["tasks"].values())
+    if "wall_s" in d:  # the run's own elapsed time (what it copied with --reuse took none)
+        jobs = int(d.get("jobs", 1))
+        took = f"{d['wall_s'] / 60:.0f} min" + (f", {jobs} runs at a time" if jobs > 1 else "")
+    else:
+        took = f"{sum(t['wall_s'] for t in d['tasks'].values()) / 60:.0f} min {_jobs(d)}"
     return (
         f"Produced by {_cmd(d)} at commit {d['commit']} (`docs/results/benchmark.json`; "
         f"{d['episodes']} held-out episodes per task, the PID tuned on {d['tuning_episodes']}; "
-        f"{wall / 60:.0f} min {_jobs(d)}):\n\n" + render_benchmark(d)
+        f"{took}):\n\n" + render_benchmark(d)
     )
 
 

@@ -153,15 +153,15 @@ def test_agent_budgets_are_per_algorithm_with_a_default(monkeypatch) -> None:
     }  # fmt: skip
     calls = []
 
-    def fake(setup, algo, seeds, steps, *args):
+    def fake(setup, algo, seed, steps, *args):
         calls.append((algo, steps))
-        return {"summary": {}, "runs": [], "steps": steps}
+        return {"seed": seed, "reachable_rmse": 1.0}
 
     rows = {"pid_retuned": {"reachable_rmse": 1.0, "tracking_rmse": 1.0,
                             "gains": {"kp": 1e4, "ki": 0.0, "kd": 0.0, "lookahead": 0}},
             "nmpc_privileged": {"reachable_rmse": 0.5, "tracking_rmse": 0.5}}  # fmt: skip
     task = {"rows": rows, "headroom": {"best_classical": "pid_retuned"}}
-    monkeypatch.setattr(B, "benchmark_agents", fake)
+    monkeypatch.setattr(B, "agent_run", fake)
     monkeypatch.setattr(B, "benchmark_task", lambda *a: copy.deepcopy(task))
     monkeypatch.setattr(B, "gap_closed", lambda *a: {})
     B.run(["SoftTube-v0"], 1, 1, ["ppo", "sac-residual", "td3"], [0], {"": 64, "sac": 32}, 2)
@@ -169,6 +169,119 @@ def test_agent_budgets_are_per_algorithm_with_a_default(monkeypatch) -> None:
     calls.clear()  # a mapping without a default: the others take AGENT_STEPS
     B.run(["SoftTube-v0"], 1, 1, ["ppo", "sac"], [0], {"sac": 32}, 2)
     assert calls == [("ppo", B.AGENT_STEPS), ("sac", 32)]
+
+
+class _FakeWork:
+    """benchmark_task and agent_run stubs for run(): each counts its calls, and the rows and
+    runs they give name the task and (agent, seed) they are for."""
+
+    def __init__(self, monkeypatch, meets_bar: bool = True) -> None:
+        self.tasks: list[str] = []
+        self.agents: list[tuple[str, str, int, int]] = []
+        self.meets_bar = meets_bar
+        monkeypatch.setattr(B, "benchmark_task", self.task)
+        monkeypatch.setattr(B, "agent_run", self.agent)
+
+    def task(self, setup, episodes, tuning_episodes):
+        self.tasks.append(setup.name)
+        row = {**self.METRICS, "reachable_rmse": 0.1, "tracking_rmse": 0.2,
+               "gains": {"kp": 1e4, "ki": 0.0, "kd": 0.0, "lookahead": 0}}  # fmt: skip
+        ref = {**self.METRICS, "reachable_rmse": 0.05, "tracking_rmse": 0.1}
+        bar = self.meets_bar or setup.name != "SoftTube-v0"
+        return {"kwargs": json.loads(json.dumps(setup.kwargs)), "rows": {
+            "pid_retuned": row, "nmpc_privileged": ref},
+            "headroom": {"best_classical": "pid_retuned", "meets_bar": bar,
+                         "reachable_rmse": 0.5, "tracking_rmse": 0.5}}  # fmt: skip
+
+    def agent(self, setup, algo, seed, steps, *args):
+        self.agents.append((setup.name, algo, seed, steps))
+        return {"seed": seed, **self.METRICS, "reachable_rmse": 0.08 + seed / 100,
+                "tracking_rmse": 0.15, "unsafe_physics_steps": 0,
+                "train_unsafe_physics_steps": 0, "train_wall_s": 1.0}  # fmt: skip
+
+    METRICS = {"mean_return": -1.0, "mean_episode_cost": 0.0, "intervention_rate": 0.1,
+               "ms_per_control_step": 1.0}  # fmt: skip
+
+
+def test_reuse_copies_what_was_recorded_and_runs_only_the_rest(monkeypatch) -> None:
+    """``--reuse``: a task's rows and the agents recorded with the same budget, seeds and
+    scale are copied with the command and commit that produced them; an agent asked for with
+    another budget, or not recorded, runs; nothing else does."""
+    work = _FakeWork(monkeypatch)
+    names = ["SoftTube-v0", "SoftTubeTracking-v0"]
+    first = B.run(names, 1, 2, ["ppo"], [0, 1], {"": 64})
+    assert work.tasks == names and len(work.agents) == 4
+    first.update(command="python -m agents.evaluation.benchmark --first", commit="abc1234")
+    work.tasks.clear(), work.agents.clear()
+    again = B.run(names, 1, 2, ["ppo", "sac"], [0, 1], {"": 64, "sac": 32}, reuse=first)
+    assert work.tasks == []  # every row copied
+    assert work.agents == [(n, "sac", seed, 32) for n in names for seed in (0, 1)]
+    origin = {"command": first["command"], "commit": "abc1234"}
+    for name in names:
+        task = again["tasks"][name]
+        assert task["reused_from"] == origin and task["rows"] == first["tasks"][name]["rows"]
+        ppo = task["agents"]["ppo-history4"]
+        assert ppo["reused_from"] == origin
+        assert {k: v for k, v in ppo.items() if k != "reused_from"} == (
+            first["tasks"][name]["agents"]["ppo-history4"]
+        )
+        sac = task["agents"]["sac-history4"]
+        assert "reused_from" not in sac and [r["seed"] for r in sac["runs"]] == [0, 1]
+        assert sac["summary"]["reachable_rmse"]["mean"] == pytest.approx(0.085)
+    assert "Copied from `python -m agents.evaluation.benchmark --first` at commit abc1234: " \
+        "`SoftTube-v0`'s rows, ppo-history4 on `SoftTube-v0`" in B.render(again)  # fmt: skip
+    # reused twice: the provenance stays the first run's; another budget runs again
+    again.update(command="second", commit="def5678")
+    work.agents.clear()
+    third = B.run(names, 1, 2, ["ppo", "sac"], [0, 1], {"": 128, "sac": 32}, reuse=again)
+    assert work.agents == [(n, "ppo", seed, 128) for n in names for seed in (0, 1)]
+    assert third["tasks"]["SoftTube-v0"]["agents"]["sac-history4"]["reused_from"] == {
+        "command": "second", "commit": "def5678"}  # fmt: skip
+    assert third["tasks"]["SoftTube-v0"]["reused_from"] == origin
+    # other seeds are another agent
+    work.agents.clear()
+    B.run(names[:1], 1, 2, ["sac"], [0, 1, 2], {"sac": 32}, reuse=again)
+    assert len(work.agents) == 3
+
+
+def test_reuse_refuses_other_settings_and_changed_tasks(monkeypatch) -> None:
+    work = _FakeWork(monkeypatch)
+    doc = B.run(["SoftTube-v0"], 1, 2)
+    work.tasks.clear()
+    with pytest.raises(ValueError, match="episodes=1, this run has 3"):
+        B.run(["SoftTube-v0"], 3, 2, reuse=doc)
+    changed = copy.deepcopy(doc)
+    changed["tasks"]["SoftTube-v0"]["kwargs"]["obs_noise_std"] = 0.5
+    with pytest.raises(ValueError, match="SoftTube-v0 was recorded with other keywords"):
+        B.run(["SoftTube-v0"], 1, 2, reuse=changed)
+    with pytest.raises(ValueError, match="has no 'tasks'"):
+        B.run(["SoftTube-v0"], 1, 2, reuse={"rows": []})
+    assert work.tasks == []  # refused before any work
+    # a task the document lacks runs
+    B.run(["SoftTube-v0", "SoftTubeTracking-v0"], 1, 2, reuse=doc)
+    assert work.tasks == ["SoftTubeTracking-v0"]
+
+
+def test_scored_only_trains_agents_only_where_the_headroom_meets_the_bar(monkeypatch) -> None:
+    work = _FakeWork(monkeypatch, meets_bar=False)  # SoftTube-v0 under the bar
+    names = ["SoftTube-v0", "SoftTubeTracking-v0"]
+    doc = B.run(names, 1, 2, ["td3"], [0], 16, scored_only=True)
+    assert work.agents == [("SoftTubeTracking-v0", "td3", 0, 16)]
+    assert "agents" not in doc["tasks"]["SoftTube-v0"]
+
+
+def test_reuse_of_an_unreadable_file_is_one_line_before_any_work(tmp_path, capsys) -> None:
+    out = tmp_path / "b.json"
+    assert B.main(["--reuse", str(tmp_path / "none.json"), "--json", str(out)]) == 2
+    assert "none.json: cannot be read" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert B.main(["--reuse", str(bad), "--json", str(out)]) == 2
+    assert "bad.json: not JSON" in capsys.readouterr().err
+    bad.write_text(json.dumps({"episodes": 10, "tasks": {}}))
+    assert B.main(["--reuse", str(bad), "--json", str(out)]) == 2
+    assert "it was run with tuning_episodes=None" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:
@@ -285,12 +398,14 @@ def _without_times(doc: Any) -> Any:
 
 @pytest.mark.long
 def test_tasks_run_in_parallel_give_the_sequential_results() -> None:
-    """``--jobs 2``: two tasks, each in a process of its own, give every number of the
-    sequential run but the wall times (each task is seeded by itself)."""
+    """``--jobs 2``: two tasks, then each (task, agent, seed) run, each in a process of its
+    own, give every number of the sequential run but the wall times (each is seeded by
+    itself)."""
     require_extra("casadi", "mpc")
     names = ["SoftTube-v0", "SoftTubeUnknownPlant-v0"]
-    one = B.run(names, 1, 2, jobs=1)
-    two = B.run(names, 1, 2, jobs=2)
+    agents = {"agents": ["ppo"], "seeds": [0, 1], "agent_steps": 128}  # (task, seed) runs too
+    one = B.run(names, 1, 2, jobs=1, **agents)
+    two = B.run(names, 1, 2, jobs=2, **agents)
     assert one["jobs"] == 1 and two["jobs"] == 2 and list(two["tasks"]) == names
     assert _without_times(two["tasks"]) == _without_times(one["tasks"])
     assert two["tasks"]["SoftTube-v0"]["rows"]["pid_retuned"]["reachable_rmse"] > 0

@@ -2,7 +2,8 @@
 
 ``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
 [--tuning-episodes 16] [--agents ppo ppo-residual] [--seeds 0 1 2]
-[--agent-steps 300000 [sac=100000 ...]] [--history 4] [--residual-scale 0.1] [--jobs 1]``
+[--agent-steps 300000 [sac=100000 ...]] [--history 4] [--residual-scale 0.1] [--jobs 1]
+[--reuse JSON] [--scored-only]``
 
 For every task of :mod:`soft_tube_gym.tasks`, before any agent, under the task's default
 shield and on the same held-out episodes (seeds ``HELDOUT_SEED + i``: targets and, where the
@@ -45,6 +46,14 @@ largest stretch that episode's plant holds inside the task's shield (its robust 
 included) with at most the top of the pressure range: the part of the error no controller
 under that shield can remove is left out of the RMSE against it.
 
+``--jobs N`` runs N pieces of work at a time, each in a process of its own: the tasks' rows,
+then each (task, agent, seed) run; the numbers do not change, the wall time does. ``--reuse
+JSON`` starts from an earlier result of this command: a task's rows and the agents it recorded
+with the same episodes, seeds, budget and residual scale are copied with the command and
+commit that produced them (``reused_from``, and a line under the table), and only the rest
+runs. It refuses a document run with other episodes or seeds, or a task whose keywords have
+changed since. ``--scored-only`` trains agents only on the tasks whose headroom meets the bar.
+
 The NMPC takes tens of milliseconds per control step: 10 held-out episodes of 3 tasks take
 about half an hour on 2 cores, and about an hour with ``--agents ppo`` over 3 seeds (each
 seed's 300,000 steps train in about 3 minutes). Requires the extra ``mpc`` (CasADi).
@@ -55,6 +64,7 @@ from __future__ import annotations
 import copy
 import functools
 import itertools
+import json
 import math
 import sys
 import time
@@ -385,6 +395,62 @@ def train_agent(
     }
 
 
+def agent_run(
+    setup: TaskSetup,
+    algo: str,
+    seed: int,
+    steps: int,
+    history: int,
+    episodes: int,
+    residual: PIDPolicy | None = None,
+    residual_scale: float = RESIDUAL_SCALE,
+) -> dict[str, Any]:
+    """One seed of :func:`benchmark_agents`: ``algo`` trained (:func:`train_agent`) and
+    evaluated on the task's held-out episodes under its shield; its metrics and what training
+    did. Seeded by itself: the same in any process and order."""
+    import torch
+
+    from agents.training.residual import ResidualPID
+
+    torch.set_num_threads(1)  # small networks train fastest on one (TrainConfig.torch_threads)
+    wrapper = None
+    if residual is not None:
+
+        def wrapper(env: gym.Env) -> gym.Env:
+            return ResidualPID(env, residual_scale, pid=copy.deepcopy(residual))
+
+    model, train = train_agent(setup, algo, seed, steps, history, residual, residual_scale)
+    policy = StackedPolicy(model, history)
+    t = time.perf_counter()
+    m, _ = evaluate(
+        policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
+        reset_policy=policy.reset, reach=setup.reach, policy_wrapper=wrapper,
+    )  # fmt: skip
+    return {"seed": seed, **_row(m, time.perf_counter() - t), **train}
+
+
+def summarise(
+    algo: str,
+    history: int,
+    steps: int,
+    runs: Sequence[dict[str, Any]],
+    residual_scale: float | None = None,
+) -> dict[str, Any]:
+    """An agent's record from its runs (one per seed, :func:`agent_run`): the runs, and the
+    mean and sample standard deviation over seeds of each number."""
+    keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
+    summary = {}
+    for k in keys:
+        values = np.array([r[k] for r in runs], dtype=float)
+        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        summary[k] = {"mean": float(values.mean()), "std": std}
+    out = {"algo": algo, "history": history, "steps": steps, "runs": list(runs),
+           "summary": summary}  # fmt: skip
+    if residual_scale is not None:
+        out["residual_scale"] = residual_scale
+    return out
+
+
 def benchmark_agents(
     setup: TaskSetup,
     algo: str,
@@ -398,38 +464,12 @@ def benchmark_agents(
     """``algo`` with an observation history (and, with ``residual``, correcting that PID:
     see :func:`train_agent`), one run per seed, evaluated on the task's held-out episodes
     under its shield: every seed's metrics, and the mean and sample standard deviation over
-    seeds of each number."""
-    import torch
-
-    from agents.training.residual import ResidualPID
-
-    torch.set_num_threads(1)  # small networks train fastest on one (TrainConfig.torch_threads)
-    wrapper = None
-    if residual is not None:
-
-        def wrapper(env: gym.Env) -> gym.Env:
-            return ResidualPID(env, residual_scale, pid=copy.deepcopy(residual))
-
-    runs = []
-    for seed in seeds:
-        model, train = train_agent(setup, algo, seed, steps, history, residual, residual_scale)
-        policy = StackedPolicy(model, history)
-        t = time.perf_counter()
-        m, _ = evaluate(
-            policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
-            reset_policy=policy.reset, reach=setup.reach, policy_wrapper=wrapper,
-        )  # fmt: skip
-        runs.append({"seed": seed, **_row(m, time.perf_counter() - t), **train})
-    keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
-    summary = {}
-    for k in keys:
-        values = np.array([r[k] for r in runs], dtype=float)
-        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
-        summary[k] = {"mean": float(values.mean()), "std": std}
-    out = {"algo": algo, "history": history, "steps": steps, "runs": runs, "summary": summary}
-    if residual is not None:
-        out["residual_scale"] = residual_scale
-    return out
+    seeds of each number (:func:`summarise`)."""
+    runs = [
+        agent_run(setup, algo, seed, steps, history, episodes, residual, residual_scale)
+        for seed in seeds
+    ]
+    return summarise(algo, history, steps, runs, None if residual is None else residual_scale)
 
 
 def gap_closed(task: dict[str, Any], agent: dict[str, Any]) -> dict[str, float]:
@@ -486,68 +526,151 @@ def run(
     history: int = 4,
     residual_scale: float = RESIDUAL_SCALE,
     jobs: int = 1,
+    reuse: Mapping[str, Any] | None = None,
+    scored_only: bool = False,
 ) -> dict[str, Any]:
     """The benchmark of ``names`` (see the module docstring) as one JSON-ready document;
     with ``agents`` (names of :data:`AGENTS`), each trained under the shield with ``history``
     stacked observations for ``agent_steps`` control steps per seed (one number, or a budget
     per algorithm as :func:`parse_agent_steps` gives, :data:`AGENT_STEPS` for an algorithm it
-    leaves out), a ``-residual`` one correcting the
-    task's retuned PID by at most ``residual_scale``. With ``jobs`` > 1, that many tasks run
-    at a time, each in a process of its own (every task is seeded by itself, so the results
-    are those of ``jobs=1``; only the wall times differ)."""
+    leaves out), a ``-residual`` one correcting the task's retuned PID by at most
+    ``residual_scale``.
+
+    :param jobs: with more than 1, that many pieces of work run at a time, each in a process
+        of its own: first the tasks' rows, then every (task, agent, seed) run. Each is seeded
+        by itself, so the results are those of ``jobs=1``; only the wall times differ.
+    :param reuse: an earlier document of this command (:func:`reusable`): its rows of a task
+        and its agents recorded with the same settings are copied, each with the command and
+        commit that produced it (``reused_from``), and not run again.
+    :param scored_only: train agents only on the tasks whose headroom meets the bar (the
+        others' agents are not scored against the gap).
+    """
     budget = {"": agent_steps} if isinstance(agent_steps, int) else {"": AGENT_STEPS, **agent_steps}
     setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
-    args = (episodes, tuning_episodes, tuple(agents), tuple(seeds), budget, history,
-            residual_scale)  # fmt: skip
-    if jobs > 1 and len(setups) > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+    settings = _settings(episodes, tuning_episodes)
+    kept = reusable(reuse, setups, settings) if reuse is not None else {}
+    started = time.perf_counter()
+    todo = [setup for setup in setups if setup.name not in kept]
+    fresh = _map(jobs, _task_rows, [(setup, episodes, tuning_episodes) for setup in todo])
+    tasks = {**kept, **{setup.name: doc for setup, doc in zip(todo, fresh, strict=True)}}
+    tasks = {setup.name: tasks[setup.name] for setup in setups}  # in the order asked
 
-        # spawn: a fresh interpreter per worker (torch's and numba's threads do not fork)
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(jobs, len(setups)), mp_context=ctx) as pool:
-            futures = [pool.submit(_run_task, setup, *args) for setup in setups]
-            docs = [f.result() for f in futures]
-    else:
-        docs = [_run_task(setup, *args) for setup in setups]
-    tasks = {setup.name: doc for setup, doc in zip(setups, docs, strict=True)}
+    units, wanted = [], []
+    for setup in setups:
+        doc = tasks[setup.name]
+        if scored_only and not doc["headroom"]["meets_bar"]:
+            continue
+        for agent in agents:
+            algo = agent.removesuffix("-residual")
+            steps = budget.get(algo, budget[""])
+            scale = residual_scale if agent != algo else None
+            old = doc.get("agents", {}).get(f"{agent}-history{history}")
+            if old is not None and _same_agent(old, steps, seeds, scale):
+                continue  # reused as recorded
+            residual = None
+            if agent != algo:  # it corrects the PID of the task's row
+                residual = retuned_pid(setup, doc["rows"]["pid_retuned"]["gains"])
+            wanted.append((setup.name, agent, algo, steps, scale))
+            units += [
+                (setup, algo, seed, steps, history, episodes, residual, residual_scale)
+                for seed in seeds
+            ]
+    runs = iter(_map(jobs, _agent_unit, units))
+    for name, agent, algo, steps, scale in wanted:
+        result = summarise(algo, history, steps, [next(runs) for _ in seeds], scale)
+        result["gap_closed"] = gap_closed(tasks[name], result)
+        tasks[name].setdefault("agents", {})[f"{agent}-history{history}"] = result
+    return {
+        **settings,
+        "jobs": jobs,
+        "wall_s": time.perf_counter() - started,
+        "tasks": tasks,
+    }
+
+
+def _settings(episodes: int, tuning_episodes: int) -> dict[str, Any]:
+    """What every row of a document depends on besides its task: the episodes and seeds."""
     return {
         "episodes": episodes,
         "tuning_episodes": tuning_episodes,
         "heldout_seed": HELDOUT_SEED,
         "tuning_seed": TUNING_SEED,
         "headroom_bar": HEADROOM_BAR,
-        "jobs": jobs,
-        "tasks": tasks,
     }
 
 
-def _run_task(
-    setup: TaskSetup,
-    episodes: int,
-    tuning_episodes: int,
-    agents: Sequence[str],
-    seeds: Sequence[int],
-    budget: Mapping[str, int],
-    history: int,
-    residual_scale: float,
+def _same_agent(
+    old: Mapping[str, Any], steps: int, seeds: Sequence[int], scale: float | None
+) -> bool:
+    """Whether a recorded agent is the one asked for: its budget, seeds and residual scale."""
+    return (
+        old["steps"] == steps
+        and [r["seed"] for r in old["runs"]] == list(seeds)
+        and old.get("residual_scale") == scale
+    )
+
+
+def reusable(
+    doc: Mapping[str, Any], setups: Sequence[TaskSetup], settings: Mapping[str, Any]
 ) -> dict[str, Any]:
-    """One task of :func:`run`: its rows and headroom, then every agent."""
+    """The tasks of ``setups`` that ``doc`` (an earlier document of this command) recorded,
+    ready to copy: every task and agent marked ``reused_from`` (the command and commit that
+    produced it, kept when it was itself reused).
+
+    :raises ValueError: if ``doc`` is not such a document, was run with other episodes or
+        seeds, or recorded a task with other keywords than the task has now.
+    """
+    if not isinstance(doc, Mapping) or not isinstance(doc.get("tasks"), Mapping):
+        raise ValueError("--reuse: not a document of this command (it has no 'tasks')")
+    for key, value in settings.items():
+        if doc.get(key) != value:
+            raise ValueError(
+                f"--reuse: it was run with {key}={doc.get(key)!r}, this run has {value!r}"
+            )
+    origin = {"command": doc.get("command", "unknown"), "commit": doc.get("commit", "unknown")}
+    kept = {}
+    for setup in setups:
+        task = doc["tasks"].get(setup.name)
+        if task is None:
+            continue
+        if task.get("kwargs") != json.loads(json.dumps(setup.kwargs)):
+            raise ValueError(
+                f"--reuse: {setup.name} was recorded with other keywords than the task has "
+                "now; run it again (leave --reuse out, or give a document without it)"
+            )
+        task = copy.deepcopy(dict(task))
+        task.setdefault("reused_from", origin)
+        for agent in task.get("agents", {}).values():
+            agent.setdefault("reused_from", origin)  # run by the document's own command
+        kept[setup.name] = task
+    return kept
+
+
+def _map(jobs: int, fn: Any, args: Sequence[tuple[Any, ...]]) -> list[Any]:
+    """``[fn(*a) for a in args]``, with ``jobs`` > 1 that many at a time, each in a spawned
+    process (a fresh interpreter: torch's and numba's threads do not fork)."""
+    if jobs <= 1 or len(args) <= 1:
+        return [fn(*a) for a in args]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(jobs, len(args)), mp_context=ctx) as pool:
+        futures = [pool.submit(fn, *a) for a in args]
+        return [f.result() for f in futures]
+
+
+def _task_rows(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dict[str, Any]:
+    """One task's rows and headroom (:func:`benchmark_task`) with its wall time."""
     t = time.perf_counter()
     doc = benchmark_task(setup, episodes, tuning_episodes)
-    for agent in agents:
-        algo = agent.removesuffix("-residual")
-        residual = None
-        if agent != algo:  # it corrects the PID of the task's row
-            residual = retuned_pid(setup, doc["rows"]["pid_retuned"]["gains"])
-        steps = budget.get(algo, budget[""])
-        result = benchmark_agents(
-            setup, algo, seeds, steps, history, episodes, residual, residual_scale
-        )
-        result["gap_closed"] = gap_closed(doc, result)
-        doc.setdefault("agents", {})[f"{agent}-history{history}"] = result
     doc["wall_s"] = time.perf_counter() - t
     return doc
+
+
+def _agent_unit(*args: Any) -> dict[str, Any]:
+    """One (task, agent, seed) run of :func:`run` (:func:`agent_run`)."""
+    return agent_run(*args)
 
 
 def render(doc: dict[str, Any]) -> str:
@@ -616,6 +739,17 @@ def render(doc: dict[str, Any]) -> str:
                 f"  - {key} {closes}, with {unsafe} unsafe physics steps in training and "
                 f"evaluation; {train_min:.1f} min of training per seed."
             )
+    origins: dict[tuple[str, str], list[str]] = {}
+    for task, d in doc["tasks"].items():
+        if "reused_from" in d:
+            o = d["reused_from"]
+            origins.setdefault((o["command"], o["commit"]), []).append(f"`{task}`'s rows")
+        for key, a in d.get("agents", {}).items():
+            if "reused_from" in a:
+                o = a["reused_from"]
+                origins.setdefault((o["command"], o["commit"]), []).append(f"{key} on `{task}`")
+    for (command, commit), parts in origins.items():
+        lines += ["", f"Copied from `{command}` at commit {commit}: {', '.join(parts)}."]
     scored = [
         (task, key, a["gap_closed"])
         for task, d in doc["tasks"].items()
@@ -633,6 +767,16 @@ def render(doc: dict[str, Any]) -> str:
             "headroom.",
         ]
     return "\n".join(lines) + "\n"
+
+
+def _read_reuse(path: Path) -> dict[str, Any]:
+    """``--reuse``'s document. :raises ValueError: naming the file that cannot be read."""
+    try:
+        return json.loads(path.read_text())
+    except OSError as e:
+        raise ValueError(f"--reuse {path}: cannot be read ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--reuse {path}: not JSON ({e.msg}, line {e.lineno})") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -669,6 +813,16 @@ def main(argv: list[str] | None = None) -> int:
         help="tasks run at a time, each in a process of its own (default 1; the results do not "
         "change, the wall times do)",
     )  # fmt: skip
+    ap.add_argument(
+        "--reuse", type=Path, metavar="JSON",
+        help="an earlier result of this command: the tasks' rows and the agents it recorded "
+        "with the same settings are copied (marked with the commit that produced them), not "
+        "run again; it may be the --json file itself",
+    )  # fmt: skip
+    ap.add_argument(
+        "--scored-only", action="store_true",
+        help="train agents only on the tasks whose headroom meets the bar",
+    )  # fmt: skip
     ap.add_argument("--json", type=Path, required=True, help="write the results here")
     args = ap.parse_args(argv)
     from shields.ocp import casadi
@@ -687,13 +841,18 @@ def main(argv: list[str] | None = None) -> int:
             task_kwargs(name)  # every name checked before any work
         if args.json.is_dir():
             raise ValueError(f"--json {args.json} is a folder; give a file name")
+        earlier = None
+        if args.reuse is not None:
+            earlier = _read_reuse(args.reuse)
+            settings = _settings(args.episodes, args.tuning_episodes)
+            reusable(earlier, [TaskSetup.of(n) for n in args.tasks], settings)
         casadi()
     except (ValueError, ImportError) as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
     doc = run(
         args.tasks, args.episodes, args.tuning_episodes, args.agents, args.seeds,
-        budget, args.history, args.residual_scale, args.jobs,
+        budget, args.history, args.residual_scale, args.jobs, earlier, args.scored_only,
     )  # fmt: skip
     record.write(args.json, doc)
     print(render(doc))
