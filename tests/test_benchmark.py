@@ -262,12 +262,16 @@ def test_reuse_refuses_other_settings_and_changed_tasks(monkeypatch) -> None:
     assert work.tasks == ["SoftTubeTracking-v0"]
 
 
-def test_scored_only_trains_agents_only_where_the_headroom_meets_the_bar(monkeypatch) -> None:
+def test_scored_only_trains_agents_only_where_the_headroom_meets_the_bar(
+    monkeypatch, capsys
+) -> None:
     work = _FakeWork(monkeypatch, meets_bar=False)  # SoftTube-v0 under the bar
     names = ["SoftTube-v0", "SoftTubeTracking-v0"]
     doc = B.run(names, 1, 2, ["td3"], [0], 16, scored_only=True)
     assert work.agents == [("SoftTubeTracking-v0", "td3", 0, 16)]
     assert "agents" not in doc["tasks"]["SoftTube-v0"]
+    err = capsys.readouterr().err  # the long parts say how far they are
+    assert "task rows: 100%" in err and "agent runs (task, agent, seed): 100%" in err
 
 
 def test_reuse_of_an_unreadable_file_is_one_line_before_any_work(tmp_path, capsys) -> None:

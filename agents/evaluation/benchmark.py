@@ -551,7 +551,9 @@ def run(
     kept = reusable(reuse, setups, settings) if reuse is not None else {}
     started = time.perf_counter()
     todo = [setup for setup in setups if setup.name not in kept]
-    fresh = _map(jobs, _task_rows, [(setup, episodes, tuning_episodes) for setup in todo])
+    fresh = _map(
+        jobs, _task_rows, [(setup, episodes, tuning_episodes) for setup in todo], "task rows"
+    )
     tasks = {**kept, **{setup.name: doc for setup, doc in zip(todo, fresh, strict=True)}}
     tasks = {setup.name: tasks[setup.name] for setup in setups}  # in the order asked
 
@@ -575,7 +577,7 @@ def run(
                 (setup, algo, seed, steps, history, episodes, residual, residual_scale)
                 for seed in seeds
             ]
-    runs = iter(_map(jobs, _agent_unit, units))
+    runs = iter(_map(jobs, _agent_unit, units, "agent runs (task, agent, seed)"))
     for name, agent, algo, steps, scale in wanted:
         result = summarise(algo, history, steps, [next(runs) for _ in seeds], scale)
         result["gap_closed"] = gap_closed(tasks[name], result)
@@ -646,17 +648,27 @@ def reusable(
     return kept
 
 
-def _map(jobs: int, fn: Any, args: Sequence[tuple[Any, ...]]) -> list[Any]:
+def _map(jobs: int, fn: Any, args: Sequence[tuple[Any, ...]], desc: str) -> list[Any]:
     """``[fn(*a) for a in args]``, with ``jobs`` > 1 that many at a time, each in a spawned
-    process (a fresh interpreter: torch's and numba's threads do not fork)."""
+    process (a fresh interpreter: torch's and numba's threads do not fork); a progress bar
+    ``desc`` counts the finished ones."""
+    bar = tqdm(total=len(args), desc=desc, disable=not args)
     if jobs <= 1 or len(args) <= 1:
-        return [fn(*a) for a in args]
+        out = []
+        for a in args:
+            out.append(fn(*a))
+            bar.update()
+        bar.close()
+        return out
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(min(jobs, len(args)), mp_context=ctx) as pool:
         futures = [pool.submit(fn, *a) for a in args]
+        for _ in as_completed(futures):
+            bar.update()
+        bar.close()
         return [f.result() for f in futures]
 
 
