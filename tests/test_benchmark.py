@@ -475,6 +475,72 @@ def test_an_agent_run_reports_seeds_summary_and_gap(tmp_path) -> None:
     assert gap["reachable_rmse"] == pytest.approx(0.5)
 
 
+def test_ppo_lagrangian_trains_and_is_evaluated_on_the_bare_tube(monkeypatch) -> None:
+    """``ppo-lag``: PPO-Lagrangian with the cost limit 0, on the task without the shield (no
+    intervention in evaluation), its unsafe steps counted; the table labels it and leaves it
+    out of the goal's verdict."""
+    from agents.training import factory
+    from agents.training.lagrangian import PPOLagrangian
+
+    built = []
+    make_model = factory.make_model
+
+    def spy(algo, env, seed, hp, *args, **kwargs):
+        model = make_model(algo, env, seed, hp, *args, **kwargs)
+        built.append((model, env))
+        return model
+
+    monkeypatch.setattr(factory, "make_model", spy)
+    setup = B.TaskSetup.of("SoftTubeUnknownPlant-v0")
+    result = B.benchmark_agents(setup, "ppo-lag", [0], steps=128, history=2, episodes=1)
+    ((model, env),) = built
+    assert isinstance(model, PPOLagrangian) and model.cost_limit == 0.0
+    layers = [type(e).__name__ for e in _wrappers(env)]
+    assert "SoftTubeVectorEnv" in layers and not any("Shield" in n for n in layers), layers
+    assert result["shielded"] is False and result["cost_limit"] == 0.0
+    run = result["runs"][0]
+    assert run["intervention_rate"] == 0.0 and "train_unsafe_physics_steps" in run
+    assert B.parse_agent_steps(["ppo-lag=500"]) == {"": B.AGENT_STEPS, "ppo-lag": 500}
+    row = {
+        k: 0.1
+        for k in (
+            "reachable_rmse",
+            "tracking_rmse",
+            "mean_return",
+            "mean_episode_cost",
+            "intervention_rate",
+            "ms_per_control_step",
+        )
+    }
+    stats = {k: {"mean": 0.05, "std": 0.0} for k in row}
+    run = {"train_unsafe_physics_steps": 7, "unsafe_physics_steps": 1, "train_wall_s": 60.0}
+    agent = {
+        "runs": [run],
+        "steps": 128,
+        "summary": stats,
+        "shielded": False,
+        "cost_limit": 0.0,
+        "gap_closed": {"reachable_rmse": 0.9, "tracking_rmse": 0.9},
+    }
+    doc = {"headroom_bar": 0.1, "tasks": {"A-v0": {
+        "rows": {"pid_retuned": row, "nmpc_privileged": row}, "agents": {"ppo-lag-history2": agent},
+        "headroom": {"best_classical": "pid_retuned", "reachable_rmse": 0.5,
+                     "tracking_rmse": 0.5, "meets_bar": True}}}}  # fmt: skip
+    text = B.render(doc)
+    assert "ppo-lag-history2, bare tube, 1 seeds x 128 steps" in text
+    assert "on the bare tube (cost limit 0; not scored for the goal" in text
+    assert "with 8 unsafe physics steps" in text and "Goal (" not in text
+
+
+def _wrappers(venv) -> list:
+    """Every layer of an SB3 VecEnv and the batched env inside its adapter."""
+    out, v = [], venv
+    while v is not None:
+        out.append(v)
+        v = getattr(v, "venv", None) or getattr(v, "env", None)
+    return out
+
+
 def test_a_residual_agent_that_corrects_nothing_is_the_retuned_pid() -> None:
     """The residual path starts where the PID row is: a model whose correction is zero,
     evaluated as the benchmark evaluates a residual agent, gives the PID's own metrics to the

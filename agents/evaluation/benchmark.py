@@ -29,7 +29,10 @@ evaluation, and the fraction of the headroom the agents' mean closes (:func:`gap
 corrects the task's retuned PID (the PID row's own controller) by at most
 ``--residual-scale`` of the action range's half-width (residual policy learning,
 :mod:`agents.training.residual`): it starts where the best classical controller is and
-learns what that lacks.
+learns what that lacks. ``ppo-lag`` is the constrained baseline without a shield:
+PPO-Lagrangian (:mod:`agents.training.lagrangian`) trained and evaluated on the bare task
+with the cost limit 0 (no control step over ``W_safe``); its unsafe steps are counted, and it
+is not scored for the goal, which is the shielded agent's.
 
 Both NMPCs plan under the shield's own limit (its level of ``W`` in the nominal material's
 terms), so that their plans are ones the shield lets through. The **headroom** is the best
@@ -97,7 +100,14 @@ HORIZON_STEPS = 10
 ENV_ID = "soft_tube_gym/SoftTube-v0"
 #: The agents ``--agents`` takes: each algorithm alone, or (``-residual``) correcting the
 #: task's retuned PID (:mod:`agents.training.residual`).
-AGENTS = ("ppo", "sac", "td3", "ppo-residual", "sac-residual", "td3-residual")
+AGENTS = ("ppo", "sac", "td3", "ppo-residual", "sac-residual", "td3-residual", "ppo-lag")
+#: The agents that train and are evaluated on the bare tube, without the shield: the
+#: constrained baseline (:class:`agents.training.lagrangian.PPOLagrangian`), not scored for
+#: the goal, which is the shielded agent's.
+UNSHIELDED = ("ppo-lag",)
+#: PPO-Lagrangian's budget of the episode cost in the benchmark: the task's own
+#: specification, no control step over ``W_safe``.
+COST_LIMIT = 0.0
 #: The residual agents' correction bound, a fraction of the action range's half-width
 #: (0.1: at most 0.5 kPa on the default range; ``--residual-scale``).
 RESIDUAL_SCALE = 0.1
@@ -365,16 +375,19 @@ def train_agent(
     """Train ``algo`` (:mod:`agents.training.factory`'s defaults) under the task's default
     shield for ``steps`` control steps, seeing the last ``history`` observations
     (``VecFrameStack``); with ``residual``, its action corrects that PID's by at most
-    ``residual_scale`` of the action range's half-width. Returns the model and what training
-    did (wall time, unsafe physics steps, violations)."""
+    ``residual_scale`` of the action range's half-width. An :data:`UNSHIELDED` one
+    (``ppo-lag``) trains on the bare task instead, with the cost limit :data:`COST_LIMIT`.
+    Returns the model and what training did (wall time, unsafe physics steps, violations)."""
     from stable_baselines3.common.vec_env import VecFrameStack
 
     from agents.training.callbacks import SafetyMonitor
     from agents.training.factory import load_hyperparams, make_model, make_vec_env
 
     hp = load_hyperparams(algo)
+    if algo in UNSHIELDED:
+        hp["cost_limit"] = COST_LIMIT
     env: Any = make_vec_env(
-        int(hp.get("n_envs", 1)), True, setup.kwargs,
+        int(hp.get("n_envs", 1)), algo not in UNSHIELDED, setup.kwargs,
         residual_scale=None if residual is None else residual_scale, residual_pid=residual,
     )  # fmt: skip
     env.seed(seed)
@@ -423,8 +436,8 @@ def agent_run(
     policy = StackedPolicy(model, history)
     t = time.perf_counter()
     m, _ = evaluate(
-        policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
-        reset_policy=policy.reset, reach=setup.reach, policy_wrapper=wrapper,
+        policy, algo not in UNSHIELDED, episodes=episodes, env_kwargs=setup.kwargs,
+        seed=HELDOUT_SEED, reset_policy=policy.reset, reach=setup.reach, policy_wrapper=wrapper,
     )  # fmt: skip
     return {"seed": seed, **_row(m, time.perf_counter() - t), **train}
 
@@ -445,7 +458,9 @@ def summarise(
         std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
         summary[k] = {"mean": float(values.mean()), "std": std}
     out = {"algo": algo, "history": history, "steps": steps, "runs": list(runs),
-           "summary": summary}  # fmt: skip
+           "summary": summary, "shielded": algo not in UNSHIELDED}  # fmt: skip
+    if algo in UNSHIELDED:
+        out["cost_limit"] = COST_LIMIT
     if residual_scale is not None:
         out["residual_scale"] = residual_scale
     return out
@@ -711,8 +726,9 @@ def render(doc: dict[str, Any]) -> str:
             def ms(k: str, f: str, m: dict = m) -> str:
                 return f"{m[k]['mean']:{f}} +- {m[k]['std']:{f}}"
 
+            bare = "" if a.get("shielded", True) else ", bare tube"
             lines.append(
-                f"| `{task}` | {key}, {len(a['runs'])} seeds x {a['steps']:,} steps | "
+                f"| `{task}` | {key}{bare}, {len(a['runs'])} seeds x {a['steps']:,} steps | "
                 f"{ms('reachable_rmse', '.4f')} | {ms('tracking_rmse', '.4f')} | "
                 f"{ms('mean_return', '.1f')} | {ms('mean_episode_cost', '.1f')} | "
                 f"{ms('intervention_rate', '.3f')} | {ms('ms_per_control_step', '.2f')} |"
@@ -747,8 +763,14 @@ def render(doc: dict[str, Any]) -> str:
                 if h["meets_bar"] and math.isfinite(g["reachable_rmse"])
                 else "is not scored against the gap (the task's headroom is under the bar)"
             )
+            bare = (
+                "" if a.get("shielded", True)
+                else " on the bare tube (cost limit "
+                f"{a.get('cost_limit', COST_LIMIT):g}; not scored for the goal, which is the "
+                "shielded agent's)"
+            )  # fmt: skip
             lines.append(
-                f"  - {key} {closes}, with {unsafe} unsafe physics steps in training and "
+                f"  - {key}{bare} {closes}, with {unsafe} unsafe physics steps in training and "
                 f"evaluation; {train_min:.1f} min of training per seed."
             )
     origins: dict[tuple[str, str], list[str]] = {}
@@ -767,6 +789,7 @@ def render(doc: dict[str, Any]) -> str:
         for task, d in doc["tasks"].items()
         if d["headroom"]["meets_bar"]
         for key, a in d.get("agents", {}).items()
+        if a.get("shielded", True)
     ]
     if scored:
         met = {t for t, _, g in scored if min(g["reachable_rmse"], g["tracking_rmse"]) >= 0.5}
