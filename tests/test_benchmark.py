@@ -141,6 +141,9 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys) -> None:
     for bad, named in (["sca=100"], "'sca' is not one of"), (["sac=0"], ">= 1"), (["1e5"], "1e5"):
         assert B.main(["--agent-steps", *bad, "--json", str(out)]) == 2
         assert named in capsys.readouterr().err
+    # a budget for an algorithm --agents does not train is a mistake, not a full-size run
+    assert B.main(["--agents", "ppo", "--agent-steps", "td3=256", "--json", str(out)]) == 2
+    assert "gives a budget to ['td3'], which --agents does not train" in capsys.readouterr().err
     assert not out.exists()
 
 
@@ -203,7 +206,7 @@ class _FakeWork:
                "ms_per_control_step": 1.0}  # fmt: skip
 
 
-def test_reuse_copies_what_was_recorded_and_runs_only_the_rest(monkeypatch) -> None:
+def test_reuse_copies_what_was_recorded_and_runs_only_the_rest(monkeypatch, capsys) -> None:
     """``--reuse``: a task's rows and the agents recorded with the same budget, seeds and
     scale are copied with the command and commit that produced them; an agent asked for with
     another budget, or not recorded, runs; nothing else does."""
@@ -215,6 +218,9 @@ def test_reuse_copies_what_was_recorded_and_runs_only_the_rest(monkeypatch) -> N
     work.tasks.clear(), work.agents.clear()
     again = B.run(names, 1, 2, ["ppo", "sac"], [0, 1], {"": 64, "sac": 32}, reuse=first)
     assert work.tasks == []  # every row copied
+    err = capsys.readouterr().err
+    assert "[benchmark] task rows: none to run; copied from --reuse: SoftTube-v0, " in err
+    assert "copied from --reuse: ppo on SoftTube-v0, ppo on SoftTubeTracking-v0" in err
     assert work.agents == [(n, "sac", seed, 32) for n in names for seed in (0, 1)]
     origin = {"command": first["command"], "commit": "abc1234"}
     for name in names:
@@ -270,8 +276,14 @@ def test_scored_only_trains_agents_only_where_the_headroom_meets_the_bar(
     doc = B.run(names, 1, 2, ["td3"], [0], 16, scored_only=True)
     assert work.agents == [("SoftTubeTracking-v0", "td3", 0, 16)]
     assert "agents" not in doc["tasks"]["SoftTube-v0"]
-    err = capsys.readouterr().err  # the long parts say how far they are
-    assert "task rows: 100%" in err and "agent runs (task, agent, seed): 100%" in err
+    err = capsys.readouterr().err  # the long parts say what runs and how far they are
+    assert "[benchmark] task rows: 2/2 done" in err  # off a terminal: lines, not a bar
+    assert "[benchmark] agent runs (task, agent, seed): 1/1 done" in err
+    assert "[benchmark] agents: to run: td3 on SoftTubeTracking-v0 (1 x 16 steps)" in err
+    assert doc["tasks"]["SoftTubeTracking-v0"]["agents"]["td3-history4"]["summary"][
+        "reachable_rmse"]["std"] is None  # one seed: no spread  # fmt: skip
+    # the names with the namespace are the same tasks
+    assert list(B.run(["soft_tube_gym/SoftTubeTracking-v0"], 1, 2)["tasks"]) == [names[1]]
 
 
 def test_reuse_of_an_unreadable_file_is_one_line_before_any_work(tmp_path, capsys) -> None:
@@ -512,7 +524,7 @@ def test_ppo_lagrangian_trains_and_is_evaluated_on_the_bare_tube(monkeypatch) ->
             "ms_per_control_step",
         )
     }
-    stats = {k: {"mean": 0.05, "std": 0.0} for k in row}
+    stats = {k: {"mean": 0.05, "std": None} for k in row}  # one seed: no spread
     run = {"train_unsafe_physics_steps": 7, "unsafe_physics_steps": 1, "train_wall_s": 60.0}
     agent = {
         "runs": [run],
@@ -527,9 +539,14 @@ def test_ppo_lagrangian_trains_and_is_evaluated_on_the_bare_tube(monkeypatch) ->
         "headroom": {"best_classical": "pid_retuned", "reachable_rmse": 0.5,
                      "tracking_rmse": 0.5, "meets_bar": True}}}}  # fmt: skip
     text = B.render(doc)
-    assert "ppo-lag-history2, bare tube, 1 seeds x 128 steps" in text
-    assert "on the bare tube (cost limit 0; not scored for the goal" in text
-    assert "with 8 unsafe physics steps" in text and "Goal (" not in text
+    assert "ppo-lag-history2, bare tube, 1 seed x 128 steps | 0.0500 | 0.0500 |" in text
+    assert "(the bare tube, cost limit 0: a comparison, left out of the goal" in text
+    assert "with 7 unsafe physics steps in training and 1 in evaluation" in text
+    assert "Goal (" not in text and "goal: 50 %" not in text
+    # PPO trains whole rollouts: the table gives the steps that ran, and why
+    run["train_steps"] = 2048
+    text = B.render(doc)
+    assert "1 seed x 2,048 steps |" in text and "rounds a budget up (128 asked gave 2,048)" in text
 
 
 def _wrappers(venv) -> list:

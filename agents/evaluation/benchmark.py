@@ -54,8 +54,9 @@ then each (task, agent, seed) run; the numbers do not change, the wall time does
 JSON`` starts from an earlier result of this command: a task's rows and the agents it recorded
 with the same episodes, seeds, budget and residual scale are copied with the command and
 commit that produced them (``reused_from``, and a line under the table), and only the rest
-runs. It refuses a document run with other episodes or seeds, or a task whose keywords have
-changed since. ``--scored-only`` trains agents only on the tasks whose headroom meets the bar.
+runs. It refuses a document run with other episodes or evaluation seeds, or a task whose
+keywords have changed since. ``--scored-only`` trains agents only on the tasks whose headroom
+meets the bar.
 
 The NMPC takes tens of milliseconds per control step: 10 held-out episodes of 3 tasks take
 about half an hour on 2 cores, and about an hour with ``--agents ppo`` over 3 seeds (each
@@ -89,7 +90,7 @@ from soft_tube_gym.cli import parser
 from soft_tube_gym.envs.config import SoftTubeConfig
 from soft_tube_gym.physics.params import TubeParams
 from soft_tube_gym.physics.stability import check_rk4
-from soft_tube_gym.tasks import TASKS, task_kwargs
+from soft_tube_gym.tasks import NAMESPACE, TASKS, task_kwargs
 
 #: A task whose headroom is below this fraction of its best classical baseline's RMSE
 #: against the reachable target tells an agent too little (the issue's bar).
@@ -152,7 +153,11 @@ class TaskSetup:
     def of(cls, name: str, kwargs: dict[str, Any] | None = None) -> TaskSetup:
         """The registered task ``name``, or (``kwargs``) ``SoftTube-v0`` with those keywords
         under that name (a variant being tried)."""
-        kwargs = task_kwargs(name) if kwargs is None else dict(kwargs)
+        if kwargs is None:
+            kwargs = task_kwargs(name)
+            name = name.removeprefix(f"{NAMESPACE}/")  # one name per task, with or without
+        else:
+            kwargs = dict(kwargs)
         config = SoftTubeConfig(**kwargs)
         shield = MaterialSafetyShield(gym.make(ENV_ID, **kwargs))
         level = float(shield.config.barriers[0].w_safe_j_m3)
@@ -206,7 +211,8 @@ def tune_pid_on_task(
     g = grid or PID_GRID
     points = list(itertools.product(g["kp"], g["ki"], g["kd"]))
     looks = list(range(1, cfg.preview_steps + 1))
-    bar = tqdm(total=len(points) + len(looks), desc=f"PID on {setup.name}", disable=not progress)
+    bar = tqdm(total=len(points) + len(looks), desc=f"PID on {setup.name}",
+               disable=None if progress else True)  # a bar on a terminal only  # fmt: skip
 
     def score(kp: float, ki: float, kd: float, lookahead: int = 0) -> float:
         pid = PIDPolicy(
@@ -450,12 +456,12 @@ def summarise(
     residual_scale: float | None = None,
 ) -> dict[str, Any]:
     """An agent's record from its runs (one per seed, :func:`agent_run`): the runs, and the
-    mean and sample standard deviation over seeds of each number."""
+    mean and sample standard deviation over seeds of each number (``None`` for one seed)."""
     keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
     summary = {}
     for k in keys:
         values = np.array([r[k] for r in runs], dtype=float)
-        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        std = float(values.std(ddof=1)) if len(values) > 1 else None  # undefined for one
         summary[k] = {"mean": float(values.mean()), "std": std}
     out = {"algo": algo, "history": history, "steps": steps, "runs": list(runs),
            "summary": summary, "shielded": algo not in UNSHIELDED}  # fmt: skip
@@ -566,13 +572,14 @@ def run(
     kept = reusable(reuse, setups, settings) if reuse is not None else {}
     started = time.perf_counter()
     todo = [setup for setup in setups if setup.name not in kept]
+    _say("task rows", [s.name for s in todo], list(kept))
     fresh = _map(
         jobs, _task_rows, [(setup, episodes, tuning_episodes) for setup in todo], "task rows"
     )
     tasks = {**kept, **{setup.name: doc for setup, doc in zip(todo, fresh, strict=True)}}
     tasks = {setup.name: tasks[setup.name] for setup in setups}  # in the order asked
 
-    units, wanted = [], []
+    units, wanted, copied = [], [], []
     for setup in setups:
         doc = tasks[setup.name]
         if scored_only and not doc["headroom"]["meets_bar"]:
@@ -583,6 +590,7 @@ def run(
             scale = residual_scale if agent != algo else None
             old = doc.get("agents", {}).get(f"{agent}-history{history}")
             if old is not None and _same_agent(old, steps, seeds, scale):
+                copied.append(f"{agent} on {setup.name}")
                 continue  # reused as recorded
             residual = None
             if agent != algo:  # it corrects the PID of the task's row
@@ -592,6 +600,8 @@ def run(
                 (setup, algo, seed, steps, history, episodes, residual, residual_scale)
                 for seed in seeds
             ]
+    _say("agents", [f"{a} on {n} ({len(seeds)} x {k:,} steps)" for n, a, _, k, _ in wanted],
+         copied)  # fmt: skip
     runs = iter(_map(jobs, _agent_unit, units, "agent runs (task, agent, seed)"))
     for name, agent, algo, steps, scale in wanted:
         result = summarise(algo, history, steps, [next(runs) for _ in seeds], scale)
@@ -603,6 +613,14 @@ def run(
         "wall_s": time.perf_counter() - started,
         "tasks": tasks,
     }
+
+
+def _say(what: str, run: Sequence[str], copied: Sequence[str]) -> None:
+    """One line on stderr: which ``what`` this run computes and which it copied."""
+    parts = [f"to run: {', '.join(run)}" if run else "none to run"]
+    if copied:
+        parts.append(f"copied from --reuse: {', '.join(copied)}")
+    print(f"[benchmark] {what}: {'; '.join(parts)}", file=sys.stderr, flush=True)
 
 
 def _settings(episodes: int, tuning_episodes: int) -> dict[str, Any]:
@@ -667,7 +685,7 @@ def _map(jobs: int, fn: Any, args: Sequence[tuple[Any, ...]], desc: str) -> list
     """``[fn(*a) for a in args]``, with ``jobs`` > 1 that many at a time, each in a spawned
     process (a fresh interpreter: torch's and numba's threads do not fork); a progress bar
     ``desc`` counts the finished ones."""
-    bar = tqdm(total=len(args), desc=desc, disable=not args)
+    bar = _Progress(len(args), desc)
     if jobs <= 1 or len(args) <= 1:
         out = []
         for a in args:
@@ -687,6 +705,30 @@ def _map(jobs: int, fn: Any, args: Sequence[tuple[Any, ...]], desc: str) -> list
         return [f.result() for f in futures]
 
 
+class _Progress:
+    """Finished pieces of work out of ``total``: a ``tqdm`` bar on a terminal, else a line
+    on stderr for each (a log file gets lines, not a bar's redraws)."""
+
+    def __init__(self, total: int, desc: str) -> None:
+        self.total, self.desc, self.done = total, desc, 0
+        self.t0 = time.perf_counter()
+        tty = sys.stderr.isatty()
+        self.bar = tqdm(total=total, desc=desc) if tty and total else None
+
+    def update(self) -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar.update()
+        else:
+            minutes = (time.perf_counter() - self.t0) / 60
+            print(f"[benchmark] {self.desc}: {self.done}/{self.total} done, {minutes:.1f} min",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def _task_rows(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dict[str, Any]:
     """One task's rows and headroom (:func:`benchmark_task`) with its wall time."""
     t = time.perf_counter()
@@ -698,6 +740,16 @@ def _task_rows(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dict[st
 def _agent_unit(*args: Any) -> dict[str, Any]:
     """One (task, agent, seed) run of :func:`run` (:func:`agent_run`)."""
     return agent_run(*args)
+
+
+def _seeds(n: int) -> str:
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
+def _trained(agent: Mapping[str, Any]) -> int:
+    """The control steps an agent trained per seed: its budget, or more for PPO, which
+    collects whole rollouts (a budget that is not a multiple of one is rounded up)."""
+    return max(int(r.get("train_steps", agent["steps"])) for r in agent["runs"])
 
 
 def render(doc: dict[str, Any]) -> str:
@@ -724,11 +776,12 @@ def render(doc: dict[str, Any]) -> str:
             m = a["summary"]
 
             def ms(k: str, f: str, m: dict = m) -> str:
-                return f"{m[k]['mean']:{f}} +- {m[k]['std']:{f}}"
+                std = m[k]["std"]
+                return f"{m[k]['mean']:{f}}" + ("" if std is None else f" +- {std:{f}}")
 
             bare = "" if a.get("shielded", True) else ", bare tube"
             lines.append(
-                f"| `{task}` | {key}{bare}, {len(a['runs'])} seeds x {a['steps']:,} steps | "
+                f"| `{task}` | {key}{bare}, {_seeds(len(a['runs']))} x {_trained(a):,} steps | "
                 f"{ms('reachable_rmse', '.4f')} | {ms('tracking_rmse', '.4f')} | "
                 f"{ms('mean_return', '.1f')} | {ms('mean_episode_cost', '.1f')} | "
                 f"{ms('intervention_rate', '.3f')} | {ms('ms_per_control_step', '.2f')} |"
@@ -738,8 +791,18 @@ def render(doc: dict[str, Any]) -> str:
         "Episode cost: control steps with a physics step over `W_safe`, per episode; "
         "intervention rate: the fraction of physics steps at which the shield changed the "
         "pressure; ms per step: wall time per control step, solver included.",
-        "",
     ]
+    rounded = sorted({
+        (int(a["steps"]), _trained(a)) for d in doc["tasks"].values()
+        for a in d.get("agents", {}).values() if _trained(a) != int(a["steps"])
+    })  # fmt: skip
+    if rounded:
+        asked = ", ".join(f"{n:,} asked gave {t:,}" for n, t in rounded)
+        lines[-1] += (
+            " Steps: the control steps trained per seed; PPO collects whole rollouts, so it "
+            f"rounds a budget up ({asked})."
+        )
+    lines.append("")
 
     def pct(x: float) -> str:
         return f"{round(x, 4) + 0.0:.1%}"  # no "-0.0%" for a headroom of -1e-7
@@ -754,24 +817,27 @@ def render(doc: dict[str, Any]) -> str:
         )
         for key, a in d.get("agents", {}).items():
             g = a["gap_closed"]
-            unsafe = sum(r["train_unsafe_physics_steps"] + r["unsafe_physics_steps"]
-                         for r in a["runs"])  # fmt: skip
-            train_min = np.mean([r["train_wall_s"] for r in a["runs"]]) / 60
-            closes = (
-                f"closes {pct(g['reachable_rmse'])} of that gap against the reachable target "
-                f"and {pct(g['tracking_rmse'])} in tracking RMSE (goal: 50 %)"
-                if h["meets_bar"] and math.isfinite(g["reachable_rmse"])
-                else "is not scored against the gap (the task's headroom is under the bar)"
-            )
+            train = sum(r["train_unsafe_physics_steps"] for r in a["runs"])
+            evaluation = sum(r["unsafe_physics_steps"] for r in a["runs"])
+            train_s = float(np.mean([r["train_wall_s"] for r in a["runs"]]))
+            took = f"{train_s / 60:.1f} min" if train_s >= 60 else f"{train_s:.0f} s"
+            shielded = a.get("shielded", True)
+            if not (h["meets_bar"] and math.isfinite(g["reachable_rmse"])):
+                closes = "is not scored against the gap (the task's headroom is under the bar)"
+            else:
+                closes = (
+                    f"closes {pct(g['reachable_rmse'])} of that gap against the reachable "
+                    f"target and {pct(g['tracking_rmse'])} in tracking RMSE"
+                    + (" (goal: 50 %)" if shielded else "")
+                )
             bare = (
-                "" if a.get("shielded", True)
-                else " on the bare tube (cost limit "
-                f"{a.get('cost_limit', COST_LIMIT):g}; not scored for the goal, which is the "
-                "shielded agent's)"
+                "" if shielded
+                else f" (the bare tube, cost limit {a.get('cost_limit', COST_LIMIT):g}: a "
+                "comparison, left out of the goal, which is the shielded agent's)"
             )  # fmt: skip
             lines.append(
-                f"  - {key}{bare} {closes}, with {unsafe} unsafe physics steps in training and "
-                f"evaluation; {train_min:.1f} min of training per seed."
+                f"  - {key}{bare} {closes}, with {train} unsafe physics steps in training and "
+                f"{evaluation} in evaluation; {took} of training per seed."
             )
     origins: dict[tuple[str, str], list[str]] = {}
     for task, d in doc["tasks"].items():
@@ -836,23 +902,29 @@ def main(argv: list[str] | None = None) -> int:
         help="a residual agent's correction bound, as a fraction of the action range's "
         f"half-width (default {RESIDUAL_SCALE})",
     )  # fmt: skip
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="agent seeds")
+    ap.add_argument(
+        "--seeds", type=int, nargs="+", default=[0, 1, 2], help="agent seeds (default 0 1 2)"
+    )
     ap.add_argument(
         "--agent-steps", nargs="+", default=[], metavar="[ALGO=]STEPS",
         help=f"training control steps per seed: for every agent, or (sac=100000) for one "
-        f"algorithm and its residual form (default {AGENT_STEPS:_} for all)",
+        f"algorithm of --agents and its residual form; later values win (default "
+        f"{AGENT_STEPS:_} for all; PPO trains whole rollouts, rounding a budget up)",
     )  # fmt: skip
-    ap.add_argument("--history", type=int, default=4, help="observations an agent sees")
+    ap.add_argument("--history", type=int, default=4, help="observations an agent sees (default 4)")
     ap.add_argument(
         "--jobs", type=int, default=1,
-        help="tasks run at a time, each in a process of its own (default 1; the results do not "
-        "change, the wall times do)",
+        help="pieces of work run at a time, each in a process of its own: the tasks' rows, "
+        "then each (task, agent, seed) run (default 1; the results do not change, the wall "
+        "times do)",
     )  # fmt: skip
     ap.add_argument(
         "--reuse", type=Path, metavar="JSON",
-        help="an earlier result of this command: the tasks' rows and the agents it recorded "
-        "with the same settings are copied (marked with the commit that produced them), not "
-        "run again; it may be the --json file itself",
+        help="an earlier result of this command, run with the same --episodes and "
+        "--tuning-episodes: its rows of each task and every agent it recorded are copied "
+        "(marked with the command and commit that produced them), not run again; an agent of "
+        "--agents it recorded with another budget, other --seeds or another residual scale "
+        "runs again and replaces it. It may be the --json file itself",
     )  # fmt: skip
     ap.add_argument(
         "--scored-only", action="store_true",
@@ -871,6 +943,13 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
         budget = parse_agent_steps(args.agent_steps)
+        asked = {a.removesuffix("-residual") for a in args.agents}
+        unused = sorted(set(budget) - asked - {""})
+        if unused:
+            raise ValueError(
+                f"--agent-steps gives a budget to {unused}, which --agents does not train "
+                f"(--agents {' '.join(args.agents) or '(none)'})"
+            )
         check_scale(args.residual_scale, "--residual-scale")
         for name in args.tasks:
             task_kwargs(name)  # every name checked before any work
