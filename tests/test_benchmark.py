@@ -250,6 +250,63 @@ def test_reuse_copies_what_was_recorded_and_runs_only_the_rest(monkeypatch, caps
     assert len(work.agents) == 3
 
 
+def test_a_stopped_run_resumes_from_its_run_log(monkeypatch, tmp_path) -> None:
+    """Every finished piece of work is kept in the run log as it ends: a run stopped after
+    two agent runs, started again with the same log, computes only the rest, and its
+    document is the uninterrupted run's."""
+    work = _FakeWork(monkeypatch)
+    names = ["SoftTube-v0", "SoftTubeTracking-v0"]
+    settings = B._settings(1, 2)
+    origin = {"command": "the command", "commit": "abc1234"}
+    whole = B.run(names, 1, 2, ["td3"], [0, 1], 16)
+    work.tasks.clear(), work.agents.clear()
+    agent = work.agent
+
+    def stops_after_two(setup, algo, seed, steps, *args):
+        if len(work.agents) == 2:
+            raise KeyboardInterrupt
+        return agent(setup, algo, seed, steps, *args)
+
+    monkeypatch.setattr(B, "agent_run", stops_after_two)
+    path = tmp_path / "b.runs.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        B.run(names, 1, 2, ["td3"], [0, 1], 16, log=B.RunLog(path, settings, origin))
+    assert len(path.read_text().splitlines()) == 2 + 2  # two tasks' rows, two agent runs
+    monkeypatch.setattr(B, "agent_run", agent)
+    work.tasks.clear(), work.agents.clear()
+    log = B.RunLog(path, settings, origin)
+    again = B.run(names, 1, 2, ["td3"], [0, 1], 16, log=log)
+    assert work.tasks == [] and work.agents == [("SoftTubeTracking-v0", "td3", seed, 16)
+                                                for seed in (0, 1)]  # fmt: skip
+    assert _without_times(again["tasks"]) == _without_times(whole["tasks"])
+    # read back at another commit, each piece says where it was computed, and the table too
+    later = B.run(names, 1, 2, ["td3"], [0, 1], 16,
+                  log=B.RunLog(path, settings, {**origin, "commit": "def5678"}))  # fmt: skip
+    assert later["tasks"]["SoftTube-v0"]["produced_at"] == "abc1234"
+    text = B.render(later)
+    assert "resumed, at commit abc1234: `SoftTube-v0`'s rows" in text
+    assert "td3-history4 seed 0 on `SoftTube-v0`" in text
+    log.remove()
+    assert not path.exists()
+
+
+def test_the_run_log_refuses_another_benchmarks_work(tmp_path) -> None:
+    path = tmp_path / "b.runs.jsonl"
+    origin = {"command": "c", "commit": "abc1234"}
+    log = B.RunLog(path, B._settings(1, 2), origin)
+    log.add("k1", {"x": 1.0})
+    log.add("k2", {"x": 2.0})
+    with pytest.raises(ValueError, match="run with other settings"):
+        B.RunLog(path, B._settings(3, 2), origin)
+    path.write_text(path.read_text() + '{"key": "k3", "settin')  # cut short by the stop
+    assert B.RunLog(path, B._settings(1, 2), origin).get("k2") == {"x": 2.0}
+    assert B.RunLog(path, B._settings(1, 2), origin).get("k3") is None
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0], "not json", lines[1]]) + "\n")
+    with pytest.raises(ValueError, match="line 2 is not JSON"):
+        B.RunLog(path, B._settings(1, 2), origin)
+
+
 def test_reuse_refuses_other_settings_and_changed_tasks(monkeypatch) -> None:
     work = _FakeWork(monkeypatch)
     doc = B.run(["SoftTube-v0"], 1, 2)
@@ -400,16 +457,24 @@ def test_the_benchmark_command_writes_its_table(tmp_path) -> None:
         assert row["unsafe_physics_steps"] == 0 and math.isfinite(row["reachable_rmse"])
     assert "agents.evaluation.benchmark" in doc["command"]
     assert "`SoftTube-v0`" in B.render(doc)
+    assert not out.with_suffix(".runs.jsonl").exists()  # the run log goes once the JSON is
 
 
 def _without_times(doc: Any) -> Any:
-    """``doc`` without its wall times (every key naming a time of the run)."""
-    if isinstance(doc, dict):
-        return {
-            k: _without_times(v) for k, v in doc.items()
-            if not any(t in k for t in ("wall_s", "ms_per", "tuning_s"))
-        }  # fmt: skip
-    return doc
+    """``doc`` without its wall times (every key naming a time of the run), as JSON text
+    (so that two documents compare with NaN equal to NaN: a gap with no headroom)."""
+
+    def strip(d: Any) -> Any:
+        if isinstance(d, dict):
+            return {
+                k: strip(v) for k, v in d.items()
+                if not any(t in k for t in ("wall_s", "ms_per", "tuning_s"))
+            }  # fmt: skip
+        if isinstance(d, list):
+            return [strip(v) for v in d]
+        return d
+
+    return json.dumps(strip(doc), sort_keys=True)
 
 
 @pytest.mark.long

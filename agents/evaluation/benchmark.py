@@ -55,8 +55,13 @@ JSON`` starts from an earlier result of this command: a task's rows and the agen
 with the same episodes, seeds, budget and residual scale are copied with the command and
 commit that produced them (``reused_from``, and a line under the table), and only the rest
 runs. It refuses a document run with other episodes or evaluation seeds, or a task whose
-keywords have changed since. ``--scored-only`` trains agents only on the tasks whose headroom
-meets the bar.
+keywords have changed since. ``--scored-only`` trains agents only on the tasks whose
+headroom meets the bar.
+
+While it runs, every finished piece of work is appended to a file beside ``--json``
+(``NAME.runs.jsonl``, :class:`RunLog`), removed once ``--json`` is written: a run that stops
+(Ctrl-C, a crash, the machine) is started again with the same command and computes only what
+that file lacks.
 
 The NMPC takes tens of milliseconds per control step: 10 held-out episodes of 3 tasks take
 about half an hour on 2 cores, and about an hour with ``--agents ppo`` over 3 seeds (each
@@ -70,6 +75,7 @@ import functools
 import itertools
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -90,6 +96,7 @@ from soft_tube_gym.cli import parser
 from soft_tube_gym.envs.config import SoftTubeConfig
 from soft_tube_gym.physics.params import TubeParams
 from soft_tube_gym.physics.stability import check_rk4
+from soft_tube_gym.results import ResultRecord
 from soft_tube_gym.tasks import NAMESPACE, TASKS, task_kwargs
 
 #: A task whose headroom is below this fraction of its best classical baseline's RMSE
@@ -549,6 +556,7 @@ def run(
     jobs: int = 1,
     reuse: Mapping[str, Any] | None = None,
     scored_only: bool = False,
+    log: RunLog | None = None,
 ) -> dict[str, Any]:
     """The benchmark of ``names`` (see the module docstring) as one JSON-ready document;
     with ``agents`` (names of :data:`AGENTS`), each trained under the shield with ``history``
@@ -565,6 +573,8 @@ def run(
         commit that produced it (``reused_from``), and not run again.
     :param scored_only: train agents only on the tasks whose headroom meets the bar (the
         others' agents are not scored against the gap).
+    :param log: where each finished piece of work is kept as it ends, and read back from
+        (:class:`RunLog`): a stopped run, started again, computes only what it lacks.
     """
     budget = {"": agent_steps} if isinstance(agent_steps, int) else {"": AGENT_STEPS, **agent_steps}
     setups = [TaskSetup.of(n) for n in names]  # every task validated before any work
@@ -574,8 +584,9 @@ def run(
     todo = [setup for setup in setups if setup.name not in kept]
     _say("task rows", [s.name for s in todo], list(kept))
     fresh = _map(
-        jobs, _task_rows, [(setup, episodes, tuning_episodes) for setup in todo], "task rows"
-    )
+        jobs, _task_rows, [(setup, episodes, tuning_episodes) for setup in todo], "task rows",
+        log, [_key("rows", s.name, s.kwargs) for s in todo],
+    )  # fmt: skip
     tasks = {**kept, **{setup.name: doc for setup, doc in zip(todo, fresh, strict=True)}}
     tasks = {setup.name: tasks[setup.name] for setup in setups}  # in the order asked
 
@@ -602,7 +613,9 @@ def run(
             ]
     _say("agents", [f"{a} on {n} ({len(seeds)} x {k:,} steps)" for n, a, _, k, _ in wanted],
          copied)  # fmt: skip
-    runs = iter(_map(jobs, _agent_unit, units, "agent runs (task, agent, seed)"))
+    keys = [_key("run", u[0].name, u[0].kwargs, *u[1:6], u[7] if u[6] is not None else None)
+            for u in units]  # fmt: skip
+    runs = iter(_map(jobs, _agent_unit, units, "agent runs (task, agent, seed)", log, keys))
     for name, agent, algo, steps, scale in wanted:
         result = summarise(algo, history, steps, [next(runs) for _ in seeds], scale)
         result["gap_closed"] = gap_closed(tasks[name], result)
@@ -662,7 +675,7 @@ def reusable(
             raise ValueError(
                 f"--reuse: it was run with {key}={doc.get(key)!r}, this run has {value!r}"
             )
-    origin = {"command": doc.get("command", "unknown"), "commit": doc.get("commit", "unknown")}
+    origin = ResultRecord(doc.get("command", "unknown"), doc.get("commit", "unknown")).document({})
     kept = {}
     for setup in setups:
         task = doc["tasks"].get(setup.name)
@@ -681,28 +694,125 @@ def reusable(
     return kept
 
 
-def _map(jobs: int, fn: Any, args: Sequence[tuple[Any, ...]], desc: str) -> list[Any]:
+def _key(*parts: Any) -> str:
+    """A piece of work's name in a :class:`RunLog`: what it is and everything it depends on."""
+    return json.dumps(parts, sort_keys=True, default=str)
+
+
+class RunLog:
+    """The finished pieces of work of one benchmark (a task's rows, one agent run), one JSON
+    line each, appended as each ends: the command keeps it beside ``--json`` while it runs
+    and removes it once ``--json`` is written, so a run stopped by Ctrl-C, a crash or the
+    machine going away is started again with the same command and computes only what the
+    file lacks.
+
+    :param path: the file (created on the first piece of work).
+    :param settings: what every piece depends on besides its own name (the episodes and
+        seeds): a file written with other settings is refused.
+    :param origin: the command and commit of this run, kept with each line; a piece read
+        back from another commit is marked with it.
+    :raises ValueError: if the file cannot be read or was written with other settings.
+    """
+
+    def __init__(self, path: Path, settings: Mapping[str, Any], origin: Mapping[str, str]) -> None:
+        self.path, self.settings, self.origin = path, dict(settings), dict(origin)
+        self.done: dict[str, dict[str, Any]] = {}
+        if not path.exists():
+            return
+        try:
+            lines = path.read_text().splitlines()
+        except OSError as e:
+            raise ValueError(f"{path}: cannot be read ({e.strerror})") from None
+        for number, line in enumerate(lines, 1):
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                if number == len(lines):
+                    break  # a line cut short by the stop: that piece runs again
+                raise ValueError(f"{path}: line {number} is not JSON") from None
+            if entry.get("settings") != self.settings:
+                raise ValueError(
+                    f"{path} holds the work of a benchmark run with other settings "
+                    f"({entry.get('settings')}, this run: {self.settings}); remove it, or "
+                    "give another --json"
+                )
+            self.done[entry["key"]] = entry
+
+    def get(self, key: str) -> Any | None:
+        """The result of the piece ``key`` if the file has it (marked ``produced_at`` with its
+        commit when that is not this run's), else ``None``."""
+        entry = self.done.get(key)
+        if entry is None:
+            return None
+        result = entry["result"]
+        if entry["commit"] != self.origin["commit"] and isinstance(result, dict):
+            result = {**result, "produced_at": entry["commit"]}
+        return result
+
+    def add(self, key: str, result: Any) -> None:
+        """Append the finished piece ``key`` (flushed to disk before the next one starts)."""
+        entry = {"key": key, "settings": self.settings, **self.origin, "result": result}
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a") as f:
+            f.write(json.dumps(entry) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def remove(self) -> None:
+        """The run's result is written: the pieces are no longer needed."""
+        self.path.unlink(missing_ok=True)
+
+
+def _map(
+    jobs: int,
+    fn: Any,
+    args: Sequence[tuple[Any, ...]],
+    desc: str,
+    log: RunLog | None = None,
+    keys: Sequence[str] = (),
+) -> list[Any]:
     """``[fn(*a) for a in args]``, with ``jobs`` > 1 that many at a time, each in a spawned
     process (a fresh interpreter: torch's and numba's threads do not fork); a progress bar
-    ``desc`` counts the finished ones."""
-    bar = _Progress(len(args), desc)
-    if jobs <= 1 or len(args) <= 1:
-        out = []
-        for a in args:
-            out.append(fn(*a))
-            bar.update()
+    ``desc`` counts the finished ones. With ``log``, the piece named ``keys[i]`` is read
+    from it when it has it, and kept in it when it ends."""
+    out: list[Any] = [None] * len(args)
+    todo = []
+    for i in range(len(args)):
+        known = log.get(keys[i]) if log is not None else None
+        if known is None:
+            todo.append(i)
+        else:
+            out[i] = known
+    if log is not None and len(todo) < len(args):
+        print(f"[benchmark] {desc}: {len(args) - len(todo)} of {len(args)} read back from "
+              f"{log.path}", file=sys.stderr, flush=True)  # fmt: skip
+    bar = _Progress(len(todo), desc)
+
+    def finished(i: int, result: Any) -> None:
+        out[i] = result
+        if log is not None:
+            log.add(keys[i], result)
+        bar.update()
+
+    if jobs <= 1 or len(todo) <= 1:
+        for i in todo:
+            finished(i, fn(*args[i]))
         bar.close()
         return out
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(min(jobs, len(args)), mp_context=ctx) as pool:
-        futures = [pool.submit(fn, *a) for a in args]
-        for _ in as_completed(futures):
-            bar.update()
+    with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=ctx) as pool:
+        futures = {pool.submit(fn, *args[i]): i for i in todo}
+        try:
+            for future in as_completed(futures):
+                finished(futures[future], future.result())
+        except BaseException:  # a failed piece or Ctrl-C: what is queued does not start
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
         bar.close()
-        return [f.result() for f in futures]
+    return out
 
 
 class _Progress:
@@ -850,6 +960,19 @@ def render(doc: dict[str, Any]) -> str:
                 origins.setdefault((o["command"], o["commit"]), []).append(f"{key} on `{task}`")
     for (command, commit), parts in origins.items():
         lines += ["", f"Copied from `{command}` at commit {commit}: {', '.join(parts)}."]
+    resumed: dict[str, list[str]] = {}
+    for task, d in doc["tasks"].items():
+        if "produced_at" in d:
+            resumed.setdefault(d["produced_at"], []).append(f"`{task}`'s rows")
+        for key, a in d.get("agents", {}).items():
+            for r in a["runs"]:
+                if "produced_at" in r:
+                    resumed.setdefault(r["produced_at"], []).append(
+                        f"{key} seed {r['seed']} on `{task}`"
+                    )
+    for commit, parts in resumed.items():
+        lines += ["", f"Computed by the same command, stopped and resumed, at commit {commit}: "
+                  f"{', '.join(parts)}."]  # fmt: skip
     scored = [
         (task, key, a["gap_closed"])
         for task, d in doc["tasks"].items()
@@ -933,7 +1056,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, required=True, help="write the results here")
     args = ap.parse_args(argv)
     from shields.ocp import casadi
-    from soft_tube_gym.results import ResultRecord
 
     record = ResultRecord.start(
         "python -m agents.evaluation.benchmark", argv
@@ -955,6 +1077,11 @@ def main(argv: list[str] | None = None) -> int:
             task_kwargs(name)  # every name checked before any work
         if args.json.is_dir():
             raise ValueError(f"--json {args.json} is a folder; give a file name")
+        log = RunLog(
+            args.json.with_suffix(".runs.jsonl"),
+            _settings(args.episodes, args.tuning_episodes),
+            record.document({}),
+        )
         earlier = None
         if args.reuse is not None:
             earlier = _read_reuse(args.reuse)
@@ -966,9 +1093,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     doc = run(
         args.tasks, args.episodes, args.tuning_episodes, args.agents, args.seeds,
-        budget, args.history, args.residual_scale, args.jobs, earlier, args.scored_only,
+        budget, args.history, args.residual_scale, args.jobs, earlier, args.scored_only, log,
     )  # fmt: skip
     record.write(args.json, doc)
+    log.remove()
     print(render(doc))
     print(f"wrote {args.json}")
     return 0
