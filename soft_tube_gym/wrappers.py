@@ -1,7 +1,8 @@
 """Safe-RL wrappers: episode statistics of safety, and the Safety-Gymnasium step API.
 
 :class:`ToSafetyGymnasium` gives the tube Safety-Gymnasium's six-value ``step`` (the cost
-beside the reward), :class:`FromSafetyGymnasium` the converse. (safety-gymnasium 1.0.0 and
+beside the reward), :class:`VectorToSafetyGymnasium` the same for a vector environment (arrays),
+:class:`FromSafetyGymnasium` the converse. (safety-gymnasium 1.0.0 and
 OmniSafe pin ``gymnasium==0.28.1``, so they cannot share an environment with this package:
 these wrappers follow the documented API instead of importing it.)
 
@@ -21,6 +22,12 @@ of each episode:
 
 Apply them outermost, outside ``RecordEpisodeStatistics`` or ``Monitor`` (which replace or
 refuse an existing ``info["episode"]``); the keys are then added to theirs.
+
+At the same step they also put each value at the top level of the info as ``episode_KEY``
+(``episode_cost``, ...; arrays with their ``_episode_KEY`` masks in the vector form), where
+SB3's ``Monitor(info_keywords=...)`` reads it into ``monitor.csv``. For that route wrap the
+other way round, ``Monitor(RecordEpisodeCost(env), info_keywords=MONITOR_KEYWORDS)``
+(``SHIELDED_MONITOR_KEYWORDS`` under a shield): Monitor then writes a column per key.
 """
 
 from __future__ import annotations
@@ -33,6 +40,15 @@ from gymnasium.vector import AutoresetMode
 
 #: The keys added to ``info["episode"]``; the last two only under a shield.
 EPISODE_COST_KEYS = ("cost", "unsafe_physics_steps", "intervention_rate", "intervention_pa")
+#: ``Monitor(RecordEpisodeCost(env), info_keywords=MONITOR_KEYWORDS)``: the episode's cost and
+#: unsafe physics steps as ``monitor.csv`` columns.
+MONITOR_KEYWORDS = ("episode_cost", "episode_unsafe_physics_steps")
+#: The same under a shield, with the episode's intervention rate and mean intervention (Pa).
+SHIELDED_MONITOR_KEYWORDS = (
+    *MONITOR_KEYWORDS,
+    "episode_intervention_rate",
+    "episode_intervention_pa",
+)
 
 
 class RecordEpisodeCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -76,7 +92,36 @@ class RecordEpisodeCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if self._shielded:
                 episode["intervention_rate"] = self._intervened / self._steps
                 episode["intervention_pa"] = self._intervention_pa / self._steps
+            for key in EPISODE_COST_KEYS:  # for Monitor's info_keywords (module docstring)
+                if key in episode:
+                    info[f"episode_{key}"] = episode[key]
         return obs, reward, terminated, truncated, info
+
+
+def _step_value(
+    info: dict[str, Any], key: str, done: np.ndarray, stepped: np.ndarray, same_step: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """A vector step's ``info[key]`` per sub-environment, and where it exists.
+
+    :param info: the vector step's info (entries masked by ``_key``, as Gymnasium lays them out).
+    :param key: the entry to read.
+    :param done: the sub-environments whose episode ended at this step.
+    :param stepped: the sub-environments that stepped (with ``NEXT_STEP`` autoreset, not those
+        that only reset); the others read 0 and do not exist.
+    :param same_step: ``SAME_STEP`` autoreset: an ended episode's last step is read from
+        ``info["final_info"]`` (its entry in ``info`` is its reset's).
+    :return: the values (``float64``, 0 where absent) and the mask of where they exist.
+    """
+    n = done.shape[0]
+    final = info.get("final_info", {}) if same_step else {}
+    v = np.zeros(n, dtype=np.float64)
+    has = np.zeros(n, dtype=np.bool_)
+    for src, rows in ((info, ~done if final else stepped), (final, done)):
+        if key in src:
+            mask = np.asarray(src.get(f"_{key}", np.ones(n, bool))) & rows
+            v[mask] = np.asarray(src[key], dtype=np.float64)[mask]
+            has |= mask
+    return v, has & stepped
 
 
 class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
@@ -123,19 +168,9 @@ class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
         if not self._same_step:
             stepped = ~self._was_done
             self._was_done = done.copy()
-        final = info.get("final_info", {}) if self._same_step else {}
 
-        def value(key: str, default: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-            """The step's ``key`` per sub-env (the final step's where an episode just ended
-            in SAME_STEP mode) and where it exists."""
-            v = np.full(self.num_envs, default, dtype=np.float64)
-            has = np.zeros(self.num_envs, dtype=np.bool_)
-            for src, rows in ((info, ~done if final else stepped), (final, done)):
-                if key in src:
-                    mask = np.asarray(src.get(f"_{key}", np.ones(self.num_envs, bool))) & rows
-                    v[mask] = np.asarray(src[key], dtype=np.float64)[mask]
-                    has |= mask
-            return v, has & stepped
+        def value(key: str) -> tuple[np.ndarray, np.ndarray]:
+            return _step_value(info, key, done, stepped, self._same_step)
 
         cost, has_cost = value("cost")
         unsafe, _ = value("unsafe_physics_steps")
@@ -163,6 +198,8 @@ class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
                 if masks[key].any():
                     episode[key] = np.where(masks[key], v, 0).astype(v.dtype)
                     episode[f"_{key}"] = masks[key]
+                    info[f"episode_{key}"] = episode[key]  # as the single form's top level
+                    info[f"_episode_{key}"] = masks[key]
             info["_episode"] = np.asarray(info.get("_episode", done)) | done
             self._clear(done)
         return obs, rewards, terminated, truncated, info
@@ -182,6 +219,12 @@ class ToSafetyGymnasium(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, cost_key: str = "cost") -> None:
+        if isinstance(env, gym.vector.VectorEnv):
+            raise TypeError(
+                f"ToSafetyGymnasium wraps one environment; {type(env).__name__} is a vector "
+                "environment: use VectorToSafetyGymnasium, which gives the same six values as "
+                "arrays"
+            )
         super().__init__(env)
         self.cost_key = cost_key
 
@@ -194,6 +237,59 @@ class ToSafetyGymnasium(gym.Wrapper):
             )
         cost = float(info[self.cost_key])
         return obs, float(reward), cost, bool(terminated), bool(truncated), info
+
+
+class VectorToSafetyGymnasium(gym.vector.VectorWrapper):
+    """:class:`ToSafetyGymnasium` for a vector environment (``SoftTube-v0``'s batched form,
+    shielded or not, or a ``SyncVectorEnv`` of tubes): ``step`` returns
+    ``(obs, rewards, costs, terminated, truncated, info)``, ``costs`` a ``float64`` array of
+    ``num_envs`` beside the rewards, ``reset`` ``(obs, info)``.
+
+    Row ``i`` of ``costs`` is what :class:`ToSafetyGymnasium` gives sub-environment ``i``: its
+    step's ``info[cost_key]``. With ``SAME_STEP`` autoreset an ended episode's last step is read
+    from ``info["final_info"]`` (its reward is that step's too); with ``NEXT_STEP``, a step that
+    only resets a sub-environment costs 0, as its reward is 0.
+
+    :param env: a vector environment whose info carries the cost.
+    :param cost_key: as for :class:`ToSafetyGymnasium`: ``"cost"``, or under the shield
+        ``"intervention"`` or ``"intervention_pa"`` (Pa).
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, cost_key: str = "cost") -> None:
+        if not isinstance(env, gym.vector.VectorEnv):
+            raise TypeError(
+                f"VectorToSafetyGymnasium wraps a vector environment; {type(env).__name__} is "
+                "not one: use ToSafetyGymnasium"
+            )
+        super().__init__(env)
+        self.cost_key = cost_key
+        self._same_step = env.metadata.get("autoreset_mode") == AutoresetMode.SAME_STEP
+        self._was_done = np.zeros(self.num_envs, dtype=np.bool_)
+
+    def reset(self, *, seed: Any = None, options: dict | None = None) -> tuple[Any, dict]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        rows = (options or {}).get("reset_mask", np.ones(self.num_envs, dtype=np.bool_))
+        self._was_done[rows] = False
+        return obs, info
+
+    def step(  # type: ignore[override]
+        self, actions: Any
+    ) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, rewards, terminated, truncated, info = self.env.step(actions)
+        terminated, truncated = np.asarray(terminated), np.asarray(truncated)
+        done = terminated | truncated
+        stepped = np.ones(self.num_envs, dtype=np.bool_)
+        if not self._same_step:
+            stepped = ~self._was_done
+            self._was_done = done.copy()
+        costs, has = _step_value(info, self.cost_key, done, stepped, self._same_step)
+        if stepped.any() and not has.any():
+            raise KeyError(
+                f"the info has no {self.cost_key!r} to use as the cost (its keys: "
+                f"{sorted(k for k in info if not k.startswith('_'))}); 'intervention' needs a "
+                "shield"
+            )
+        return obs, np.asarray(rewards), costs, terminated, truncated, info
 
 
 class FromSafetyGymnasium(gym.Wrapper):

@@ -70,11 +70,11 @@ def test_no_measured_number_outside_the_generated_blocks(page: Path) -> None:
     text = GENERATED.sub("", page.read_text())
     text = re.sub(r"```.*?```", "", text, flags=re.S)
     found = set(re.findall(r"(?<![\w.])\d+\.\d{2,}|\d{1,3},\d{3}", text))
-    # versions (torch 2.13, gymnasium 0.28), the paper's arXiv id, and settings: the largest
-    # safely reachable stretch (checked below), a stretch limit, W_safe in J/m^3, the paper's
-    # radii (mm), Ecoflex's specific gravity, the control period and horizons (s), the
+    # versions (torch 2.13, gymnasium 0.28, Python 3.11), the paper's arXiv id, and settings:
+    # the largest safely reachable stretch (checked below), a stretch limit, W_safe in J/m^3,
+    # the paper's radii (mm), Ecoflex's specific gravity, the control period and horizons (s), the
     # unknown plant's measurement noise and wall-thickness spread (checked below)
-    allowed = {"2.13", "0.28", "2509.23623", "1.05", "7,900", "1.705", "10.21", "14.43",
+    allowed = {"2.13", "0.28", "3.11", "2509.23623", "1.05", "7,900", "1.705", "10.21", "14.43",
                "1.07", "0.01", "0.05", "0.005", "0.15"}  # fmt: skip
     assert found <= allowed, sorted(found - allowed)
 

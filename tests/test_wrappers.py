@@ -15,6 +15,17 @@ from soft_tube_gym.wrappers import RecordEpisodeCost, VectorRecordEpisodeCost
 ENV_ID = soft_tube_gym.ENV_ID
 
 
+def _full_pressure_episode(env: gym.Env, seed: int) -> list[dict]:
+    """The infos of one episode at maximum pressure, from a reset with ``seed``."""
+    env.reset(seed=seed)
+    rows = []
+    while True:
+        _, _, term, trunc, info = env.step(np.array([1.0], np.float32))
+        rows.append(info)
+        if term or trunc:
+            return rows
+
+
 @pytest.mark.parametrize("shielded", [False, True])
 def test_single_episode_cost_is_the_sum_over_the_episode(shielded: bool) -> None:
     """Summed by hand from the same steps' infos: cost, unsafe physics steps and, shielded,
@@ -25,14 +36,8 @@ def test_single_episode_cost_is_the_sum_over_the_episode(shielded: bool) -> None
     if shielded:
         inner = MaterialSafetyShield(inner)
     env = RecordEpisodeCost(gym.wrappers.RecordEpisodeStatistics(inner))
-    env.reset(seed=0)
-    rows = []
-    while True:
-        _, _, term, trunc, info = env.step(np.array([1.0], np.float32))
-        rows.append(info)
-        if term or trunc:
-            break
-    ep = info["episode"]
+    rows = _full_pressure_episode(env, seed=0)
+    ep = rows[-1]["episode"]
     assert {"r", "l", "t"} <= set(ep) and ep["l"] == len(rows)
     assert ep["cost"] == sum(r["cost"] for r in rows)
     assert ep["unsafe_physics_steps"] == sum(r["unsafe_physics_steps"] for r in rows)
@@ -145,3 +150,120 @@ def test_safety_gymnasium_step_api_and_its_converse() -> None:
         wrapped.reset(seed=0)
         with pytest.raises(error, match=words):
             wrapped.step(np.zeros(1, np.float32))
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize(("shielded", "cost_key"), [(False, "cost"), (True, "intervention")])
+def test_vector_safety_gymnasium_step_equals_the_single_one(mode, shielded, cost_key) -> None:
+    """VectorToSafetyGymnasium on the batched tube gives, row by row, what ToSafetyGymnasium
+    gives single tubes seeded alike and reset by hand as the autoreset mode says (NEXT_STEP:
+    the step after an episode's end resets, reward and cost 0; SAME_STEP: the last step's
+    values, then a reset): rewards, costs and flags, through bursts (unshielded, tube 0 at
+    maximum pressure) and truncations."""
+    from soft_tube_gym.wrappers import ToSafetyGymnasium, VectorToSafetyGymnasium
+
+    num, episode_s = 3, 0.2
+
+    def make() -> gym.Env:
+        env = gym.make(ENV_ID, episode_s=episode_s)
+        return ToSafetyGymnasium(MaterialSafetyShield(env) if shielded else env, cost_key)
+
+    singles = [make() for _ in range(num)]
+    vec = SoftTubeVectorEnv(num_envs=num, episode_s=episode_s, autoreset_mode=mode)
+    ours = VectorToSafetyGymnasium(VectorMaterialSafetyShield(vec) if shielded else vec, cost_key)
+    obs, _ = ours.reset(seed=1)
+    for i, env in enumerate(singles):
+        np.testing.assert_array_equal(env.reset(seed=1 + i)[0], obs[i])
+    pending = [False] * num  # NEXT_STEP: the sub-env resets at its next step
+    rng = np.random.default_rng(0)
+    ends, total = 0, 0.0
+    for _ in range(70):
+        a = rng.uniform(-1, 1, (num, 1)).astype(np.float32)
+        a[0] = 1.0
+        got = ours.step(a)
+        assert len(got) == 6
+        obs, rewards, costs, term, trunc, _ = got
+        assert costs.dtype == np.float64 and costs.shape == (num,)
+        for i, env in enumerate(singles):
+            if pending[i]:
+                ref_obs, _ = env.reset()
+                ref = (ref_obs, 0.0, 0.0, False, False)
+                pending[i] = False
+            else:
+                o, r, c, te, tr, _ = env.step(a[i])
+                ref = (o, r, c, te, tr)
+                if te or tr:
+                    ends += 1
+                    if mode == AutoresetMode.SAME_STEP:
+                        env.reset()  # the vector's obs is then the reset's: not compared
+                    else:
+                        pending[i] = True
+            if not (mode == AutoresetMode.SAME_STEP and (term[i] or trunc[i])):
+                np.testing.assert_array_equal(obs[i], ref[0])
+            assert (rewards[i], costs[i], term[i], trunc[i]) == pytest.approx(ref[1:]), i
+            total += costs[i]
+    assert ends >= 6 and total > 0  # episodes ended, and the cost was paid (bursts or shield)
+
+
+def test_safety_gymnasium_wrappers_refuse_the_other_form() -> None:
+    """Each form names the other: a vector env given to ToSafetyGymnasium (the error a user met
+    was Gymnasium's 'Expected env to be a gymnasium.Env') and the converse; a missing cost key
+    is named."""
+    from soft_tube_gym.wrappers import ToSafetyGymnasium, VectorToSafetyGymnasium
+
+    with pytest.raises(TypeError, match="use VectorToSafetyGymnasium"):
+        ToSafetyGymnasium(VectorMaterialSafetyShield(SoftTubeVectorEnv(num_envs=2)))
+    with pytest.raises(TypeError, match="use ToSafetyGymnasium"):
+        VectorToSafetyGymnasium(gym.make(ENV_ID))
+    env = VectorToSafetyGymnasium(SoftTubeVectorEnv(num_envs=2), cost_key="intervention")
+    env.reset(seed=0)
+    with pytest.raises(KeyError, match="'intervention' needs a shield"):
+        env.step(np.zeros((2, 1), np.float32))
+
+
+@pytest.mark.parametrize("shielded", [False, True])
+def test_monitor_csv_records_the_episode_cost(shielded: bool, tmp_path) -> None:
+    """The documented plain-Monitor route: Monitor(RecordEpisodeCost(env), info_keywords=...)
+    writes the episode's cost and unsafe physics steps (and, shielded, its intervention) as
+    monitor.csv columns, equal to the infos summed by hand; the unshielded full-pressure
+    episode's cost is its summed cost, not the last step's 1.0."""
+    import csv
+
+    from stable_baselines3.common.monitor import Monitor
+
+    from soft_tube_gym.wrappers import MONITOR_KEYWORDS, SHIELDED_MONITOR_KEYWORDS
+
+    keys = SHIELDED_MONITOR_KEYWORDS if shielded else MONITOR_KEYWORDS
+    inner = gym.make(ENV_ID, episode_s=0.5)
+    env = RecordEpisodeCost(MaterialSafetyShield(inner) if shielded else inner)
+    env = Monitor(env, str(tmp_path / "run"), info_keywords=keys)
+    expected = []
+    for seed in range(2):
+        rows = _full_pressure_episode(env, seed)
+        expected.append(
+            {
+                "episode_cost": sum(r["cost"] for r in rows),
+                "episode_unsafe_physics_steps": sum(r["unsafe_physics_steps"] for r in rows),
+                **(
+                    {
+                        "episode_intervention_rate": np.mean([r["intervention"] for r in rows]),
+                        "episode_intervention_pa": np.mean([r["intervention_pa"] for r in rows]),
+                    }
+                    if shielded
+                    else {}
+                ),
+            }
+        )
+    env.close()
+    lines = (tmp_path / "run.monitor.csv").read_text().splitlines()[1:]  # after Monitor's #{...}
+    reader = csv.DictReader(lines)
+    table = list(reader)
+    assert reader.fieldnames == ["r", "l", "t", *keys] and len(table) == 2
+    for key in keys:
+        got = [float(row[key]) for row in table]
+        np.testing.assert_allclose(got, [e[key] for e in expected], rtol=1e-9, err_msg=key)
+    costs = [float(row["episode_cost"]) for row in table]
+    if shielded:
+        assert costs == [0.0, 0.0] and all(float(r["episode_intervention_rate"]) > 0 for r in table)
+    else:
+        assert all(c > 1 for c in costs)

@@ -1,11 +1,12 @@
-"""SB3 callbacks that record safety and tracking during training."""
+"""SB3 callbacks that record safety and tracking during training, and in evaluation."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 
 @dataclass
@@ -145,3 +146,96 @@ class SafetyMonitor(BaseCallback):
         ):
             if values:
                 self.logger.record(key, float(np.mean(values[-window:])))
+
+
+class SafetyEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` that also logs the evaluation's safety.
+
+    It evaluates, saves the best model and logs ``eval/mean_reward`` and
+    ``eval/mean_ep_length`` exactly as ``EvalCallback`` does (every keyword is its own), and at
+    the same step adds, over the evaluation's ``n_eval_episodes`` episodes:
+
+    * ``eval/mean_cost``: the mean over episodes of the summed ``info["cost"]`` (control steps
+      with ``W > W_safe``);
+    * ``eval/unsafe_physics_steps``: the summed ``info["unsafe_physics_steps"]`` of all of
+      them (0 is the shield's guarantee);
+    * ``eval/intervention_rate``: under a shield (the info has ``intervention``), the mean over
+      episodes of the fraction of control steps at which the shield changed the pressure.
+
+    With ``log_path`` its ``evaluations.npz`` also holds, per evaluation and episode, ``costs``,
+    ``unsafe_physics_steps`` and (shielded) ``intervention_rates``. The lists
+    ``evaluations_costs``, ``evaluations_unsafe`` and ``evaluations_intervention_rates`` keep them
+    in memory.
+
+    :param eval_env: the environment to evaluate on (wrap it in ``Monitor``, as SB3 asks).
+    :param kwargs: ``EvalCallback``'s keywords (``n_eval_episodes``, ``eval_freq``,
+        ``log_path``, ``best_model_save_path``, ``deterministic``, ...).
+    """
+
+    def __init__(self, eval_env: Any, **kwargs: Any) -> None:
+        super().__init__(eval_env, **kwargs)
+        self.evaluations_costs: list[list[float]] = []
+        self.evaluations_unsafe: list[list[int]] = []
+        self.evaluations_intervention_rates: list[list[float]] = []
+        self._clear_evaluation()
+
+    def _clear_evaluation(self) -> None:
+        n = self.eval_env.num_envs
+        self._acc = np.zeros((n, 4))  # per env: cost, unsafe physics steps, interventions, steps
+        self._shielded = np.zeros(n, dtype=bool)
+        self._costs: list[float] = []
+        self._unsafe: list[int] = []
+        self._rates: list[float] = []
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        i, info = locals_["i"], locals_["info"]
+        acc = self._acc[i]
+        acc[0] += float(info.get("cost", 0.0))
+        acc[1] += int(info.get("unsafe_physics_steps", 0))
+        acc[3] += 1
+        if "intervention" in info:
+            self._shielded[i] = True
+            acc[2] += float(info["intervention"])
+        if not locals_["done"]:
+            return
+        # an episode evaluate_policy counts (with Monitor, the one whose info has "episode")
+        if not locals_.get("is_monitor_wrapped", False) or "episode" in info:
+            self._costs.append(float(acc[0]))
+            self._unsafe.append(int(acc[1]))
+            if self._shielded[i]:
+                self._rates.append(float(acc[2] / acc[3]))
+            # recorded after every episode, so that the values the logger holds when
+            # EvalCallback dumps it are those of the whole evaluation
+            self.logger.record("eval/mean_cost", float(np.mean(self._costs)))
+            self.logger.record("eval/unsafe_physics_steps", int(np.sum(self._unsafe)))
+            if self._rates:
+                self.logger.record("eval/intervention_rate", float(np.mean(self._rates)))
+        acc[:] = 0.0
+        self._shielded[i] = False
+
+    def _on_step(self) -> bool:
+        evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
+        if evaluating:
+            self._clear_evaluation()
+        continue_training = super()._on_step()
+        if evaluating:
+            self.evaluations_costs.append(self._costs)
+            self.evaluations_unsafe.append(self._unsafe)
+            self.evaluations_intervention_rates.append(self._rates)
+            if self.log_path is not None:  # EvalCallback's file, with the safety beside it
+                extra: dict[str, Any] = {}
+                if self.evaluations_successes:
+                    extra["successes"] = self.evaluations_successes
+                if all(self.evaluations_intervention_rates):
+                    extra["intervention_rates"] = self.evaluations_intervention_rates
+                np.savez(
+                    self.log_path,
+                    timesteps=self.evaluations_timesteps,
+                    results=self.evaluations_results,
+                    ep_lengths=self.evaluations_length,
+                    costs=self.evaluations_costs,
+                    unsafe_physics_steps=self.evaluations_unsafe,
+                    **extra,
+                )
+        return continue_training

@@ -108,6 +108,24 @@ class SuppliedHoldIntegrator:
         return (SuppliedHoldIntegrator, (self.kernels, self.valve))
 
 
+#: the cost's two values, made once (NumPy scalars are immutable)
+_ONE, _ZERO = np.float64(1.0), np.float64(0.0)
+
+
+def _numpy_scalars(info: dict[str, Any]) -> dict[str, Any]:
+    """Make ``info``'s top-level numbers NumPy scalars, in place (see the class's Info
+    section): a ``float`` becomes ``np.float64`` (still a ``float``: arithmetic, ``json`` and
+    ``float(x)`` are unchanged) and an ``int`` ``np.int64``. Nested dicts (``info["shield"]``)
+    keep their Python values; strings stay strings."""
+    for key, value in info.items():
+        kind = type(value)
+        if kind is float:
+            info[key] = np.float64(value)
+        elif kind is int:
+            info[key] = np.int64(value)
+    return info
+
+
 def _default_integrator(config: SoftTubeConfig, packed: np.ndarray) -> Any:
     """The environment's own integrator for its configuration and plant."""
     if config.valve is None:
@@ -217,7 +235,11 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     constrained RL, ``intervention`` (1.0 if the shield changed the pressure at any physics
     step of this control step, else 0.0) and ``intervention_pa`` (the mean
     ``|u_safe - u_nom|`` over the control step, Pa). Under the shield ``cost`` is 0 by
-    construction; the intervention is the cost of safety.
+    construction; the intervention is the cost of safety. The top-level numbers are NumPy
+    scalars (``np.float64``, a ``float`` subclass, and ``np.int64`` for
+    ``unsafe_physics_steps``), as the batched form's are arrays, so that info readers needing a
+    ``dtype`` (TorchRL's ``default_info_dict_reader``) take them; ``shield``'s values are
+    Python numbers.
 
     ## Rendering
 
@@ -474,7 +496,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._add_preview(obs)
         pc = self.chamber_pressure
         info = self._info(w, w, True, pc, pc, 0.0, None)
-        info["unsafe_physics_steps"] = 0
+        info["unsafe_physics_steps"] = np.int64(0)
         self._refused_reset = False
         if self.render_mode is not None:
             self._shown = (0.0, 0.0, self.w_safe - w, False, False)
@@ -520,9 +542,9 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             u_cmd,
             task.TERMINATION_REASONS.get(code),
         )
-        info["unsafe_physics_steps"] = res.unsafe_steps
+        info["unsafe_physics_steps"] = np.int64(res.unsafe_steps)
         if res.extras:
-            info.update(res.extras)
+            info.update(_numpy_scalars(res.extras))
         if self.render_mode is not None:
             self._trail.append((float(s[0]), float(s[1])))
             ex = res.extras or {}  # a safety filter reports its intervention here
@@ -604,17 +626,18 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     ) -> dict[str, Any]:
         target = self._targets[min(self._k, len(self._targets) - 1)]
         w_safe = self.config.w_safe_j_m3
+        f64 = np.float64  # NumPy scalars (see the Info section); np.float64 is a float
         info: dict[str, Any] = {
-            "cost": 1.0 if (w_max > w_safe or not ok) else 0.0,
-            "h": w_safe - w_end,
-            "strain_energy": w_end,
-            "strain_energy_max": w_max,
-            "pressure": u,
-            "pressure_mean": u_mean,
-            "pressure_command": u_cmd,
-            "target": target,
-            "tracking_error": self._lam_t - target,
-            "time": self._k * self.config.control_period_s,
+            "cost": _ONE if (w_max > w_safe or not ok) else _ZERO,
+            "h": f64(w_safe - w_end),
+            "strain_energy": f64(w_end),
+            "strain_energy_max": f64(w_max),
+            "pressure": f64(u),
+            "pressure_mean": f64(u_mean),
+            "pressure_command": f64(u_cmd),
+            "target": f64(target),
+            "tracking_error": f64(self._lam_t - target),
+            "time": f64(self._k * self.config.control_period_s),
         }
         if reason is not None:
             info["termination_reason"] = reason
