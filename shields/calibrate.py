@@ -25,6 +25,7 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -57,7 +58,7 @@ def _vector(x: np.ndarray) -> np.ndarray:
     return np.array(list(residuals(math.exp(x[0]), math.exp(x[1])).values()))
 
 
-def calibrate() -> dict[str, object]:
+def calibrate() -> dict[str, Any]:
     """Grid seed, then least squares; returns the fit, its residuals and the checks."""
     grid = [(mu, eta) for mu in np.geomspace(5e3, 4e4, 7) for eta in np.geomspace(3e2, 3e4, 9)]
     costs = [float(np.sum(_vector(np.log([mu, eta])) ** 2)) for mu, eta in grid]

@@ -45,6 +45,7 @@ import gymnasium as gym
 import numpy as np
 
 from shields import kernels as SK
+from shields.barriers import MaterialBarrier
 from shields.ocp import ShootingProblem, SolveStats
 from shields.shield import HOCBFShield, ShieldedRun
 from shields.wrapper import MaterialSafetyShield
@@ -144,14 +145,14 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
             max_iter=max_iter,
             **shield_kwargs,
         )
-        base = env.unwrapped
+        base: Any = env.unwrapped  # the shield's protocol, checked by its ShieldConfig
         cfg = self.config
         # the QP's model of the plant (the nominal one for model_params="plant") and its
         # W_safe, robust margin included
         model = base.nominal_params if isinstance(cfg.model_params, str) else cfg.model_params
         self.problem = filter_problem(
             model,
-            self.barriers[0].w_safe_j_m3,
+            cfg.material.w_safe_j_m3,
             self.input_bounds,
             base.substeps * base.physics_dt,
             horizon_steps,
@@ -254,10 +255,15 @@ def run_open_loop(
     filter's pressure bounds (Pa; the QP keeps its own). Returns the run, the solves'
     statistics and the wall time per physics step (s).
     """
+    levels = [b.w_safe_j_m3 for b in shield.barriers if isinstance(b, MaterialBarrier)]
+    if not levels:
+        raise ValueError(
+            "run_open_loop's filter keeps W below W_safe: the shield has no MaterialBarrier "
+            f"among its barriers ({shield.barriers!r})"
+        )
     problem = filter_problem(
-        shield.params, shield.barriers[0].w_safe_j_m3, bounds, period_s, horizon_steps,
-        substeps, smoothing,
-    )  # fmt: skip
+        shield.params, levels[0], bounds, period_s, horizon_steps, substeps, smoothing
+    )
     u_nom = np.ascontiguousarray(u_nom, dtype=np.float64)
     steps = u_nom.shape[0]
     states = np.empty((steps + 1, 4))

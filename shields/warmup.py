@@ -20,7 +20,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -51,7 +52,7 @@ def warm_up(
     for name in materials:
         kw = {} if name == "neo_hookean" else {"material": name}
         n = PARALLEL_MIN_ROWS if parallel else 2
-        forms = {
+        forms: dict[str, Callable[..., Any]] = {
             "bare": lambda kw=kw: gym.make(soft_tube_gym.ENV_ID, **kw),
             "shielded": lambda kw=kw: MaterialSafetyShield(gym.make(soft_tube_gym.ENV_ID, **kw)),
             "batched": lambda kw=kw, n=n: SoftTubeVectorEnv(num_envs=n, **kw),

@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import gymnasium as gym
 import numpy as np
@@ -31,7 +31,7 @@ _COMMON = ("nominal_params", "physics_dt", "substeps", "pressure_range", "w_safe
 _PROTOCOL = (*_COMMON, "set_substep_integrator")
 _VECTOR_PROTOCOL = (*_COMMON, "set_batch_integrator")
 #: The ``info["shield"]`` entries the compiled kernels fill (after ``u_nom``, before ``penalty``).
-_STATS_NAMES: tuple[str, ...] = SK.STATS_DTYPE.names
+_STATS_NAMES: tuple[str, ...] = SK.STATS_DTYPE.names or ()
 _STATS_ORDER = (
     "u_safe",
     "u_safe_mean",
@@ -152,6 +152,11 @@ class ShieldConfig:
     #: with a valve, the backup filter on its command (:mod:`shields.supply`), else None
     supply: SupplyFilter | None = field(repr=False, default=None)
 
+    @property
+    def material(self) -> MaterialBarrier:
+        """The material barrier (``barriers[0]``, by construction)."""
+        return cast(MaterialBarrier, self.barriers[0])
+
     @classmethod
     def build(cls, base: Any, protocol: tuple[str, ...], options: ShieldOptions) -> ShieldConfig:
         """Validate ``options`` against the environment ``base`` (which must implement the
@@ -267,7 +272,7 @@ class ShieldConfig:
                 "model_params='plant' (the shield reads each episode's plant)"
             )
         reference = nominal if model_params == "plant" else model_params
-        _check_feasible_at_rest(reference, lo, barriers[0].w_safe_j_m3)
+        _check_feasible_at_rest(reference, lo, level)
         packed_barriers = np.stack([b.packed() for b in barriers])
         # the tubes the viable set (and, with a valve, the filter's constants) must hold for
         corners = getattr(base, "plant_corners", (nominal,))
@@ -362,7 +367,7 @@ class ShieldConfig:
         if margin >= 0.0 and plant_margin >= 0.0:
             return
         s = np.asarray(state, dtype=np.float64).reshape(4)
-        level = float(self.barriers[0].w_safe_j_m3)
+        level = float(self.material.w_safe_j_m3)
         if margin >= 0.0:
             raise ValueError(
                 f"options['state']={s.tolist()} is outside what the shield can keep safe on "
@@ -396,7 +401,7 @@ class ShieldConfig:
         margin = float(SX.chain(p).start_margin(p, self.packed_barriers, s, rec, n))
         if margin >= 0.0:
             return
-        level = float(self.barriers[0].w_safe_j_m3)
+        level = float(self.material.w_safe_j_m3)
         raise ValueError(
             f"options['state']={s.tolist()} is outside what the shield of a tube with a valve "
             "can keep safe: with the valve vented from there (command 0 Pa), W would exceed "
@@ -548,7 +553,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         _refuse_second_shield(env)
         gym.Wrapper.__init__(self, env)
-        base = env.unwrapped
+        base: Any = env.unwrapped  # any env with the protocol (checked by ShieldConfig.build)
         self.config = ShieldConfig.build(base, _PROTOCOL, options)
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
@@ -609,7 +614,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         w_max, n_unsafe, ok = self._stats.item()[:3]
         extras = self._extras(u_nom)
         return SubstepResult(
-            np.array([lt, lz, dlt, dlz, pc]), w_max, n_unsafe, ok, pc, pc_mean, extras
+            np.array([lt, lz, dlt, dlz, pc]), w_max, n_unsafe, bool(ok), pc, pc_mean, extras
         )
 
     def _integrate_substeps(
@@ -648,7 +653,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._refused = "reset() has not succeeded since a start state was refused"
         obs, info = self.env.reset(seed=seed, options=options)
         if options and "state" in options and self.config.supply is not None:
-            base = self.env.unwrapped
+            base: Any = self.env.unwrapped
             self.config.refuse_supplied_start(
                 base._packed, base.state, base.physics_dt, base.substeps
             )
@@ -674,8 +679,8 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             install(previous)
         shield = info.get("shield")
         if shield is not None and shield["penalty"] != 0.0:
-            reward = float(reward - shield["penalty"])
-        return obs, reward, terminated, truncated, info
+            reward = float(reward) - shield["penalty"]
+        return obs, float(reward), terminated, truncated, info
 
 
 class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
@@ -704,7 +709,7 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         options = ShieldOptions.from_arguments(locals())
         _refuse_second_shield(env)
         super().__init__(env)
-        base = env.unwrapped
+        base: Any = env.unwrapped  # any env with the protocol (checked by ShieldConfig.build)
         self.config = ShieldConfig.build(base, _VECTOR_PROTOCOL, options)
         self.barriers = self.config.barriers
         self.input_bounds = self.config.input_bounds
@@ -779,9 +784,10 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
         set are refused with ``ValueError``, and :meth:`step` raises
         ``gym.error.ResetNeeded`` until a reset succeeds."""
         self._refused = "reset() has not succeeded since a start state was refused"
-        obs, info = self.env.reset(seed=seed, options=options)
+        # a list of seeds (one per sub-env, as SyncVectorEnv takes) goes through unchanged
+        obs, info = self.env.reset(seed=seed, options=options)  # type: ignore[arg-type]
         if options and "state" in options:
-            base = self.env.unwrapped
+            base: Any = self.env.unwrapped
             cfg = self.config
             rows = options.get("reset_mask", np.ones(base.num_envs, dtype=np.bool_))
             for i in np.flatnonzero(rows):
@@ -807,7 +813,8 @@ class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
     def step(self, actions: Any) -> tuple[Any, ...]:
         if self._refused is not None:
             raise gym.error.ResetNeeded(f"{self._refused}: call reset() again")
-        with _installed(self.env.unwrapped.set_batch_integrator, self._integrate):
+        base: Any = self.env.unwrapped
+        with _installed(base.set_batch_integrator, self._integrate):
             obs, rewards, terminated, truncated, info = self.env.step(actions)
         if self.config.intervention_penalty > 0:
             # the penalty of every sub-environment that stepped (not those reset in its place):
@@ -831,7 +838,7 @@ def _split_kwargs(kwargs: dict[str, Any], env_class: type) -> tuple[dict[str, An
     from soft_tube_gym.envs.soft_tube import SoftTubeEnv
 
     def names(cls: type) -> set[str]:
-        params = inspect.signature(cls.__init__).parameters
+        params = inspect.signature(cls).parameters
         return {n for n, p in params.items() if p.kind is not p.VAR_KEYWORD} - {"self"}
 
     # the batched form forwards the single environment's keywords to its config

@@ -110,7 +110,8 @@ class TorchCMDP:
         obs, reward, cost, terminated, truncated, info = self._env.step(action)
         if "final_obs" in info:
             done = np.asarray(info["_final_obs"], dtype=bool)
-            final = np.zeros((self._num_envs, *self._observation_space.shape), np.float32)
+            shape = (self._num_envs, *(self._observation_space.shape or ()))
+            final = np.zeros(shape, np.float32)
             for i in np.flatnonzero(done):
                 final[i] = info["final_obs"][i]
             info["final_observation"] = self._tensor(final)

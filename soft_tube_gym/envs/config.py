@@ -7,7 +7,7 @@ import functools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -158,7 +158,9 @@ def _check_integrator(
     )
 
 
-def make_material(material: str | StrainEnergy, material_params: dict | None) -> StrainEnergy:
+def make_material(
+    material: str | StrainEnergy, material_params: Mapping[str, Any] | None
+) -> StrainEnergy:
     """A strain-energy model from a name (``neo_hookean``, ``mooney_rivlin``, ``gent``,
     ``ogden``)."""
     if isinstance(material, StrainEnergy):
@@ -207,9 +209,9 @@ class SoftTubeConfig:
     """Validated arguments of :class:`~soft_tube_gym.envs.soft_tube.SoftTubeEnv` (see there)."""
 
     material: str | StrainEnergy = "neo_hookean"
-    material_params: dict | None = None
+    material_params: Mapping[str, Any] | None = None
     material_file: str | None = None
-    geometry: TubeGeometry | dict | None = None
+    geometry: TubeGeometry | Mapping[str, Any] | None = None
     damping_pa_s: float | None = None
     density_kg_m3: float | None = None
     w_safe_j_m3: float | None = None
@@ -220,12 +222,12 @@ class SoftTubeConfig:
     target_hold_s: tuple[float, float] = (0.5, 1.5)
     reference: Reference = "piecewise"
     pressure_range_pa: tuple[float, float] = (-2000.0, 8000.0)
-    randomize: dict | None = None
+    randomize: Mapping[str, Any] | None = None
     obs_noise_std: float = 0.0
     obs_delay_steps: int = 0
     preview_steps: int = 0
     action_rate_penalty: float = 0.0
-    valve: Valve | dict | bool | None = None
+    valve: Valve | Mapping[str, Any] | bool | None = None
     params: TubeParams = field(init=False)
     substeps: int = field(init=False)
     #: ``randomize`` as ``{key: (low factor, high factor, log-uniform)}``
@@ -325,8 +327,20 @@ class SoftTubeConfig:
         object.__setattr__(self, "randomize", rnd)
         object.__setattr__(self, "factor_ranges", ranges)
         object.__setattr__(self, "valve", Valve.from_value(self.valve))
-        _check_integrator(self.plant_corners, self.physics_dt_s, self.w_safe_j_m3,
+        _check_integrator(self.plant_corners, self.physics_dt_s, self.w_safe,
                           self.pressure_range_pa[1], self.control_period_s)  # fmt: skip
+
+    @property
+    def w_safe(self) -> float:
+        """``W_safe`` (J/m^3) as resolved at construction (given, the fitted file's, or the
+        default): ``w_safe_j_m3`` is never None after it, and this says so to a type checker."""
+        return cast(float, self.w_safe_j_m3)
+
+    @property
+    def supply_valve(self) -> Valve | None:
+        """The valve as resolved at construction (``valve`` is a :class:`Valve` or None after
+        it, whatever was given)."""
+        return cast("Valve | None", self.valve)
 
     @property
     def target_span(self) -> float:
@@ -344,7 +358,7 @@ class SoftTubeConfig:
         action-rate penalty and ``W_safe`` (J/m^3)."""
         return task_record(
             self.target_span, self.control_period_s, self.action_rate_penalty,
-            self.w_safe_j_m3, self.measured, self.reference == "piecewise",
+            self.w_safe, self.measured, self.reference == "piecewise",
         )  # fmt: skip
 
     @property
@@ -425,7 +439,7 @@ class SoftTubeConfig:
         * ``"moving"``: one of ``"ramp"``, ``"sine"``, ``"chirp"`` per episode, uniformly.
         """
         n = self.max_episode_steps + 1
-        kind = self.reference
+        kind: str = self.reference
         if kind == "moving":
             kind = MOVING_KINDS[int(rng.integers(len(MOVING_KINDS)))]
         lo, hi = self.target_range
@@ -497,11 +511,12 @@ class SoftTubeConfig:
         cover (0 for a key not randomised)."""
         # a fraction is its own spread, exactly as given; a pair's is read off its ends
         mu_lo, mu_hi, mu_log = self._range("mu")
-        mu = max(mu_hi - 1.0, 0.0) if mu_log else float(self.randomize.get("mu", 0.0))
+        spread = self.randomize or {}
+        mu = max(mu_hi - 1.0, 0.0) if mu_log else float(spread.get("mu", 0.0))
         lower = []
         for key in ("eta", "thickness"):
             lo, _, log = self._range(key)
-            lower.append(max(1.0 - lo, 0.0) if log else float(self.randomize.get(key, 0.0)))
+            lower.append(max(1.0 - lo, 0.0) if log else float(spread.get(key, 0.0)))
         return mu, lower[0], lower[1]
 
     def draw_params(self, rng: np.random.Generator) -> TubeParams:
@@ -613,7 +628,7 @@ class ShieldingProtocolMixin:
 
     @property
     def w_safe(self) -> float:
-        return self.config.w_safe_j_m3
+        return self.config.w_safe
 
     @property
     def modulus_spread(self) -> float:
@@ -642,7 +657,7 @@ class ShieldingProtocolMixin:
     @property
     def valve(self) -> Valve | None:
         """The pneumatic supply (``valve=...``), or None: the action is the pressure itself."""
-        return self.config.valve
+        return self.config.supply_valve
 
     @property
     def plant_corners(self) -> tuple[TubeParams, ...]:

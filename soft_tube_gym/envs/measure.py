@@ -35,7 +35,7 @@ class DelayLine:
         self.buffer = np.zeros((self.delay + 1, n, width))
         self.position = 0
 
-    def fill(self, rows: np.ndarray | slice, states: np.ndarray) -> None:
+    def fill(self, rows: np.ndarray | slice | int | np.integer, states: np.ndarray) -> None:
         """At a reset of ``rows``: every slot of those tubes holds their start ``states``
         (``(len(rows), 4)``, or one state for all)."""
         self.buffer[:, rows] = states

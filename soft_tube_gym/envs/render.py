@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -120,7 +121,10 @@ class TubeRenderer:
         """Back to the default stretch ranges (a new episode): they widen during an episode
         to keep the state in view, and never narrow within one."""
         ranges = ([0.8, 2.2], [0.8, 1.4])
-        if getattr(self, "_lt_range", None) != ranges[0] or self._lz_range != ranges[1]:
+        if (
+            getattr(self, "_lt_range", None) != ranges[0]
+            or getattr(self, "_lz_range", None) != ranges[1]
+        ):
             self._lt_range, self._lz_range = ranges
             self._build()
 
@@ -169,10 +173,11 @@ class TubeRenderer:
             for x0 in (ri0, -ro0)
         ]  # fmt: skip
         ax.axvline(0.0, color="0.7", lw=0.5, zorder=0)
-        self._wall = [
-            ax.add_patch(Rectangle((0, 0), 1, 1, ec="none", animated=True, zorder=2))
-            for _ in (0, 1)
+        self._wall: list[Rectangle] = [
+            Rectangle((0, 0), 1, 1, ec="none", animated=True, zorder=2) for _ in (0, 1)
         ]
+        for patch in self._wall:
+            ax.add_patch(patch)
         self._target_lines = [
             ax.add_line(Line2D([], [], color="b", ls=":", lw=1.2, animated=True, zorder=4))
             for _ in (0, 1)
@@ -248,10 +253,12 @@ class TubeRenderer:
         ax.tick_params(labelsize=7)
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_title("shield", fontsize=9)
-        self._bars = [
-            ax.add_patch(Rectangle((-0.35, 0), 0.7, 0, fc="0.75", ec="k", animated=True)),
-            ax.add_patch(Rectangle((0.65, 0), 0.7, 0, fc="C0", ec="k", animated=True)),
+        self._bars: list[Rectangle] = [
+            Rectangle((-0.35, 0), 0.7, 0, fc="0.75", ec="k", animated=True),
+            Rectangle((0.65, 0), 0.7, 0, fc="C0", ec="k", animated=True),
         ]
+        for patch in self._bars:
+            ax.add_patch(patch)
         # per-frame text is short and plain: glyphs are the costliest part of a frame
         self.fig.text(0.66, 0.025, "margin h = W_safe - W (J/m³):", ha="right", fontsize=8)
         self._h_text = self.fig.text(0.665, 0.025, "", ha="left", fontsize=8, animated=True)
@@ -271,8 +278,9 @@ class TubeRenderer:
         ]
         # drawn in z-order, as a full draw would (sorted() is stable: ties keep this order)
         self._animated.sort(key=lambda a: a.get_zorder())
-        self.fig.canvas.draw()  # the animated artists are left out of the background
-        self._background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
+        canvas: Any = self.fig.canvas  # an Agg canvas (or an interactive one built on it)
+        canvas.draw()  # the animated artists are left out of the background
+        self._background = canvas.copy_from_bbox(self.fig.bbox)
 
     @staticmethod
     def _mm(metres: float) -> float:
@@ -344,7 +352,7 @@ class TubeRenderer:
         else:
             self._flag.set_text("no shield: UNSAFE" if ratio > 1 else "no shield")
             self._flag.set_color("C3" if ratio > 1 else "0.35")
-        canvas = self.fig.canvas
+        canvas: Any = self.fig.canvas  # Agg's methods, which FigureCanvasBase does not declare
         canvas.restore_region(self._background)
         for artist in self._animated:
             self.fig.draw_artist(artist)
@@ -359,9 +367,10 @@ class TubeRenderer:
         cached background is not touched)."""
         for artist in self._animated:
             artist.set_animated(False)
+        canvas: Any = self.fig.canvas
         try:
-            self.fig.canvas.draw()
-            return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+            canvas.draw()
+            return np.asarray(canvas.buffer_rgba())[..., :3].copy()
         finally:
             for artist in self._animated:
                 artist.set_animated(True)

@@ -128,9 +128,10 @@ def _numpy_scalars(info: dict[str, Any]) -> dict[str, Any]:
 
 def _default_integrator(config: SoftTubeConfig, packed: np.ndarray) -> Any:
     """The environment's own integrator for its configuration and plant."""
-    if config.valve is None:
+    valve = config.supply_valve
+    if valve is None:
         return HoldIntegrator(task.chain(packed))
-    return SuppliedHoldIntegrator(PV.chain(packed), config.valve.packed())
+    return SuppliedHoldIntegrator(PV.chain(packed), valve.packed())
 
 
 def hold_integrator(
@@ -415,7 +416,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._renderer: Any = None
         #: what the next frame shows besides the state: nominal and applied pressure (Pa),
         #: h (J/m^3), shielded, intervening (set by reset and step when rendering)
-        self._shown = (0.0, 0.0, float(self.config.w_safe_j_m3), False, False)
+        self._shown = (0.0, 0.0, self.config.w_safe, False, False)
         self.params: TubeParams = self.config.params
         self._packed = self.params.packed()
         #: the nominal tube's packed parameters: a measured observation's model of W
@@ -475,10 +476,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         self._targets = targets.tolist()
         #: the same targets as an array, for the preview
         self._target_array = np.asarray(targets, dtype=np.float64)
-        given = options and "state" in options
-        self.state = (
-            self.config.check_state(options["state"]) if given else self.config.start_state()
-        )
+        if options is not None and "state" in options:
+            self.state = self.config.check_state(options["state"])
+        else:
+            self.state = self.config.start_state()
         lt, lz = float(self.state[0]), float(self.state[1])
         self._lam_t = lt
         self._k = 0
@@ -515,7 +516,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         cfg = self.config
         u_cmd = task.action_to_pressure(a, cfg.pressure_range_pa)
         res = self._integrator(
-            self._packed, self.state, u_cmd, cfg.physics_dt_s, cfg.substeps, cfg.w_safe_j_m3
+            self._packed, self.state, u_cmd, cfg.physics_dt_s, cfg.substeps, cfg.w_safe
         )
         self.state = s = res.state
         self._k += 1
@@ -625,7 +626,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         reason: str | None,
     ) -> dict[str, Any]:
         target = self._targets[min(self._k, len(self._targets) - 1)]
-        w_safe = self.config.w_safe_j_m3
+        w_safe = self.config.w_safe
         f64 = np.float64  # NumPy scalars (see the Info section); np.float64 is a float
         info: dict[str, Any] = {
             "cost": _ONE if (w_max > w_safe or not ok) else _ZERO,

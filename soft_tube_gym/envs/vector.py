@@ -207,8 +207,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         self._rngs = [np.random.default_rng() for _ in range(n)]
         #: the default integrator, bound to this environment's kernels
         self._hold: BatchIntegrator = HoldBatchIntegrator(self._task)
-        if self.config.valve is not None:
-            self._hold = SuppliedBatchIntegrator(PV.chain(self._P), self.config.valve.packed())
+        valve = self.config.supply_valve
+        if valve is not None:
+            self._hold = SuppliedBatchIntegrator(PV.chain(self._P), valve.packed())
         self._integrator: BatchIntegrator = self._hold
 
     # --- the shielding protocol, batched ------------------------------------------------------
@@ -220,7 +221,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         return previous
 
     # --- API ------------------------------------------------------------------------------------
-    def _reset_one(self, i: int) -> None:
+    def _reset_one(self, i: int | np.integer) -> None:
         rng = self._rngs[i]
         self._targets[i] = self.config.draw_targets(rng)  # horizon + 1 entries, as the row
         self.plants[i] = self.config.draw_params(rng)
@@ -244,9 +245,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         mask = self._reset_mask(options)
         given_targets = self._per_tube(options, "targets")
         given_states = self._per_tube(options, "state")
-        for i, s in enumerate(seeds):
-            if mask[i] and s is not None:
-                self._rngs[i], _ = seeding.np_random(s)
+        for k, s in enumerate(seeds):
+            if mask[k] and s is not None:
+                self._rngs[k], _ = seeding.np_random(s)
         obs = self._obs.copy()
         for i in np.flatnonzero(mask):
             self._reset_one(i)
@@ -383,7 +384,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
                 info.update(_with_masks({key: v}, stepped))
         reported = terminated & stepped
         if reported.any():
-            info["termination_reason"] = np.where(reported, reasons, None)
+            info["termination_reason"] = np.where(reported, reasons, None)  # type: ignore[call-overload]
             info["_termination_reason"] = reported
         info.update(final)
         self._obs = obs.copy()
@@ -403,7 +404,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
     def get_state(self) -> dict[str, Any]:
         """Everything that determines the next steps: tubes, targets, counters, generators,
         the measurement's delay line."""
-        state = {name: np.copy(getattr(self, name)) for name in self._STATE_FIELDS}
+        state: dict[str, Any] = {name: np.copy(getattr(self, name)) for name in self._STATE_FIELDS}
         state["rngs"] = [rng.bit_generator.state for rng in self._rngs]
         state["delay"] = self._delay.get_state()
         state["plants"] = list(self.plants)
@@ -441,7 +442,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             m[i] = measurement(delayed[i], self._rngs[i], self.config.obs_noise_std)
         return m
 
-    def _reset_obs(self, i: int, out: np.ndarray) -> None:
+    def _reset_obs(self, i: int | np.integer, out: np.ndarray) -> None:
         """The observation of tube ``i`` after its reset (as the single env's reset)."""
         s = self.states[i]
         self._delay.fill(i, s)
@@ -499,8 +500,8 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         chamber = self.states[:, 4].copy() if self.config.supplied else zeros
         return {
             # as the single environment's reset: 1.0 for a start over the boundary
-            "cost": np.where(w0 > self.config.w_safe_j_m3, 1.0, 0.0),
-            "h": self.config.w_safe_j_m3 - w0,
+            "cost": np.where(w0 > self.config.w_safe, 1.0, 0.0),
+            "h": self.config.w_safe - w0,
             "strain_energy": w0,
             "strain_energy_max": w0.copy(),
             "pressure": chamber.copy(),

@@ -369,7 +369,8 @@ class Ogden(StrainEnergy):
 
     def principal_energy(self, l1: ArrayLike, l2: ArrayLike, l3: ArrayLike) -> NDArray:
         x, y, z = (np.asarray(v) for v in (l1, l2, l3))
-        return sum(
+        # a sum of arrays is an array (the stubs' sum() allows its start, 0)
+        return sum(  # type: ignore[return-value]
             m / a * (x**a + y**a + z**a - 3.0) for m, a in zip(self.mu_pa, self.alpha, strict=True)
         )
 

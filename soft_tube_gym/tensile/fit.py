@@ -584,8 +584,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     for line in parameter_lines(result):
         print("  " + line)
-    for mode, e in result.rms_relative_error.items():
-        print(f"  RMS relative error, {mode}: {100 * e:.1f} %")
+    for mode, rms in result.rms_relative_error.items():
+        print(f"  RMS relative error, {mode}: {100 * rms:.1f} %")
     print(
         f"  W_safe = {w_safe.w_safe_j_m3:.6g} J/m^3 at stretch {w_safe.stretch:g} "
         f"({w_safe.mode}; {w_safe.rule})"
