@@ -27,7 +27,9 @@ from torch.distributions import Normal
 import soft_tube_gym
 
 # --- 1. Settings ---------------------------------------------------------------------------------
-parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+parser = argparse.ArgumentParser(
+    description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+)
 parser.add_argument("--total-timesteps", type=int, default=200_000, help="control steps, all envs")
 parser.add_argument("--num-envs", type=int, default=8, help="tubes stepped together")
 parser.add_argument("--num-steps", type=int, default=256, help="control steps per env per rollout")
@@ -45,11 +47,26 @@ args = parser.parse_args()
 for name in ("total_timesteps", "num_envs", "num_steps", "update_epochs", "num_minibatches"):
     if getattr(args, name) < 1:
         parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+for name, low, high in (
+    ("learning_rate", 0.0, None), ("gamma", 0.0, 1.0), ("gae_lambda", 0.0, 1.0),
+    ("clip_coef", 0.0, None), ("max_grad_norm", 0.0, None),
+):  # fmt: skip
+    value = getattr(args, name)
+    if not (value > low and (high is None or value <= high)):
+        span = f"in ({low:g}, {high:g}]" if high is not None else f"> {low:g}"
+        parser.error(f"--{name.replace('_', '-')} must be {span}, got {value:g}")
+if args.seed < 0 or args.ent_coef < 0 or args.vf_coef < 0:
+    parser.error("--seed, --ent-coef and --vf-coef must not be negative")
 batch_size = args.num_envs * args.num_steps
 if batch_size % args.num_minibatches:
     parser.error(f"--num-minibatches ({args.num_minibatches}) must divide the batch ({batch_size})")
+if args.total_timesteps < batch_size:
+    parser.error(
+        f"--total-timesteps ({args.total_timesteps}) is less than one rollout of "
+        f"--num-envs x --num-steps = {batch_size} control steps"
+    )
 minibatch_size = batch_size // args.num_minibatches
-iterations = max(1, args.total_timesteps // batch_size)
+iterations = args.total_timesteps // batch_size  # whole rollouts: the rest is dropped
 
 torch.manual_seed(args.seed)
 torch.set_num_threads(1)  # small networks train fastest on one thread
@@ -125,6 +142,13 @@ def this_step(info: dict, key: str, done: np.ndarray) -> np.ndarray:
     if done.any() and key in info["final_info"]:
         value[done] = np.asarray(info["final_info"][key], dtype=float)[done]
     return value
+
+
+print(
+    f"training {iterations * batch_size} control steps: {iterations} iterations of "
+    f"{args.num_envs} tubes x {args.num_steps} steps",
+    flush=True,
+)
 
 
 # --- 5. Training -------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from soft_tube_gym.envs.vector import BatchResult
 from soft_tube_gym.physics.kernels import PARALLEL_MIN_ROWS
 from soft_tube_gym.physics.params import TubeParams
 from soft_tube_gym.physics.validation import real
+from soft_tube_gym.wrappers import AutoresetModeOf
 
 _COMMON = ("nominal_params", "physics_dt", "substeps", "pressure_range", "w_safe")
 _PROTOCOL = (*_COMMON, "set_substep_integrator")
@@ -683,7 +684,7 @@ class MaterialSafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, float(reward), terminated, truncated, info
 
 
-class VectorMaterialSafetyShield(gym.vector.VectorWrapper):
+class VectorMaterialSafetyShield(AutoresetModeOf, gym.vector.VectorWrapper):
     """:class:`MaterialSafetyShield` for the batched ``SoftTubeVectorEnv``: one compiled loop
     projects the pressure of every tube at every physics step.
 

@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from soft_tube_gym.wrappers import VectorToSafetyGymnasium
+from soft_tube_gym.wrappers import VectorToSafetyGymnasium, refuse_six_values
 
 
 class TorchCMDP:
@@ -57,6 +57,7 @@ class TorchCMDP:
                 f"TorchCMDP wraps a vector environment; {type(env).__name__} is not one "
                 "(gym.make_vec(..., vectorization_mode='vector_entry_point') makes the tube's)"
             )
+        refuse_six_values(env, "TorchCMDP")  # it makes the six values itself
         mode = env.metadata.get("autoreset_mode")
         if mode != AutoresetMode.SAME_STEP:
             raise ValueError(

@@ -38,6 +38,35 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+
+class AutoresetModeOf:
+    """For a vector wrapper: ``autoreset_mode``, the wrapped environment's, which Gymnasium's
+    ``VectorWrapper`` does not pass on (TorchRL's ``GymWrapper`` reads it)."""
+
+    env: gym.vector.VectorEnv
+
+    @property
+    def autoreset_mode(self) -> AutoresetMode | None:
+        """The wrapped environment's autoreset mode (its attribute, else its metadata's)."""
+        mode = getattr(self.env, "autoreset_mode", None)
+        return mode if mode is not None else self.env.metadata.get("autoreset_mode")
+
+
+def refuse_six_values(env: Any, wrapper: str) -> None:
+    """Raise ``TypeError`` if ``env`` is, or wraps, a Safety-Gymnasium six-value step
+    (:class:`ToSafetyGymnasium`, :class:`VectorToSafetyGymnasium`): ``wrapper`` expects
+    Gymnasium's five values and would fail on its first step."""
+    inner = env
+    while inner is not None:
+        if isinstance(inner, ToSafetyGymnasium | VectorToSafetyGymnasium):
+            raise TypeError(
+                f"{wrapper} wraps an environment with Gymnasium's five-value step; "
+                f"{type(inner).__name__} already gives Safety-Gymnasium's six: apply it "
+                f"last (outermost), e.g. {type(inner).__name__}({wrapper}(env))"
+            )
+        inner = getattr(inner, "env", None)
+
+
 #: The keys added to ``info["episode"]``; the last two only under a shield.
 EPISODE_COST_KEYS = ("cost", "unsafe_physics_steps", "intervention_rate", "intervention_pa")
 #: ``Monitor(RecordEpisodeCost(env), info_keywords=MONITOR_KEYWORDS)``: the episode's cost and
@@ -60,6 +89,7 @@ class RecordEpisodeCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env) -> None:
+        refuse_six_values(env, "RecordEpisodeCost")
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.Wrapper.__init__(self, env)
         self._clear()
@@ -124,7 +154,7 @@ def _step_value(
     return v, has & stepped
 
 
-class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
+class VectorRecordEpisodeCost(AutoresetModeOf, gym.vector.VectorWrapper):
     """:class:`RecordEpisodeCost` for a vector environment (``SoftTube-v0``'s batched form,
     shielded or not, or a ``SyncVectorEnv``): at the step where a sub-environment's episode
     ends, ``info["episode"]`` gets each key as an array with its mask ``_key``, and
@@ -137,6 +167,7 @@ class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
     """
 
     def __init__(self, env: gym.vector.VectorEnv) -> None:
+        refuse_six_values(env, "VectorRecordEpisodeCost")
         super().__init__(env)
         self._same_step = env.metadata.get("autoreset_mode") == AutoresetMode.SAME_STEP
         n = self.num_envs
@@ -205,6 +236,13 @@ class VectorRecordEpisodeCost(gym.vector.VectorWrapper):
         return obs, rewards, terminated, truncated, info
 
 
+def _missing_cost(cost_key: str, info: dict[str, Any]) -> str:
+    """The error for an info without the cost entry, naming what it has."""
+    keys = sorted(k for k in info if not k.startswith("_"))
+    hint = "; 'intervention' and 'intervention_pa' need a shield" if "interv" in cost_key else ""
+    return f"the info has no {cost_key!r} to use as the cost (its keys: {keys}){hint}"
+
+
 class ToSafetyGymnasium(gym.Wrapper):
     """Safety-Gymnasium's step API on the tube: ``step`` returns
     ``(obs, reward, cost, terminated, truncated, info)``, ``reset`` ``(obs, info)``, so that
@@ -225,21 +263,19 @@ class ToSafetyGymnasium(gym.Wrapper):
                 "environment: use VectorToSafetyGymnasium, which gives the same six values as "
                 "arrays"
             )
+        refuse_six_values(env, "ToSafetyGymnasium")
         super().__init__(env)
         self.cost_key = cost_key
 
     def step(self, action: Any) -> tuple[Any, float, float, bool, bool, dict[str, Any]]:  # type: ignore[override]
         obs, reward, terminated, truncated, info = self.env.step(action)
         if self.cost_key not in info:
-            raise KeyError(
-                f"the info has no {self.cost_key!r} to use as the cost (its keys: "
-                f"{sorted(info)}); 'intervention' needs a shield"
-            )
+            raise KeyError(_missing_cost(self.cost_key, info))
         cost = float(info[self.cost_key])
         return obs, float(reward), cost, bool(terminated), bool(truncated), info
 
 
-class VectorToSafetyGymnasium(gym.vector.VectorWrapper):
+class VectorToSafetyGymnasium(AutoresetModeOf, gym.vector.VectorWrapper):
     """:class:`ToSafetyGymnasium` for a vector environment (``SoftTube-v0``'s batched form,
     shielded or not, or a ``SyncVectorEnv`` of tubes): ``step`` returns
     ``(obs, rewards, costs, terminated, truncated, info)``, ``costs`` a ``float64`` array of
@@ -261,6 +297,7 @@ class VectorToSafetyGymnasium(gym.vector.VectorWrapper):
                 f"VectorToSafetyGymnasium wraps a vector environment; {type(env).__name__} is "
                 "not one: use ToSafetyGymnasium"
             )
+        refuse_six_values(env, "VectorToSafetyGymnasium")
         super().__init__(env)
         self.cost_key = cost_key
         self._same_step = env.metadata.get("autoreset_mode") == AutoresetMode.SAME_STEP
@@ -284,11 +321,7 @@ class VectorToSafetyGymnasium(gym.vector.VectorWrapper):
             self._was_done = done.copy()
         costs, has = _step_value(info, self.cost_key, done, stepped, self._same_step)
         if stepped.any() and not has.any():
-            raise KeyError(
-                f"the info has no {self.cost_key!r} to use as the cost (its keys: "
-                f"{sorted(k for k in info if not k.startswith('_'))}); 'intervention' needs a "
-                "shield"
-            )
+            raise KeyError(_missing_cost(self.cost_key, info))
         return obs, np.asarray(rewards), costs, terminated, truncated, info
 
 

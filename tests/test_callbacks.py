@@ -110,3 +110,32 @@ def test_eval_callback_logs_cost_interventions_and_unsafe_steps(shielded: bool, 
     assert {"timesteps", "results", "ep_lengths", "costs", "unsafe_physics_steps"} <= set(saved)
     assert saved["costs"].shape == (4, 2) and ("intervention_rates" in saved) == shielded
     np.testing.assert_allclose(saved["costs"].mean(axis=1), [w["eval/mean_cost"] for w in want])
+
+
+def test_safety_monitor_logs_current_values_whenever_an_off_policy_algorithm_writes(
+    tmp_path,
+) -> None:
+    """SAC writes its log every log_interval episodes, not at SafetyMonitor's history samples:
+    each written safety/unsafe_physics_steps is the count at that step (it was the step-0
+    sample, 0, while rollout/ep_cost_mean beside it was 41). Unshielded SAC at a short
+    budget bursts the tube: every write after a costly episode has unsafe steps."""
+    from stable_baselines3 import SAC
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from agents.training.callbacks import SafetyMonitor
+    from soft_tube_gym.wrappers import RecordEpisodeCost
+
+    env = RecordEpisodeCost(Monitor(gym.make(soft_tube_gym.ENV_ID, episode_s=0.5)))
+    model = SAC("MlpPolicy", env, learning_starts=50, seed=0, verbose=0)
+    model.set_logger(configure(str(tmp_path / "tb"), ["tensorboard"]))
+    monitor = SafetyMonitor()
+    model.learn(400, callback=monitor, log_interval=2)
+    [events] = list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    acc = EventAccumulator(str(events))
+    acc.Reload()
+    unsafe = acc.Scalars("safety/unsafe_physics_steps")
+    cost = {e.step: e.value for e in acc.Scalars("rollout/ep_cost_mean")}
+    assert len(unsafe) == len(cost) >= 3  # one write per log, each with both tags
+    values = [e.value for e in unsafe]
+    assert values == sorted(values) and values[-1] == monitor.history.unsafe_physics_steps
+    assert all(e.value > 0 for e in unsafe if cost[e.step] > 0)

@@ -24,6 +24,7 @@ def test_the_cleanrl_style_ppo_trains_under_the_shield() -> None:
     done = _run("--total-timesteps", "1536", "--num-envs", "4", "--num-steps", "128")
     assert done.returncode == 0, done.stderr
     lines = done.stdout.strip().splitlines()
+    assert lines.pop(0) == "training 1536 control steps: 3 iterations of 4 tubes x 128 steps"
     assert [line.split()[1] for line in lines[:-1]] == ["512", "1024", "1536"]
     episodes = [line for line in lines if "return" in line]
     assert episodes and all("cost  0.0" in line for line in episodes)
@@ -37,6 +38,10 @@ def test_the_cleanrl_style_ppo_trains_under_the_shield() -> None:
     [
         (["--num-envs", "0"], "--num-envs must be at least 1, got 0"),
         (["--num-envs", "3", "--num-steps", "5"], "must divide the batch (15)"),
+        (["--gamma", "2"], "--gamma must be in (0, 1], got 2"),
+        (["--learning-rate", "-1"], "--learning-rate must be > 0, got -1"),
+        (["--seed", "-1"], "must not be negative"),
+        (["--total-timesteps", "100"], "less than one rollout of --num-envs x --num-steps = 2048"),
     ],
 )
 def test_the_example_refuses_bad_settings_in_one_line(args: list[str], words: str) -> None:

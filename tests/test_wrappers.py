@@ -144,7 +144,7 @@ def test_safety_gymnasium_step_api_and_its_converse() -> None:
     costs = [shielded.step(np.array([1.0], np.float32))[2] for _ in range(20)]
     assert set(costs) == {0.0, 1.0}  # the intervention as the cost under the shield
     for wrapped, error, words in (
-        (ToSafetyGymnasium(gym.make(ENV_ID), cost_key="intervention"), KeyError, "needs a shield"),
+        (ToSafetyGymnasium(gym.make(ENV_ID), cost_key="intervention"), KeyError, "need a shield"),
         (FromSafetyGymnasium(gym.make(ENV_ID)), ValueError, "returned 5 values"),
     ):
         wrapped.reset(seed=0)
@@ -217,7 +217,7 @@ def test_safety_gymnasium_wrappers_refuse_the_other_form() -> None:
         VectorToSafetyGymnasium(gym.make(ENV_ID))
     env = VectorToSafetyGymnasium(SoftTubeVectorEnv(num_envs=2), cost_key="intervention")
     env.reset(seed=0)
-    with pytest.raises(KeyError, match="'intervention' needs a shield"):
+    with pytest.raises(KeyError, match="'intervention_pa' need a shield"):
         env.step(np.zeros((2, 1), np.float32))
 
 
@@ -267,3 +267,47 @@ def test_monitor_csv_records_the_episode_cost(shielded: bool, tmp_path) -> None:
         assert costs == [0.0, 0.0] and all(float(r["episode_intervention_rate"]) > 0 for r in table)
     else:
         assert all(c > 1 for c in costs)
+
+
+def test_a_six_value_env_is_refused_where_five_are_expected() -> None:
+    """Wrapping in the wrong order fails when built, naming the order, not at the first step
+    with an unpack error: the six-value wrappers go outermost."""
+    from soft_tube_gym.cmdp import TorchCMDP
+    from soft_tube_gym.wrappers import ToSafetyGymnasium, VectorToSafetyGymnasium
+
+    six = ToSafetyGymnasium(gym.make(ENV_ID))
+    vec_six = VectorToSafetyGymnasium(SoftTubeVectorEnv(num_envs=2))
+    for make, words in (
+        (lambda: ToSafetyGymnasium(six), "ToSafetyGymnasium already gives"),
+        (lambda: RecordEpisodeCost(six), r"ToSafetyGymnasium\(RecordEpisodeCost\(env\)\)"),
+        (lambda: RecordEpisodeCost(gym.wrappers.TimeLimit(six, 10)), "already gives"),
+        (lambda: VectorToSafetyGymnasium(vec_six), "VectorToSafetyGymnasium already gives"),
+        (lambda: VectorRecordEpisodeCost(vec_six), "apply it last"),
+        (lambda: TorchCMDP(vec_six), r"TorchCMDP wraps .* five-value"),
+    ):
+        with pytest.raises(TypeError, match=words):
+            make()
+
+
+def test_a_missing_cost_key_names_the_keys_and_the_shield_only_when_it_matters() -> None:
+    from soft_tube_gym.wrappers import ToSafetyGymnasium
+
+    for key, shield_hint in (("csot", False), ("intervention_pa", True)):
+        env = ToSafetyGymnasium(gym.make(ENV_ID), cost_key=key)
+        env.reset(seed=0)
+        with pytest.raises(KeyError) as caught:
+            env.step(np.zeros(1, np.float32))
+        message = str(caught.value)
+        assert f"no {key!r}" in message and "'strain_energy'" in message
+        assert ("need a shield" in message) == shield_hint
+
+
+def test_vector_wrappers_pass_on_the_autoreset_mode() -> None:
+    """Gymnasium's VectorWrapper does not pass autoreset_mode on (TorchRL's GymWrapper reads
+    it): the shield, the episode-cost and the six-value wrappers do, in every mode."""
+    from soft_tube_gym.wrappers import VectorToSafetyGymnasium
+
+    for mode in AutoresetMode:
+        vec = SoftTubeVectorEnv(num_envs=2, autoreset_mode=mode)
+        env = VectorToSafetyGymnasium(VectorRecordEpisodeCost(VectorMaterialSafetyShield(vec)))
+        assert env.autoreset_mode == env.env.autoreset_mode == vec.autoreset_mode == mode

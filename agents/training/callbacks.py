@@ -125,15 +125,18 @@ class SafetyMonitor(BaseCallback):
             h.log_steps.append(self.num_timesteps)
             h.cumulative_violation_steps.append(h.violation_steps)
             h.cumulative_unsafe_physics_steps.append(h.unsafe_physics_steps)
-            self.logger.record("safety/violation_steps", h.violation_steps)
-            self.logger.record("safety/unsafe_physics_steps", h.unsafe_physics_steps)
-            self.logger.record(
-                "safety/intervention_rate", h.intervention_steps / max(h.physics_steps, 1)
-            )
-            if np.isfinite(h.h_min):
-                self.logger.record("safety/h_min", h.h_min)
-            if h.episode_rmse:
-                self.logger.record("tracking/episode_rmse", float(np.mean(h.episode_rmse[-20:])))
+        # recorded at every step (a few dict entries), so that whenever the algorithm writes
+        # its log (PPO: each rollout; SAC, TD3: every log_interval episodes) the values are
+        # the current ones, not those of an earlier history sample
+        self.logger.record("safety/violation_steps", h.violation_steps)
+        self.logger.record("safety/unsafe_physics_steps", h.unsafe_physics_steps)
+        self.logger.record(
+            "safety/intervention_rate", h.intervention_steps / max(h.physics_steps, 1)
+        )
+        if np.isfinite(h.h_min):
+            self.logger.record("safety/h_min", h.h_min)
+        if h.episode_rmse:
+            self.logger.record("tracking/episode_rmse", float(np.mean(h.episode_rmse[-20:])))
         return True
 
     def _on_rollout_end(self) -> None:
