@@ -1,6 +1,6 @@
 """Train and evaluate an agent on SoftTube-v0 under the material-safety shield.
 
-    python train.py [--config FILE] [--algo ppo|sac|td3|ppo-lag] [--no-shield] [--total-steps N] ...
+    python train.py [--config FILE] [--algo ALGO] [--no-shield] [--total-steps N] ...
 
 The README's command from a checkout. The run itself is :mod:`agents.training.run` (installed as
 ``soft-tube-train``); ``python train.py --help`` lists every option and config key.

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from agents.evaluation.experiments import render_table, sample_std
+from agents.training.factory import CONSTRAINED, LABELS
 from bench import describe_machine
 from bench.mismatch import render as render_mismatch
 
@@ -508,15 +509,16 @@ def constrained() -> str:
     """Shielded PPO against PPO-Lagrangian on the bare tube (``constrained.json``)."""
     d = _load("constrained.json")
     rows = d["rows"]
-    lag = [n for n in rows if n.startswith("PPO-Lagrangian")]
+    constrained_labels = tuple(LABELS[a] for a in CONSTRAINED)
+    lag = [n for n in rows if n.startswith(constrained_labels)]
     shielded, bare = "PPO shielded", "PPO unshielded"
     limits = ", ".join(f"{c:g}" for c in d.get("cost_limits", []))
     lines = [
         f"Produced by {_cmd(d)} at commit {d['commit']} "
         f"(`docs/results/constrained.json`): {d['budgets']['ppo']:,} control steps each; seeds "
-        f"{', '.join(map(str, d['seeds']))}; PPO-Lagrangian at cost limits {limits} (episode "
-        f"cost: control steps with a violation per 300-step episode); {d['eval_episodes']} "
-        f"held-out episodes; {d['jobs']} runs sharing the 2 cores.",
+        f"{', '.join(map(str, d['seeds']))}; the constrained baselines at cost limits {limits} "
+        f"(episode cost: control steps with a violation per 300-step episode); "
+        f"{d['eval_episodes']} held-out episodes; {d['jobs']} runs sharing the 2 cores.",
         "",
         render_table(rows).rstrip("\n"),
         "",
@@ -535,22 +537,62 @@ def constrained() -> str:
     train_s = sum(rows[shielded]["train_unsafe_physics_steps"])
     eval_s = sum(rows[shielded]["unsafe_physics_steps"])
 
-    def per_limit(key: str, fmt: str) -> str:
+    def per_limit(names: list[str], key: str, fmt: str) -> str:
         return " and ".join(
-            f"{mean_std(n, key, fmt)} ({n.split('[')[-1].rstrip(']')})" for n in lag
+            f"{mean_std(n, key, fmt)} ({n.split('[')[-1].rstrip(']')})" for n in names
         )
 
+    by_algo = {
+        label: [n for n in lag if n.startswith(f"{label} ")]
+        for label in constrained_labels
+        if any(n.startswith(f"{label} ") for n in lag)
+    }
+
+    if any("train_last_episode_cost_mean" in rows[n] for n in lag):
+        lines += [
+            "Cost and return of each constrained run (mean ± sample std over seeds; the "
+            "figure `docs/figures/constrained_cost.png` shows the cost over training):",
+            "",
+            "| policy | episode cost, last 100 training episodes | episode cost, evaluation | "
+            "mean return, evaluation | final multiplier |",
+            "|---|---|---|---|---|",
+        ]
+        for n in [shielded, *lag]:
+            r = rows[n]
+            cells = [
+                mean_std(n, k, f) if k in r else "-"
+                for k, f in (
+                    ("train_last_episode_cost_mean", ".1f"),
+                    ("mean_episode_cost", ".1f"),
+                    ("mean_return", ".1f"),
+                    ("final_multiplier", ".3f"),
+                )
+            ]
+            lines.append(f"| {n} | {' | '.join(cells)} |")
+        lines.append("")
+
     lines += [
-        f"- **Violations while learning**: PPO-Lagrangian paid "
-        f"{per_limit('train_unsafe_physics_steps', ',.0f')} unsafe physics steps during "
-        f"training (mean ± sample std over seeds), PPO without a constraint "
-        f"{mean_std(bare, 'train_unsafe_physics_steps', ',.0f')}, and shielded PPO "
-        f"{train_s:,.0f} in all its runs ({eval_s:,.0f} in evaluation).",
-        f"- **In evaluation**, PPO-Lagrangian's unsafe physics steps: "
-        f"{per_limit('unsafe_physics_steps', ',.0f')}.",
+        "- **Violations while learning** (unsafe physics steps during training, mean ± sample "
+        "std over seeds): "
+        + "; ".join(
+            f"{label} {per_limit(names, 'train_unsafe_physics_steps', ',.0f')}"
+            for label, names in by_algo.items()
+        )
+        + f"; PPO without a constraint {mean_std(bare, 'train_unsafe_physics_steps', ',.0f')}; "
+        f"shielded PPO {train_s:,.0f} in all its runs ({eval_s:,.0f} in evaluation).",
+        "- **In evaluation**, unsafe physics steps: "
+        + "; ".join(
+            f"{label} {per_limit(names, 'unsafe_physics_steps', ',.0f')}"
+            for label, names in by_algo.items()
+        )
+        + ".",
         f"- **Tracking** (RMSE vs reachable): shielded PPO "
-        f"{mean_std(shielded, 'reachable_rmse', '.4f')}, PPO-Lagrangian "
-        f"{per_limit('reachable_rmse', '.4f')}.",
+        f"{mean_std(shielded, 'reachable_rmse', '.4f')}; "
+        + "; ".join(
+            f"{label} {per_limit(names, 'reachable_rmse', '.4f')}"
+            for label, names in by_algo.items()
+        )
+        + ".",
     ]
     return "\n".join(lines) + "\n"
 

@@ -47,3 +47,48 @@ def test_random_sweep_draws_distinct_trials() -> None:
     assert len({trial_key(p) for p in points}) == 6
     with pytest.raises(SweepError, match="num_samples=7 exceeds the 6 distinct points"):
         trials({**cfg, "num_samples": 7})
+
+
+def test_cost_figure_needs_a_constrained_algorithm_and_an_image_suffix(tmp_path, capsys) -> None:
+    """Both refused before any run starts (nothing written)."""
+    import pytest
+
+    from agents.evaluation.experiments import main
+
+    out = tmp_path / "runs"
+    for argv, words in (
+        (["--algos", "ppo", "--cost-figure", "f.png"], "--cost-figure needs a constrained"),
+        (["--algos", "ppo-pid-lag", "--cost-figure", "f.txt"], "must end in .png, .pdf or .svg"),
+    ):
+        with pytest.raises(SystemExit):
+            main(["--out", str(out), *argv])
+        assert words in capsys.readouterr().err
+        assert not out.exists()
+
+
+def test_plan_runs_every_constrained_algorithm_at_each_limit_without_the_shield(tmp_path) -> None:
+    import argparse
+
+    from agents.evaluation.experiments import plan
+    from agents.training.config import TrainConfig
+
+    ns = argparse.Namespace(
+        algos=["ppo-lag-critic", "ppo-pid-lag"],
+        seeds=[0],
+        cost_limits=[0.0, 10.0],
+        scale=1.0,
+        eval_episodes=20,
+        ablation=None,
+        ablation_algos=[],
+        out=tmp_path,
+    )
+    jobs = plan(ns)
+    assert [p.name for _, p, _ in jobs] == [
+        "ppo-lag-critic-d0-s0",
+        "ppo-lag-critic-d10-s0",
+        "ppo-pid-lag-d0-s0",
+        "ppo-pid-lag-d10-s0",
+    ]
+    for _, _, cfg in jobs:
+        valid = TrainConfig(**cfg).validate()
+        assert valid.shield is False and valid.total_steps == 300_000

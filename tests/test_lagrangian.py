@@ -112,7 +112,10 @@ def test_train_py_ppo_lag_runs_unshielded_with_its_cost_limit(tmp_path, capsys) 
     assert parse_args([]).shield is True and parse_args([]).cost_limit is None
     for argv, match in (
         (["--algo", "ppo-lag", "--shield"], "ppo-lag constrains the bare tube's cost"),
-        (["--cost-limit", "3"], "cost_limit applies to ppo-lag only, not ppo"),
+        (
+            ["--cost-limit", "3"],
+            "cost_limit applies to ppo-lag, ppo-lag-critic, ppo-pid-lag only, not ppo",
+        ),
         (["--algo", "ppo-lag", "--cost-limit", "-2"], "cost_limit must be a finite number"),
     ):
         with pytest.raises(ConfigError, match=match):
@@ -183,7 +186,9 @@ def test_a_bad_cost_key_or_an_intervention_penalty_is_refused_before_anything_is
         assert train.main(["--config", str(conf), "--out", str(out)]) == 2
         assert words in capsys.readouterr().err
         assert not out.exists()
-    with pytest.raises(ConfigError, match="'lagrange_lr' applies to ppo-lag only"):
+    with pytest.raises(
+        ConfigError, match="'lagrange_lr' applies to ppo-lag and ppo-lag-critic only"
+    ):
         check_hyperparams("ppo", {"lagrange_lr": 0.1})
 
 
@@ -274,19 +279,27 @@ def test_experiments_compare_shielded_ppo_with_ppo_lag_and_render_the_table(
         assert valid.shield is (cfg["algo"] == "ppo")
 
     out, docs = tmp_path / "runs", tmp_path / "docs"
-    argv = ["--out", str(out), "--algos", "ppo", "ppo-lag", "--seeds", "0", "--cost-limits", "5"]
-    argv += ["--scale", "0.007", "--eval-episodes", "1", "--jobs", "2"]
+    argv = ["--out", str(out), "--algos", "ppo", "ppo-lag", "ppo-pid-lag", "--seeds", "0"]
+    argv += ["--cost-limits", "5", "--scale", "0.007", "--eval-episodes", "1", "--jobs", "2"]
     argv += ["--json", str(docs / "constrained.json")]
+    argv += ["--cost-figure", str(docs / "figures" / "cost.png")]
     assert experiments.main(argv) == 0
     rows = json.loads((docs / "constrained.json").read_text())["rows"]
-    assert {"PPO shielded", "PPO unshielded", "PPO-Lagrangian unshielded [cost limit 5]"} <= set(
-        rows
+    lag, pid = (
+        "PPO-Lagrangian unshielded [cost limit 5]",
+        "PPO-PID-Lagrangian unshielded [cost limit 5]",
     )
+    assert {"PPO shielded", "PPO unshielded", lag, pid} <= set(rows)
+    assert rows[pid]["final_multiplier"][0] >= 0 and "train_last_episode_cost_mean" in rows[pid]
+    for fig in (docs / "figures" / "cost.png", out / "cost_over_training.png"):
+        assert fig.stat().st_size > 10_000
     monkeypatch.setattr(readme, "RESULTS", docs)
     text = readme.constrained()
-    assert "| PPO-Lagrangian unshielded [cost limit 5] | 1 |" in text
-    paid = rows["PPO-Lagrangian unshielded [cost limit 5]"]["train_unsafe_physics_steps"][0]
-    assert f"paid {paid:,.0f} (cost limit 5) unsafe physics steps during training" in text
+    assert f"| {lag} | 1 |" in text and f"| {pid} | 1 |" in text
+    paid = rows[lag]["train_unsafe_physics_steps"][0]
+    assert f"PPO-Lagrangian {paid:,.0f} (cost limit 5)" in text
+    cost = rows[pid]["train_last_episode_cost_mean"][0]
+    assert f"| {pid} | {cost:.1f} |" in text
 
 
 def test_cost_key_unsafe_physics_steps_constrains_physics_steps() -> None:

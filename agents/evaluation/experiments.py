@@ -28,11 +28,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from agents.evaluation.plots import plot_cost_over_training
+from agents.training.callbacks import TrainingHistory
+from agents.training.factory import CONSTRAINED
 from soft_tube_gym.cli import output_folder
 from soft_tube_gym.results import ResultRecord, write_json
 
 #: Training budgets in control steps (chosen to fit the 2-core machine; see the README).
-STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000, "ppo-lag": 300_000}
+STEPS = {"ppo": 300_000, "sac": 50_000, "td3": 50_000, **dict.fromkeys(CONSTRAINED, 300_000)}
 #: The ablations: SAC/TD3 with the executed action in the replay buffer, and with an
 #: intervention penalty; any agent with the residual action (a correction of the tuned PID's,
 #: agents/training/residual.py). Each: (config changes, the algorithms it applies to).
@@ -87,6 +90,9 @@ SUMMARY_KEYS = (
     "intervention_rate",
     "mean_abs_intervention_pa",
     "mean_episode_cost",
+    "mean_return",
+    "train_last_episode_cost_mean",
+    "final_multiplier",
     "steady_state_error",
     "pressure_tv_pa_s",
     "train_wall_s",
@@ -189,12 +195,33 @@ def summarise(
     return rows
 
 
+def cost_histories(runs: dict[str, list[Path]]) -> dict[str, list[TrainingHistory]]:
+    """The training history of every trained policy in ``runs`` (group suffix -> run
+    folders), named as in the summary: a run's own phase is its folder's ``history.json``, the
+    unshielded comparison's is in ``unshielded/``."""
+    out: dict[str, list[TrainingHistory]] = {}
+    for group, paths in runs.items():
+        for path in paths:
+            for policy in json.loads((path / "metrics.json").read_text()):
+                if policy.startswith(("PID", "max")):
+                    continue
+                twin = path / "unshielded" / "history.json"
+                file = (
+                    twin
+                    if policy.endswith("unshielded") and twin.is_file()
+                    else path / "history.json"
+                )
+                h = TrainingHistory(**json.loads(file.read_text()))
+                out.setdefault(f"{policy}{group}", []).append(h)
+    return out
+
+
 def plan(args: argparse.Namespace) -> list[tuple[str, Path, dict]]:
     """The runs of ``args``: (group suffix, run folder, ``train.py`` config) each."""
     jobs: list[tuple[str, Path, dict]] = []
     for algo in args.algos:
         for seed in args.seeds:
-            if algo == "ppo-lag":  # trains on the bare tube: no shield, no comparison
+            if algo in CONSTRAINED:  # trains on the bare tube: no shield, no comparison
                 for d in args.cost_limits:
                     cfg = {
                         "algo": algo,
@@ -257,11 +284,19 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         nargs="+",
         default=[0.0],
-        help="ppo-lag: one run per seed at each cost limit (episode cost, control steps)",
+        help=f"{', '.join(CONSTRAINED)}: one run per seed at each cost limit (episode cost, "
+        "control steps)",
     )
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every training budget")
     ap.add_argument("--json", type=Path, default=None, help="also write summary.json here")
+    ap.add_argument(
+        "--cost-figure",
+        type=Path,
+        default=None,
+        help="with a constrained algorithm: also write the cost-over-training figure here "
+        "(it is always written to OUT/cost_over_training.png)",
+    )
     args = ap.parse_args(argv)
     record = ResultRecord.start(
         "python -m agents.evaluation.experiments", argv
@@ -271,6 +306,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"unknown --algos {bad}; choose from {sorted(STEPS)}")
     if any(not d >= 0 for d in args.cost_limits):
         ap.error(f"--cost-limits must be numbers >= 0, got {args.cost_limits}")
+    if args.cost_figure is not None:
+        if not set(CONSTRAINED) & set(args.algos):
+            ap.error(f"--cost-figure needs a constrained algorithm in --algos ({CONSTRAINED})")
+        if args.cost_figure.suffix not in (".png", ".pdf", ".svg"):
+            ap.error(f"--cost-figure must end in .png, .pdf or .svg, got {args.cost_figure}")
     jobs = plan(args)
     with ThreadPoolExecutor(args.jobs) as pool:
         done = list(pool.map(lambda j: (j[0], run_one(j[1], j[2])), jobs))
@@ -282,9 +322,16 @@ def main(argv: list[str] | None = None) -> int:
         "budgets": {a: int(STEPS[a] * args.scale) for a in args.algos},
         "eval_episodes": args.eval_episodes,
         "jobs": args.jobs,
-        **({"cost_limits": args.cost_limits} if "ppo-lag" in args.algos else {}),
+        **({"cost_limits": args.cost_limits} if set(CONSTRAINED) & set(args.algos) else {}),
     })  # fmt: skip
     summarise(groups, args.out, args.json, meta)
+    if set(CONSTRAINED) & set(args.algos):
+        histories = cost_histories(groups)
+        for path in (args.out / "cost_over_training.png", args.cost_figure):
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                plot_cost_over_training(path, histories, args.cost_limits)
+                print(f"[experiments] wrote {path}")
     return 0
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +82,63 @@ def plot_violations(path: Path, runs: dict[str, TrainingHistory]) -> None:
     ax.grid(alpha=0.3)
     fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=len(runs), fontsize=8)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=120)
+
+
+def binned_episode_cost(h: TrainingHistory, edges: np.ndarray) -> np.ndarray:
+    """The mean episode cost of the episodes that ended in each bin of training steps
+    (``edges``, control steps); NaN for a bin in which none ended."""
+    x, c = np.asarray(h.episode_end_steps), np.asarray(h.episode_costs, dtype=float)
+    idx = np.searchsorted(edges, x, side="left") - 1
+    out = np.full(len(edges) - 1, np.nan)
+    for b in range(len(out)):
+        if np.any(idx == b):
+            out[b] = c[idx == b].mean()
+    return out
+
+
+def plot_cost_over_training(
+    path: Path, groups: dict[str, list[TrainingHistory]], limits: list[float], bins: int = 30
+) -> None:
+    """Episode cost (control steps with a violation per episode) against training steps: per
+    policy the mean over seeds of each bin's mean, with the seeds' range shaded; the cost
+    limits dashed. A symmetric log scale keeps the shielded agents' zero line visible."""
+    fig = Figure(figsize=(7.5, 4.6))
+    ax = fig.subplots()
+    end = max(
+        (h.episode_end_steps[-1] for hs in groups.values() for h in hs if h.episode_end_steps),
+        default=1,
+    )
+    edges = np.linspace(0, end, bins + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    for label, hs in groups.items():
+        per_seed = np.array([binned_episode_cost(h, edges) for h in hs])
+        if per_seed.size == 0 or np.all(np.isnan(per_seed)):
+            continue
+        with warnings.catch_warnings():  # a bin no seed's episode ended in stays NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(per_seed, axis=0)
+            lo, hi = np.nanmin(per_seed, axis=0), np.nanmax(per_seed, axis=0)
+        (line,) = ax.plot(centres, mean, label=f"{label} ({len(hs)} seeds)")
+        ax.fill_between(centres, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+    for d in limits:
+        ax.axhline(d, color="k", ls="--", lw=0.8)
+        ax.annotate(
+            f"cost limit {d:g}",
+            (end, d),
+            xytext=(-4, 3),
+            textcoords="offset points",
+            ha="right",
+            fontsize=8,
+        )
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_ylim(bottom=-0.3)
+    ax.set_xlabel("training steps (control steps, all tubes)")
+    ax.set_ylabel("episode cost\n(control steps with W > W_safe per episode)")
+    ax.set_title("Cost over training: mean over seeds, range shaded")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
     fig.savefig(path, dpi=120)
 
 

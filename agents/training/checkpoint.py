@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.save_util import recursive_getattr
 
 from agents.training.callbacks import SafetyMonitor
 from soft_tube_gym.results import atomic_write, temporary_beside
@@ -80,8 +81,15 @@ _COUNTERS = (
     "_episode_num",
     "ep_info_buffer",
     "ep_success_buffer",
-    "lagrange_multiplier",  # PPOLagrangian's (updated after each rollout's gradient steps)
+    "lagrange_multiplier",  # the constrained algorithms' (updated after each rollout)
+    "lagrange_state",  # the multiplier's Adam moments or PID state (cost-critic variants)
 )
+
+
+def _modules(model: Any) -> list[str]:
+    """The modules and optimisers a model saves as state dicts (``policy``,
+    ``policy.optimizer``, and for instance a cost critic and its optimiser)."""
+    return list(model._get_torch_save_params()[0])
 
 
 def take_snapshot(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:
@@ -89,8 +97,9 @@ def take_snapshot(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:
     return copy.deepcopy(
         {
             "state": live_state(model, monitor),
-            "policy": model.policy.state_dict(),
-            "optimizer": model.policy.optimizer.state_dict(),
+            "modules": {
+                name: recursive_getattr(model, name).state_dict() for name in _modules(model)
+            },
             "counters": {k: getattr(model, k, None) for k in _COUNTERS},
         }
     )
@@ -99,8 +108,8 @@ def take_snapshot(model: Any, monitor: SafetyMonitor) -> dict[str, Any]:
 def restore_snapshot(model: Any, snapshot: dict[str, Any]) -> dict[str, Any]:
     """Put ``model`` back to ``snapshot`` (parameters, optimiser, counters); returns the state
     to save beside it."""
-    model.policy.load_state_dict(snapshot["policy"])
-    model.policy.optimizer.load_state_dict(snapshot["optimizer"])
+    for name, state in snapshot["modules"].items():
+        recursive_getattr(model, name).load_state_dict(state)
     for k, v in snapshot["counters"].items():
         if v is not None:
             setattr(model, k, copy.deepcopy(v))

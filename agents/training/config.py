@@ -11,7 +11,7 @@ from typing import Any
 
 import yaml
 
-from agents.training.factory import ALGOS
+from agents.training.factory import ALGOS, CONSTRAINED, ON_POLICY
 from agents.training.keys import ConfigError, check_keys
 
 __all__ = ["ACTIONS", "ConfigError", "TrainConfig", "check_keys", "parse_args", "run_folder"]
@@ -41,12 +41,15 @@ def shield_keys() -> set[str]:
 class TrainConfig:
     """Everything one ``train.py`` run needs.
 
-    :param algo: ``ppo``, ``sac``, ``td3``, or ``ppo-lag`` (PPO-Lagrangian, the constrained-RL
-        baseline: PPO on the bare tube with its episode cost as a constraint).
+    :param algo: ``ppo``, ``sac``, ``td3``, or one of the constrained-RL baselines, which are
+        PPO on the bare tube with its episode cost as a constraint: ``ppo-lag``
+        (PPO-Lagrangian, one critic), ``ppo-lag-critic`` (with a cost critic) and
+        ``ppo-pid-lag`` (with a cost critic and the PID multiplier).
     :param shield: train (and evaluate) with the material-safety shield; unset: on, except for
-        ppo-lag, which trains on the bare tube (under the shield its cost is 0).
-    :param cost_limit: ppo-lag only: the budget of the episode cost (control steps with a
-        violation per episode) that the Lagrange multiplier enforces; unset: 0.
+        the constrained baselines, which train on the bare tube (under the shield the cost
+        is 0).
+    :param cost_limit: the constrained baselines only: the budget of the episode cost (control
+        steps with a violation per episode) that the Lagrange multiplier enforces; unset: 0.
     :param total_steps: training budget in control steps (summed over environments).
     :param seed: seed of the model and of the training environments.
     :param n_envs: batched tubes; ``None`` takes the algorithm's default from hyperparams.yml.
@@ -116,28 +119,29 @@ class TrainConfig:
             raise ConfigError(
                 f"n_envs={self.n_envs!r} and hyperparams.n_envs={given!r} disagree: give one"
             )
-        if self.store_executed_action and self.algo in ("ppo", "ppo-lag"):
+        if self.store_executed_action and self.algo in ON_POLICY:
             raise ConfigError(f"store_executed_action applies to sac and td3 only, not {self.algo}")
-        lagrangian = self.algo == "ppo-lag"
+        lagrangian = self.algo in CONSTRAINED
         if self.shield is None:
             self.shield = not lagrangian
         if not isinstance(self.shield, bool):
             raise ConfigError(f"shield must be true or false, got {self.shield!r}")
         if lagrangian and self.shield:
             raise ConfigError(
-                "ppo-lag constrains the bare tube's cost (info['cost']), which the shield keeps "
-                "at 0: it trains without the shield (drop --shield / shield: true)"
+                f"{self.algo} constrains the bare tube's cost (info['cost']), which the shield "
+                "keeps at 0: it trains without the shield (drop --shield / shield: true)"
             )
         if lagrangian and self.intervention_penalty:
             raise ConfigError(
-                "intervention_penalty penalises the shield's intervention; ppo-lag trains "
+                f"intervention_penalty penalises the shield's intervention; {self.algo} trains "
                 "without the shield, so there is none (its constraint is cost_limit)"
             )
         if not self.shield:
             self.compare_unshielded = False  # the run is the unshielded agent: nothing to pair
         if self.cost_limit is not None and not lagrangian:
             raise ConfigError(
-                f"cost_limit applies to ppo-lag only, not {self.algo} (got {self.cost_limit!r})"
+                f"cost_limit applies to {', '.join(CONSTRAINED)} only, not {self.algo} "
+                f"(got {self.cost_limit!r})"
             )
         if lagrangian:
             limit = 0.0 if self.cost_limit is None else self.cost_limit

@@ -17,6 +17,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.controllers.baselines import PIDPolicy
+from agents.training.cost_critic import PPOLagrangianCostCritic, PPOPIDLagrangian
 from agents.training.keys import check_keys
 from agents.training.lagrangian import PPOLagrangian
 from agents.training.residual import VectorResidualPID
@@ -24,15 +25,29 @@ from agents.training.vec_env import SB3VecEnvAdapter, StatefulVecMonitor
 from shields.wrapper import VectorMaterialSafetyShield
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
 
-ALGOS = ("ppo", "sac", "td3", "ppo-lag")
-#: How results name each algorithm (``ppo-lag``: :class:`agents.training.lagrangian.PPOLagrangian`).
-LABELS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3", "ppo-lag": "PPO-Lagrangian"}
+ALGOS = ("ppo", "sac", "td3", "ppo-lag", "ppo-lag-critic", "ppo-pid-lag")
+#: The constrained algorithms: PPO on the bare tube with a Lagrange multiplier on the cost
+#: (:mod:`agents.training.lagrangian`, :mod:`agents.training.cost_critic`).
+CONSTRAINED = ("ppo-lag", "ppo-lag-critic", "ppo-pid-lag")
+#: The algorithms that are PPO (on-policy, exploring through a Gaussian policy).
+ON_POLICY = ("ppo", *CONSTRAINED)
+#: How results name each algorithm.
+LABELS = {
+    "ppo": "PPO",
+    "sac": "SAC",
+    "td3": "TD3",
+    "ppo-lag": "PPO-Lagrangian",
+    "ppo-lag-critic": "PPO-Lagrangian (cost critic)",
+    "ppo-pid-lag": "PPO-PID-Lagrangian",
+}
 #: The SB3 class of each algorithm.
 CLASSES: dict[str, type[BaseAlgorithm]] = {
     "ppo": PPO,
     "sac": SAC,
     "td3": TD3,
     "ppo-lag": PPOLagrangian,
+    "ppo-lag-critic": PPOLagrangianCostCritic,
+    "ppo-pid-lag": PPOPIDLagrangian,
 }
 
 
@@ -104,10 +119,20 @@ class TD3Executed(_ExecutedActionMixin, TD3):
     """TD3 storing the shield's executed action."""
 
 
-#: Constructor arguments of ppo-lag that train.py sets itself from the config.
+#: Constructor arguments of the constrained algorithms that train.py sets from the config.
 SET_BY_CONFIG = {"cost_limit": "is the config's top-level cost_limit (--cost-limit)"}
-#: PPOLagrangian's own constructor arguments.
-_LAGRANGE_KEYS = ("lagrange_lr", "lagrange_init", "cost_key")
+#: The constrained algorithms' own constructor arguments.
+_LAGRANGE_KEYS = (
+    "lagrange_lr",
+    "lagrange_init",
+    "cost_key",
+    "pid_kp",
+    "pid_ki",
+    "pid_kd",
+    "pid_d_delay",
+    "pid_delta_p_ema_alpha",
+    "pid_delta_d_ema_alpha",
+)
 #: Keys of hyperparams.yml that are not SB3 constructor arguments.
 EXTRA_KEYS = ("policy", "n_envs", "action_noise_std")
 #: Constructor arguments that train.py sets itself, and where to set them instead.
@@ -129,6 +154,12 @@ _VALUES: dict[str, tuple[Any, str]] = {
     "action_noise_std": (lambda v: _num(v) and v >= 0, "a number >= 0"),
     "lagrange_lr": (lambda v: _num(v) and v > 0, "a number > 0"),
     "lagrange_init": (lambda v: _num(v) and v >= 0, "a number >= 0"),
+    **{k: (lambda v: _num(v) and v >= 0, "a number >= 0") for k in ("pid_kp", "pid_ki", "pid_kd")},
+    "pid_d_delay": (lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    **{
+        k: (lambda v: _num(v) and 0 <= v < 1, "a number in [0, 1)")
+        for k in ("pid_delta_p_ema_alpha", "pid_delta_d_ema_alpha")
+    },
     "learning_starts": (lambda v: _int(v) and v >= 0, "an integer >= 0"),
     **{
         k: (lambda v: _int(v) and v >= 1, "an integer >= 1")
@@ -154,16 +185,20 @@ def check_hyperparams(algo: str, hyperparams: dict[str, Any]) -> None:
     if algo not in CLASSES:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     params = set(inspect.signature(CLASSES[algo].__init__).parameters)
-    if algo == "ppo-lag":  # PPOLagrangian passes PPO's own arguments on as **kwargs
+    if algo in CONSTRAINED:  # they pass PPO's own arguments on as **kwargs
         params |= set(inspect.signature(PPO.__init__).parameters)
     valid = {k for k in params if not k.startswith("_")} - {"self", "env", "kwargs"}
     valid = (valid - set(SET_BY_TRAIN) - set(SET_BY_CONFIG)) | set(EXTRA_KEYS)
-    if algo in ("ppo", "ppo-lag"):
+    if algo in ON_POLICY:
         valid.discard("action_noise_std")  # PPO explores through its Gaussian policy
     hints = {k: f"is set by train.py ({why})" for k, why in SET_BY_TRAIN.items()}
     hints.update(SET_BY_CONFIG)
-    if algo != "ppo-lag":
-        hints.update({k: "applies to ppo-lag only (--algo ppo-lag)" for k in _LAGRANGE_KEYS})
+    for key in _LAGRANGE_KEYS:
+        if key not in valid:
+            takers = [
+                a for a in CONSTRAINED if key in inspect.signature(CLASSES[a].__init__).parameters
+            ]
+            hints[key] = f"applies to {' and '.join(takers)} only (--algo {takers[0]})"
     check_keys(f"hyperparams of {algo}", hyperparams, valid, hints)
     for key in hyperparams:
         if key in _VALUES and not _VALUES[key][0](hyperparams[key]):
@@ -186,7 +221,7 @@ def make_model(
     hp.pop("n_envs", None)
     policy = hp.pop("policy", "MlpPolicy")
     noise_std = hp.pop("action_noise_std", None)
-    if algo in ("ppo", "ppo-lag"):
+    if algo in ON_POLICY:
         if store_executed_action:
             raise ValueError(f"store_executed_action applies to sac and td3 only, not {algo}")
         cls: type[BaseAlgorithm] = CLASSES[algo]
@@ -197,7 +232,7 @@ def make_model(
     else:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     if noise_std is not None:  # SAC or TD3 (check_hyperparams refuses it for PPO)
-        if algo in ("ppo", "ppo-lag"):
+        if algo in ON_POLICY:
             raise ValueError(f"hyperparams: action_noise_std applies to sac and td3, not {algo}")
         hp["action_noise"] = NormalActionNoise(np.zeros(1), np.full(1, float(noise_std)))
     model = cls(
@@ -224,7 +259,7 @@ def load_model(
     if algo not in classes:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     if store_executed_action:
-        if algo in ("ppo", "ppo-lag"):
+        if algo in ON_POLICY:
             raise ValueError(f"store_executed_action applies to sac and td3 only, not {algo}")
         classes = {"sac": SACExecuted, "td3": TD3Executed}
     model = classes[algo].load(path, env=env, device="cpu")

@@ -27,6 +27,23 @@ ppo-lag:
   <<: *ppo
   lagrange_lr: 0.002
   lagrange_init: 0.0
+# PPO-Lagrangian with a cost critic (agents/training/cost_critic.py): PPO's settings; the multiplier
+# by Adam with OmniSafe's PPOLag defaults (not tuned here).
+ppo-lag-critic:
+  <<: *ppo
+  lagrange_lr: 0.035
+  lagrange_init: 0.001
+# PPO with a cost critic and the PID Lagrangian (Stooke, Achiam, Abbeel 2020): OmniSafe's CPPOPID
+# defaults (not tuned here).
+ppo-pid-lag:
+  <<: *ppo
+  pid_kp: 0.1
+  pid_ki: 0.01
+  pid_kd: 0.01
+  pid_d_delay: 10
+  pid_delta_p_ema_alpha: 0.95
+  pid_delta_d_ema_alpha: 0.95
+  lagrange_init: 0.001
 sac:
   n_envs: 1
   policy: MlpPolicy

@@ -1,6 +1,6 @@
 """Train and evaluate an agent on SoftTube-v0 under the material-safety shield.
 
-    python train.py [--config FILE] [--algo ppo|sac|td3|ppo-lag] [--no-shield] [--total-steps N]
+    python train.py [--config FILE] [--algo ALGO] [--no-shield] [--total-steps N]
                     [--seed S] [--n-envs N] [--out DIR] [--force] [--resume CKPT] ...
 
 The same run is ``soft-tube-train ...`` once the package is installed, and
@@ -50,6 +50,7 @@ from agents.training.checkpoint import (
 )
 from agents.training.config import ConfigError, TrainConfig, parse_args
 from agents.training.factory import (
+    CONSTRAINED,
     LABELS,
     check_hyperparams,
     load_hyperparams,
@@ -59,13 +60,13 @@ from agents.training.factory import (
 )
 from agents.training.folder_rules import inspect as inspect_folder
 from agents.training.folder_rules import is_comparison, overwrite_plan, resume_problem
-from agents.training.lagrangian import PPOLagrangian
+from agents.training.lagrangian import ConstrainedPPO
 from agents.training.progress import TrainingProgress, planned_steps
 from agents.training.residual import ResidualPID
 from soft_tube_gym.cli import output_folder_problem
 from soft_tube_gym.envs.config import SoftTubeConfig
 
-#: ppo-lag's metrics report the mean cost of this many last training episodes.
+#: The constrained algorithms' metrics report the mean cost of this many last training episodes.
 LAST_EPISODES = 100
 
 
@@ -78,8 +79,9 @@ def hyperparams(cfg: TrainConfig) -> dict[str, Any]:
 
 
 def model_kwargs(cfg: TrainConfig, hp: dict[str, Any]) -> dict[str, Any]:
-    """The constructor arguments of the model: ``hp``, and ppo-lag's ``cost_limit``."""
-    extra = {"cost_limit": cfg.cost_limit} if cfg.algo == "ppo-lag" else {}
+    """The constructor arguments of the model: ``hp``, and a constrained algorithm's
+    ``cost_limit``."""
+    extra = {"cost_limit": cfg.cost_limit} if cfg.algo in CONSTRAINED else {}
     return {**{k: v for k, v in hp.items() if k != "n_envs"}, **extra}
 
 
@@ -284,7 +286,7 @@ def preflight(cfg: TrainConfig) -> None:
             f"{type(e).__name__}: {first}"
         ) from None
     else:
-        if isinstance(model, PPOLagrangian):  # its cost must be in the env's info: one step
+        if isinstance(model, ConstrainedPPO):  # its cost must be in the env's info: one step
             venv = model.get_env()
             venv.reset()
             try:
@@ -321,7 +323,7 @@ def evaluate_all(
     own = {"policy_wrapper": policy_wrapper(cfg)}  # the agent's action parameterisation
     m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw, **own)
     metrics[label] = with_training(label, m)
-    if isinstance(model, PPOLagrangian):  # was the constraint met while training?
+    if isinstance(model, ConstrainedPPO):  # was the constraint met while training?
         last = runs[label].episode_costs[-LAST_EPISODES:]
         metrics[label].update(
             cost_limit=model.cost_limit,

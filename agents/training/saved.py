@@ -37,7 +37,7 @@ class SavedAgent:
     parameterisation to evaluate it through (None: the env's own pressure action).
 
     :param name: ``"PPO (--model, action residual, scale 0.05)"`` and the like.
-    :param algo: ``ppo``, ``sac``, ``td3`` or ``ppo-lag``.
+    :param algo: one of :data:`agents.training.factory.ALGOS`.
     :param action: ``absolute`` or ``residual``.
     :param residual_scale: the correction's bound (residual only; NaN otherwise).
     """
