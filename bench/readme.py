@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.evaluation.experiments import render_table, sample_std
+from agents.evaluation.experiments import render_cost_table, render_table, sample_std
 from agents.training.factory import CONSTRAINED, LABELS
 from bench import describe_machine
 from bench.mismatch import render as render_mismatch
@@ -548,28 +548,15 @@ def constrained() -> str:
         if any(n.startswith(f"{label} ") for n in lag)
     }
 
-    if any("train_last_episode_cost_mean" in rows[n] for n in lag):
+    costs = render_cost_table(rows)
+    if costs:
         lines += [
-            "Cost and return of each constrained run (mean ± sample std over seeds; the "
-            "figure `docs/figures/constrained_cost.png` shows the cost over training):",
+            "Cost and return of each constrained run (mean ± sample std over seeds; "
+            "`docs/figures/constrained_cost.png`, below, shows the cost over training):",
             "",
-            "| policy | episode cost, last 100 training episodes | episode cost, evaluation | "
-            "mean return, evaluation | final multiplier |",
-            "|---|---|---|---|---|",
+            costs.rstrip("\n"),
+            "",
         ]
-        for n in [shielded, *lag]:
-            r = rows[n]
-            cells = [
-                mean_std(n, k, f) if k in r else "-"
-                for k, f in (
-                    ("train_last_episode_cost_mean", ".1f"),
-                    ("mean_episode_cost", ".1f"),
-                    ("mean_return", ".1f"),
-                    ("final_multiplier", ".3f"),
-                )
-            ]
-            lines.append(f"| {n} | {' | '.join(cells)} |")
-        lines.append("")
 
     lines += [
         "- **Violations while learning** (unsafe physics steps during training, mean ± sample "

@@ -352,3 +352,89 @@ def test_cost_penalty_records_only_while_asked() -> None:
     costs, truncations = env.stop_recording()
     assert costs.shape == (12, 2) and [(t, i) for t, i, _ in truncations] == [(8, 0), (8, 1)]
     assert env.step_costs is None and costs.sum() > 0
+
+
+def test_the_last_line_judges_the_constrained_cost_and_says_over_how_many_episodes(
+    tmp_path, capsys
+) -> None:
+    """With cost_key unsafe_physics_steps the verdict used to compare the control-step cost
+    (info['cost']) with the limit, and always said 'last 100' episodes: a README-only review
+    saw '(met)' for a constraint about 97 times over."""
+    out, conf = tmp_path / "run", tmp_path / "cfg.yml"
+    conf.write_text(
+        yaml.safe_dump(
+            {
+                "algo": "ppo-lag",
+                "cost_limit": 100.0,
+                "total_steps": 128,
+                "n_envs": 2,
+                "eval_episodes": 1,
+                "progress": False,
+                "hyperparams": {**TINY, "cost_key": "unsafe_physics_steps"},
+                "env": SHORT,
+            }
+        )
+    )
+    assert train.main(["--config", str(conf), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    m = json.loads((out / "metrics.json").read_text())["PPO-Lagrangian unshielded"]
+    model = load_model("ppo-lag", out / "model.zip")
+    history = json.loads((out / "history.json").read_text())
+    n = len(history["episode_costs"])
+    assert m["cost_key"] == "unsafe_physics_steps" and m["train_last_episodes"] == n < 100
+    assert m["train_last_episode_cost_mean"] == pytest.approx(np.mean(model.recent_episode_costs))
+    assert m["train_last_episode_cost_mean"] > 5 * np.mean(history["episode_costs"])
+    assert m["eval_constrained_cost_mean"] == m["unsafe_physics_steps"] / m["episodes"]
+    met = "met" if m["train_last_episode_cost_mean"] <= 100 else "NOT met"
+    words = f"episode cost (info['unsafe_physics_steps'] summed) of the last {n} training episodes"
+    assert words in printed and f"against the limit 100 ({met})" in printed
+
+
+def test_the_verdict_says_when_evaluation_episodes_ended_early() -> None:
+    lag = {
+        "cost_limit": 5.0,
+        "train_last_episode_cost_mean": 3.0,
+        "train_last_episodes": 40,
+        "final_multiplier": 0.25,
+        "eval_constrained_cost_mean": 53.0,
+        "control_steps": 75,
+        "episodes": 1,
+    }
+    line = train.constraint_verdict("X", lag, 300)
+    assert "last 40 training episodes 3.00 against the limit 5 (met)" in line
+    assert "in evaluation 53.00" in line and "ended early: 75 of 300 control steps" in line
+    assert "ended early" not in train.constraint_verdict("X", {**lag, "control_steps": 300}, 300)
+
+
+def test_loading_with_the_wrong_algorithm_names_the_way_out(tmp_path) -> None:
+    model = _model("ppo-pid-lag")
+    model.save(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match="was it saved by another algorithm.*config.yaml"):
+        load_model("ppo", tmp_path / "m.zip")
+
+
+def test_cost_table_shows_the_constrained_runs_beside_the_shielded_agent() -> None:
+    from agents.evaluation.experiments import render_cost_table
+
+    rows = {
+        "PPO shielded": {
+            "mean_return": [-40.0, -42.0],
+            "mean_episode_cost": [0.0, 0.0],
+            "mean_episode_length": [300.0, 300.0],
+        },
+        "PPO unshielded": {"mean_return": [-30.0]},
+        "PPO-PID-Lagrangian unshielded [cost limit 0]": {
+            "train_last_episode_cost_mean": [2.0, 4.0],
+            "eval_constrained_cost_mean": [1.0, 1.0],
+            "mean_return": [-50.0, -52.0],
+            "mean_episode_length": [300.0, 290.0],
+            "final_multiplier": [1.5, 2.5],
+        },
+    }
+    lines = render_cost_table(rows).splitlines()
+    assert len(lines) == 4 and lines[2].startswith("| PPO shielded | - | 0.0 ± 0.0 | -41.0")
+    assert lines[3] == (
+        "| PPO-PID-Lagrangian unshielded [cost limit 0] | 3.0 ± 1.4 | 1.0 ± 0.0 | -51.0 ± 1.4 "
+        "| 295 ± 7 | 2.000 ± 0.707 |"
+    )
+    assert render_cost_table({"PPO shielded": rows["PPO shielded"]}) == ""

@@ -176,7 +176,7 @@ def test_a_bad_cost_key_or_an_intervention_penalty_is_refused_before_anything_is
     for extra, words in (
         (
             {"hyperparams": {"cost_key": "bogus"}},
-            "hyperparams.cost_key: PPOLagrangian: the environment's info has no 'bogus' entry",
+            "hyperparams.cost_key: the environment's info has no 'bogus' entry",
         ),
         ({"intervention_penalty": 1.0}, "ppo-lag trains without the shield, so there is none"),
     ):

@@ -22,6 +22,8 @@ import csv
 import json
 import subprocess
 import sys
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -74,6 +76,29 @@ def run_one(out: Path, cfg: dict) -> Path:
     return out
 
 
+class Progress:
+    """One line on stderr as each run ends: how many of how many, which, and the time so far
+    (each run's own output is in ``OUT/NAME.log``)."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.t0 = total, 0, time.perf_counter()
+        self._lock = threading.Lock()
+        print(
+            f"[experiments] {total} runs; each one's output goes to OUT/NAME.log", file=sys.stderr
+        )
+
+    def ran(self, path: Path) -> Path:
+        with self._lock:
+            self.done += 1
+            minutes = (time.perf_counter() - self.t0) / 60
+            print(
+                f"[experiments] {self.done}/{self.total} done ({path.name}), {minutes:.1f} min",
+                file=sys.stderr,
+                flush=True,
+            )
+        return path
+
+
 def sample_std(values: list[float]) -> float:
     """The sample standard deviation (``ddof=1``); NaN for fewer than two values."""
     return float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
@@ -92,7 +117,9 @@ SUMMARY_KEYS = (
     "mean_episode_cost",
     "mean_return",
     "train_last_episode_cost_mean",
+    "eval_constrained_cost_mean",
     "final_multiplier",
+    "mean_episode_length",
     "steady_state_error",
     "pressure_tv_pa_s",
     "train_wall_s",
@@ -145,6 +172,41 @@ def render_table(rows: dict[str, dict[str, list[float]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def render_cost_table(rows: dict[str, dict[str, list[float]]]) -> str:
+    """The constrained runs' cost table in Markdown (empty if no row has a constrained
+    run's metrics): the constrained cost of the last training episodes against the limit, in
+    evaluation, the mean return, the evaluation episodes' length (300 control steps unless
+    the tube burst) and the final multiplier; mean ± sample std over seeds."""
+    names = [n for n, d in rows.items() if "train_last_episode_cost_mean" in d]
+    if not names:
+        return ""
+    names = [n for n in rows if n.endswith(" shielded")][:1] + names
+
+    def cell(d: dict[str, list[float]], k: str, fmt: str) -> str:
+        if k not in d:
+            return "-"
+        v = d[k]
+        return f"{np.mean(v):{fmt}}" + (f" ± {sample_std(v):{fmt}}" if len(v) > 1 else "")
+
+    lines = [
+        "| policy | episode cost, last training episodes | episode cost, evaluation | mean "
+        "return, evaluation | evaluation episode length (control steps) | final multiplier |",
+        "|---|---|---|---|---|---|",
+    ]
+    for n in names:
+        d = rows[n]
+        cost = "eval_constrained_cost_mean" if "eval_constrained_cost_mean" in d else None
+        cells = [
+            cell(d, "train_last_episode_cost_mean", ".1f"),
+            cell(d, cost or "mean_episode_cost", ".1f"),
+            cell(d, "mean_return", ".1f"),
+            cell(d, "mean_episode_length", ".0f"),
+            cell(d, "final_multiplier", ".3f"),
+        ]
+        lines.append(f"| {n} | {' | '.join(cells)} |")
+    return "\n".join(lines) + "\n"
+
+
 def summarise(
     runs: dict[str, list[Path]],
     out: Path,
@@ -169,6 +231,8 @@ def summarise(
                 if baseline and name in rows:
                     continue  # deterministic: every run evaluates the same baseline
                 d = rows.setdefault(name, {})
+                if m.get("episodes"):
+                    m = {**m, "mean_episode_length": m["control_steps"] / m["episodes"]}
                 for key in SUMMARY_KEYS:
                     if m.get(key) is not None:  # None: no value (no settled step)
                         d.setdefault(key, []).append(float(m[key]))
@@ -186,6 +250,9 @@ def summarise(
                 ]
             )
     table = render_table(rows)
+    costs = render_cost_table(rows)
+    if costs:
+        table += "\n" + costs
     (out / "summary.md").write_text(table)
     doc = {**(meta or {}), "rows": rows}
     for path in (out / "summary.json", json_file):
@@ -308,12 +375,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--cost-limits must be numbers >= 0, got {args.cost_limits}")
     if args.cost_figure is not None:
         if not set(CONSTRAINED) & set(args.algos):
-            ap.error(f"--cost-figure needs a constrained algorithm in --algos ({CONSTRAINED})")
+            ap.error(
+                f"--cost-figure needs a constrained algorithm in --algos ({', '.join(CONSTRAINED)})"
+            )
         if args.cost_figure.suffix not in (".png", ".pdf", ".svg"):
             ap.error(f"--cost-figure must end in .png, .pdf or .svg, got {args.cost_figure}")
     jobs = plan(args)
+    progress = Progress(len(jobs))
     with ThreadPoolExecutor(args.jobs) as pool:
-        done = list(pool.map(lambda j: (j[0], run_one(j[1], j[2])), jobs))
+        done = list(pool.map(lambda j: (j[0], progress.ran(run_one(j[1], j[2]))), jobs))
     groups: dict[str, list[Path]] = {}
     for group, path in done:
         groups.setdefault(group, []).append(path)

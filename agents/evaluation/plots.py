@@ -101,17 +101,19 @@ def plot_cost_over_training(
     path: Path, groups: dict[str, list[TrainingHistory]], limits: list[float], bins: int = 30
 ) -> None:
     """Episode cost (control steps with a violation per episode) against training steps: per
-    policy the mean over seeds of each bin's mean, with the seeds' range shaded; the cost
-    limits dashed. A symmetric log scale keeps the shielded agents' zero line visible."""
-    fig = Figure(figsize=(7.5, 4.6))
+    policy the mean over seeds of each bin's mean, with the seeds' range shaded; one colour
+    per algorithm, one line style per cost limit (``NAME [cost limit D]``), the limits dashed
+    grey. A symmetric log scale keeps the shielded agents' zero line visible."""
+    fig = Figure(figsize=(8, 5.4))
     ax = fig.subplots()
-    end = max(
-        (h.episode_end_steps[-1] for hs in groups.values() for h in hs if h.episode_end_steps),
-        default=1,
-    )
+    ends = [h.episode_end_steps[-1] for hs in groups.values() for h in hs if h.episode_end_steps]
+    end = max(ends, default=1)
     edges = np.linspace(0, end, bins + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
-    for label, hs in groups.items():
+    algos = list(dict.fromkeys(label.split(" [")[0] for label in groups))
+    styles = ["-", "--", ":", "-."]
+    limit_style = {f"{d:g}": styles[i % len(styles)] for i, d in enumerate(limits)}
+    for label, hs in sorted(groups.items()):
         per_seed = np.array([binned_episode_cost(h, edges) for h in hs])
         if per_seed.size == 0 or np.all(np.isnan(per_seed)):
             continue
@@ -119,17 +121,33 @@ def plot_cost_over_training(
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(per_seed, axis=0)
             lo, hi = np.nanmin(per_seed, axis=0), np.nanmax(per_seed, axis=0)
-        (line,) = ax.plot(centres, mean, label=f"{label} ({len(hs)} seeds)")
-        ax.fill_between(centres, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+        algo = label.split(" [")[0]
+        limit = label.split("cost limit ")[-1].rstrip("]") if "cost limit" in label else None
+        color = f"C{algos.index(algo) % 10}"
+        shielded = limit is None and np.nanmax(hi) == 0
+        seeds = f"{len(hs)} seed{'s' if len(hs) != 1 else ''}"
+        ax.plot(
+            centres,
+            mean,
+            color=color,
+            ls=limit_style.get(limit, "-"),
+            marker=".",
+            ms=3,
+            lw=2.5 if shielded else 1.5,
+            label=f"{label} ({seeds})",
+            zorder=3,
+        )
+        ax.fill_between(centres, lo, hi, color=color, alpha=0.12, lw=0)
     for d in limits:
-        ax.axhline(d, color="k", ls="--", lw=0.8)
+        ax.axhline(d, color="0.5", ls=(0, (6, 3)), lw=0.8, zorder=1)
         ax.annotate(
             f"cost limit {d:g}",
-            (end, d),
-            xytext=(-4, 3),
+            (0.005, d),
+            xycoords=ax.get_yaxis_transform(),
+            xytext=(0, 3),
             textcoords="offset points",
-            ha="right",
             fontsize=8,
+            color="0.35",
         )
     ax.set_yscale("symlog", linthresh=1.0)
     ax.set_ylim(bottom=-0.3)
@@ -137,8 +155,10 @@ def plot_cost_over_training(
     ax.set_ylabel("episode cost\n(control steps with W > W_safe per episode)")
     ax.set_title("Cost over training: mean over seeds, range shaded")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
+    rows = (len(labels) + 1) // 2
+    fig.tight_layout(rect=(0, min(0.45, 0.045 * rows + 0.02), 1, 1))
     fig.savefig(path, dpi=120)
 
 

@@ -83,6 +83,7 @@ _COUNTERS = (
     "ep_success_buffer",
     "lagrange_multiplier",  # the constrained algorithms' (updated after each rollout)
     "lagrange_state",  # the multiplier's Adam moments or PID state (cost-critic variants)
+    "recent_episode_costs",  # the constrained algorithms' last training episodes' costs
 )
 
 

@@ -262,7 +262,14 @@ def load_model(
         if algo in ON_POLICY:
             raise ValueError(f"store_executed_action applies to sac and td3 only, not {algo}")
         classes = {"sac": SACExecuted, "td3": TD3Executed}
-    model = classes[algo].load(path, env=env, device="cpu")
+    try:
+        model = classes[algo].load(path, env=env, device="cpu")
+    except (ValueError, RuntimeError, KeyError) as e:  # SB3's, for another class's zip
+        raise ValueError(
+            f"{path} does not load as {algo} ({type(e).__name__}: {str(e).splitlines()[0]}); "
+            f"was it saved by another algorithm? A train.py run names its algo in the "
+            f"config.yaml beside model.zip (one of {', '.join(ALGOS)})"
+        ) from e
     if store_executed_action:
         model.pressure_range = pressure_range  # type: ignore[attr-defined]
     return model

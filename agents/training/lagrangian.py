@@ -66,11 +66,11 @@ class CostPenalty(VecEnvWrapper):
             costs = np.array([float(info[self.cost_key]) for info in infos])
         except KeyError:
             raise KeyError(
-                f"PPOLagrangian: the environment's info has no {self.cost_key!r} entry to "
-                f"constrain (its keys: {sorted(infos[0])})"
+                f"the environment's info has no {self.cost_key!r} entry to constrain (its "
+                f"keys: {sorted(infos[0])})"
             ) from None
         if not np.all(np.isfinite(costs)):
-            raise ValueError(f"PPOLagrangian: info[{self.cost_key!r}] is not finite: {costs}")
+            raise ValueError(f"info[{self.cost_key!r}] is not finite: {costs}")
         lam = self.multiplier
         for info, r in zip(infos, rewards, strict=True):
             info["unpenalized_reward"] = float(r)
@@ -120,6 +120,11 @@ class CostPenalty(VecEnvWrapper):
         self._finished = list(state["finished"])
 
 
+#: How many of the last training episodes' costs a constrained model keeps (its run reports
+#: their mean against the limit).
+RECENT_EPISODES = 100
+
+
 def _check(name: str, value: Any, low: float, strict: bool) -> float:
     ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
     if not ok or value < low or (strict and value == low):
@@ -156,6 +161,8 @@ class ConstrainedPPO(PPO):
         if not isinstance(cost_key, str) or not cost_key:
             raise ValueError(f"cost_key must be a non-empty string, got {cost_key!r}")
         self.cost_key = cost_key
+        #: the summed ``info[cost_key]`` of the last :data:`RECENT_EPISODES` training episodes
+        self.recent_episode_costs: list[float] = []
         super().__init__(policy, env, **kwargs)
         if self.env is not None:
             self.env = self._penalised(self.env)
@@ -179,6 +186,9 @@ class ConstrainedPPO(PPO):
         """
         if episode_costs:
             jc = float(np.mean(episode_costs))
+            self.recent_episode_costs = [*self.recent_episode_costs, *episode_costs][
+                -RECENT_EPISODES:
+            ]
             self._multiplier_step(jc)
             self.logger.record("lagrangian/ep_cost", jc)
         self.logger.record("lagrangian/multiplier", self.lagrange_multiplier)

@@ -60,14 +60,36 @@ from agents.training.factory import (
 )
 from agents.training.folder_rules import inspect as inspect_folder
 from agents.training.folder_rules import is_comparison, overwrite_plan, resume_problem
-from agents.training.lagrangian import ConstrainedPPO
+from agents.training.lagrangian import RECENT_EPISODES, ConstrainedPPO
 from agents.training.progress import TrainingProgress, planned_steps
 from agents.training.residual import ResidualPID
 from soft_tube_gym.cli import output_folder_problem
 from soft_tube_gym.envs.config import SoftTubeConfig
 
-#: The constrained algorithms' metrics report the mean cost of this many last training episodes.
-LAST_EPISODES = 100
+#: What the evaluation measures of each cost_key, per episode (None: it cannot).
+_EVAL_COST = {
+    "cost": lambda m: m.mean_episode_cost,
+    "unsafe_physics_steps": lambda m: m.unsafe_physics_steps / m.episodes,
+}
+
+
+def constraint_metrics(model: ConstrainedPPO, history: TrainingHistory, m: Any) -> dict[str, Any]:
+    """What a constrained run adds to its metrics: the limit, the final multiplier, the mean
+    cost (in ``info[cost_key]`` summed per episode, the constrained quantity) of the last
+    training episodes and how many, and the same cost in the evaluation ``m`` where it
+    measures it."""
+    recent = getattr(model, "recent_episode_costs", None)
+    if recent is None and model.cost_key == "cost":  # a model saved before it kept them
+        recent = history.episode_costs[-RECENT_EPISODES:]
+    evaluated = _EVAL_COST.get(model.cost_key)
+    return {
+        "cost_limit": model.cost_limit,
+        "cost_key": model.cost_key,
+        "final_multiplier": model.lagrange_multiplier,
+        "train_last_episode_cost_mean": float(np.mean(recent)) if recent else None,
+        "train_last_episodes": len(recent or []),
+        "eval_constrained_cost_mean": None if evaluated is None else float(evaluated(m)),
+    }
 
 
 def hyperparams(cfg: TrainConfig) -> dict[str, Any]:
@@ -324,12 +346,7 @@ def evaluate_all(
     m, trace = evaluate(sb3_policy(model), shield=cfg.shield, **kw, **own)
     metrics[label] = with_training(label, m)
     if isinstance(model, ConstrainedPPO):  # was the constraint met while training?
-        last = runs[label].episode_costs[-LAST_EPISODES:]
-        metrics[label].update(
-            cost_limit=model.cost_limit,
-            final_multiplier=model.lagrange_multiplier,
-            train_last_episode_cost_mean=float(np.mean(last)) if last else None,
-        )
+        metrics[label].update(constraint_metrics(model, runs[label], m))
     if other is not None:
         ol = label_of(cfg, False)
         metrics[ol] = with_training(ol, evaluate(sb3_policy(other), shield=False, **kw, **own)[0])
@@ -519,21 +536,38 @@ def run(argv: list[str] | None = None) -> int:
     for row in summary_rows(metrics):
         print(" ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in
                        enumerate(zip(row, widths, strict=True))))  # fmt: skip
-    lag = metrics[label]
-    if "cost_limit" in lag:
-        last = lag["train_last_episode_cost_mean"]
-        if last is None:
-            verdict = "no training episode ended"
-        else:
-            met = "met" if last <= lag["cost_limit"] else "NOT met"
-            verdict = f"mean episode cost of the last {LAST_EPISODES} training episodes {last:.2f}"
-            verdict += f" against the limit {lag['cost_limit']:g} ({met})"
+    if "cost_limit" in metrics[label]:
         print(
-            f"{label}: {verdict}; multiplier {lag['final_multiplier']:.3f}; mean episode "
-            f"cost in evaluation {lag['mean_episode_cost']:.2f}"
+            constraint_verdict(label, metrics[label], SoftTubeConfig(**cfg.env).max_episode_steps)
         )
     print(f"[done] results in {out}")
     return 0
+
+
+def constraint_verdict(label: str, lag: dict[str, Any], episode_steps: int) -> str:
+    """The constrained run's last line: its training cost against the limit, the multiplier,
+    the evaluation's cost and, if evaluation episodes ended early, their mean length."""
+    key = lag.get("cost_key", "cost")
+    what = "episode cost" if key == "cost" else f"episode cost (info[{key!r}] summed)"
+    last, n = lag["train_last_episode_cost_mean"], lag.get("train_last_episodes")
+    if last is None:
+        verdict = "no training episode ended"
+    else:
+        met = "met" if last <= lag["cost_limit"] else "NOT met"
+        episodes = f"last {n} training episodes" if n else "last training episodes"
+        verdict = f"mean {what} of the {episodes} {last:.2f} against the limit "
+        verdict += f"{lag['cost_limit']:g} ({met})"
+    line = f"{label}: {verdict}; multiplier {lag['final_multiplier']:.3f}"
+    evaluated = lag.get("eval_constrained_cost_mean", lag.get("mean_episode_cost"))
+    if evaluated is not None:
+        line += f"; in evaluation {evaluated:.2f}"
+    length = lag["control_steps"] / lag["episodes"]
+    if length < episode_steps:
+        line += (
+            f" (evaluation episodes ended early: {length:.0f} of {episode_steps} control "
+            "steps on average, a terminated episode's cost stops counting)"
+        )
+    return line
 
 
 def cli() -> None:

@@ -54,7 +54,7 @@ def load_agent(model_zip: Path, label: str = "--model") -> SavedAgent:
     """Load ``model_zip`` with its run's algorithm and action parameterisation. A model with no
     run configuration is taken as PPO with the absolute action, and a warning says so."""
     from agents.evaluation.evaluate import sb3_policy
-    from agents.training.factory import load_model
+    from agents.training.factory import LABELS, load_model
     from agents.training.residual import DEFAULT_SCALE, ResidualPID
 
     cfg = run_config(model_zip)
@@ -74,7 +74,7 @@ def load_agent(model_zip: Path, label: str = "--model") -> SavedAgent:
     )
     what = f"action {action}" + (f", scale {scale:g}" if action == "residual" else "")
     return SavedAgent(
-        name=f"{algo.upper()} ({label}, {what})",
+        name=f"{LABELS.get(algo, algo.upper())} ({label}, {what})",
         algo=algo,
         action=action,
         residual_scale=scale,
