@@ -686,3 +686,59 @@ def test_a_residual_agent_run_reports_its_scale_and_stays_safe() -> None:
     assert result["residual_scale"] == 0.2
     run = result["runs"][0]
     assert run["train_unsafe_physics_steps"] == 0 and run["unsafe_physics_steps"] == 0
+
+
+def test_agent_ablation_checks_everything_first_and_trains_with_the_changes(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    """bench.agent_ablation: a bad --set, key or task is refused before any training; a good
+    one reaches the model (the trained PPO has the changed gamma) and prints it beside the
+    recorded row."""
+    from bench import agent_ablation as A
+
+    assert A.parse_set(["gamma=0.995", "policy_kwargs={net_arch: [32]}"]) == {
+        "gamma": 0.995,
+        "policy_kwargs": {"net_arch": [32]},
+    }
+    for argv, words in (
+        (["--set", "gamma"], "--set takes KEY=VALUE"),
+        (["--set", "gama=0.9"], "did you mean 'gamma'"),
+        (["--set", "gamma=2"], "hyperparams.gamma must be a number in (0, 1]"),
+    ):
+        with pytest.raises(SystemExit):
+            A.main(["--task", "SoftTubeTracking-v0", "--algo", "ppo", *argv])
+        assert words in capsys.readouterr().err
+    seen = []
+    original = B.train_agent
+
+    def spy(*args, **kwargs):
+        model, train = original(*args, **kwargs)
+        seen.append(model.gamma)
+        return model, train
+
+    monkeypatch.setattr(B, "train_agent", spy)
+    monkeypatch.setattr(A, "ProcessPoolExecutor", _InProcess)
+    out = tmp_path / "a.json"
+    argv = ["--task", "SoftTubeTracking-v0", "--algo", "ppo", "--set", "gamma=0.9"]
+    assert A.main([*argv, "--steps", "256", "--seeds", "0", "--json", str(out)]) == 0
+    assert seen == [0.9]
+    printed = capsys.readouterr().out
+    assert "| recorded ppo, 300,000 steps |" in printed and "| ppo with {'gamma': 0.9}" in printed
+    doc = json.loads(out.read_text())
+    assert doc["overrides"] == {"gamma": 0.9} and len(doc["agent"]["runs"]) == 1
+
+
+class _InProcess:
+    """A ProcessPoolExecutor stand-in that maps in this process (so a spy sees the calls)."""
+
+    def __init__(self, *_: object) -> None:
+        pass
+
+    def __enter__(self) -> _InProcess:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        pass
+
+    def map(self, f, items):
+        return map(f, items)

@@ -384,19 +384,27 @@ def train_agent(
     history: int,
     residual: PIDPolicy | None = None,
     residual_scale: float = RESIDUAL_SCALE,
+    overrides: Mapping[str, Any] | None = None,
 ) -> tuple[Any, dict[str, Any]]:
     """Train ``algo`` (:mod:`agents.training.factory`'s defaults) under the task's default
     shield for ``steps`` control steps, seeing the last ``history`` observations
     (``VecFrameStack``); with ``residual``, its action corrects that PID's by at most
     ``residual_scale`` of the action range's half-width. An :data:`UNSHIELDED` one
     (``ppo-lag``) trains on the bare task instead, with the cost limit :data:`COST_LIMIT`.
-    Returns the model and what training did (wall time, unsafe physics steps, violations)."""
+    ``overrides`` replace hyperparameters of the factory's defaults (checked as train.py
+    checks them). Returns the model and what training did (wall time, unsafe physics steps,
+    violations)."""
     from stable_baselines3.common.vec_env import VecFrameStack
 
     from agents.training.callbacks import SafetyMonitor
     from agents.training.factory import load_hyperparams, make_model, make_vec_env
 
     hp = load_hyperparams(algo)
+    if overrides:
+        from agents.training.factory import check_hyperparams
+
+        hp.update(overrides)
+        check_hyperparams(algo, hp)
     if algo in UNSHIELDED:
         hp["cost_limit"] = COST_LIMIT
     env: Any = make_vec_env(
@@ -430,6 +438,7 @@ def agent_run(
     episodes: int,
     residual: PIDPolicy | None = None,
     residual_scale: float = RESIDUAL_SCALE,
+    overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """One seed of :func:`benchmark_agents`: ``algo`` trained (:func:`train_agent`) and
     evaluated on the task's held-out episodes under its shield; its metrics and what training
@@ -445,7 +454,9 @@ def agent_run(
         def wrapper(env: gym.Env) -> gym.Env:
             return ResidualPID(env, residual_scale, pid=copy.deepcopy(residual))
 
-    model, train = train_agent(setup, algo, seed, steps, history, residual, residual_scale)
+    model, train = train_agent(
+        setup, algo, seed, steps, history, residual, residual_scale, overrides
+    )
     policy = StackedPolicy(model, history)
     t = time.perf_counter()
     m, _ = evaluate(

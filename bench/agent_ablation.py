@@ -1,0 +1,128 @@
+"""One benchmark agent with some of its hyperparameters changed, beside its recorded row.
+
+``python -m bench.agent_ablation --task SoftTubeTracking-v0 --algo ppo --set gamma=0.995
+[--steps 300000] [--seeds 0 1 2] [--jobs 2] [--json FILE]``
+
+This trains ``--algo`` as the benchmark trains its agents
+(:func:`agents.evaluation.benchmark.agent_run`): the task's shield, 4 stacked observations
+and the factory's defaults, with each ``--set KEY=VALUE`` replacing one of them. The values
+are read as YAML, and all of them are checked as ``train.py`` checks them, before any training.
+Each seed is evaluated on the task's held-out episodes. The command then prints the summary
+beside the benchmark's recorded row of the same agent and the task's PID and reference rows,
+all read from ``docs/results/benchmark.json``.
+
+Use it to ask whether one setting explains a gap before tuning several. The discount is an
+example: ``gamma`` 0.98 looks about 50 control steps (0.5 s) ahead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agents.evaluation import benchmark as B
+from soft_tube_gym.results import ResultRecord, write_json
+
+RECORDED = Path(__file__).resolve().parents[1] / "docs" / "results" / "benchmark.json"
+HISTORY = 4
+
+
+def parse_set(values: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs (values as YAML) into a mapping; a clear error for a bad one."""
+    out = {}
+    for item in values:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set takes KEY=VALUE, got {item!r}")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def _unit(args: tuple) -> dict[str, Any]:
+    setup, algo, seed, steps, episodes, overrides = args
+    return B.agent_run(setup, algo, seed, steps, HISTORY, episodes, overrides=overrides)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.agent_ablation",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
+    )
+    ap.add_argument("--task", required=True, help="a task the benchmark recorded")
+    ap.add_argument("--algo", required=True, choices=["ppo", "sac", "td3"])
+    ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--steps", type=int, default=B.AGENT_STEPS)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    record = ResultRecord.start("python -m bench.agent_ablation", argv)
+    from agents.training.factory import check_hyperparams, load_hyperparams
+
+    try:  # everything checked before any training
+        overrides = parse_set(args.set)
+        check_hyperparams(args.algo, {**load_hyperparams(args.algo), **overrides})
+    except ValueError as e:
+        ap.error(str(e))
+    if args.steps < 1 or args.jobs < 1:
+        ap.error("--steps and --jobs must be positive")
+    doc = B._read_reuse(RECORDED)
+    task = doc["tasks"].get(args.task)
+    if task is None:
+        ap.error(f"--task: {RECORDED.name} has no {args.task!r}; it has {sorted(doc['tasks'])}")
+    recorded = task.get("agents", {}).get(f"{args.algo}-history{HISTORY}")
+    setup = B.TaskSetup.of(args.task)
+    units = [(setup, args.algo, s, args.steps, doc["episodes"], overrides) for s in args.seeds]
+    print(
+        f"[ablation] {len(units)} runs of {args.algo} on {args.task} with {overrides}",
+        file=sys.stderr,
+        flush=True,
+    )
+    with ProcessPoolExecutor(args.jobs) as pool:
+        runs = list(pool.map(_unit, units))
+    result = B.summarise(args.algo, HISTORY, args.steps, runs)
+    rows = {k: task["rows"][k] for k in ("pid_retuned", "nmpc_privileged")}
+    lines = [f"{args.task}, {args.algo} with {overrides} ({len(runs)} seeds):", ""]
+    lines.append("| row | RMSE vs reachable | tracking RMSE |")
+    lines.append("|---|---|---|")
+    for name, r in rows.items():
+        lines.append(f"| {name} | {r['reachable_rmse']:.4f} | {r['tracking_rmse']:.4f} |")
+
+    def agent(label: str, a: dict[str, Any]) -> str:
+        s = a["summary"]
+        cells = [
+            f"{s[k]['mean']:.4f} +- {s[k]['std'] or 0:.4f}"
+            for k in ("reachable_rmse", "tracking_rmse")
+        ]
+        return f"| {label} | {cells[0]} | {cells[1]} |"
+
+    if recorded is not None:
+        lines.append(agent(f"recorded {args.algo}, {recorded['steps']:,} steps", recorded))
+    lines.append(agent(f"{args.algo} with {overrides}, {result['steps']:,} steps", result))
+    print("\n".join(lines))
+    if args.json is not None:
+        write_json(
+            args.json,
+            record.document(
+                {
+                    "task": args.task,
+                    "algo": args.algo,
+                    "overrides": overrides,
+                    "agent": result,
+                    "recorded": recorded,
+                    "rows": rows,
+                }
+            ),
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
