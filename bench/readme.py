@@ -584,6 +584,39 @@ def constrained() -> str:
     return "\n".join(lines) + "\n"
 
 
+def constrained_summary() -> str:
+    """The README's short form of the constrained table (``constrained.json``): per policy the
+    unsafe physics steps paid in training, the last training episodes' cost and the tracking."""
+    d = _load("constrained.json")
+    rows = d["rows"]
+    names = [n for n in rows if n.startswith(("PPO shielded", "PPO unshielded"))] + [
+        n for n in rows if n.startswith(tuple(LABELS[a] for a in CONSTRAINED))
+    ]
+
+    def cell(n: str, k: str, fmt: str) -> str:
+        v = rows[n].get(k)
+        if not v:
+            return "-"
+        return f"{np.mean(v):{fmt}}" + (f" ± {sample_std(v):{fmt}}" if len(v) > 1 else "")
+
+    lines = [
+        f"Produced by {_cmd(d)} at commit {d['commit']} (`docs/results/constrained.json`; "
+        f"seeds {', '.join(map(str, d['seeds']))}, {d['budgets']['ppo']:,} control steps each; "
+        "every column in [Agents](docs/agents.md)):",
+        "",
+        "| policy | unsafe physics steps, training | episode cost, last training episodes | "
+        "RMSE vs reachable |",
+        "|---|---|---|---|",
+    ]
+    for n in names:
+        lines.append(
+            f"| {n} | {cell(n, 'train_unsafe_physics_steps', ',.0f')} | "
+            f"{cell(n, 'train_last_episode_cost_mean', '.1f')} | "
+            f"{cell(n, 'reachable_rmse', '.4f')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def materials() -> str:
     """Each model fitted to Treloar's data (``materials.json``)."""
     d = _load("materials.json")
@@ -811,6 +844,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "thickness": thickness,
     "agents": agents,
     "constrained": constrained,
+    "constrained-summary": constrained_summary,
     "materials": materials,
     "nmpc": nmpc,
     "benchmark": benchmark,
