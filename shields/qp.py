@@ -223,6 +223,16 @@ class OSQPProjector:
         ax = np.append(np.where(live, np.sign(a), 0.0), 1.0)
         res, scale = self._solve_scaled(ax, np.where(live, b / norm, np.inf), u_nom, lo, hi, 1.0)
         solver_status = str(res.info.status)
+        if res.info.status_val in (-3, 3):
+            # a warm start from another problem can end in a false certificate of
+            # infeasibility (a feasible interval 2e-3 Pa wide at -8165 Pa, solved after one
+            # elsewhere: tests/test_qp.py): believe it only from a cold solve, in Pa
+            self._solver = self._new_solver()
+            res, scale = self._solve_scaled(
+                ax, np.where(live, b / norm, np.inf), u_nom, lo, hi, 1.0
+            )
+            if res.info.status_val not in (-3, 3):
+                solver_status = f"{solver_status}; cold restart: {res.info.status}"
         if res.info.status_val not in (1, 2, -3, 3):
             # a warm start from a very different problem can stall ADMM: solve again, cold,
             # for the input in units of the largest pressure in the problem

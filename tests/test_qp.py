@@ -81,6 +81,31 @@ def test_closed_form_equals_osqp_on_feasible_problems(problem) -> None:
     assert qp.slack <= 1e-6 * max(1.0, float(np.max(np.abs(b))))
 
 
+def test_a_warm_start_never_declares_a_feasible_problem_infeasible() -> None:
+    """A narrow feasible interval (2e-3 Pa wide at -8165 Pa; CI's hypothesis run found it)
+    solved right after another problem: warm-started OSQP returned 'primal infeasible' for 39
+    of 300 such first problems, and the projector reported INFEASIBLE with the least-violation
+    input. A warm solve that does not end solved is now confirmed cold."""
+    a, b = np.array([1.0, 0.10647871]), np.array([10294.23982363, -869.40025085])
+    u_nom, lo, hi = -1156.1242304020925, -8165.016678880898, -8145.015678880898
+    cf = project_closed_form(a, b, u_nom, lo, hi)
+    assert cf.status == Status.ACTIVE
+    rng = np.random.default_rng(0)
+    restarted = 0
+    for _ in range(300):
+        p = OSQPProjector(2)
+        a0 = rng.choice([-1.0, 1.0], 2) * 10 ** rng.uniform(-2, 6, 2)
+        us = rng.uniform(-2e4, 2e4)
+        b0 = a0 * us + np.abs(a0) * rng.uniform(1e-3, 3e4, 2)
+        p.solve(
+            a0, b0, rng.uniform(-5e4, 5e4), us - rng.uniform(1e-3, 3e4), us + rng.uniform(1e-3, 3e4)
+        )
+        qp = p.solve(a, b, u_nom, lo, hi)
+        assert qp.status == Status.ACTIVE and _close(qp.u, cf.u), qp
+        restarted += "cold restart" in qp.solver_status
+    assert restarted > 10  # the warm start did fail, and the restart is what solved it
+
+
 @settings(max_examples=60)
 @given(feasible_problems())
 def test_closed_form_equals_brute_force(problem) -> None:
