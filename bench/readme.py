@@ -542,10 +542,13 @@ def constrained() -> str:
             f"{mean_std(n, key, fmt)} ({n.split('[')[-1].rstrip(']')})" for n in names
         )
 
+    def algo_of(name: str) -> str:  # "X unshielded [cost limit 0]" -> "X"
+        return name.split(" [")[0].removesuffix(" unshielded").removesuffix(" shielded")
+
     by_algo = {
-        label: [n for n in lag if n.startswith(f"{label} ")]
+        label: [n for n in lag if algo_of(n) == label]
         for label in constrained_labels
-        if any(n.startswith(f"{label} ") for n in lag)
+        if any(algo_of(n) == label for n in lag)
     }
 
     costs = render_cost_table(rows)
