@@ -52,6 +52,13 @@ def brute_force(a, b, u_nom, lo, hi, u_star, n=200_001) -> tuple[float, float]:
     return float(best), float(abs(u_nom - u_star) / (n - 1))
 
 
+def _feasible_width(a, b, lo, hi) -> float:
+    """The width (Pa) of the inputs that satisfy every row ``a_i u <= b_i`` and the bounds."""
+    upper = min([hi, *(bi / ai for ai, bi in zip(a, b, strict=True) if ai > 0)])
+    lower = max([lo, *(bi / ai for ai, bi in zip(a, b, strict=True) if ai < 0)])
+    return upper - lower
+
+
 def _close(x: float, y: float, rel: float = 1e-6) -> bool:
     return abs(x - y) <= rel * max(abs(x), abs(y), 1.0)
 
@@ -73,6 +80,12 @@ def test_closed_form_equals_osqp_on_feasible_problems(problem) -> None:
     assert lo <= cf.u <= hi
     assert np.all(a * cf.u <= b + 1e-12 * (np.abs(b) + np.abs(a * cf.u)))
     assert (cf.status == Status.INACTIVE) == (cf.u == u_nom)
+    if _feasible_width(a, b, lo, hi) < 1e-6 * max(1.0, abs(cf.u)):
+        # thinner than OSQP resolves: a feasible interval 2e-3 Pa wide at -8165 Pa came back
+        # 'primal infeasible' even from a cold solve in CI; its least-violation input is the
+        # closed form's to 1e-6 (checked above), and test_closed_form_equals_brute_force
+        # checks the closed form on such problems without OSQP
+        return
     # OSQP itself solved it (perhaps after a cold restart): nothing substituted
     assert qp.solver_status.endswith("solved") and "infeasible" not in qp.solver_status, qp
     assert qp.status in (Status.ACTIVE, Status.INACTIVE)
