@@ -28,8 +28,8 @@ import yaml
 from agents.evaluation import benchmark as B
 from soft_tube_gym.results import ResultRecord, write_json
 
-RECORDED = Path(__file__).resolve().parents[1] / "docs" / "results" / "benchmark.json"
-HISTORY = 4
+RECORDED = B.RECORDED
+HISTORY = B.HISTORY
 
 
 def parse_set(values: list[str]) -> dict[str, Any]:

@@ -284,7 +284,8 @@ def test_the_error_split_adds_up_to_the_evaluations_rmse(tmp_path) -> None:
     from agents.evaluation import diagnose
 
     pid = tuned_pid(SoftTubeConfig())
-    bins, rmse = diagnose.error_by_time_since_change(pid, pid.reset, 3)
+    split = diagnose.decompose(pid, pid.reset, 3)
+    bins, rmse = split["bins"], split["reachable_rmse"]
     m, _ = evaluate(pid, True, episodes=3, reset_policy=pid.reset)
     assert rmse == pytest.approx(m.reachable_rmse, rel=1e-12)
     assert sum(b["share"] for b in bins.values()) == pytest.approx(1.0, abs=1e-12)
@@ -303,6 +304,46 @@ def test_the_error_split_adds_up_to_the_evaluations_rmse(tmp_path) -> None:
     assert diagnose.main(["--episodes", "1", "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert doc["episodes"] == 1 and set(doc["rows"]) == {"PID + feedforward"}
+
+
+def test_the_bias_split_of_a_task_matches_the_evaluations_trace() -> None:
+    """On a benchmark task, agents.evaluation.diagnose uses each episode's own plant's reach:
+    its RMSE is evaluate's with the task's reach, and its bias share is the episode's mean
+    error squared over its mean squared error, computed here from evaluate's trace."""
+    from agents.evaluation import diagnose
+    from agents.evaluation.benchmark import TaskSetup, retuned_pid
+
+    setup = TaskSetup.of("SoftTubeUnknownPlant-v0")
+    pid = retuned_pid(setup, {"kp": 1e4, "ki": 0.0, "kd": 0.0, "lookahead": 0})
+    split = diagnose.decompose(pid, pid.reset, 1, env_kwargs=setup.kwargs, reach=setup.reach)
+    m, trace = evaluate(
+        pid, True, episodes=1, env_kwargs=setup.kwargs, reset_policy=pid.reset, reach=setup.reach
+    )
+    e = np.array(trace.lam_t) - np.minimum(trace.target, trace.max_safe_stretch)
+    assert split["reachable_rmse"] == pytest.approx(m.reachable_rmse, rel=1e-12)
+    assert split["reachable_rmse"] == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-9)
+    assert split["bias_share"] == pytest.approx(e.mean() ** 2 / np.mean(e**2), rel=1e-9)
+    assert 0.0 < split["bias_share"] < 1.0
+    beyond = np.array(trace.target) > trace.max_safe_stretch
+    assert 0 < split["clamped_steps"] == beyond.sum() < len(e)
+    assert split["clamped_share"] == pytest.approx(np.sum(e[beyond] ** 2) / np.sum(e**2), rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["--task", "Nope"], "--task: unknown task 'Nope'"),
+        (["--reference"], "--reference and --train need --task"),
+        (["--task", "SoftTubeTracking-v0", "--steps", "0"], "--steps must be >= 1"),
+        (["--task", "SoftTubeTracking-v0", "--model", __file__], "with --task use --train"),
+    ],
+)
+def test_diagnose_refuses_bad_arguments_before_any_work(argv, says, capsys) -> None:
+    from agents.evaluation import diagnose
+
+    with pytest.raises(SystemExit) as exc:
+        diagnose.main(argv)
+    assert exc.value.code == 2 and says in capsys.readouterr().err
 
 
 def test_an_undefined_steady_state_error_is_null_and_said(tmp_path, capsys) -> None:

@@ -119,6 +119,12 @@ COST_LIMIT = 0.0
 #: The residual agents' correction bound, a fraction of the action range's half-width
 #: (0.1: at most 0.5 kPa on the default range; ``--residual-scale``).
 RESIDUAL_SCALE = 0.1
+#: Observations an agent sees by default (``VecFrameStack``; ``--history``).
+HISTORY = 4
+#: Tuning episodes of the PID search by default (``--tuning-episodes``).
+TUNING_EPISODES = 16
+#: Where the README's benchmark is recorded (a source checkout's).
+RECORDED = Path(__file__).resolve().parents[2] / "docs" / "results" / "benchmark.json"
 
 
 @dataclass(frozen=True)
@@ -1023,8 +1029,8 @@ def main(argv: list[str] | None = None) -> int:
         "--episodes", type=int, default=10, help="held-out episodes per task (default 10)"
     )
     ap.add_argument(
-        "--tuning-episodes", type=int, default=16,
-        help="tuning episodes of the PID search (default 16)",
+        "--tuning-episodes", type=int, default=TUNING_EPISODES,
+        help=f"tuning episodes of the PID search (default {TUNING_EPISODES})",
     )  # fmt: skip
     ap.add_argument(
         "--agents", nargs="*", default=[], choices=AGENTS,
@@ -1045,7 +1051,10 @@ def main(argv: list[str] | None = None) -> int:
         f"algorithm of --agents and its residual form; later values win (default "
         f"{AGENT_STEPS:_} for all; PPO trains whole rollouts, rounding a budget up)",
     )  # fmt: skip
-    ap.add_argument("--history", type=int, default=4, help="observations an agent sees (default 4)")
+    ap.add_argument(
+        "--history", type=int, default=HISTORY,
+        help=f"observations an agent sees (default {HISTORY})",
+    )  # fmt: skip
     ap.add_argument(
         "--jobs", type=int, default=1,
         help="pieces of work run at a time, each in a process of its own: the tasks' rows, "
