@@ -50,14 +50,19 @@ from soft_tube_gym.physics._numba_cache import invalidate_if_stale
 from soft_tube_gym.physics.kernels import (
     P_AT,
     P_AZ,
+    P_DR,
     P_MT,
     P_MZ,
+    P_WMAX,
     State,
+    advance_history,
     batched,
     drift_and_gain,
     energy_grad,
     energy_grad_hess,
+    pseudo_energy,
     rk4,
+    softening,
     state_ok,
 )
 
@@ -210,7 +215,8 @@ def barrier_terms(
     a2 = B[j, B_ALPHA2]
     if B[j, B_KIND] == BARRIER_MAX_STRETCH:
         w, gt, gz = energy_grad(p, lt, lz)
-        f_t, f_z, g_t, g_z = drift_and_gain(p, s, gt, gz)
+        e = softening(p, w)  # a damaged tube's elastic stress (1 without damage)
+        f_t, f_z, g_t, g_z = drift_and_gain(p, s, e * gt, e * gz)
         if B[j, B_LEVEL] == 0.0:
             lam, dlam, f, g = lt, dlt, f_t, g_t
         else:
@@ -222,7 +228,9 @@ def barrier_terms(
         lglf = -g
     else:
         w, gt, gz, htt, htz, hzz = energy_grad_hess(p, lt, lz)
-        f_t, f_z, g_t, g_z = drift_and_gain(p, s, gt, gz)
+        # the barrier is on the virgin W; the drift has the (damaged) tube's softened stress
+        e = softening(p, w)
+        f_t, f_z, g_t, g_z = drift_and_gain(p, s, e * gt, e * gz)
         h = B[j, B_LEVEL] - w
         hd = -(gt * dlt + gz * dlz)
         # h'' = -(lam' H lam' + grad W . lam''), lam'' = f + g u
@@ -558,10 +566,12 @@ def backup_energy(p: np.ndarray, s: State, w: float) -> float:
     """The backup's Lyapunov function ``V = W + sum_i m_i dlam_i^2 / (2 lam_i)`` (J/m^3) at the
     state ``s`` whose strain energy is ``w``, with ``m_i = M_i / A_i`` (kg/m); under zero
     pressure ``V`` does not grow where every ``dlam_i > -2 eta lam_i / m_i`` (docs/model.md
-    section 9)."""
+    section 9). For a damaged tube ``W`` is the pseudo-elastic energy
+    (:func:`~soft_tube_gym.physics.kernels.pseudo_energy`), the softened stress's potential,
+    which is at least the virgin ``w`` (section 14)."""
     kin_t = p[P_MT] / p[P_AT] * s.dlt * s.dlt / s.lt
     kin_z = p[P_MZ] / p[P_AZ] * s.dlz * s.dlz / s.lz
-    return w + 0.5 * (kin_t + kin_z)
+    return pseudo_energy(p, w) + 0.5 * (kin_t + kin_z)
 
 
 #: The viability check's allowance for round-off, as a fraction of each barrier's value at
@@ -605,6 +615,9 @@ def backup_margin(p: np.ndarray, B: np.ndarray, s: State, bounds: Bounds) -> flo
     u_b = backup_pressure(bounds)
     level = bounds.level
     worst = math.inf
+    damaged = p[P_DR] != 0.0
+    if damaged:
+        p = p.copy()  # the rollout's own history: it grows along the rollout as the plant's
     for _ in range(bounds.horizon + 1):
         if not state_ok(s):
             return -math.inf
@@ -615,6 +628,8 @@ def backup_margin(p: np.ndarray, B: np.ndarray, s: State, bounds: Bounds) -> flo
             worst = h
         elif worst < 0.0:
             return worst  # past the deepest point of the violation
+        if damaged:
+            advance_history(p, w)
         if backup_energy(p, s, w) <= level:
             return worst
         s = rk4(p, s, u_b, bounds.dt)
@@ -883,8 +898,12 @@ def shielded_hold(
     """``n`` physics steps of the plant, the pressure projected by the shield at every one.
 
     The shield's rows use ``p_model`` (its model of the plant); the plant is integrated with
-    ``p_plant``. Returns ``(state, max plant W over the new states (J/m^3), number of new
-    states with plant W > w_safe, ok)`` like :func:`soft_tube_gym.physics.kernels.hold`, and
+    ``p_plant``. A damaged model's history ``p_model[P_WMAX]`` is advanced in place to the
+    largest model ``W`` at the hold's states (the shield sees them: the history is the
+    shield's own state, and when the model is the plant's own vector, the value its caller
+    advances the plant's to). Returns ``(state, max plant W over the new states (J/m^3),
+    number of new states with plant W > w_safe, ok)`` like
+    :func:`soft_tube_gym.physics.kernels.hold`, and
     fills the :data:`STATS_DTYPE` fields of the :data:`BATCH_DTYPE` record ``stats`` (the one
     record type of both forms: each would compile its own copy of this function). ``work``
     ``(4, len(B))`` holds the QP rows at the current and the next state (given, not allocated
@@ -896,6 +915,15 @@ def shielded_hold(
     for i in range(p_plant.shape[0]):
         if p_plant[i] != p_model[i]:
             same = False
+    # a damaged tube's history grows after every physics step: the plant's in a copy (its
+    # caller advances its own from the returned w_max), the model's written back to p_model
+    model_row = p_model
+    damaged_plant = p_plant[P_DR] != 0.0
+    damaged_model = p_model[P_DR] != 0.0
+    if damaged_plant:
+        p_plant = p_plant.copy()
+    if damaged_model:
+        p_model = p_model.copy()
     here = Rows(work[0], work[1])
     there = Rows(work[2], work[3])
     w_max = -math.inf
@@ -936,6 +964,12 @@ def shielded_hold(
         w_max = max(w_max, w)
         if w > w_safe:
             n_unsafe += 1
+        if damaged_plant:
+            advance_history(p_plant, w)
+        if damaged_model:
+            advance_history(p_model, r.next.w)  # the model's W at the new state
+    if damaged_model:
+        model_row[P_WMAX] = p_model[P_WMAX]
     stats.u_safe = u
     stats.u_safe_mean = u_sum / k_done
     stats.intervened = n_act > 0
@@ -1096,8 +1130,11 @@ def run_shielded(
     """Shielded open-loop run: states ``(n+1, 4)``, applied ``u`` ``(n,)``, status, slack, ``h``.
 
     ``h`` has ``n + 1`` entries (the smallest barrier value at each state; NaN at a state that
-    is not physically valid).
+    is not physically valid). A damaged tube's history (``p[P_WMAX]`` at the start) grows
+    after every step, in a copy.
     """
+    if p[P_DR] != 0.0:
+        p = p.copy()
     n = u_nom.shape[0]
     m = B.shape[0]
     lims = _unpack(bounds[0])
@@ -1121,6 +1158,7 @@ def run_shielded(
         st[k] = r.status
         sl[k] = r.slack
         hs[k + 1] = r.next.h_min
+        advance_history(p, r.next.w)
     return traj, us, st, sl, hs
 
 

@@ -136,6 +136,12 @@ class PredictiveSafetyFilter(MaterialSafetyShield):
                 )
         if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
             raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+        if getattr(getattr(env.unwrapped, "nominal_params", None), "damage", None) is not None:
+            raise ValueError(
+                "PredictiveSafetyFilter does not model a damaged tube yet (its CasADi model "
+                "has no softening): use MaterialSafetyShield, whose model tracks the history "
+                "(docs/model.md section 14)"
+            )
         super().__init__(env, **shield_kwargs)
         gym.utils.RecordConstructorArgs.__init__(
             self,

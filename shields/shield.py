@@ -249,19 +249,30 @@ class HOCBFShield:
         """The safe input for state ``s`` (4,) and nominal pressure ``u_nom`` (Pa)."""
         return self.step(s, u_nom)[1]
 
-    def run(self, s0: ArrayLike, u_nom: ArrayLike) -> ShieldedRun:
-        """Shielded run from ``s0`` under the nominal sequence ``u_nom`` (Pa).
+    def run(self, s0: ArrayLike, u_nom: ArrayLike, w_max_j_m3: float = 0.0) -> ShieldedRun:
+        """Shielded run from ``s0`` under the nominal sequence ``u_nom`` (Pa); a damaged tube
+        (``params.damage``) starts with the history ``w_max_j_m3`` (J/m^3), which grows along
+        the run.
 
         With the closed-form solver, one compiled loop; with ``solver="osqp"``, a Python loop
-        of :meth:`step` in which OSQP solves every projection.
+        of :meth:`step` in which OSQP solves every projection (not for a damaged tube).
         """
         u_nom = np.ascontiguousarray(u_nom, dtype=np.float64)
         if u_nom.ndim != 1 or not np.all(np.isfinite(u_nom)):
             raise ValueError("u_nom must be a 1-D sequence of finite pressures in Pa")
         s0 = np.ascontiguousarray(s0, dtype=np.float64).reshape(4)
+        damaged = self.params.damage is not None
+        if w_max_j_m3 != 0.0 and not damaged:
+            raise ValueError("w_max_j_m3 is the history of a damaged tube: its params have none")
         if self._osqp is None:
-            traj, us, st, sl, hs = self._k.run_shielded(self._p, self._B, s0, u_nom, self._bounds)
+            p = self.params.packed(w_max_j_m3) if damaged else self._p
+            traj, us, st, sl, hs = self._k.run_shielded(p, self._B, s0, u_nom, self._bounds)
             return ShieldedRun(traj, u_nom, us, st, sl, hs)
+        if damaged:
+            raise ValueError(
+                "solver='osqp' runs step by step with the tube's packed history fixed: use "
+                "the closed-form solver for a damaged tube's run"
+            )
         n = u_nom.shape[0]
         traj = np.empty((n + 1, 4))
         us, sl, hs = np.empty(n), np.empty(n), np.empty(n + 1)

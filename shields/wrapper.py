@@ -190,6 +190,15 @@ class ShieldConfig:
             # the backup filter simulates each command on the plant itself: its model is the
             # plant's own per-episode params (docs/model.md section 13)
             model_params = "plant"
+        if getattr(base.nominal_params, "damage", None) is not None:
+            if model_params is not None and model_params != "plant":
+                raise ValueError(
+                    "model_params: a damaged tube's shield models the plant itself (its "
+                    "softening depends on the history W_max, a state the shield tracks from "
+                    f"the states it sees); leave model_params unset or 'plant', got "
+                    f"{model_params!r}"
+                )
+            model_params = "plant"  # docs/model.md section 14
         if model_params is not None and model_params != "plant":
             if not isinstance(model_params, TubeParams):
                 raise ValueError(

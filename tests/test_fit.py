@@ -513,3 +513,101 @@ def test_the_ogden_fit_refuses_bad_input_by_name(tmp_path, capsys) -> None:
         gym.make("soft_tube_gym/SoftTube-v0", material_file=str(bad))
     with pytest.raises(ValueError, match="must give both mu_pa and alpha"):
         gym.make("soft_tube_gym/SoftTube-v0", material="ogden", material_params={"mu_pa": [1e4]})
+
+
+# --- loading-unloading cycles: the Mullins softening (docs/model.md section 14) ---------------
+
+
+def test_the_shipped_synthetic_cycles_are_what_their_generator_makes() -> None:
+    from soft_tube_gym.tensile import synthetic
+
+    assert synthetic.SHIPPED.read_text() == synthetic.csv_text()
+    assert "SYNTHETIC" in synthetic.SHIPPED.read_text().splitlines()[0]
+
+
+def test_the_softening_fit_recovers_the_parameters_the_data_were_made_with() -> None:
+    """On the synthetic cycles (1 % noise), with the virgin material they were made from and
+    with the one fitted to their primary loading: r, m, beta within 3 standard errors of the
+    truth, and the softened path fits to the noise where the virgin curve alone is far off."""
+    from soft_tube_gym.physics.materials import OGDEN_1972
+    from soft_tube_gym.tensile import synthetic
+    from soft_tube_gym.tensile.data import synthetic_mullins
+    from soft_tube_gym.tensile.fit import fit, fit_damage
+
+    data = synthetic_mullins()
+    truth = synthetic.DAMAGE
+    base = fit(data, "ogden", starts=2, terms=2)  # two terms fit this range to the noise
+    for material in (OGDEN_1972, base.material):
+        got = fit_damage(material, data)
+        for name in ("r", "m_j_m3", "beta"):
+            err = got.standard_errors[name]
+            assert 0 < err < 0.05 * abs(getattr(truth, name))
+            assert abs(getattr(got.damage, name) - getattr(truth, name)) < 3 * err, name
+        assert got.rms_relative_error["uniaxial"] < 1.5 * synthetic.NOISE
+        assert got.virgin_rms_relative_error["uniaxial"] > 0.3
+
+
+def test_cyclic_data_keep_the_primary_loading_for_the_strain_energy() -> None:
+    from soft_tube_gym.tensile.data import synthetic_mullins
+
+    data = synthetic_mullins()
+    lam_path, _, cycle = data.paths["uniaxial"]
+    lam, _ = data.modes["uniaxial"]
+    assert np.all(np.diff(lam) > 0) and lam.max() == lam_path.max() == 4.0
+    # the primary loading: every point above all the earlier stretches of the path
+    expected = [x for i, x in enumerate(lam_path) if i == 0 or x > lam_path[:i].max()]
+    np.testing.assert_array_equal(lam, expected)
+    assert set(cycle.tolist()) == {1, 2, 3}
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        (
+            "mode,stretch,nominal_stress_pa\nuniaxial,1.5,10\nuniaxial,1.2,5\n",
+            "need a cycle column",
+        ),
+        ("mode,cycle,stretch,nominal_stress_pa\nuniaxial,one,1.5,10\n", "cycle must be an integer"),
+    ],
+)
+def test_bad_cyclic_data_are_refused_naming_the_line(text, says) -> None:
+    from soft_tube_gym.tensile.data import DataError, parse
+
+    with pytest.raises(DataError, match=says):
+        parse(text)
+
+
+def test_the_softening_fit_needs_an_unloading() -> None:
+    from soft_tube_gym.tensile.data import parse, treloar
+    from soft_tube_gym.tensile.fit import fit_damage
+
+    with pytest.raises(ValueError, match="no loading-unloading paths"):
+        fit_damage(NeoHookean(mu_pa=4e5), treloar())
+    loading = parse("mode,cycle,stretch,nominal_stress_pa\nuniaxial,1,1.5,10\nuniaxial,1,2,20\n")
+    with pytest.raises(ValueError, match="never unload"):
+        fit_damage(NeoHookean(mu_pa=4e5), loading)
+
+
+def test_the_fit_command_writes_the_softening_and_the_env_takes_it(tmp_path, capsys) -> None:
+    import gymnasium as gym
+    import yaml
+
+    import soft_tube_gym  # noqa: F401
+    from soft_tube_gym.tensile import synthetic
+    from soft_tube_gym.tensile.fit import main
+
+    out = tmp_path / "fit"
+    argv = ["--data", str(synthetic.SHIPPED), "--model", "ogden", "--terms", "2", "--starts", "2",
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    said = capsys.readouterr().out
+    assert "softening (Mullins, Ogden-Roxburgh)" in said and "cycles.png" in said
+    record = yaml.safe_load((out / "material.yml").read_text())
+    assert record["damage"]["r"] == pytest.approx(synthetic.DAMAGE.r, rel=0.05)
+    assert (out / "cycles.png").stat().st_size > 10_000
+    assert main(argv) == 2  # the outputs are there: nothing is overwritten without --force
+    env = gym.make(
+        "soft_tube_gym/SoftTube-v0", material_file=str(out / "material.yml"),
+        pressure_range_pa=(-2000.0, 60000.0),
+    )  # fmt: skip
+    assert env.unwrapped.params.damage.r == record["damage"]["r"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,6 +25,7 @@ from shields.kernels import State, barrier_margin
 from shields.qp import FAILURE
 from shields.shield import default_bounds_pa, pressure_scale_pa
 from soft_tube_gym.physics import TubeParams, rk4_step, state_derivative
+from soft_tube_gym.physics.damage import MullinsDamage
 from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean, Ogden
 from soft_tube_gym.physics.params import TubeGeometry
 
@@ -58,10 +60,25 @@ def in_c1_c2(params: TubeParams, barrier: MaterialBarrier, s: np.ndarray) -> boo
     return bool(h >= 0 and hd + barrier.alpha1 * h >= 0)
 
 
-def reference_next_states(params: TubeParams, states: np.ndarray, u: np.ndarray, dt: float):
-    """Each applied input re-integrated with NumPy from the shield's own state before it."""
+def histories(params: TubeParams, w_max0: float, states: np.ndarray) -> np.ndarray | float:
+    """A damaged tube's history before each step of a run whose states are ``states``
+    ``(n + 1, 4)``: ``w_max0``, then the largest virgin ``W`` of the states reached so far
+    (the start state not included, as the kernels count it); 0 without damage."""
+    if params.damage is None:
+        return 0.0
     with np.errstate(all="ignore"):
-        return rk4_step(params, states, u, dt)  # broadcasts over the (n, 4) states
+        w = params.material.energy(states[1:-1, 0], states[1:-1, 1])
+    w = np.where(np.isfinite(w), w, w_max0)
+    return np.maximum.accumulate(np.concatenate([[w_max0], np.maximum(w, w_max0)]))
+
+
+def reference_next_states(
+    params: TubeParams, states: np.ndarray, u: np.ndarray, dt: float, w_max: Any = 0.0
+):
+    """Each applied input re-integrated with NumPy from the shield's own state before it
+    (``w_max``: a damaged tube's history before each step, :func:`histories`)."""
+    with np.errstate(all="ignore"):
+        return rk4_step(params, states, u, dt, w_max)  # broadcasts over the (n, 4) states
 
 
 def h_refs(params: TubeParams, w_safe: float, states: np.ndarray) -> np.ndarray:
@@ -73,15 +90,18 @@ def h_refs(params: TubeParams, w_safe: float, states: np.ndarray) -> np.ndarray:
     return np.where(ok, h, np.nan)
 
 
-def unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt) -> bool:
-    """The nominal run, clipped to the bounds, integrated with NumPy: valid and h >= 0."""
+def unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt, w_max0: float = 0.0) -> bool:
+    """The nominal run, clipped to the bounds, integrated with NumPy: valid and h >= 0 (a
+    damaged tube's history starting at ``w_max0``)."""
     s = s0.copy()
+    hist = w_max0
     for u in np.clip(u_nom, lo, hi):
         with np.errstate(all="ignore"):
-            s = rk4_step(params, s, u, dt)
+            s = rk4_step(params, s, u, dt, hist)
         h = h_ref(params, w_safe, s)
         if not (h >= 0.0):
             return False
+        hist = max(hist, w_safe - h)
     return True
 
 
@@ -111,6 +131,19 @@ def tubes(draw, kinds: tuple[str, ...] = DEPTH_MATERIALS["long"]) -> TubeParams:
     eta_scale = 10.0 ** draw(st.floats(-3.0, 0.0))  # eta / mu in s
     geometry = TubeGeometry() if draw(st.booleans()) else TubeGeometry(5e-3, 6.5e-3, 0.03)
     return TubeParams(geometry=geometry, material=material, damping_pa_s=mu * eta_scale)
+
+
+@st.composite
+def damages(draw, mu: float) -> MullinsDamage | None:
+    """No damage (half the cases), or Ogden and Roxburgh's softening with ``r`` from 1.05
+    (up to 95 % softer) to 20, ``m`` from 1e-3 to 10 of the modulus and ``beta`` in [0, 1]."""
+    if draw(st.booleans()):
+        return None
+    return MullinsDamage(
+        r=draw(st.floats(1.05, 20.0)),
+        m_j_m3=mu * 10.0 ** draw(st.floats(-3.0, 1.0)),
+        beta=draw(st.floats(0.0, 1.0)),
+    )
 
 
 @st.composite
@@ -144,7 +177,11 @@ def nominal_inputs(draw, p_scale: float, n: int) -> np.ndarray:
 def shield_cases(draw, kinds: tuple[str, ...] = DEPTH_MATERIALS["long"]):
     params = draw(tubes(kinds))
     mu = params.material.shear_modulus_pa
+    damage = draw(damages(mu))
+    params = params.replace(damage=damage)
     w_safe = mu * 10.0 ** draw(st.floats(-4.0, 1.0))
+    # a used tube: a history from nothing to twice W_safe (a tube once pushed past the limit)
+    w_max0 = 0.0 if damage is None else w_safe * draw(st.sampled_from([0.0, 0.3, 1.0, 2.0]))
     barrier = MaterialBarrier(
         w_safe_j_m3=w_safe,
         alpha1=10.0 ** draw(st.floats(0.0, 5.0)),
@@ -172,7 +209,7 @@ def shield_cases(draw, kinds: tuple[str, ...] = DEPTH_MATERIALS["long"]):
                 draw(st.floats(-10.0, 10.0)),
             ]
         )
-    return params, barrier, lo, hi, s0, u_nom
+    return params, barrier, lo, hi, s0, u_nom, w_max0
 
 
 #: Examples of the property test (``SOFT_TUBE_GUARANTEE_EXAMPLES=5000`` for a long fuzz).
@@ -202,13 +239,14 @@ def test_shielded_run_is_safe_or_says_so_and_never_worse_than_no_shield(depth: s
     )
     @given(case=shield_cases(DEPTH_MATERIALS[depth]))
     def check(case) -> None:
-        params, barrier, lo, hi, s0, u_nom = case
+        params, barrier, lo, hi, s0, u_nom, w_max0 = case
         assume(in_c1_c2(params, barrier, s0))
         dt = 1e-4
         shield = accepted_shield(params, barrier, lo, hi, dt)
-        run = shield.run(s0, u_nom)
+        run = shield.run(s0, u_nom, w_max0)
         assert np.all((run.u_safe >= lo) & (run.u_safe <= hi))
-        ref = reference_next_states(params, run.states[:-1], run.u_safe, dt)
+        hist = histories(params, w_max0, run.states)
+        ref = reference_next_states(params, run.states[:-1], run.u_safe, dt, hist)
         w_safe = barrier.w_safe_j_m3
         tol = 1e-9 * w_safe
         failed = (run.status & FAILURE) != 0
@@ -227,7 +265,7 @@ def test_shielded_run_is_safe_or_says_so_and_never_worse_than_no_shield(depth: s
         # clause 2: with finite bounds, never worse than the nominal input: where the nominal run
         # stays safe, so does the shielded one, at every physics step (after a failure too)
         if math.isfinite(lo) and math.isfinite(hi):
-            if unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt):
+            if unshielded_is_safe(params, w_safe, s0, u_nom, lo, hi, dt, w_max0):
                 worst = int(np.nanargmin(h_all)) if np.isfinite(h_all).any() else 0
                 assert np.all(h_all >= -tol), (worst, h_all[worst], Status(int(run.status[worst])))
 

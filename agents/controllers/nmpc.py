@@ -112,6 +112,11 @@ class NMPCPolicy:
         preview_steps: int = 0,
         valve: Valve | None = None,
     ) -> None:
+        if params.damage is not None:
+            raise ValueError(
+                "the NMPC's CasADi model has no Mullins softening: it cannot model a damaged "
+                "tube (params.damage) yet (docs/model.md section 14)"
+            )
         self.config = config = config or NMPCConfig()
         self.valve = valve
         rho = config.rate_weight

@@ -18,6 +18,7 @@ from soft_tube_gym.envs.task import (
     pressure_to_action,
     task_record,
 )
+from soft_tube_gym.physics.damage import MullinsDamage
 from soft_tube_gym.physics.materials import MATERIALS, OGDEN_1972, StrainEnergy
 from soft_tube_gym.physics.params import CALIBRATED_MU_PA, TubeGeometry, TubeParams
 from soft_tube_gym.physics.validation import real
@@ -228,6 +229,7 @@ class SoftTubeConfig:
     preview_steps: int = 0
     action_rate_penalty: float = 0.0
     valve: Valve | Mapping[str, Any] | bool | None = None
+    damage: MullinsDamage | Mapping[str, Any] | None = None
     params: TubeParams = field(init=False)
     substeps: int = field(init=False)
     #: ``randomize`` as ``{key: (low factor, high factor, log-uniform)}``
@@ -258,6 +260,8 @@ class SoftTubeConfig:
             material = fitted.material
             if self.w_safe_j_m3 is None:  # the file's W_safe, unless one is given
                 object.__setattr__(self, "w_safe_j_m3", fitted.w_safe_j_m3)
+            if self.damage is None and fitted.damage is not None:  # so is its softening
+                object.__setattr__(self, "damage", fitted.damage)
         else:
             material = make_material(self.material, self.material_params)
         if self.w_safe_j_m3 is None:
@@ -267,6 +271,9 @@ class SoftTubeConfig:
             kw["damping_pa_s"] = self.damping_pa_s
         if self.density_kg_m3 is not None:
             kw["density_kg_m3"] = self.density_kg_m3
+        if self.damage is not None:
+            object.__setattr__(self, "damage", MullinsDamage.of(self.damage))
+            kw["damage"] = self.damage
         object.__setattr__(self, "params", TubeParams(**kw))
         for name in ("w_safe_j_m3", "physics_dt_s", "control_period_s", "episode_s"):
             object.__setattr__(self, name, real(name, getattr(self, name), "positive"))
@@ -327,6 +334,11 @@ class SoftTubeConfig:
         object.__setattr__(self, "randomize", rnd)
         object.__setattr__(self, "factor_ranges", ranges)
         object.__setattr__(self, "valve", Valve.from_value(self.valve))
+        if self.valve is not None and self.damage is not None:
+            raise ValueError(
+                "damage with a valve is not supported yet: the valve's shield "
+                "(shields.supply) does not model the softening; give one of damage= and valve="
+            )
         _check_integrator(self.plant_corners, self.physics_dt_s, self.w_safe,
                           self.pressure_range_pa[1], self.control_period_s)  # fmt: skip
 
@@ -540,7 +552,24 @@ class SoftTubeConfig:
 
 
 #: The keys ``reset(options=...)`` takes (besides the batched form's ``reset_mask``).
-RESET_OPTIONS = ("targets", "state")
+RESET_OPTIONS = ("targets", "state", "w_max")
+
+
+def reset_w_max(value: Any, damaged: bool) -> float:
+    """``options["w_max"]``: a used tube's history, the largest virgin ``W`` (J/m^3) it has
+    reached before the episode: a finite number ``>= 0``, for a tube with ``damage``."""
+    if not damaged:
+        raise ValueError(
+            "options['w_max'] is the history of a damaged tube: make the environment with "
+            "damage={'r': ..., 'm_j_m3': ..., 'beta': ...} (or damage=MullinsDamage())"
+        )
+    try:
+        w = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"options['w_max'] must be a number in J/m^3, got {value!r}") from None
+    if not (math.isfinite(w) and w >= 0.0):
+        raise ValueError(f"options['w_max'] must be a finite energy >= 0 J/m^3, got {value!r}")
+    return w
 
 
 def check_reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...] = ()) -> None:

@@ -17,10 +17,13 @@ from soft_tube_gym.envs.config import (
     check_keywords,
     check_reset_options,
     reset_targets,
+    reset_w_max,
 )
 from soft_tube_gym.envs.measure import DelayLine, measurement
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics import valve as PV
+from soft_tube_gym.physics.damage import MullinsDamage
+from soft_tube_gym.physics.kernels import P_WMAX
 from soft_tube_gym.physics.materials import StrainEnergy
 from soft_tube_gym.physics.params import TubeGeometry, TubeParams
 
@@ -270,7 +273,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     * ``material_file`` (``None``): a ``material.yml`` written by
       ``python -m soft_tube_gym.tensile.fit`` (instead of ``material`` and
       ``material_params``); the tube's material and, unless ``w_safe_j_m3`` is given, its
-      ``W_safe`` come from it.
+      ``W_safe`` come from it, and (unless ``damage`` is given) the softening fitted to
+      loading-unloading data, if the file has one.
     * ``w_safe_j_m3`` (``None``: ``7900.0``, the paper's, or the material file's): the critical
       strain energy, J/m^3.
     * ``physics_dt_s`` (``1e-4``): the RK4 step, s.
@@ -312,6 +316,17 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
       command to the valve (under a shield, the one before the shield; the shield's is
       ``info["shield"]["u_safe"]``), and ``options["state"]`` may end with the chamber
       pressure (default 0 Pa). ``{}`` gives the defaults.
+    * ``damage`` (``None``: the purely elastic material): the Mullins effect, stress softening
+      below the largest strain energy the tube has reached (Ogden and Roxburgh's
+      pseudo-elastic model, docs/model.md section 14), a dict ``{"r": 3.0, "m_j_m3": 2000.0,
+      "beta": 0.1}`` or a :class:`~soft_tube_gym.physics.damage.MullinsDamage`. The tube then
+      carries its history ``W_max`` (J/m^3, the largest virgin ``W`` so far, which only grows;
+      0 at a reset unless ``options["w_max"]`` gives a used tube), every elastic stress is
+      ``eta`` times the virgin one with ``eta = 1 - erf((W_max - W) / (m + beta W_max)) / r``,
+      and ``info`` adds ``"w_max"`` (the history after the step) and ``"eta_softening"``
+      (``eta`` at the step's end). ``W``, ``h`` and the cost stay on the virgin energy: the
+      safety specification ``W <= W_safe`` also bounds the history, and with it the damage.
+      Not with a ``valve`` (yet).
 
     For example ``gym.make("soft_tube_gym/SoftTube-v0", material="gent",
     material_params={"mu_pa": 2.6e4, "jm": 10.0}, w_safe_j_m3=6000.0, episode_s=5.0)``.
@@ -322,8 +337,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
     control step from the reset: 1 to ``horizon + 1`` finite stretches, the last one held) and
     ``"state"`` (the initial ``[lam_t, lam_z, dlam_t, dlam_z]``, stretches in ``(0.2, 5)``,
     rates in 1/s; default at rest; with a ``valve``, optionally a fifth entry, the chamber
-    pressure in Pa inside ``pressure_range_pa``). Random draws are made as without options
-    (the same seed gives the same plant), then replaced. Unknown keys raise ``ValueError``.
+    pressure in Pa inside ``pressure_range_pa``), and with ``damage`` ``"w_max"`` (a used
+    tube's history, J/m^3 >= 0; default 0, a virgin tube). Random draws are made as without
+    options (the same seed gives the same plant), then replaced. Unknown keys raise
+    ``ValueError``.
 
     ## Shielding protocol
 
@@ -376,6 +393,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         preview_steps: int = 0,
         action_rate_penalty: float = 0.0,
         valve: Mapping[str, float] | bool | None = None,
+        damage: MullinsDamage | Mapping[str, float] | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -403,6 +421,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             preview_steps=preview_steps,
             action_rate_penalty=action_rate_penalty,
             valve=valve,
+            damage=damage,
         )
         self.render_mode = render_mode
         self.metadata = {
@@ -464,7 +483,10 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         check_reset_options(options)
         targets = self.config.draw_targets(self.np_random)
         self.params = self.config.draw_params(self.np_random)
-        self._packed = self.params.packed()
+        w_hist = 0.0
+        if options and "w_max" in options:
+            w_hist = reset_w_max(options["w_max"], self.params.damage is not None)
+        self._packed = self.params.packed(w_hist)
         chain = task.chain(self._packed)  # memoised: the same chain unless the kind changed
         if chain is not self._task:
             default = self._integrator is self._hold
@@ -519,6 +541,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             self._packed, self.state, u_cmd, cfg.physics_dt_s, cfg.substeps, cfg.w_safe
         )
         self.state = s = res.state
+        if self.params.damage is not None and res.w_max > self._packed[P_WMAX]:
+            self._packed[P_WMAX] = res.w_max  # the history grows with the energy reached
         self._k += 1
         last = len(self._targets) - 1
         target = self._targets[min(self._k, last)]
@@ -642,6 +666,11 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         }
         if reason is not None:
             info["termination_reason"] = reason
+        damage = self.params.damage
+        if damage is not None:
+            w_hist = float(self._packed[P_WMAX])
+            info["w_max"] = f64(w_hist)
+            info["eta_softening"] = f64(damage.softening(w_end, w_hist))
         return info
 
     def render(self) -> np.ndarray | None:

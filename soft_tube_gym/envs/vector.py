@@ -19,10 +19,12 @@ from soft_tube_gym.envs.config import (
     check_reset_options,
     float_array,
     reset_targets,
+    reset_w_max,
 )
 from soft_tube_gym.envs.measure import DelayLine, measurement
 from soft_tube_gym.physics import kernels as PK
 from soft_tube_gym.physics import valve as PV
+from soft_tube_gym.physics.kernels import P_WMAX
 from soft_tube_gym.physics.params import TubeParams
 
 
@@ -245,6 +247,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         mask = self._reset_mask(options)
         given_targets = self._per_tube(options, "targets")
         given_states = self._per_tube(options, "state")
+        given_w_max = self._per_tube(options, "w_max")
         for k, s in enumerate(seeds):
             if mask[k] and s is not None:
                 self._rngs[k], _ = seeding.np_random(s)
@@ -255,6 +258,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
                 self._targets[i] = reset_targets(given_targets[i], self.max_episode_steps)
             if given_states is not None:
                 self.states[i] = self.config.check_state(given_states[i])
+            if given_w_max is not None:
+                damaged = self.plants[i].damage is not None
+                self._P[i, P_WMAX] = reset_w_max(given_w_max[i], damaged)
             self._reset_obs(i, obs[i])
         self._obs = obs.copy()
         return obs, _with_masks(self._reset_values(mask), mask)
@@ -265,6 +271,15 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
         if not options or key not in options:
             return None
         arr = float_array(options[key], f"options[{key!r}] must be numeric")
+        if key == "w_max":  # a number for every tube, or one per tube
+            if arr.ndim == 0:
+                return [arr] * self.num_envs
+            if arr.shape == (self.num_envs,):
+                return list(arr)
+            raise ValueError(
+                f"options['w_max'] must be one number for every tube or one per tube "
+                f"({self.num_envs}), got shape {arr.shape}"
+            )
         one = arr.ndim <= 1 if key == "targets" else arr.ndim == 1
         if one:
             return [arr] * self.num_envs
@@ -314,6 +329,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             self._P, self.states, u_cmd, cfg.physics_dt_s, cfg.substeps, cfg.w_safe_j_m3
         )
         self.states = np.where(resetting[:, None], self.states, out)
+        if self.config.damage is not None:  # each history grows with the energy reached
+            hist = self._P[:, P_WMAX]
+            self._P[:, P_WMAX] = np.where(resetting, hist, np.maximum(hist, w_max))
         self._k += 1
         last = self._targets.shape[1] - 1
         targets = self._targets[self._rows, np.minimum(self._k, last)]
@@ -486,7 +504,17 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             "tracking_error": self.states[:, 0] - targets,
             "time": self._k * self.config.control_period_s,
             "unsafe_physics_steps": np.asarray(n_unsafe, dtype=np.int64).copy(),
+            **self._damage_values(w_end),
         }
+
+    def _damage_values(self, w: np.ndarray) -> dict[str, np.ndarray]:
+        """With ``damage``, the single environment's ``w_max`` (each tube's history, J/m^3)
+        and ``eta_softening`` (the softening at the virgin energy ``w``); else nothing."""
+        damage = self.config.params.damage
+        if damage is None:
+            return {}
+        hist = self._P[:, P_WMAX].copy()
+        return {"w_max": hist, "eta_softening": np.asarray(damage.softening(w, hist), float)}
 
     def _reset_values(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         """The per-tube info of a reset, the single environment's reset info, for the
@@ -511,6 +539,7 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             "tracking_error": self.states[:, 0] - targets,
             "time": zeros.copy(),
             "unsafe_physics_steps": np.zeros(n, dtype=np.int64),
+            **self._damage_values(w0),
         }
 
 

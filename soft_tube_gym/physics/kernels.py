@@ -50,12 +50,16 @@ invalidate_if_stale(__file__, [_materials.__file__])
 
 #: ``P_KIND``: the material's kind code; ``P_C0 ...``: its :data:`N_COEFFICIENTS` coefficients
 #: (:attr:`~soft_tube_gym.physics.materials.StrainEnergy.coefficients`, zero-padded; ``P_C0`` and
-#: ``P_C1`` are the two of the invariant models); then the tube's geometry, damping and masses.
+#: ``P_C1`` are the two of the invariant models); then the tube's geometry, damping and masses;
+#: then the Mullins softening (:mod:`soft_tube_gym.physics.damage`): ``P_DR = 1/r`` (0: no
+#: damage), ``P_DM = m`` (J/m^3), ``P_DB = beta``, and its state ``P_WMAX``, the largest virgin
+#: ``W`` reached before the hold (J/m^3), which a hold reads and its caller advances.
 P_KIND, P_C0, P_C1 = 0, 1, 2
 P_AT, P_AZ, P_MT, P_MZ, P_ETA, P_RI, P_Z, P_IMT, P_IMZ = range(
     1 + N_COEFFICIENTS, 10 + N_COEFFICIENTS
 )
-P_SIZE = 10 + N_COEFFICIENTS
+P_DR, P_DM, P_DB, P_WMAX = range(10 + N_COEFFICIENTS, 14 + N_COEFFICIENTS)
+P_SIZE = 14 + N_COEFFICIENTS
 if MAX_OGDEN_TERMS != 4:  # pragma: no cover - a guard for whoever changes the constant
     raise ImportError("kernels._ogden is unrolled over 4 Ogden terms; unroll it to the new count")
 
@@ -303,11 +307,51 @@ def drift_and_gain(
 
 
 @_jit_inline
+def softening(p: np.ndarray, w: float) -> float:
+    """The Mullins softening ``eta`` (dimensionless) at the virgin energy ``w`` (J/m^3):
+    ``1 - (1/r) erf((W_max - w) / (m + beta W_max))`` with ``W_max`` the packed history's,
+    or ``w`` where ``w`` exceeds it (on the virgin curve, ``eta = 1``); exactly 1 without
+    damage (``P_DR = 0``). Every elastic stress of the softened material is ``eta`` times
+    the virgin one (docs/model.md section 14)."""
+    ir = p[P_DR]
+    if ir == 0.0:
+        return 1.0
+    wm = max(p[P_WMAX], w)
+    return 1.0 - ir * math.erf((wm - w) / (p[P_DM] + p[P_DB] * wm))
+
+
+@_jit_inline
+def pseudo_energy(p: np.ndarray, w: float) -> float:
+    """Ogden and Roxburgh's pseudo-elastic energy ``eta W0 + phi(eta)`` (J/m^3) at the virgin
+    energy ``w`` after the packed history (``w`` itself without damage): the potential of the
+    softened elastic stress (``d/dW0`` of it is ``eta``), which lies between ``W0`` and
+    ``W_max``. ``phi`` is written without ``erfinv``: ``erfinv(r (1 - eta))`` is the erf's own
+    argument ``y`` (docs/model.md section 14)."""
+    ir = p[P_DR]
+    if ir == 0.0:
+        return w
+    wm = max(p[P_WMAX], w)
+    scale = p[P_DM] + p[P_DB] * wm
+    y = (wm - w) / scale
+    e = 1.0 - ir * math.erf(y)
+    return e * w + (1.0 - e) * wm - scale * ir * (1.0 - math.exp(-y * y)) / math.sqrt(math.pi)
+
+
+@_jit_inline
+def advance_history(p: np.ndarray, w: float) -> None:
+    """Grow a damaged tube's history ``p[P_WMAX]`` to the virgin energy ``w`` (J/m^3) reached,
+    in place; nothing without damage (``p`` is then never written)."""
+    if p[P_DR] != 0.0 and w > p[P_WMAX]:
+        p[P_WMAX] = w
+
+
+@_jit_inline
 def acceleration(p: np.ndarray, s: State, u: float) -> tuple[float, float]:
     """``lam'' = f(s) + g(s) u`` in 1/s^2 at the state ``s`` under ``u`` (Pa)
-    (:func:`drift_and_gain`)."""
-    _, gt, gz = energy_grad(p, s.lt, s.lz)
-    f_t, f_z, g_t, g_z = drift_and_gain(p, s, gt, gz)
+    (:func:`drift_and_gain`, with the elastic stress softened by :func:`softening`)."""
+    w, gt, gz = energy_grad(p, s.lt, s.lz)
+    e = softening(p, w)
+    f_t, f_z, g_t, g_z = drift_and_gain(p, s, e * gt, e * gz)
     return f_t + g_t * u, f_z + g_z * u
 
 
@@ -361,8 +405,13 @@ def hold(p: np.ndarray, s: State, u: float, dt: float, n: int, w_safe: float) ->
     """``n`` RK4 steps of ``dt`` (s) with ``u`` (Pa) held: one control step of one tube,
     judged against ``w_safe`` (J/m^3).
 
-    Stops at the first physically invalid state (``ok`` false), returning it.
+    Stops at the first physically invalid state (``ok`` false), returning it. A damaged
+    tube's history ``W_max`` (``p[P_WMAX]``) grows after every physics step to the largest
+    ``W`` reached (in a copy: ``p`` is not changed; the caller advances its own from
+    ``Held.w_max``).
     """
+    if p[P_DR] != 0.0:
+        p = p.copy()  # the running history of this hold
     w_max = -math.inf
     n_unsafe = 0
     for _ in range(n):
@@ -373,6 +422,7 @@ def hold(p: np.ndarray, s: State, u: float, dt: float, n: int, w_safe: float) ->
         w_max = max(w_max, w)
         if w > w_safe:
             n_unsafe += 1
+        advance_history(p, w)
     return Held(s, w_max, n_unsafe, True)
 
 
@@ -452,13 +502,18 @@ def rk4_step(p: np.ndarray, s: np.ndarray, u: float, dt: float) -> np.ndarray:
 
 @_jit
 def rollout(p: np.ndarray, s0: np.ndarray, u_seq: np.ndarray, dt: float) -> np.ndarray:
-    """States ``(len(u_seq) + 1, 4)`` from ``s0`` under the held inputs ``u_seq`` (Pa)."""
+    """States ``(len(u_seq) + 1, 4)`` from ``s0`` under the held inputs ``u_seq`` (Pa), a
+    damaged tube's history advancing after every step as in :func:`hold`."""
+    if p[P_DR] != 0.0:
+        p = p.copy()
     traj = np.empty((u_seq.shape[0] + 1, 4))
     s = State(s0[0], s0[1], s0[2], s0[3])
     traj[0, 0], traj[0, 1], traj[0, 2], traj[0, 3] = s
     for k in range(u_seq.shape[0]):
         s = rk4(p, s, u_seq[k], dt)
         traj[k + 1, 0], traj[k + 1, 1], traj[k + 1, 2], traj[k + 1, 3] = s
+        if p[P_DR] != 0.0:
+            advance_history(p, strain_energy(p, s.lt, s.lz))
     return traj
 
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from soft_tube_gym.physics.damage import MullinsDamage
 from soft_tube_gym.physics.materials import N_COEFFICIENTS, NeoHookean, StrainEnergy
 from soft_tube_gym.physics.validation import real
 
@@ -116,12 +117,17 @@ class TubeParams:
     :param material: strain-energy model; default Neo-Hookean with the calibrated ``mu`` (Pa).
     :param damping_pa_s: viscous coefficient ``eta`` in Pa*s (calibration).
     :param density_kg_m3: density ``rho`` in kg/m^3 (datasheet: specific gravity 1.07).
+    :param damage: the material's stress softening after its first loading (the Mullins
+        effect, :class:`~soft_tube_gym.physics.damage.MullinsDamage`), or ``None`` (default:
+        the paper's purely elastic material). Its state, the largest virgin energy reached,
+        is the packed vector's last entry (:meth:`packed`).
     """
 
     geometry: TubeGeometry = field(default_factory=TubeGeometry)
     material: StrainEnergy = field(default_factory=lambda: NeoHookean(mu_pa=CALIBRATED_MU_PA))
     damping_pa_s: float = field(default=CALIBRATED_ETA_PA_S, metadata={"positive": True})
     density_kg_m3: float = field(default=1070.0, metadata={"positive": True})
+    damage: MullinsDamage | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.geometry, TubeGeometry):
@@ -130,6 +136,8 @@ class TubeParams:
             raise ValueError(
                 f"TubeParams.material must be a StrainEnergy model, got {self.material!r}"
             )
+        if self.damage is not None:
+            object.__setattr__(self, "damage", MullinsDamage.of(self.damage))
         _validate_positive_fields(self)
 
     @property
@@ -151,15 +159,22 @@ class TubeParams:
 
         return dataclasses.replace(self, **changes)
 
-    def packed(self) -> np.ndarray:
+    def packed(self, w_max_j_m3: float = 0.0) -> np.ndarray:
         """The parameters as the flat float64 vector the compiled kernels read.
 
         Layout (see :data:`soft_tube_gym.physics.kernels.P_*` for the indices): material kind
         code, the material's coefficients zero-padded to
         :data:`~soft_tube_gym.physics.materials.N_COEFFICIENTS`, projected areas ``A_t, A_z``
         (m^2), mass diagonal ``m_t, m_z`` (kg*m), ``eta`` (Pa*s), ``Ri`` (m), ``Z`` (m),
-        inverse masses ``1/m_t, 1/m_z`` (1/(kg*m)).
+        inverse masses ``1/m_t, 1/m_z`` (1/(kg*m)); then the damage's ``1/r``, ``m``
+        (J/m^3) and ``beta`` (all 0 without damage) and its state ``W_max`` (J/m^3): the
+        largest virgin energy reached so far, ``w_max_j_m3`` (0: a virgin tube), which the
+        holds of :mod:`soft_tube_gym.physics.kernels` read and their callers advance.
         """
+        w_max = real("w_max_j_m3", w_max_j_m3)
+        if w_max < 0.0:
+            raise ValueError(f"w_max_j_m3 must be >= 0 (J/m^3), got {w_max!r}")
+        damage = (0.0, 0.0, 0.0) if self.damage is None else self.damage.packed()
         a_t, a_z = self.geometry.projected_areas_m2
         m_t, m_z = self.mass_diag_kg_m
         coefficients = self.material.coefficients
@@ -178,6 +193,8 @@ class TubeParams:
                 self.geometry.length_m,
                 1.0 / m_t,
                 1.0 / m_z,
+                *damage,
+                w_max,
             ],
             dtype=np.float64,
         )

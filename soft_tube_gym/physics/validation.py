@@ -32,3 +32,22 @@ def real(name: str, value: Any, bound: Bound = "any") -> float:
     if (bound == "positive" and x <= 0.0) or (bound == "non_negative" and x < 0.0):
         raise ValueError(f"{name} must be {_WORDS[bound]}, got {value!r}")
     return x
+
+
+def from_mapping(cls: Any, value: Any, what: str, expected: str) -> Any:
+    """``value`` if it is a ``cls`` already, else the dataclass ``cls`` built from the mapping
+    ``value`` of its fields, a key it does not have refused by name (``what`` names the
+    argument, e.g. ``"valve"``; ``expected`` says what it must be, for the error of a value
+    that is neither)."""
+    from collections.abc import Mapping
+    from dataclasses import fields
+
+    if isinstance(value, cls):
+        return value
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{what} must be {expected}, got {value!r}")
+    names = [f.name for f in fields(cls) if f.init]
+    unknown = sorted(set(value) - set(names))
+    if unknown:
+        raise ValueError(f"{what} has unknown keys {unknown}; its keys are {names}")
+    return cls(**dict(value))

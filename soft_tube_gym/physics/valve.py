@@ -22,7 +22,6 @@ Read top to bottom: :class:`Valve` (the validated parameters), the kernels
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -39,7 +38,7 @@ from soft_tube_gym.physics.kernels import (
     state_ok,
     strain_energy,
 )
-from soft_tube_gym.physics.validation import real
+from soft_tube_gym.physics.validation import from_mapping, real
 
 invalidate_if_stale(__file__, [_physics_kernels.__file__, _physics_kernels._materials.__file__])
 
@@ -81,18 +80,8 @@ class Valve:
             return None
         if value is True:
             return cls()
-        if isinstance(value, Valve):
-            return value
-        if not isinstance(value, Mapping):
-            raise ValueError(
-                "valve must be None, True or a mapping such as {'time_constant_s': 0.03, "
-                f"'flow_pa_s': 1e5}}, got {value!r}"
-            )
-        names = ("time_constant_s", "flow_pa_s")
-        unknown = sorted(set(value) - set(names))
-        if unknown:
-            raise ValueError(f"valve has unknown keys {unknown}; its keys are {list(names)}")
-        return cls(**dict(value))
+        expected = "None, True or a mapping such as {'time_constant_s': 0.03, 'flow_pa_s': 1e5}"
+        return from_mapping(cls, value, "valve", expected)
 
     def packed(self) -> np.ndarray:
         """``[tau, r]`` as the kernels read them."""

@@ -6,6 +6,13 @@ in a column whose name carries its unit: ``nominal_stress_pa``, ``nominal_stress
 ``nominal_stress_mpa``. Lines starting with ``#`` are comments. Any subset of the modes may be
 given; within a mode the stretches must increase and the stresses be finite and ``>= 0``.
 A bad file raises :class:`DataError` naming the line.
+
+**Loading-unloading cycles.** A file with a ``cycle`` column (an integer label per row) holds
+cyclic tests: each mode's rows, in the file's order, are one path of stretches that go up and
+down (load, unload, reload further, ...). Its points on the virgin curve (the primary loading:
+a stretch above every earlier one of that mode) are the ``modes`` a strain energy is fitted
+to; the whole path is kept in ``paths`` for the softening fit
+(:func:`soft_tube_gym.tensile.fit.fit_damage`).
 """
 
 from __future__ import annotations
@@ -13,7 +20,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
@@ -41,6 +48,9 @@ class TensileData:
     modes: dict[str, tuple[NDArray, NDArray]]
     source: str = ""
     sha256: str = ""
+    #: cyclic data (a ``cycle`` column): mode -> ``(stretch, stress_pa, cycle)`` in the file's
+    #: order, the whole loading-unloading path; empty for monotonic data
+    paths: dict[str, tuple[NDArray, NDArray, NDArray]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.modes:
@@ -91,7 +101,9 @@ def parse(text: str, source: str = "<text>", sha256: str = "") -> TensileData:
         )
     factor = UNITS[stress_cols[0]]
     i_mode, i_stretch, i_stress = (header.index(c) for c in ("mode", "stretch", stress_cols[0]))
+    i_cycle = header.index("cycle") if "cycle" in header else None
     rows: dict[str, list[tuple[float, float]]] = {}
+    paths: dict[str, list[tuple[float, float, int]]] = {}
     for n, line in body[1:]:
         cells = [c.strip() for c in next(csv.reader([line]))]
         if len(cells) != len(header):
@@ -116,10 +128,20 @@ def parse(text: str, source: str = "<text>", sha256: str = "") -> TensileData:
                 f"{source}, line {n}: a nominal stress must be >= 0 (tension tests), got {stress}"
             )
         previous = rows.get(mode)
-        if previous and stretch <= previous[-1][0]:
+        if i_cycle is not None:
+            try:
+                cycle = int(cells[i_cycle])
+            except ValueError:
+                raise DataError(
+                    f"{source}, line {n}: cycle must be an integer label, got {cells[i_cycle]!r}"
+                ) from None
+            paths.setdefault(mode, []).append((stretch, stress * factor, cycle))
+            if previous and stretch <= previous[-1][0]:
+                continue  # unloading or reloading below the largest stretch so far
+        elif previous and stretch <= previous[-1][0]:
             raise DataError(
                 f"{source}, line {n}: {mode} stretches must increase, got {stretch} after "
-                f"{previous[-1][0]}"
+                f"{previous[-1][0]} (loading-unloading data need a cycle column)"
             )
         rows.setdefault(mode, []).append((stretch, stress * factor))
     if not rows:
@@ -129,12 +151,32 @@ def parse(text: str, source: str = "<text>", sha256: str = "") -> TensileData:
         for m in MODES
         if m in rows
     }
-    return TensileData(modes, source, sha256)
+    cyclic = {
+        m: (
+            np.array([r[0] for r in paths[m]]),
+            np.array([r[1] for r in paths[m]]),
+            np.array([r[2] for r in paths[m]]),
+        )
+        for m in MODES
+        if m in paths
+    }
+    return TensileData(modes, source, sha256, cyclic)
 
 
 def treloar() -> TensileData:
     """Treloar's 1944 vulcanised-rubber data (uniaxial, equibiaxial, pure shear), shipped as
     ``soft_tube_gym/tensile/data/treloar_1944.csv`` with its citation."""
-    path = resources.files("soft_tube_gym.tensile").joinpath("data/treloar_1944.csv")
+    return _shipped("treloar_1944.csv")
+
+
+def synthetic_mullins() -> TensileData:
+    """The synthetic loading-unloading cycles of :mod:`soft_tube_gym.tensile.synthetic`
+    (for tests and examples only: not a measurement), shipped as
+    ``soft_tube_gym/tensile/data/synthetic_mullins_uniaxial.csv``."""
+    return _shipped("synthetic_mullins_uniaxial.csv")
+
+
+def _shipped(name: str) -> TensileData:
+    path = resources.files("soft_tube_gym.tensile").joinpath(f"data/{name}")
     raw = path.read_bytes()
-    return parse(raw.decode("utf-8"), "treloar_1944.csv", hashlib.sha256(raw).hexdigest())
+    return parse(raw.decode("utf-8"), name, hashlib.sha256(raw).hexdigest())

@@ -16,6 +16,7 @@ from typing import Any
 
 import yaml
 
+from soft_tube_gym.physics.damage import MullinsDamage
 from soft_tube_gym.physics.materials import Gent, MooneyRivlin, NeoHookean, Ogden, StrainEnergy
 
 #: model name -> (parameter names, builder)
@@ -31,11 +32,13 @@ LISTS = {"ogden"}
 
 @dataclass(frozen=True)
 class MaterialFile:
-    """A material read from a file: the strain energy and its ``W_safe`` (J/m^3)."""
+    """A material read from a file: the strain energy and its ``W_safe`` (J/m^3), and the
+    Mullins softening the fit found on loading-unloading data (or ``None``)."""
 
     material: StrainEnergy
     w_safe_j_m3: float
     path: str
+    damage: MullinsDamage | None = None
 
 
 def _finite(v: Any) -> bool:
@@ -92,4 +95,13 @@ def read_material_file(path: str | Path) -> MaterialFile:
                 "Ogden.alpha", "parameters.alpha"
             )
         raise ValueError(f"{where}: {message}") from None
-    return MaterialFile(material, float(w), str(path))
+    damage = None
+    if doc.get("damage") is not None:
+        entry = doc["damage"]
+        if not isinstance(entry, dict):
+            raise ValueError(f"{where}: damage must be a mapping with r, m_j_m3, beta")
+        try:
+            damage = MullinsDamage.of({k: entry.get(k) for k in ("r", "m_j_m3", "beta")})
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+    return MaterialFile(material, float(w), str(path), damage)

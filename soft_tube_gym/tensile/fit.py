@@ -21,6 +21,11 @@
   model in uniaxial tension at that stretch. ``--divergence TOL``: the first data stretch at
   which the model's stress departs from the data by more than ``TOL`` (relative, e.g. 0.1),
   ``W`` in the mode of that data; over several modes, the smallest such ``W``.
+* **Loading-unloading data** (a ``cycle`` column, :mod:`soft_tube_gym.tensile.data`): the
+  model is fitted to the primary loading (the virgin curve), then the Mullins softening's
+  ``r``, ``m``, ``beta`` to the whole path with the model fixed (:func:`fit_damage`), with
+  standard errors; ``material.yml`` gains a ``damage`` entry (what the environment's
+  ``damage=`` takes) and ``DIR/cycles.png`` shows the paths against the virgin curve.
 * Writes ``DIR/material.yml`` (model, SI parameters, standard errors, ``w_safe_j_m3`` with the
   stretch and mode it came from, the data file's SHA-256, the relative RMS error per mode),
   ``DIR/fit.png`` (data and fit per mode with the residuals and the ``W_safe`` point: the
@@ -43,6 +48,7 @@ import yaml
 from numpy.typing import NDArray
 
 from soft_tube_gym.cli import output_folder, parser
+from soft_tube_gym.physics.damage import MullinsDamage
 from soft_tube_gym.physics.materials import MAX_OGDEN_TERMS, Ogden, StrainEnergy
 from soft_tube_gym.tensile import stress
 from soft_tube_gym.tensile.data import DataError, TensileData, load_csv
@@ -221,6 +227,109 @@ def fit(
         cost=float(best.cost),
         starts=starts,
         extra={"residual_count": int(best.fun.size)},
+    )
+
+
+@dataclass(frozen=True)
+class DamageFit:
+    """The softening fitted to loading-unloading data after the strain energy.
+
+    :param damage: the fitted :class:`~soft_tube_gym.physics.damage.MullinsDamage`.
+    :param standard_errors: of ``r``, ``m_j_m3`` (J/m^3) and ``beta``.
+    :param rms_relative_error: per mode, over the whole path (``P_data > 0``), with the
+        softening; ``virgin_rms_relative_error`` the same without it (the virgin curve alone).
+    :param points: the path points fitted.
+    """
+
+    damage: MullinsDamage
+    standard_errors: dict[str, float]
+    rms_relative_error: dict[str, float]
+    virgin_rms_relative_error: dict[str, float]
+    points: int
+
+
+#: The softening fit's bounds: ``r`` in ``(1, 1000]`` (r near 1: almost all the stiffness can
+#: go), ``m`` positive, ``beta`` in ``[0, 10]``.
+DAMAGE_BOUNDS = ((1.0 + 1e-6, 1e3), (1e-9, np.inf), (0.0, 10.0))
+
+
+def fit_damage(
+    material: StrainEnergy, data: TensileData, residuals: str = "relative", starts: int = 8,
+    seed: int = 0,
+) -> DamageFit:  # fmt: skip
+    """Fit Ogden and Roxburgh's ``r``, ``m``, ``beta`` (docs/model.md section 14) to the
+    loading-unloading paths of ``data`` (a file with a ``cycle`` column), the virgin
+    ``material`` fixed (fitted first to the primary loading, :func:`fit`). The model's stress
+    along each path is :func:`soft_tube_gym.tensile.stress.cyclic_stress`; residuals and
+    standard errors as :func:`fit`'s. ``m`` is fitted in units of the largest virgin energy
+    the paths reach.
+
+    :raises ValueError: without cyclic data, or with no unloading point to fit.
+    """
+    from scipy.optimize import least_squares
+
+    if not data.paths:
+        raise ValueError(
+            f"{data.source}: no loading-unloading paths to fit the softening to (a file with "
+            "a cycle column)"
+        )
+    relative = residuals == "relative"
+    blocks = []
+    w_top = 0.0
+    for mode, (lam, p, _) in data.paths.items():
+        keep = p > 0 if relative else np.ones_like(p, bool)
+        blocks.append((mode, lam, p, keep))
+        w_top = max(w_top, float(stress.energy(material, mode, lam).max()))
+    below = sum(int(np.sum(lam < np.maximum.accumulate(lam))) for _, lam, _, _ in blocks)
+    if below == 0:
+        raise ValueError(f"{data.source}: the paths never unload: nothing softens to fit")
+    p_scale = max(float(np.abs(p).max()) for _, _, p, _ in blocks)
+    scale = np.array([1.0, w_top, 1.0])
+
+    def fun(x: NDArray) -> NDArray:
+        d = MullinsDamage(x[0], x[1] * w_top, x[2])
+        out = []
+        for mode, lam, p, keep in blocks:
+            model, _ = stress.cyclic_stress(material, d, mode, lam)
+            r = (model - p)[keep]
+            out.append(r / p[keep] if relative else r / p_scale)
+        return np.concatenate(out)
+
+    low = np.array([b[0] for b in DAMAGE_BOUNDS], float)
+    high = np.array([b[1] for b in DAMAGE_BOUNDS], float)
+    rng = np.random.default_rng(seed)
+    best = None
+    for k in range(starts):
+        x0 = np.array([2.0, 0.2, 0.1]) * (1.0 if k == 0 else np.exp(rng.uniform(-1.0, 1.0, 3)))
+        x0[0] = max(x0[0], 1.05)
+        x0 = np.clip(x0, low + 1e-6, np.where(np.isfinite(high), high - 1e-6, np.inf))
+        res = least_squares(fun, x0, bounds=(low, high), method="trf", x_scale="jac",
+                            **TOLERANCES)  # fmt: skip
+        if best is None or res.cost < best.cost:
+            best = res
+    assert best is not None
+    values = best.x * scale
+    errors = standard_errors(best.jac / scale, best.cost)
+    damage = MullinsDamage(*values)
+    names = ("r", "m_j_m3", "beta")
+
+    def rms(d: MullinsDamage | None) -> dict[str, float]:
+        out = {}
+        for mode, lam, p, _ in blocks:
+            if d is None:
+                model = stress.nominal_stress(material, mode, lam)
+            else:
+                model, _ = stress.cyclic_stress(material, d, mode, lam)
+            keep = p > 0
+            out[mode] = float(np.sqrt(np.mean(((model[keep] - p[keep]) / p[keep]) ** 2)))
+        return out
+
+    return DamageFit(
+        damage=damage,
+        standard_errors={k: float(v) for k, v in zip(names, errors, strict=True)},
+        rms_relative_error=rms(damage),
+        virgin_rms_relative_error=rms(None),
+        points=int(best.fun.size),
     )
 
 
@@ -510,13 +619,74 @@ def parameter_lines(result: FitResult) -> list[str]:
     return lines
 
 
+def plot_cycles(path: Path, material: StrainEnergy, damage: DamageFit, data: TensileData) -> None:
+    """The loading-unloading paths: the data, the fitted softened path and the virgin curve,
+    per mode, with the cycles in turn (docs/model.md section 14)."""
+    from matplotlib.figure import Figure
+
+    modes = list(data.paths)
+    fig = Figure(figsize=(7.5, 4.8 * len(modes)))
+    axes = np.atleast_1d(fig.subplots(len(modes), 1))
+    d = damage.damage
+    for ax, mode in zip(axes, modes, strict=True):
+        lam, p, cycle = data.paths[mode]
+        fine = np.concatenate(
+            [np.linspace(a, b, 30, endpoint=False) for a, b in zip(lam[:-1], lam[1:], strict=True)]
+            + [lam[-1:]]
+        )
+        model, _ = stress.cyclic_stress(material, d, mode, fine)
+        top = np.linspace(1.0, lam.max(), 200)
+        ax.plot(top, stress.nominal_stress(material, mode, top) / 1e3, "-", color="0.75", lw=4,
+                label="virgin curve (fitted strain energy)", zorder=0)  # fmt: skip
+        ax.plot(fine, model / 1e3, "-", color="C3", lw=1.3, label="softened model along the path")
+        for k, c in enumerate(np.unique(cycle)):
+            sel = cycle == c
+            ax.plot(lam[sel], p[sel] / 1e3, "o", color=f"C{k}", ms=3.5, label=f"data, cycle {c}")
+        title = (
+            f"{mode}: r = {d.r:.4g}, m = {d.m_j_m3:.4g} J/m³, beta = {d.beta:.3g}; RMS relative "
+            f"error {100 * damage.rms_relative_error[mode]:.1f} % (the virgin curve alone: "
+            f"{100 * damage.virgin_rms_relative_error[mode]:.0f} %). Source: {data.source}"
+        )
+        ax.set_title("\n".join(textwrap.wrap(title, 95)), fontsize=9, loc="left")
+        ax.set_xlabel("stretch in the loaded direction (-)")
+        ax.set_ylabel("nominal stress (kPa)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left", frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 OUTPUTS = ("material.yml", "fit.png", "safe_set.png")
+#: Written besides :data:`OUTPUTS` for loading-unloading data.
+CYCLIC_OUTPUTS = ("cycles.png",)
 
 
-def write_outputs(out: Path, result: FitResult, w_safe: WSafe, data: TensileData) -> dict:
-    """Write :data:`OUTPUTS` into ``out``; returns the ``material.yml`` record."""
+def damage_record(damage: DamageFit) -> dict[str, Any]:
+    """``material.yml``'s ``damage`` entry: the parameters as the environment's ``damage=``
+    takes them, their standard errors and the fit's errors."""
+    d = damage.damage
+    return {
+        "r": d.r,
+        "m_j_m3": d.m_j_m3,
+        "beta": d.beta,
+        "standard_errors": damage.standard_errors,
+        "rms_relative_error": damage.rms_relative_error,
+        "virgin_rms_relative_error": damage.virgin_rms_relative_error,
+        "points": damage.points,
+    }
+
+
+def write_outputs(
+    out: Path, result: FitResult, w_safe: WSafe, data: TensileData,
+    damage: DamageFit | None = None,
+) -> dict:  # fmt: skip
+    """Write :data:`OUTPUTS` (and, with ``damage``, :data:`CYCLIC_OUTPUTS`) into ``out``;
+    returns the ``material.yml`` record."""
     out.mkdir(parents=True, exist_ok=True)
     record = material_record(result, w_safe, data)
+    if damage is not None:
+        record["damage"] = damage_record(damage)
+        plot_cycles(out / "cycles.png", result.material, damage, data)
     (out / "material.yml").write_text(yaml.safe_dump(record, sort_keys=False))
     plot_fit(out / "fit.png", result, w_safe, data)
     title = f"Safe set of the fitted {result.model}, W_safe = {w_safe.w_safe_j_m3:,.0f} J/m³"
@@ -554,7 +724,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:  # everything that can be wrong is found before anything is written
         data = load_csv(args.data)
-        earlier = [n for n in OUTPUTS if (args.out / n).exists()]
+        earlier = [n for n in (*OUTPUTS, *CYCLIC_OUTPUTS) if (args.out / n).exists()]
         if earlier and not args.force:
             raise ValueError(f"{args.out} already holds {', '.join(earlier)}; pass --force")
         if args.terms is not None and args.model != "ogden":
@@ -563,6 +733,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--persist applies with --divergence TOL only")
         terms = OGDEN_TERMS if args.terms is None else args.terms
         result = fit(data, args.model, args.residuals, args.starts, terms=terms)
+        damage = (
+            fit_damage(result.material, data, args.residuals, args.starts) if data.paths else None
+        )
         if args.divergence is not None:
             persist = 3 if args.persist is None else args.persist
             w_safe = w_safe_divergence(result.material, data, args.divergence, persist)
@@ -571,11 +744,12 @@ def main(argv: list[str] | None = None) -> int:
     except (DataError, ValueError) as e:
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    record = write_outputs(args.out, result, w_safe, data)
+    record = write_outputs(args.out, result, w_safe, data, damage)
     fitted = result.extra.get("residual_count", data.n_points)
+    on = " on the virgin curve (the primary loading)" if data.paths else ""
     print(
-        f"{result.model} fit to {data.source} ({fitted} points fitted of {data.n_points}, "
-        f"{result.residuals} residuals):"
+        f"{result.model} fit to {data.source} ({fitted} points fitted of {data.n_points}"
+        f"{on}, {result.residuals} residuals):"
     )
     if not all(np.all(np.isfinite(np.asarray(v, float))) for v in result.standard_errors.values()):
         print(
@@ -614,7 +788,22 @@ def main(argv: list[str] | None = None) -> int:
             f"  note: W_safe is extrapolated: the data have no {w_safe.mode} point at stretch "
             f"{w_safe.stretch:g} or beyond"
         )
-    print(f"  wrote {', '.join(OUTPUTS)} to {args.out}")
+    if damage is not None:
+        d, se = damage.damage, damage.standard_errors
+        print(
+            f"softening (Mullins, Ogden-Roxburgh) fitted to the whole loading-unloading path "
+            f"({damage.points} points), the strain energy fixed:"
+        )
+        print(f"  r = {d.r:.6g} ± {se['r']:.3g}")
+        print(f"  m = {d.m_j_m3:.6g} J/m^3 ± {se['m_j_m3']:.3g}")
+        print(f"  beta = {d.beta:.6g} ± {se['beta']:.3g}")
+        for mode, rms in damage.rms_relative_error.items():
+            print(
+                f"  RMS relative error over the path, {mode}: {100 * rms:.1f} % (the virgin "
+                f"curve alone: {100 * damage.virgin_rms_relative_error[mode]:.0f} %)"
+            )
+    written = (*OUTPUTS, *(CYCLIC_OUTPUTS if damage is not None else ()))
+    print(f"  wrote {', '.join(written)} to {args.out}")
     return 0
 
 

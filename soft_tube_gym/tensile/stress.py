@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from soft_tube_gym.physics.damage import MullinsDamage
 from soft_tube_gym.physics.materials import StrainEnergy
 
 #: How many directions each mode loads (the factor in ``dW/dlam = k P``).
@@ -65,3 +66,21 @@ def nominal_stress(material: StrainEnergy, mode: str, lam: ArrayLike) -> NDArray
     x = np.asarray(lam)
     tau1, _, tau3 = material.kirchhoff(*principal_stretches(mode, x))
     return (tau1 - tau3) / x
+
+
+def cyclic_stress(
+    material: StrainEnergy,
+    damage: MullinsDamage,
+    mode: str,
+    lam: ArrayLike,
+    w_max_j_m3: float = 0.0,
+) -> tuple[NDArray, NDArray]:
+    """The nominal stress ``P`` (Pa) of a softening material along a path of stretches
+    ``lam`` taken in order (loading, unloading, reloading), and the history ``W_max``
+    (J/m^3) after each point: ``P = eta(W0, W_max) P0`` with ``P0`` the virgin
+    :func:`nominal_stress` and ``W_max`` the largest virgin energy reached so far, starting
+    from ``w_max_j_m3`` (docs/model.md section 14)."""
+    x = np.asarray(lam, dtype=float)
+    w0 = energy(material, mode, x)
+    w_max = np.maximum.accumulate(np.maximum(w0, w_max_j_m3))
+    return damage.softening(w0, w_max) * nominal_stress(material, mode, x), w_max
