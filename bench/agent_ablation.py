@@ -1,11 +1,12 @@
 """One benchmark agent with some of its hyperparameters changed, beside its recorded row.
 
 ``python -m bench.agent_ablation --task SoftTubeTracking-v0 --algo ppo --set gamma=0.995
-[--steps 300000] [--seeds 0 1 2] [--jobs 2] [--json FILE]``
+[--history 4] [--steps 300000] [--seeds 0 1 2] [--jobs 2] [--json FILE]``
 
 This trains ``--algo`` as the benchmark trains its agents
 (:func:`agents.evaluation.benchmark.agent_run`): the task's shield, 4 stacked observations
-and the factory's defaults, with each ``--set KEY=VALUE`` replacing one of them. The values
+(``--history``) and the factory's defaults, with each ``--set KEY=VALUE`` replacing one of
+them. The values
 are read as YAML, and all of them are checked as ``train.py`` checks them, before any training.
 Each seed is evaluated on the task's held-out episodes. The command then prints the summary
 beside the benchmark's recorded row of the same agent and the task's PID and reference rows,
@@ -44,8 +45,8 @@ def parse_set(values: list[str]) -> dict[str, Any]:
 
 
 def _unit(args: tuple) -> dict[str, Any]:
-    setup, algo, seed, steps, episodes, overrides = args
-    return B.agent_run(setup, algo, seed, steps, HISTORY, episodes, overrides=overrides)
+    setup, algo, seed, steps, history, episodes, overrides = args
+    return B.agent_run(setup, algo, seed, steps, history, episodes, overrides=overrides)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", required=True, help="a task the benchmark recorded")
     ap.add_argument("--algo", required=True, choices=["ppo", "sac", "td3"])
     ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE")
+    ap.add_argument(
+        "--history", type=int, default=HISTORY,
+        help=f"observations the agent sees (VecFrameStack; default {HISTORY}, the benchmark's)",
+    )  # fmt: skip
     ap.add_argument("--steps", type=int, default=B.AGENT_STEPS)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--jobs", type=int, default=2)
@@ -71,25 +76,30 @@ def main(argv: list[str] | None = None) -> int:
         check_hyperparams(args.algo, {**load_hyperparams(args.algo), **overrides})
     except ValueError as e:
         ap.error(str(e))
-    if args.steps < 1 or args.jobs < 1:
-        ap.error("--steps and --jobs must be positive")
+    for name in ("steps", "jobs", "history"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name} must be positive, got {getattr(args, name)}")
     doc = B._read_reuse(RECORDED)
     task = doc["tasks"].get(args.task)
     if task is None:
         ap.error(f"--task: {RECORDED.name} has no {args.task!r}; it has {sorted(doc['tasks'])}")
     recorded = task.get("agents", {}).get(f"{args.algo}-history{HISTORY}")
     setup = B.TaskSetup.of(args.task)
-    units = [(setup, args.algo, s, args.steps, doc["episodes"], overrides) for s in args.seeds]
+    units = [
+        (setup, args.algo, s, args.steps, args.history, doc["episodes"], overrides)
+        for s in args.seeds
+    ]
+    what = f"{overrides}" + (f", history {args.history}" if args.history != HISTORY else "")
     print(
-        f"[ablation] {len(units)} runs of {args.algo} on {args.task} with {overrides}",
+        f"[ablation] {len(units)} runs of {args.algo} on {args.task} with {what}",
         file=sys.stderr,
         flush=True,
     )
     with ProcessPoolExecutor(args.jobs) as pool:
         runs = list(pool.map(_unit, units))
-    result = B.summarise(args.algo, HISTORY, args.steps, runs)
+    result = B.summarise(args.algo, args.history, args.steps, runs)
     rows = {k: task["rows"][k] for k in ("pid_retuned", "nmpc_privileged")}
-    lines = [f"{args.task}, {args.algo} with {overrides} ({len(runs)} seeds):", ""]
+    lines = [f"{args.task}, {args.algo} with {what} ({len(runs)} seeds):", ""]
     lines.append("| row | RMSE vs reachable | tracking RMSE |")
     lines.append("|---|---|---|")
     for name, r in rows.items():
@@ -105,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if recorded is not None:
         lines.append(agent(f"recorded {args.algo}, {recorded['steps']:,} steps", recorded))
-    lines.append(agent(f"{args.algo} with {overrides}, {result['steps']:,} steps", result))
+    lines.append(agent(f"{args.algo} with {what}, {result['steps']:,} steps", result))
     print("\n".join(lines))
     if args.json is not None:
         write_json(
@@ -115,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                     "task": args.task,
                     "algo": args.algo,
                     "overrides": overrides,
+                    "history": args.history,
                     "agent": result,
                     "recorded": recorded,
                     "rows": rows,

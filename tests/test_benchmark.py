@@ -704,6 +704,7 @@ def test_agent_ablation_checks_everything_first_and_trains_with_the_changes(
         (["--set", "gamma"], "--set takes KEY=VALUE"),
         (["--set", "gama=0.9"], "did you mean 'gamma'"),
         (["--set", "gamma=2"], "hyperparams.gamma must be a number in (0, 1]"),
+        (["--history", "0"], "--history must be positive"),
     ):
         with pytest.raises(SystemExit):
             A.main(["--task", "SoftTubeTracking-v0", "--algo", "ppo", *argv])
@@ -713,19 +714,23 @@ def test_agent_ablation_checks_everything_first_and_trains_with_the_changes(
 
     def spy(*args, **kwargs):
         model, train = original(*args, **kwargs)
-        seen.append(model.gamma)
+        seen.append((model.gamma, model.observation_space.shape[0]))
         return model, train
 
     monkeypatch.setattr(B, "train_agent", spy)
     monkeypatch.setattr(A, "ProcessPoolExecutor", _InProcess)
     out = tmp_path / "a.json"
     argv = ["--task", "SoftTubeTracking-v0", "--algo", "ppo", "--set", "gamma=0.9"]
+    argv += ["--history", "8"]
     assert A.main([*argv, "--steps", "256", "--seeds", "0", "--json", str(out)]) == 0
-    assert seen == [0.9]
+    obs_size = B.TaskSetup.of("SoftTubeTracking-v0").config.observation_size
+    assert seen == [(0.9, 8 * obs_size)]  # the changed gamma and 8 stacked observations
     printed = capsys.readouterr().out
-    assert "| recorded ppo, 300,000 steps |" in printed and "| ppo with {'gamma': 0.9}" in printed
+    assert "| recorded ppo, 300,000 steps |" in printed
+    assert "| ppo with {'gamma': 0.9}, history 8" in printed
     doc = json.loads(out.read_text())
     assert doc["overrides"] == {"gamma": 0.9} and len(doc["agent"]["runs"]) == 1
+    assert doc["history"] == 8 and doc["agent"]["history"] == 8
 
 
 class _InProcess:
