@@ -106,10 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {name} | {r['reachable_rmse']:.4f} | {r['tracking_rmse']:.4f} |")
 
     def agent(label: str, a: dict[str, Any]) -> str:
-        s = a["summary"]
         cells = [
-            f"{s[k]['mean']:.4f} +- {s[k]['std'] or 0:.4f}"
-            for k in ("reachable_rmse", "tracking_rmse")
+            B.summary_cell(a["summary"][k], ".4f") for k in ("reachable_rmse", "tracking_rmse")
         ]
         return f"| {label} | {cells[0]} | {cells[1]} |"
 

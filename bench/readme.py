@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 from collections.abc import Callable
@@ -343,6 +344,83 @@ def _nmpc_row(rows: dict, episodes: int) -> tuple[tuple[str, dict] | None, str]:
         "the same held-out episodes."
     )
     return (name, row), note
+
+
+#: The benchmark tasks whose graded diagnosis is recorded (``diagnosis_<task>.json``).
+DIAGNOSED_TASKS = ("SoftTubeUnknownPlant", "SoftTubeTracking", "SoftTubePneumatic")
+
+
+def diagnosis_tasks() -> str:
+    """Where each benchmark task's error comes from, for its PID, its privileged reference and
+    PPO: the RMS error where the target is reachable and where it is beyond the plant's reach
+    (``diagnosis_<task>.json``, written by ``agents.evaluation.diagnose --task``)."""
+    lines = []
+    table = [
+        "| task | policy | RMSE vs reachable | RMS where the target is reachable (steps) | "
+        "RMS where it is beyond reach (steps) | share of the squared error beyond reach |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task in DIAGNOSED_TASKS:
+        name = f"diagnosis_{task}.json"
+        d = _load(name)
+        lines.append(f"- {task}: {_cmd(d)} at commit {d['commit']} (`docs/results/{name}`).")
+        for policy, r in d["rows"].items():
+            n = sum(b["steps"] for b in r["bins"].values())
+            total = n * r["reachable_rmse"] ** 2
+            k = r["clamped_steps"]
+            inside = (total * (1 - r["clamped_share"]) / (n - k)) ** 0.5 if n > k else math.nan
+            beyond = (total * r["clamped_share"] / k) ** 0.5 if k else math.nan
+            table.append(
+                f"| {task} | {policy} | {r['reachable_rmse']:.4f} | {inside:.4f} ({n - k}) | "
+                f"{beyond:.4f} ({k}) | {r['clamped_share'] * 100:.0f} % |"
+            )
+    intro = (
+        "Each task's held-out episodes under its default shield: the retuned PID, the "
+        "privileged NMPC (the reference) and one PPO seed trained as the benchmark trains it "
+        "(300,000 steps, 4 stacked observations). The squared error against the reachable "
+        "target is split into the steps whose target the plant can reach and those where it "
+        "is beyond reach (the tube should sit at the edge of the safe set). The commands ran "
+        "in a clean worktree of the commit named; their JSON was copied here:"
+    )
+    return "\n".join([intro, "", *lines, "", *table]) + "\n"
+
+
+def ablations() -> str:
+    """The benchmark agents with one setting changed (``ablation_*.json``, written by
+    ``bench.agent_ablation``), beside the recorded agent of the same task."""
+    from agents.evaluation.benchmark import summary_cell
+
+    lines = [
+        "| task | agent | change | steps per seed | RMSE vs reachable | tracking RMSE | "
+        "command, commit |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    recorded_done = set()
+    docs = [(path, _load(path.name)) for path in sorted(RESULTS.glob("ablation_*.json"))]
+    for path, d in sorted(docs, key=lambda pd: (pd[1]["task"], pd[0].name)):
+        task = d["task"].removesuffix("-v0")
+        rec = d.get("recorded")
+        if rec is not None and (task, d["algo"]) not in recorded_done:
+            recorded_done.add((task, d["algo"]))
+            lines.append(
+                f"| {task} | {d['algo']} | none (the benchmark's row) | {rec['steps']:,} | "
+                f"{summary_cell(rec['summary']['reachable_rmse'], '.4f')} | "
+                f"{summary_cell(rec['summary']['tracking_rmse'], '.4f')} | `benchmark.json` |"
+            )
+        a = d["agent"]
+        change = ", ".join(f"{k}={v}" for k, v in d["overrides"].items())
+        history = d.get("history", a.get("history", 4))
+        if history != 4:
+            change = ", ".join(x for x in (change, f"history {history}") if x)
+        if a["steps"] != (rec or {}).get("steps", a["steps"]):
+            change = ", ".join(x for x in (change, "budget") if x)
+        lines.append(
+            f"| {task} | {d['algo']} | {change or 'none'} | {a['steps']:,} | "
+            f"{summary_cell(a['summary']['reachable_rmse'], '.4f')} | "
+            f"{summary_cell(a['summary']['tracking_rmse'], '.4f')} | "
+            f"`{d['command']}`, {d['commit']} (`docs/results/{path.name}`) |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def diagnosis() -> str:
@@ -852,6 +930,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "nmpc": nmpc,
     "benchmark": benchmark,
     "diagnosis": diagnosis,
+    "diagnosis-tasks": diagnosis_tasks,
+    "ablations": ablations,
     "predictive": predictive,
     "bench": bench,
     "mismatch": mismatch,

@@ -472,6 +472,13 @@ def agent_run(
     return {"seed": seed, **_row(m, time.perf_counter() - t), **train}
 
 
+def summary_cell(entry: Mapping[str, Any], fmt: str) -> str:
+    """One number of :func:`summarise`'s ``summary`` as a table cell: ``mean +- std`` over the
+    seeds, or the mean alone for one seed (``std`` is ``None``)."""
+    std = entry["std"]
+    return f"{entry['mean']:{fmt}}" + ("" if std is None else f" +- {std:{fmt}}")
+
+
 def summarise(
     algo: str,
     history: int,
@@ -903,8 +910,7 @@ def render(doc: dict[str, Any]) -> str:
             m = a["summary"]
 
             def ms(k: str, f: str, m: dict = m) -> str:
-                std = m[k]["std"]
-                return f"{m[k]['mean']:{f}}" + ("" if std is None else f" +- {std:{f}}")
+                return summary_cell(m[k], f)
 
             bare = "" if a.get("shielded", True) else ", bare tube"
             lines.append(
