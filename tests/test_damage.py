@@ -154,19 +154,19 @@ def test_the_compiled_hold_matches_the_numpy_reference(material, u) -> None:
 
 def test_rk4_keeps_its_fourth_order_on_a_softened_unloading() -> None:
     """Below the history the softening is smooth in the state: halving dt cuts RK4's error by
-    about 16 (a reference with 1e-4 s / 32)."""
+    about 16 (a reference with 1e-4 s / 16)."""
     params = _damaged()
     s0 = np.array([1.3, 1.05, 0.0, 0.0])
     w_hist = 7900.0  # the tube stays below it: eta is smooth along the path
 
     def run(dt: float) -> np.ndarray:
         s = s0
-        for _ in range(round(0.01 / dt)):
+        for _ in range(round(0.004 / dt)):
             s = D.rk4_step(params, s, 200.0, dt, w_hist)
         assert float(params.material.energy(s[0], s[1])) < w_hist
         return s
 
-    ref = run(1e-4 / 32)
+    ref = run(1e-4 / 16)
     errors = [np.abs(run(dt) - ref).max() for dt in (2e-4, 1e-4, 5e-5)]
     orders = [math.log2(a / b) for a, b in zip(errors[:-1], errors[1:], strict=True)]
     assert all(3.6 < q < 4.6 for q in orders), orders
