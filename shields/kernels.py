@@ -574,6 +574,26 @@ def backup_energy(p: np.ndarray, s: State, w: float) -> float:
     return pseudo_energy(p, w) + 0.5 * (kin_t + kin_z)
 
 
+@_jit_inline
+def in_terminal(p: np.ndarray, s: State, w: float, level: float) -> bool:
+    """Whether the state ``s`` (virgin energy ``w``, J/m^3) is in the backup's terminal set,
+    where zero pressure keeps the tube safe for ever: ``V <= level`` (:func:`backup_energy`).
+
+    A damaged tube's ``V`` holds the pseudo-energy, which at rest is ``phi > 0``: with a
+    history far past ``W_safe`` it exceeds every level, and no rollout would ever end. With a
+    history at or above the level, the energy above rest, ``V' = V - W_p(rest)``, is used as
+    well: it does not grow under zero pressure while the history does not, it bounds the
+    virgin energy as ``eta_s(rest) W0 <= V'``, and so ``V' <= eta_s(rest) level`` keeps
+    ``W0 <= level <= W_max``: the history never grows there, and the set is kept
+    (docs/model.md section 14)."""
+    v = backup_energy(p, s, w)
+    if v <= level:
+        return True
+    if p[P_DR] == 0.0 or p[P_WMAX] < level:
+        return False
+    return v - pseudo_energy(p, 0.0) <= softening(p, 0.0) * level
+
+
 #: The viability check's allowance for round-off, as a fraction of each barrier's value at
 #: rest: a state counts as viable only with ``h >= VIABILITY_ROUNDOFF * h_rest`` along its
 #: rollout, so that another correct evaluation of ``W`` (NumPy's, say, which differs from the
@@ -604,7 +624,7 @@ def barrier_values(p: np.ndarray, B: np.ndarray, s: State) -> tuple[float, float
 def backup_margin(p: np.ndarray, B: np.ndarray, s: State, bounds: Bounds) -> float:
     """The viability margin of the state ``s``: the smallest barrier value along the backup
     rollout from ``s`` (zero pressure held, the same RK4 step as the plant's), from ``s`` up to
-    the first state of the terminal set ``V <= bounds.level`` (:func:`backup_energy`).
+    the first state of the terminal set ``V <= bounds.level`` (:func:`in_terminal`).
 
     ``>= 0``: ``s`` is in the certified viable set (every state of the rollout is safe, and
     it ends where the backup keeps the tube safe for ever). Negative: the rollout leaves the
@@ -630,7 +650,7 @@ def backup_margin(p: np.ndarray, B: np.ndarray, s: State, bounds: Bounds) -> flo
             return worst  # past the deepest point of the violation
         if damaged:
             advance_history(p, w)
-        if backup_energy(p, s, w) <= level:
+        if in_terminal(p, s, w, level):
             return worst
         s = rk4(p, s, u_b, bounds.dt)
     return -math.inf
@@ -842,7 +862,7 @@ def finish_step(
             u = uc
             nxt, there = step_and_rows(p_model, p_model, B, s, u, dt, rows_next)
     if bounds.sampled and not (
-        there.h_min >= 0.0 and backup_energy(p_model, nxt, there.w) <= bounds.level
+        there.h_min >= 0.0 and in_terminal(p_model, nxt, there.w, bounds.level)
     ):
         vm = backup_margin(p_model, B, nxt, bounds)
         if not vm >= 0.0:

@@ -72,7 +72,10 @@ class ShieldOptions:
         violations).
     :param model_params: the shield's model of the plant (default: the env's nominal
         params, at the lowest damping and the thinnest wall of a randomised range;
-        ``"plant"``: the plant's own per-episode params, a matched model).
+        ``"plant"``: the plant's own per-episode params, a matched model). On a tube with
+        ``damage`` the model is always the plant, its history included (docs/model.md
+        section 14): a fixed model is refused, and the robust margins of a randomised
+        range do not apply.
     :param intervention_penalty: reward penalty per unit of mean ``|u_safe - u_nom|`` normalised
         by the pressure range (default 0: off); reported as ``info["shield"]["penalty"]``.
     :param modulus_uncertainty: robust option: the plant's modulus may exceed the model's by

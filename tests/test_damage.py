@@ -45,9 +45,11 @@ def test_bad_parameters_are_refused_by_name(kwargs, says) -> None:
 
 def test_a_mapping_with_a_wrong_key_is_refused_naming_it() -> None:
     with pytest.raises(ValueError, match=r"unknown keys \['m'\]"):
-        MullinsDamage.of({"r": 2.0, "m": 100.0})
+        MullinsDamage.of({"r": 2.0, "m": 100.0, "m_j_m3": 1.0, "beta": 0.0})
     with pytest.raises(ValueError, match="damage must be None, a MullinsDamage or a mapping"):
         MullinsDamage.of(3.0)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="damage needs r, m_j_m3 and beta"):
+        MullinsDamage.of({})
     assert MullinsDamage.of({"r": 2.0, "m_j_m3": 100.0, "beta": 0.0}) == MullinsDamage(
         2.0, 100.0, 0.0
     )
@@ -232,8 +234,14 @@ def _env(**kw):
 @pytest.mark.parametrize(
     ("kwargs", "options", "says"),
     [
-        ({"damage": {"r": 3.0, "m": 1.0}}, None, r"damage has unknown keys \['m'\]"),
-        ({"damage": {"r": 0.5}}, None, "MullinsDamage.r must be > 1"),
+        (
+            {"damage": {"r": 3.0, "m": 1.0, "m_j_m3": 1.0, "beta": 0.0}},
+            None,
+            r"damage has unknown keys \['m'\]",
+        ),
+        ({"damage": {"r": 0.5, "m_j_m3": 1.0, "beta": 0.0}}, None, "MullinsDamage.r must be > 1"),
+        ({"damage": {"r": 2.0}}, None, r"damage needs r, m_j_m3 and beta; \['m_j_m3', 'beta'\]"),
+        ({"damage": True}, None, "damage=True is not a softening"),
         ({"damage": DAMAGE, "valve": True}, None, "damage with a valve is not supported yet"),
         ({}, {"w_max": 100.0}, "options\\['w_max'\\] is the history of a damaged tube"),
         ({"damage": DAMAGE}, {"w_max": -1.0}, "finite energy >= 0 J/m\\^3"),
@@ -346,3 +354,41 @@ def test_what_does_not_model_the_softening_refuses_a_damaged_tube() -> None:
         PredictiveSafetyFilter(_env(damage=DAMAGE))
     with pytest.raises(ValueError, match="no Mullins softening"):
         NMPCPolicy(_damaged(), W_SAFE)
+
+
+@pytest.mark.parametrize("w_hist", [4 * W_SAFE, 1e5, 1e7])
+def test_the_shield_keeps_a_tube_used_far_past_w_safe_without_stalling(w_hist) -> None:
+    """A history far past W_safe (the tube pushed bare, then shielded): the pseudo-energy at
+    rest then exceeds every terminal level, and the backup's terminal set is the energy above
+    rest (shields.kernels.in_terminal). Full pressure for 1 s: no failure flag, no unsafe
+    step, and the tube still reaches W_safe (the review found 160 s per step and
+    SAMPLED_FAILED before)."""
+    from shields import MaterialSafetyShield
+    from shields.qp import FAILURE
+
+    env = MaterialSafetyShield(_env(damage=DAMAGE))
+    env.reset(seed=0, options={"w_max": w_hist})
+    status, unsafe, w_top = 0, 0, 0.0
+    for _ in range(100):
+        _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
+        status |= int(info["shield"]["status"])
+        unsafe += info["unsafe_physics_steps"]
+        w_top = max(w_top, info["strain_energy_max"])
+    assert status & FAILURE == 0 and unsafe == 0 and 0.98 * W_SAFE < w_top <= W_SAFE
+    assert info["w_max"] == w_hist
+
+
+def test_a_start_state_counts_in_the_history() -> None:
+    """options["state"] puts the tube where it has been: its history is at least that state's
+    W, in both forms."""
+    import gymnasium as gym
+
+    env = _env(damage=DAMAGE)
+    _, info = env.reset(seed=0, options={"state": [1.5, 1.0, 0.0, 0.0], "w_max": 0.0})
+    assert info["w_max"] == info["strain_energy"] > 0.0 and info["eta_softening"] == 1.0
+    vec = gym.make_vec(
+        "soft_tube_gym/SoftTube-v0", num_envs=2, vectorization_mode="vector_entry_point",
+        damage=DAMAGE,
+    )  # fmt: skip
+    _, vinfo = vec.reset(seed=0, options={"state": [1.5, 1.0, 0.0, 0.0], "w_max": [0.0, 1e4]})
+    assert vinfo["w_max"][0] == info["w_max"] and vinfo["w_max"][1] == 1e4

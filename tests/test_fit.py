@@ -604,6 +604,8 @@ def test_the_fit_command_writes_the_softening_and_the_env_takes_it(tmp_path, cap
     assert "softening (Mullins, Ogden-Roxburgh)" in said and "cycles.png" in said
     record = yaml.safe_load((out / "material.yml").read_text())
     assert record["damage"]["r"] == pytest.approx(synthetic.DAMAGE.r, rel=0.05)
+    assert set(record["damage"]) == {"r", "m_j_m3", "beta"}  # what damage= takes
+    assert record["damage_fit"]["standard_errors"]["r"] > 0
     assert (out / "cycles.png").stat().st_size > 10_000
     assert main(argv) == 2  # the outputs are there: nothing is overwritten without --force
     env = gym.make(
@@ -611,3 +613,9 @@ def test_the_fit_command_writes_the_softening_and_the_env_takes_it(tmp_path, cap
         pressure_range_pa=(-2000.0, 60000.0),
     )  # fmt: skip
     assert env.unwrapped.params.damage.r == record["damage"]["r"]
+    assert gym.make("soft_tube_gym/SoftTube-v0", damage=record["damage"]).unwrapped.params.damage
+    plain = gym.make(
+        "soft_tube_gym/SoftTube-v0", material_file=str(out / "material.yml"), damage=False,
+        pressure_range_pa=(-2000.0, 60000.0),
+    )  # fmt: skip
+    assert plain.unwrapped.params.damage is None  # damage=False drops the file's softening

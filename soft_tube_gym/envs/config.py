@@ -229,7 +229,7 @@ class SoftTubeConfig:
     preview_steps: int = 0
     action_rate_penalty: float = 0.0
     valve: Valve | Mapping[str, Any] | bool | None = None
-    damage: MullinsDamage | Mapping[str, Any] | None = None
+    damage: MullinsDamage | Mapping[str, Any] | bool | None = None
     params: TubeParams = field(init=False)
     substeps: int = field(init=False)
     #: ``randomize`` as ``{key: (low factor, high factor, log-uniform)}``
@@ -264,6 +264,13 @@ class SoftTubeConfig:
                 object.__setattr__(self, "damage", fitted.damage)
         else:
             material = make_material(self.material, self.material_params)
+        if self.damage is False:  # no softening, a material file's included
+            object.__setattr__(self, "damage", None)
+        elif self.damage is True:
+            raise ValueError(
+                "damage=True is not a softening: give damage={'r': ..., 'm_j_m3': ..., "
+                "'beta': ...} (or MullinsDamage() for the illustrative defaults), or False"
+            )
         if self.w_safe_j_m3 is None:
             object.__setattr__(self, "w_safe_j_m3", DEFAULT_W_SAFE_J_M3)
         kw: dict[str, Any] = {"geometry": geometry, "material": material}
@@ -272,7 +279,7 @@ class SoftTubeConfig:
         if self.density_kg_m3 is not None:
             kw["density_kg_m3"] = self.density_kg_m3
         if self.damage is not None:
-            object.__setattr__(self, "damage", MullinsDamage.of(self.damage))
+            object.__setattr__(self, "damage", MullinsDamage.of(cast(Any, self.damage)))
             kw["damage"] = self.damage
         object.__setattr__(self, "params", TubeParams(**kw))
         for name in ("w_safe_j_m3", "physics_dt_s", "control_period_s", "episode_s"):
@@ -337,7 +344,8 @@ class SoftTubeConfig:
         if self.valve is not None and self.damage is not None:
             raise ValueError(
                 "damage with a valve is not supported yet: the valve's shield "
-                "(shields.supply) does not model the softening; give one of damage= and valve="
+                "(shields.supply) does not model the softening; give one of damage= and valve= "
+                "(the task SoftTubePneumatic-v0 has a valve)"
             )
         _check_integrator(self.plant_corners, self.physics_dt_s, self.w_safe,
                           self.pressure_range_pa[1], self.control_period_s)  # fmt: skip

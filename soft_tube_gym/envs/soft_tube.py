@@ -321,12 +321,13 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
       pseudo-elastic model, docs/model.md section 14), a dict ``{"r": 3.0, "m_j_m3": 2000.0,
       "beta": 0.1}`` or a :class:`~soft_tube_gym.physics.damage.MullinsDamage`. The tube then
       carries its history ``W_max`` (J/m^3, the largest virgin ``W`` so far, which only grows;
-      0 at a reset unless ``options["w_max"]`` gives a used tube), every elastic stress is
+      0 at a reset unless ``options["w_max"]`` gives a used tube, and at least the start
+      state's ``W``), every elastic stress is
       ``eta`` times the virgin one with ``eta = 1 - erf((W_max - W) / (m + beta W_max)) / r``,
       and ``info`` adds ``"w_max"`` (the history after the step) and ``"eta_softening"``
       (``eta`` at the step's end). ``W``, ``h`` and the cost stay on the virgin energy: the
       safety specification ``W <= W_safe`` also bounds the history, and with it the damage.
-      Not with a ``valve`` (yet).
+      ``damage=False`` turns off a ``material_file``'s softening. Not with a ``valve`` (yet).
 
     For example ``gym.make("soft_tube_gym/SoftTube-v0", material="gent",
     material_params={"mu_pa": 2.6e4, "jm": 10.0}, w_safe_j_m3=6000.0, episode_s=5.0)``.
@@ -393,7 +394,7 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
         preview_steps: int = 0,
         action_rate_penalty: float = 0.0,
         valve: Mapping[str, float] | bool | None = None,
-        damage: MullinsDamage | Mapping[str, float] | None = None,
+        damage: MullinsDamage | Mapping[str, float] | bool | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -517,6 +518,8 @@ class SoftTubeEnv(ShieldingProtocolMixin, gym.Env):
             )
         )  # fmt: skip
         self._add_preview(obs)
+        if self.params.damage is not None and w > self._packed[P_WMAX]:
+            self._packed[P_WMAX] = w  # the tube has been where it starts
         pc = self.chamber_pressure
         info = self._info(w, w, True, pc, pc, 0.0, None)
         info["unsafe_physics_steps"] = np.int64(0)

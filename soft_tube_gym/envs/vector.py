@@ -261,6 +261,9 @@ class SoftTubeVectorEnv(ShieldingProtocolMixin, VectorEnv):
             if given_w_max is not None:
                 damaged = self.plants[i].damage is not None
                 self._P[i, P_WMAX] = reset_w_max(given_w_max[i], damaged)
+            if given_states is not None and self.plants[i].damage is not None:
+                w0 = self._task.strain_energy(self._P[i], self.states[i, 0], self.states[i, 1])
+                self._P[i, P_WMAX] = max(self._P[i, P_WMAX], w0)  # it has been where it starts
             self._reset_obs(i, obs[i])
         self._obs = obs.copy()
         return obs, _with_masks(self._reset_values(mask), mask)

@@ -8,6 +8,7 @@
 """
 
 from soft_tube_gym.physics import kernels
+from soft_tube_gym.physics.damage import MullinsDamage
 from soft_tube_gym.physics.dynamics import (
     damping_force,
     drift,
@@ -32,6 +33,7 @@ from soft_tube_gym.physics.params import TubeGeometry, TubeParams
 
 __all__ = [
     "MATERIALS",
+    "MullinsDamage",
     "Gent",
     "MooneyRivlin",
     "NeoHookean",

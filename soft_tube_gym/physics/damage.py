@@ -91,6 +91,13 @@ class MullinsDamage:
         """``value`` itself, or the parameters of a mapping ``{"r", "m_j_m3", "beta"}``
         (the environment's ``damage=`` keyword); a clear error for a wrong key or type."""
         expected = "None, a MullinsDamage or a mapping with the keys r, m_j_m3, beta"
+        if not isinstance(value, MullinsDamage) and isinstance(value, Mapping):
+            missing = [k for k in ("r", "m_j_m3", "beta") if k not in value]
+            if missing:
+                raise ValueError(
+                    f"damage needs r, m_j_m3 and beta; {missing} missing (MullinsDamage() "
+                    "gives the illustrative defaults, not a fit)"
+                )
         return from_mapping(cls, value, "damage", expected)
 
     def packed(self) -> tuple[float, float, float]:

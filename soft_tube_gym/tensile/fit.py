@@ -662,17 +662,18 @@ CYCLIC_OUTPUTS = ("cycles.png",)
 
 
 def damage_record(damage: DamageFit) -> dict[str, Any]:
-    """``material.yml``'s ``damage`` entry: the parameters as the environment's ``damage=``
-    takes them, their standard errors and the fit's errors."""
+    """``material.yml``'s ``damage`` entry, the parameters exactly as the environment's
+    ``damage=`` takes them, and its ``damage_fit`` entry: their standard errors and the fit's
+    errors."""
     d = damage.damage
     return {
-        "r": d.r,
-        "m_j_m3": d.m_j_m3,
-        "beta": d.beta,
-        "standard_errors": damage.standard_errors,
-        "rms_relative_error": damage.rms_relative_error,
-        "virgin_rms_relative_error": damage.virgin_rms_relative_error,
-        "points": damage.points,
+        "damage": {"r": d.r, "m_j_m3": d.m_j_m3, "beta": d.beta},
+        "damage_fit": {
+            "standard_errors": damage.standard_errors,
+            "rms_relative_error": damage.rms_relative_error,
+            "virgin_rms_relative_error": damage.virgin_rms_relative_error,
+            "points": damage.points,
+        },
     }
 
 
@@ -685,7 +686,7 @@ def write_outputs(
     out.mkdir(parents=True, exist_ok=True)
     record = material_record(result, w_safe, data)
     if damage is not None:
-        record["damage"] = damage_record(damage)
+        record.update(damage_record(damage))
         plot_cycles(out / "cycles.png", result.material, damage, data)
     (out / "material.yml").write_text(yaml.safe_dump(record, sort_keys=False))
     plot_fit(out / "fit.png", result, w_safe, data)
