@@ -392,3 +392,24 @@ def test_a_start_state_counts_in_the_history() -> None:
     )  # fmt: skip
     _, vinfo = vec.reset(seed=0, options={"state": [1.5, 1.0, 0.0, 0.0], "w_max": [0.0, 1e4]})
     assert vinfo["w_max"][0] == info["w_max"] and vinfo["w_max"][1] == 1e4
+
+
+@pytest.mark.parametrize("w_hist", [0.0, 4000.0])
+def test_a_lightly_damped_used_tube_keeps_a_viable_set(w_hist) -> None:
+    """At 50 Pa s the terminal level is 716 J/m^3, below the pseudo-energy at rest of a tube
+    with a 4000 J/m^3 history: the attack on the guarantee found every step SAMPLED_FAILED
+    there (and a virgin tube capped far below W_safe, its own history growing past the
+    level). With shields.kernels.in_terminal: a rest start is accepted, full pressure is held
+    at W_safe with no failure flag and no unsafe step."""
+    from shields import MaterialSafetyShield
+    from shields.qp import FAILURE
+
+    env = MaterialSafetyShield(_env(damage=DAMAGE, damping_pa_s=50.0))
+    env.reset(seed=0, options={"w_max": w_hist, "state": [1.0, 1.0, 0.0, 0.0]})
+    status, unsafe, w_top = 0, 0, 0.0
+    for _ in range(60):
+        _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
+        status |= int(info["shield"]["status"])
+        unsafe += info["unsafe_physics_steps"]
+        w_top = max(w_top, info["strain_energy_max"])
+    assert status & FAILURE == 0 and unsafe == 0 and 0.98 * W_SAFE < w_top <= W_SAFE
