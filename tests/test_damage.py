@@ -356,6 +356,18 @@ def test_what_does_not_model_the_softening_refuses_a_damaged_tube() -> None:
         NMPCPolicy(_damaged(), W_SAFE)
 
 
+def _full_pressure(env, steps: int) -> tuple[int, int, float, dict]:
+    """``steps`` control steps at full pressure: the OR of the shield's status flags, the
+    unsafe physics steps, the largest W reached (J/m^3) and the last info."""
+    status, unsafe, w_top = 0, 0, 0.0
+    for _ in range(steps):
+        _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
+        status |= int(info["shield"]["status"])
+        unsafe += info["unsafe_physics_steps"]
+        w_top = max(w_top, info["strain_energy_max"])
+    return status, unsafe, w_top, info
+
+
 @pytest.mark.parametrize("w_hist", [4 * W_SAFE, 1e5, 1e7])
 def test_the_shield_keeps_a_tube_used_far_past_w_safe_without_stalling(w_hist) -> None:
     """A history far past W_safe (the tube pushed bare, then shielded): the pseudo-energy at
@@ -368,12 +380,7 @@ def test_the_shield_keeps_a_tube_used_far_past_w_safe_without_stalling(w_hist) -
 
     env = MaterialSafetyShield(_env(damage=DAMAGE))
     env.reset(seed=0, options={"w_max": w_hist})
-    status, unsafe, w_top = 0, 0, 0.0
-    for _ in range(100):
-        _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
-        status |= int(info["shield"]["status"])
-        unsafe += info["unsafe_physics_steps"]
-        w_top = max(w_top, info["strain_energy_max"])
+    status, unsafe, w_top, info = _full_pressure(env, 100)
     assert status & FAILURE == 0 and unsafe == 0 and 0.98 * W_SAFE < w_top <= W_SAFE
     assert info["w_max"] == w_hist
 
@@ -406,10 +413,5 @@ def test_a_lightly_damped_used_tube_keeps_a_viable_set(w_hist) -> None:
 
     env = MaterialSafetyShield(_env(damage=DAMAGE, damping_pa_s=50.0))
     env.reset(seed=0, options={"w_max": w_hist, "state": [1.0, 1.0, 0.0, 0.0]})
-    status, unsafe, w_top = 0, 0, 0.0
-    for _ in range(60):
-        _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
-        status |= int(info["shield"]["status"])
-        unsafe += info["unsafe_physics_steps"]
-        w_top = max(w_top, info["strain_energy_max"])
+    status, unsafe, w_top, _ = _full_pressure(env, 60)
     assert status & FAILURE == 0 and unsafe == 0 and 0.98 * W_SAFE < w_top <= W_SAFE
