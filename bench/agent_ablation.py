@@ -7,7 +7,9 @@ This trains ``--algo`` as the benchmark trains its agents
 (:func:`agents.evaluation.benchmark.agent_run`): the task's shield, 4 stacked observations
 (``--history``) and the factory's defaults, with each ``--set KEY=VALUE`` replacing one of
 them. A ``-residual`` agent (``ppo-residual``) corrects the task's recorded retuned PID by at
-most ``--residual-scale`` of the action range's half-width, as in the benchmark. The values
+most ``--residual-scale`` of the action range's half-width, as in the benchmark; a
+``-scheduled`` one (``ppo-scheduled``) also sets that PID's gain and lookahead
+(:mod:`agents.training.scheduled`). The values
 are read as YAML, and all of them are checked as ``train.py`` checks them, before any training.
 Each seed is evaluated on the task's held-out episodes. The command then prints the summary
 beside the benchmark's recorded row of the same agent and the task's PID and reference rows,
@@ -45,15 +47,16 @@ def parse_set(values: list[str]) -> dict[str, Any]:
     return out
 
 
-#: The agents ``--algo`` takes: the benchmark's algorithms, their residual forms, and
+#: The agents ``--algo`` takes: the benchmark's algorithms, their residual and scheduled forms, and
 #: RecurrentPPO (``ppo-lstm``), which the benchmark has not run.
-ALGOS = ("ppo", "sac", "td3", "ppo-lstm", "ppo-residual", "sac-residual", "td3-residual")
+ALGOS = ("ppo", "sac", "td3", "ppo-lstm", "ppo-residual", "sac-residual", "td3-residual",
+         "ppo-scheduled", "sac-scheduled", "td3-scheduled")  # fmt: skip
 
 
 def _unit(args: tuple) -> dict[str, Any]:
-    setup, algo, seed, steps, history, episodes, residual, scale, overrides = args
+    setup, algo, seed, steps, history, episodes, residual, scale, overrides, scheduled = args
     return B.agent_run(
-        setup, algo, seed, steps, history, episodes, residual, scale, overrides=overrides
+        setup, algo, seed, steps, history, episodes, residual, scale, overrides, scheduled
     )
 
 
@@ -81,10 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    algo = args.algo.removesuffix("-residual")
-    residual_agent = algo != args.algo
+    algo, form = B.split_agent(args.algo)
+    residual_agent = form is not None
     if args.residual_scale is not None and not residual_agent:
-        ap.error(f"--residual-scale is for a -residual agent, not {args.algo!r}")
+        ap.error(f"--residual-scale is for a -residual or -scheduled agent, not {args.algo!r}")
     if args.residual_scale is None:
         args.residual_scale = B.RESIDUAL_SCALE
     record = ResultRecord.start("python -m bench.agent_ablation", argv)
@@ -119,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     scale = args.residual_scale if residual_agent else None
     units = [
         (setup, algo, s, args.steps, args.history, doc["episodes"], residual,
-         args.residual_scale, overrides)
+         args.residual_scale, overrides, form == "scheduled")
         for s in args.seeds
     ]  # fmt: skip
     what = f"{overrides}" + (f", history {args.history}" if args.history != HISTORY else "")
@@ -134,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     with ProcessPoolExecutor(args.jobs) as pool:
         runs = list(pool.map(_unit, units))
-    result = B.summarise(algo, args.history, args.steps, runs, scale)
+    result = B.summarise(algo, args.history, args.steps, runs, scale, form == "scheduled")
     rows = {k: task["rows"][k] for k in ("pid_retuned", "nmpc_privileged")}
     best = task["headroom"]["best_classical"]
     rows.setdefault(best, task["rows"][best])

@@ -506,6 +506,48 @@ def information() -> str:
     return "\n".join(lines) + "\n"
 
 
+def gain_oracle() -> str:
+    """What choosing the PID's gains per plant is worth on each task (``gain_oracle_*.json``,
+    written by ``python -m agents.evaluation.gain_oracle``)."""
+    bench = _load("benchmark.json")
+    docs = [(path, _load(path.name)) for path in sorted(RESULTS.glob("gain_oracle_*.json"))]
+    if not docs:
+        raise FileNotFoundError(f"{RESULTS}/gain_oracle_*.json: run agents.evaluation.gain_oracle")
+    order = list(bench["tasks"])
+    docs.sort(key=lambda pd: order.index(pd[1]["task"]) if pd[1]["task"] in order else -1)
+    lines = [
+        "RMSE against the reachable target on the task's held-out episodes under its shield; "
+        "the gains chosen per episode from a grid of the proportional gain (the retuned one "
+        "times 0.25 to 4) and the lookahead, the other gains as tuned.",
+        "",
+        "| task | PID retuned | gains chosen in hindsight | gap closed | reference | "
+        "second half: PID retuned | second half: gains chosen on the first half |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for path, d in docs:
+        task = bench["tasks"].get(d["task"])
+        if task is None or d["episodes"] != bench["episodes"]:
+            raise ValueError(f"{path.name}: {d['task']} on {d['episodes']} episodes, which "
+                             "benchmark.json does not record")  # fmt: skip
+        ours, theirs = d["pid_retuned"], task["rows"]["pid_retuned"]["reachable_rmse"]
+        if not math.isclose(ours, theirs, rel_tol=1e-9):
+            raise ValueError(
+                f"{path.name}: its PID's RMSE {ours!r} is not benchmark.json's {theirs!r} "
+                "(other gains or episodes): run both at one commit"
+            )
+        cv = d["cross_validated"]
+        lines.append(
+            f"| `{d['task']}` | {ours:.4f} | {d['hindsight']:.4f} | "
+            f"{d['hindsight_gap_closed']:.0%} | {d['reference']:.4f} | "
+            f"{cv['pid_retuned_second_half']:.4f} | {cv['chosen_on_first_half']:.4f} |"
+        )
+    sources = "; ".join(
+        f"{_cmd(d)} at {d['commit']} (`docs/results/{path.name}`)" for path, d in docs
+    )
+    lines += ["", f"Produced by {sources}."]
+    return "\n".join(lines) + "\n"
+
+
 def diagnosis() -> str:
     """Where the tracking error comes from, by time since the target changed
     (``diagnosis.json``)."""

@@ -83,3 +83,36 @@ def depth_settings(depth: str, long: int, fast: int, **kwargs: object) -> settin
     """Hypothesis settings for a property test at ``depth``: ``long`` examples in the long
     step, ``fast`` in the README's suite; no deadline (the kernels compile on first use)."""
     return settings(max_examples=long if depth == "long" else fast, deadline=None, **kwargs)
+
+
+def single_with_autoreset(env: object, seed: int, actions: np.ndarray, mode: object) -> np.ndarray:
+    """The observations one tube's environment gives under ``actions`` (one per step) when
+    its episodes restart as a vector env's ``autoreset_mode`` restarts them (``from conftest
+    import single_with_autoreset``): ``SAME_STEP`` resets in the step that ends an episode,
+    ``NEXT_STEP`` in the step after, whose action is ignored. The reset's observation first."""
+    from gymnasium.vector import AutoresetMode
+
+    o, _ = env.reset(seed=seed)  # type: ignore[attr-defined]
+    expect, done = [o], False
+    for a in actions:
+        if done and mode == AutoresetMode.NEXT_STEP:  # this step resets, action ignored
+            o, _ = env.reset()  # type: ignore[attr-defined]
+            done = False
+        else:
+            o, _, term, trunc, _ = env.step(a)  # type: ignore[attr-defined]
+            done = term or trunc
+            if done and mode == AutoresetMode.SAME_STEP:
+                o, _ = env.reset()  # type: ignore[attr-defined]
+                done = False
+        expect.append(o)
+    return np.array(expect)
+
+
+def batched_observations(venv: object, seeds: list[int], actions: np.ndarray) -> np.ndarray:
+    """A vector env's observations under ``actions`` (shape ``(steps, n, k)``) from a reset
+    with ``seeds``: shape ``(steps + 1, n, ...)``, the reset's first."""
+    obs, _ = venv.reset(seed=seeds)  # type: ignore[attr-defined]
+    got = [obs]
+    for a in actions:
+        got.append(venv.step(a)[0])  # type: ignore[attr-defined]
+    return np.array(got)

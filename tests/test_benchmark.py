@@ -564,12 +564,21 @@ def test_tasks_run_in_parallel_give_the_sequential_results() -> None:
 class _Recorder:
     """A model stub: records what it is asked to act on."""
 
-    def __init__(self) -> None:
+    def __init__(self, size: int = 1) -> None:
         self.seen: list[np.ndarray] = []
+        self.size = size
 
     def predict(self, obs: np.ndarray, state=None, episode_start=None, deterministic=True):
         self.seen.append(np.array(obs))  # SB3's signature: a recurrent model's state passes
-        return np.zeros(1, np.float32), state
+        return np.zeros(self.size, np.float32), state
+
+
+def _form(name: str) -> tuple[type, int]:
+    """The single-tube wrapper of an action form and its action's size."""
+    from agents.training.residual import ResidualPID
+    from agents.training.scheduled import ACTION_SIZE, ScheduledPID
+
+    return (ResidualPID, 1) if name == "residual" else (ScheduledPID, ACTION_SIZE)
 
 
 def test_the_stacked_policy_sees_what_vecframestack_showed_in_training() -> None:
@@ -692,10 +701,12 @@ def _wrappers(venv) -> list:
     return out
 
 
-def test_a_residual_agent_that_corrects_nothing_is_the_retuned_pid() -> None:
-    """The residual path starts where the PID row is: a model whose correction is zero,
-    evaluated as the benchmark evaluates a residual agent, gives the PID's own metrics to the
-    last bit, on the task with a valve and a preview (the PID's feedforward reads entry 10 on)."""
+@pytest.mark.parametrize("form", ["residual", "scheduled"])
+def test_a_residual_agent_that_corrects_nothing_is_the_retuned_pid(form: str) -> None:
+    """The residual and scheduled paths start where the PID row is: a model whose action is
+    zero, evaluated as the benchmark evaluates such an agent, gives the PID's own metrics to
+    the last bit, on the task with a valve and a preview (the PID's feedforward reads entry 10
+    on)."""
     setup = B.TaskSetup.of("SoftTubePneumatic-v0")
     gains = {"kp": 2e4, "ki": 1e4, "kd": 100.0, "lookahead": 4}
     pid = B.retuned_pid(setup, gains)
@@ -704,37 +715,40 @@ def test_a_residual_agent_that_corrects_nothing_is_the_retuned_pid() -> None:
         "episodes": 1, "env_kwargs": setup.kwargs, "seed": TUNING_SEED, "reach": setup.reach,
     }  # fmt: skip
     plain, _ = evaluate(pid, True, reset_policy=pid.reset, **common)
-    from agents.training.residual import ResidualPID
-
-    zero = ModelPolicy(_Recorder(), 2)
+    wrapper, size = _form(form)
+    zero = ModelPolicy(_Recorder(size), 2)
     residual, _ = evaluate(
         zero, True, reset_policy=zero.reset,
-        policy_wrapper=lambda env: ResidualPID(env, 0.3, pid=B.retuned_pid(setup, gains)),
+        policy_wrapper=lambda env: wrapper(env, 0.3, pid=B.retuned_pid(setup, gains)),
         **common,
     )  # fmt: skip
     assert residual.as_dict() == plain.as_dict()
 
 
-def test_the_residual_agent_trains_on_the_batched_pid_it_is_evaluated_with() -> None:
-    """Training's residual (VectorResidualPID over the shielded batched tube, what
-    train_agent builds) and evaluation's (ResidualPID over one shielded tube) act alike on the
-    same corrections: the same observations step for step over an episode."""
+@pytest.mark.parametrize("form", ["residual", "scheduled"])
+def test_the_residual_agent_trains_on_the_batched_pid_it_is_evaluated_with(form: str) -> None:
+    """Training's residual (VectorResidualPID, or VectorScheduledPID, over the shielded
+    batched tube, what train_agent builds) and evaluation's (ResidualPID, ScheduledPID, over
+    one shielded tube) act alike on the same actions: the same observations step for step
+    over an episode."""
     from agents.training.factory import make_vec_env
-    from agents.training.residual import ResidualPID
+
+    wrapper, size = _form(form)
 
     setup = B.TaskSetup.of("SoftTubePneumatic-v0")
     gains = {"kp": 3e4, "ki": 2e4, "kd": 50.0, "lookahead": 3}
     kwargs = {**setup.kwargs, "episode_s": 0.5}
     venv = make_vec_env(
-        1, True, kwargs, residual_scale=0.3, residual_pid=B.retuned_pid(setup, gains)
-    )
+        1, True, kwargs, residual_scale=0.3, residual_pid=B.retuned_pid(setup, gains),
+        scheduled=form == "scheduled",
+    )  # fmt: skip
     venv.seed(7)
     batched = venv.reset()
-    single = ResidualPID(
+    single = wrapper(
         MaterialSafetyShield(gym.make(B.ENV_ID, **kwargs)), 0.3, pid=B.retuned_pid(setup, gains)
     )
     obs, _ = single.reset(seed=7)
-    corrections = np.random.default_rng(2).uniform(-1, 1, (49, 1)).astype(np.float32)
+    corrections = np.random.default_rng(2).uniform(-1, 1, (49, size)).astype(np.float32)
     for a in corrections:
         np.testing.assert_array_equal(np.asarray(obs, np.float32), batched[0])
         batched, _, done, _ = venv.step(a[None, :])
@@ -744,15 +758,20 @@ def test_the_residual_agent_trains_on_the_batched_pid_it_is_evaluated_with() -> 
     venv.close()
 
 
-def test_a_residual_agent_run_reports_its_scale_and_stays_safe() -> None:
-    """``ppo-residual`` at a tiny budget: trained and evaluated through the PID, zero unsafe
-    physics steps, the scale recorded."""
-    setup = B.TaskSetup.of("SoftTubeUnknownPlant-v0")
+@pytest.mark.parametrize("scheduled", [False, True])
+def test_a_residual_agent_run_reports_its_scale_and_stays_safe(scheduled: bool) -> None:
+    """``ppo-residual`` and ``ppo-scheduled`` at a tiny budget: trained and evaluated through
+    the PID, zero unsafe physics steps, the scale (and the gain span) recorded."""
+    from agents.training.scheduled import DEFAULT_KP_SPAN
+
+    setup = B.TaskSetup.of("SoftTubeTracking-v0" if scheduled else "SoftTubeUnknownPlant-v0")
     pid = B.retuned_pid(setup, {"kp": 2e4, "ki": 1e4, "kd": 100.0, "lookahead": 0})
     result = B.benchmark_agents(
-        setup, "ppo", [0], steps=256, history=2, episodes=1, residual=pid, residual_scale=0.2
-    )
+        setup, "ppo", [0], steps=256, history=2, episodes=1, residual=pid, residual_scale=0.2,
+        scheduled=scheduled,
+    )  # fmt: skip
     assert result["residual_scale"] == 0.2
+    assert result.get("kp_span") == (DEFAULT_KP_SPAN if scheduled else None)
     run = result["runs"][0]
     assert run["train_unsafe_physics_steps"] == 0 and run["unsafe_physics_steps"] == 0
 
@@ -818,13 +837,15 @@ def test_agent_ablation_trains_a_residual_agent_on_the_recorded_pid(
     assert "--residual-scale must be a number in (0, 2]" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         A.main(["--task", "SoftTubeTracking-v0", "--algo", "ppo", "--residual-scale", "0.2"])
-    assert "--residual-scale is for a -residual agent, not 'ppo'" in capsys.readouterr().err
+    assert "--residual-scale is for a -residual or -scheduled agent, not 'ppo'" in (
+        capsys.readouterr().err
+    )
     seen = []
     original = B.train_agent
 
-    def spy(setup, algo, seed, steps, history, residual, scale, overrides):
-        seen.append((algo, residual.kp, scale))
-        return original(setup, algo, seed, steps, history, residual, scale, overrides)
+    def spy(setup, algo, seed, steps, history, residual, scale, overrides, scheduled):
+        seen.append((algo, residual.kp, scale, scheduled))
+        return original(setup, algo, seed, steps, history, residual, scale, overrides, scheduled)
 
     monkeypatch.setattr(B, "train_agent", spy)
     monkeypatch.setattr(A, "ProcessPoolExecutor", _InProcess)
@@ -833,7 +854,7 @@ def test_agent_ablation_trains_a_residual_agent_on_the_recorded_pid(
     assert A.main([*argv, "--steps", "256", "--seeds", "0", "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     recorded_kp = doc["rows"]["pid_retuned"]["gains"]["kp"]
-    assert seen == [("ppo", recorded_kp, 0.3)]
+    assert seen == [("ppo", recorded_kp, 0.3, False)]
     assert doc["agent"]["residual_scale"] == 0.3 and doc["agent"]["algo"] == "ppo"
     assert set(doc["agent"]["gap_closed"]) == {"reachable_rmse", "tracking_rmse"}
     printed = capsys.readouterr().out

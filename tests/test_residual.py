@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from conftest import batched_observations, single_with_autoreset
 from gymnasium.vector import AutoresetMode
 
 import agents.training.run as train
@@ -95,27 +96,11 @@ def test_batched_equals_single_across_episode_ends(mode: AutoresetMode) -> None:
     )
     rng = np.random.default_rng(1)
     actions = rng.uniform(-1, 1, size=(steps, n, 1)).astype(np.float32)
-    obs, _ = venv.reset(seed=[10, 11, 12])
-    got = [obs]
-    for k in range(steps):
-        got.append(venv.step(actions[k])[0])
-    got = np.array(got)
+    got = batched_observations(venv, [10, 11, 12], actions)
     for i in range(n):
         env = ResidualPID(_env(shield=False), 0.4, pid())
-        o, _ = env.reset(seed=10 + i)
-        expect, done = [o], False
-        for k in range(steps):
-            if done and mode == AutoresetMode.NEXT_STEP:  # this step resets, action ignored
-                o, _ = env.reset()
-                done = False
-            else:
-                o, _, term, trunc, _ = env.step(actions[k, i])
-                done = term or trunc
-                if done and mode == AutoresetMode.SAME_STEP:
-                    o, _ = env.reset()
-                    done = False
-            expect.append(o)
-        np.testing.assert_allclose(got[:, i], np.array(expect), rtol=0, atol=1e-6)
+        expect = single_with_autoreset(env, 10 + i, actions[:, i], mode)
+        np.testing.assert_allclose(got[:, i], expect, rtol=0, atol=1e-6)
 
 
 def test_bad_actions_and_scales_are_refused_by_name() -> None:

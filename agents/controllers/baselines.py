@@ -157,19 +157,40 @@ class PIDPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.step64(obs).astype(np.float32)
 
-    def step64(self, obs: np.ndarray) -> np.ndarray:
+    def step64(
+        self,
+        obs: np.ndarray,
+        kp_scale: np.ndarray | None = None,
+        lookahead: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The action for one tube's observation in float64, shape ``(1,)``, advancing
-        :attr:`integral` (:meth:`__call__` returns it as float32, the action space's type)."""
+        :attr:`integral` (:meth:`__call__` returns it as float32, the action space's type);
+        ``kp_scale`` and ``lookahead`` (shape ``(1,)``) as :meth:`batch` takes them."""
         integral = np.array([self.integral])
-        action = self.batch(np.asarray(obs, dtype=np.float64)[None, :], integral)
+        action = self.batch(
+            np.asarray(obs, dtype=np.float64)[None, :], integral, kp_scale, lookahead
+        )
         self.integral = float(integral[0])
         return action[0]
 
-    def batch(self, obs: np.ndarray, integral: np.ndarray) -> np.ndarray:
+    def batch(
+        self,
+        obs: np.ndarray,
+        integral: np.ndarray,
+        kp_scale: np.ndarray | None = None,
+        lookahead: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The law on a batch of tubes: ``obs`` of shape ``(n, 9 + ...)`` (``SoftTube-v0``'s
         observation per tube), ``integral`` of shape ``(n,)`` (each tube's error integral, in
         stretch * s), updated in place; returns the actions, shape ``(n, 1)`` in ``[-1, 1]``.
-        :meth:`__call__` is this law on one tube with :attr:`integral` as its state."""
+        :meth:`__call__` is this law on one tube with :attr:`integral` as its state.
+
+        :param kp_scale: each tube's factor on :attr:`kp`, shape ``(n,)`` (a gain schedule,
+            :class:`agents.training.residual.ScheduledPID`); ``None``: the gain itself.
+        :param lookahead: each tube's feedforward lookahead in control steps, shape ``(n,)``,
+            any value in ``[0, preview_steps]``: between two previewed targets, the target
+            interpolated linearly; ``None``: :attr:`lookahead`.
+        """
         lam_t, dlam_t, target = obs[:, 0], obs[:, 2], obs[:, 4]
         e = target - lam_t
         first = self.preview_start
@@ -179,14 +200,32 @@ class PIDPolicy:
                 f"previews {max(obs.shape[1] - first, 0)} (make the environment with "
                 f"preview_steps >= {self.lookahead})"
             )
-        ahead = obs[:, first + self.lookahead - 1] if self.lookahead else target
+        if lookahead is None:
+            ahead = obs[:, first + self.lookahead - 1] if self.lookahead else target
+        else:
+            ahead = _previewed(obs, first, lookahead)
         u_ff = np.interp(ahead, self.inverse.lam_t, self.inverse.pressure_pa)
-        u = u_ff + self.kp * e + self.ki * integral - self.kd * dlam_t
+        kp = self.kp if kp_scale is None else self.kp * kp_scale
+        u = u_ff + kp * e + self.ki * integral - self.kd * dlam_t
         inside = (self.lo < u) & (u < self.hi)
         unwinding = ((u >= self.hi) & (e < 0)) | ((u <= self.lo) & (e > 0))
         integral += np.where(inside | unwinding, e * self.dt, 0.0)
         u = np.minimum(np.maximum(u, self.lo), self.hi)
         return (2.0 * (u - self.lo) / (self.hi - self.lo) - 1.0)[:, None]
+
+
+def _previewed(obs: np.ndarray, first: int, lookahead: np.ndarray) -> np.ndarray:
+    """Each tube's target ``lookahead`` control steps ahead (0: entry 4, the current one; ``k``:
+    entry ``first + k - 1``), linear between whole steps; ``lookahead`` is clipped to what the
+    observation previews."""
+    shown = obs.shape[1] - first  # previewed targets
+    targets = np.concatenate([obs[:, 4:5], obs[:, first:]], axis=1)  # lookahead 0 .. shown
+    k = np.clip(np.asarray(lookahead, dtype=np.float64), 0.0, shown)
+    lo = np.floor(k).astype(np.intp)
+    hi = np.minimum(lo + 1, shown)
+    w = k - lo
+    rows = np.arange(obs.shape[0])
+    return (1.0 - w) * targets[rows, lo] + w * targets[rows, hi]
 
 
 class MaxPressurePolicy:

@@ -1,7 +1,7 @@
 """The graded benchmark: per task, how much a controller can still win (the headroom).
 
 ``python -m agents.evaluation.benchmark --json FILE [--tasks NAME ...] [--episodes 10]
-[--tuning-episodes 16] [--agents ppo ppo-residual] [--seeds 0 1 2]
+[--tuning-episodes 16] [--agents ppo ppo-residual ppo-scheduled] [--seeds 0 1 2]
 [--agent-steps 300000 [sac=100000 ...]] [--history 4] [--residual-scale 0.1] [--jobs 1]
 [--reuse JSON] [--scored-only]``
 
@@ -32,7 +32,11 @@ steps in training and evaluation, and the fraction of the headroom the agents' m
 corrects the task's retuned PID (the PID row's own controller) by at most
 ``--residual-scale`` of the action range's half-width (residual policy learning,
 :mod:`agents.training.residual`): it starts where the best classical controller is and
-learns what that lacks. ``ppo-lag`` is the constrained baseline without a shield:
+learns what that lacks. ``ppo-scheduled`` (``sac-scheduled``, ``td3-scheduled``) sets that
+PID's proportional gain (within a factor 4 of the tuned one) and its feedforward's lookahead at
+every control step and corrects its output as the residual does
+(:mod:`agents.training.scheduled`): the plants of a task want gains far apart
+(:mod:`agents.evaluation.gain_oracle`). ``ppo-lag`` is the constrained baseline without a shield:
 PPO-Lagrangian (:mod:`agents.training.lagrangian`) trained and evaluated on the bare task
 with the cost limit 0 (no control step over ``W_safe``); its unsafe steps are counted, and it
 is not scored for the goal, which is the shielded agent's.
@@ -110,10 +114,13 @@ HEADROOM_BAR = 0.10
 HORIZON_STEPS = 10
 #: Every task is this environment with the task's keywords.
 ENV_ID = "soft_tube_gym/SoftTube-v0"
-#: The agents ``--agents`` takes: each algorithm alone, or (``-residual``) correcting the
-#: task's retuned PID (:mod:`agents.training.residual`).
-AGENTS = ("ppo", "sac", "td3", "ppo-residual", "sac-residual", "td3-residual", "ppo-lag",
-          "ppo-lstm")  # fmt: skip
+#: The agents ``--agents`` takes: each algorithm alone, (``-residual``) correcting the task's
+#: retuned PID (:mod:`agents.training.residual`), or (``-scheduled``) setting that PID's gain
+#: and lookahead and correcting it (:mod:`agents.training.scheduled`).
+AGENTS = ("ppo", "sac", "td3", "ppo-residual", "sac-residual", "td3-residual",
+          "ppo-scheduled", "sac-scheduled", "td3-scheduled", "ppo-lag", "ppo-lstm")  # fmt: skip
+#: The action forms an agent's name may end with (``ppo-residual``, ``ppo-scheduled``).
+FORMS = ("residual", "scheduled")
 #: The agents that train and are evaluated on the bare tube, without the shield: the
 #: constrained baseline (:class:`agents.training.lagrangian.PPOLagrangian`), not scored for
 #: the goal, which is the shielded agent's.
@@ -188,6 +195,15 @@ class TaskSetup:
         model_is_plant = shield.config.model_params == "plant"
         shield.close()
         return cls(name, kwargs, config, level, model_is_plant)
+
+
+def split_agent(agent: str) -> tuple[str, str | None]:
+    """An agent's name as its algorithm and action form: ``("ppo", "scheduled")`` for
+    ``ppo-scheduled``, ``("ppo", None)`` for ``ppo`` (the env's own action)."""
+    for form in FORMS:
+        if agent.endswith(f"-{form}"):
+            return agent.removesuffix(f"-{form}"), form
+    return agent, None
 
 
 @functools.lru_cache(maxsize=4096)
@@ -388,11 +404,13 @@ def train_agent(
     residual: PIDPolicy | None = None,
     residual_scale: float = RESIDUAL_SCALE,
     overrides: Mapping[str, Any] | None = None,
+    scheduled: bool = False,
 ) -> tuple[Any, dict[str, Any]]:
     """Train ``algo`` (:mod:`agents.training.factory`'s defaults) under the task's default
     shield for ``steps`` control steps, seeing the last ``history`` observations
     (``VecFrameStack``); with ``residual``, its action corrects that PID's by at most
-    ``residual_scale`` of the action range's half-width. An :data:`UNSHIELDED` one
+    ``residual_scale`` of the action range's half-width, and with ``scheduled`` also sets
+    that PID's gain and lookahead (:mod:`agents.training.scheduled`). An :data:`UNSHIELDED` one
     (``ppo-lag``) trains on the bare task instead, with the cost limit :data:`COST_LIMIT`.
     ``overrides`` replace hyperparameters of the factory's defaults (checked as train.py
     checks them). Returns the model and what training did (wall time, unsafe physics steps,
@@ -413,6 +431,7 @@ def train_agent(
     env: Any = make_vec_env(
         int(hp.get("n_envs", 1)), algo not in UNSHIELDED, setup.kwargs,
         residual_scale=None if residual is None else residual_scale, residual_pid=residual,
+        scheduled=scheduled,
     )  # fmt: skip
     env.seed(seed)
     if history > 1:
@@ -442,6 +461,7 @@ def agent_run(
     residual: PIDPolicy | None = None,
     residual_scale: float = RESIDUAL_SCALE,
     overrides: Mapping[str, Any] | None = None,
+    scheduled: bool = False,
 ) -> dict[str, Any]:
     """One seed of :func:`benchmark_agents`: ``algo`` trained (:func:`train_agent`) and
     evaluated on the task's held-out episodes under its shield; its metrics and what training
@@ -449,16 +469,18 @@ def agent_run(
     import torch
 
     from agents.training.residual import ResidualPID
+    from agents.training.scheduled import ScheduledPID
 
     torch.set_num_threads(1)  # small networks train fastest on one (TrainConfig.torch_threads)
     wrapper = None
     if residual is not None:
+        form = ScheduledPID if scheduled else ResidualPID
 
         def wrapper(env: gym.Env) -> gym.Env:
-            return ResidualPID(env, residual_scale, pid=copy.deepcopy(residual))
+            return form(env, residual_scale, pid=copy.deepcopy(residual))
 
     model, train = train_agent(
-        setup, algo, seed, steps, history, residual, residual_scale, overrides
+        setup, algo, seed, steps, history, residual, residual_scale, overrides, scheduled
     )
     policy = ModelPolicy(model, history)
     t = time.perf_counter()
@@ -482,9 +504,11 @@ def summarise(
     steps: int,
     runs: Sequence[dict[str, Any]],
     residual_scale: float | None = None,
+    scheduled: bool = False,
 ) -> dict[str, Any]:
     """An agent's record from its runs (one per seed, :func:`agent_run`): the runs, and the
-    mean and sample standard deviation over seeds of each number (``None`` for one seed)."""
+    mean and sample standard deviation over seeds of each number (``None`` for one seed);
+    a scheduled agent's gain span (``kp_span``)."""
     keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
     summary = {}
     for k in keys:
@@ -497,6 +521,10 @@ def summarise(
         out["cost_limit"] = COST_LIMIT
     if residual_scale is not None:
         out["residual_scale"] = residual_scale
+    if scheduled:
+        from agents.training.scheduled import DEFAULT_KP_SPAN
+
+        out["kp_span"] = DEFAULT_KP_SPAN
     return out
 
 
@@ -509,16 +537,19 @@ def benchmark_agents(
     episodes: int,
     residual: PIDPolicy | None = None,
     residual_scale: float = RESIDUAL_SCALE,
+    scheduled: bool = False,
 ) -> dict[str, Any]:
-    """``algo`` with an observation history (and, with ``residual``, correcting that PID:
-    see :func:`train_agent`), one run per seed, evaluated on the task's held-out episodes
-    under its shield: every seed's metrics, and the mean and sample standard deviation over
-    seeds of each number (:func:`summarise`)."""
+    """``algo`` with an observation history (and, with ``residual``, correcting that PID, with
+    ``scheduled`` also setting its gains: see :func:`train_agent`), one run per seed,
+    evaluated on the task's held-out episodes under its shield: every seed's metrics, and the
+    mean and sample standard deviation over seeds of each number (:func:`summarise`)."""
     runs = [
-        agent_run(setup, algo, seed, steps, history, episodes, residual, residual_scale)
+        agent_run(setup, algo, seed, steps, history, episodes, residual, residual_scale,
+                  scheduled=scheduled)
         for seed in seeds
-    ]
-    return summarise(algo, history, steps, runs, None if residual is None else residual_scale)
+    ]  # fmt: skip
+    scale = None if residual is None else residual_scale
+    return summarise(algo, history, steps, runs, scale, scheduled)
 
 
 def gap_closed(task: dict[str, Any], agent: dict[str, Any]) -> dict[str, float]:
@@ -546,7 +577,7 @@ def parse_agent_steps(values: Sequence[str]) -> dict[str, int]:
 
     :raises ValueError: naming the value that is not a positive integer or an algorithm.
     """
-    algos = sorted({a.removesuffix("-residual") for a in AGENTS})
+    algos = sorted({split_agent(a)[0] for a in AGENTS})
     budget = {"": AGENT_STEPS}
     for value in values:
         algo, sep, steps = value.rpartition("=")
@@ -584,7 +615,7 @@ def run(
     stacked observations for ``agent_steps`` control steps per seed (one number, or a budget
     per algorithm as :func:`parse_agent_steps` gives, :data:`AGENT_STEPS` for an algorithm it
     leaves out), a ``-residual`` one correcting the task's retuned PID by at most
-    ``residual_scale``.
+    ``residual_scale``, a ``-scheduled`` one also setting that PID's gain and lookahead.
 
     :param jobs: with more than 1, that many pieces of work run at a time, each in a process
         of its own: first the tasks' rows, then every (task, agent, seed) run. Each is seeded
@@ -617,28 +648,34 @@ def run(
         if scored_only and not doc["headroom"]["meets_bar"]:
             continue
         for agent in agents:
-            algo = agent.removesuffix("-residual")
+            algo, form = split_agent(agent)
             steps = budget.get(algo, budget[""])
-            scale = residual_scale if agent != algo else None
+            scale = residual_scale if form is not None else None
             old = doc.get("agents", {}).get(f"{agent}-history{history}")
-            if old is not None and _same_agent(old, steps, seeds, scale):
+            if old is not None and _same_agent(old, steps, seeds, scale, form):
                 copied.append(f"{agent} on {setup.name}")
                 continue  # reused as recorded
             residual = None
-            if agent != algo:  # it corrects the PID of the task's row
+            if form is not None:  # it corrects (and schedules) the PID of the task's row
                 residual = retuned_pid(setup, doc["rows"]["pid_retuned"]["gains"])
-            wanted.append((setup.name, agent, algo, steps, scale))
+            scheduled = form == "scheduled"
+            wanted.append((setup.name, agent, algo, steps, scale, scheduled))
             units += [
-                (setup, algo, seed, steps, history, episodes, residual, residual_scale)
+                (setup, algo, seed, steps, history, episodes, residual, residual_scale, None,
+                 scheduled)
                 for seed in seeds
-            ]
-    _say("agents", [f"{a} on {n} ({len(seeds)} x {k:,} steps)" for n, a, _, k, _ in wanted],
+            ]  # fmt: skip
+    _say("agents", [f"{w[1]} on {w[0]} ({len(seeds)} x {w[3]:,} steps)" for w in wanted],
          copied)  # fmt: skip
-    keys = [_key("run", u[0].name, u[0].kwargs, *u[1:6], u[7] if u[6] is not None else None)
-            for u in units]  # fmt: skip
+    keys = [
+        _key("run", u[0].name, u[0].kwargs, *u[1:6], u[7] if u[6] is not None else None,
+             *(["scheduled"] if u[9] else []))
+        for u in units
+    ]  # fmt: skip
     runs = iter(_map(jobs, _agent_unit, units, "agent runs (task, agent, seed)", log, keys))
-    for name, agent, algo, steps, scale in wanted:
-        result = summarise(algo, history, steps, [next(runs) for _ in seeds], scale)
+    for name, agent, algo, steps, scale, scheduled in wanted:
+        runs_of = [next(runs) for _ in seeds]
+        result = summarise(algo, history, steps, runs_of, scale, scheduled)
         result["gap_closed"] = gap_closed(tasks[name], result)
         tasks[name].setdefault("agents", {})[f"{agent}-history{history}"] = result
     return {
@@ -669,13 +706,22 @@ def _settings(episodes: int, tuning_episodes: int) -> dict[str, Any]:
 
 
 def _same_agent(
-    old: Mapping[str, Any], steps: int, seeds: Sequence[int], scale: float | None
+    old: Mapping[str, Any],
+    steps: int,
+    seeds: Sequence[int],
+    scale: float | None,
+    form: str | None = None,
 ) -> bool:
-    """Whether a recorded agent is the one asked for: its budget, seeds and residual scale."""
+    """Whether a recorded agent is the one asked for: its budget, seeds, residual scale and
+    (a scheduled one) gain span."""
+    from agents.training.scheduled import DEFAULT_KP_SPAN
+
+    span = DEFAULT_KP_SPAN if form == "scheduled" else None
     return (
         old["steps"] == steps
         and [r["seed"] for r in old["runs"]] == list(seeds)
         and old.get("residual_scale") == scale
+        and old.get("kp_span") == span
     )
 
 
@@ -1038,7 +1084,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--agents", nargs="*", default=[], choices=AGENTS,
         help="also train these under the shield with an observation history; a -residual one "
-        "corrects the task's retuned PID (default none)",
+        "corrects the task's retuned PID, a -scheduled one also sets its gain and lookahead "
+        "(default none)",
     )  # fmt: skip
     ap.add_argument(
         "--residual-scale", type=float, default=RESIDUAL_SCALE,
@@ -1088,7 +1135,7 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
         budget = parse_agent_steps(args.agent_steps)
-        asked = {a.removesuffix("-residual") for a in args.agents}
+        asked = {split_agent(a)[0] for a in args.agents}
         unused = sorted(set(budget) - asked - {""})
         if unused:
             raise ValueError(

@@ -38,16 +38,22 @@ from agents.controllers.baselines import PIDPolicy
 DEFAULT_SCALE = 0.05
 
 
+def check_in(value: Any, name: str, low: float, high: float, meaning: str) -> float:
+    """``value`` as a float in ``(low, high]``, or a ``ValueError`` naming it as ``name``
+    and saying what it is (``meaning``)."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or not low < value <= high:
+        raise ValueError(
+            f"{name} must be a number in ({low:g}, {high:g}] ({meaning}), got {value!r}"
+        )
+    return float(value)
+
+
 def check_scale(scale: Any, name: str = "residual_scale") -> float:
     """``scale`` as a float in ``(0, 2]`` (2 spans the whole action range), or a
     ``ValueError`` naming it as ``name``."""
-    ok = isinstance(scale, int | float) and not isinstance(scale, bool)
-    if not ok or not math.isfinite(scale) or not 0 < scale <= 2:
-        raise ValueError(
-            f"{name} must be a number in (0, 2] (the correction's bound as a fraction of the "
-            f"action range's half-width), got {scale!r}"
-        )
-    return float(scale)
+    meaning = "the correction's bound as a fraction of the action range's half-width"
+    return check_in(scale, name, 0, 2, meaning)
 
 
 def _pid_for(env: gym.Env | VectorEnv) -> PIDPolicy:
@@ -57,18 +63,18 @@ def _pid_for(env: gym.Env | VectorEnv) -> PIDPolicy:
     return tuned_pid(env.unwrapped.config)
 
 
-def _action_box() -> gym.spaces.Box:
-    return gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+def _action_box(k: int = 1) -> gym.spaces.Box:
+    return gym.spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
 
 
-def _check_actions(actions: Any, n: int) -> np.ndarray:
+def _check_actions(actions: Any, n: int, k: int = 1, what: str = "residual") -> np.ndarray:
     a = np.asarray(actions, dtype=np.float64)
-    if a.size != n or not np.all(np.isfinite(a)):
+    if a.size != n * k or not np.all(np.isfinite(a)):
         raise ValueError(
-            f"residual action must be {n} finite number(s) (shape ({n}, 1) or (1,)), got "
+            f"{what} action must be {n * k} finite number(s) (shape ({n}, {k}) or ({k},)), got "
             f"{np.asarray(actions)!r}"
         )
-    return np.clip(a.reshape(n, 1), -1.0, 1.0)
+    return np.clip(a.reshape(n, k), -1.0, 1.0)
 
 
 class ResidualPID(gym.Wrapper):
@@ -96,12 +102,19 @@ class ResidualPID(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = _check_actions(action, 1)[0]
-        base = self.pid.step64(self._obs)
-        summed = np.clip(base + self.scale * a, -1.0, 1.0).astype(np.float32)
+        summed = self._summed(self._check(action)).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(summed)
         self._obs = np.asarray(obs)
         return obs, reward, terminated, truncated, info
+
+    def _check(self, action: Any) -> np.ndarray:
+        """The agent's action, checked and clipped, shape ``(1, k)``."""
+        return _check_actions(action, 1)
+
+    def _summed(self, a: np.ndarray) -> np.ndarray:
+        """The action the wrapped env receives, shape ``(1,)``, advancing the PID."""
+        base = self.pid.step64(self._obs)
+        return np.clip(base + self.scale * a[0], -1.0, 1.0)
 
 
 class VectorResidualPID(gym.vector.VectorWrapper):
@@ -140,9 +153,7 @@ class VectorResidualPID(gym.vector.VectorWrapper):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = _check_actions(actions, self.num_envs)
-        base = self.pid.batch(self._obs, self._integral)
-        summed = np.clip(base + self.scale * a, -1.0, 1.0).astype(np.float32)
+        summed = self._summed(self._check(actions)).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(summed)
         self._obs = np.asarray(obs, dtype=np.float64)
         done = np.asarray(terminated) | np.asarray(truncated)
@@ -151,3 +162,12 @@ class VectorResidualPID(gym.vector.VectorWrapper):
         self._integral[done | (self._was_done if self._next_step else False)] = 0.0
         self._was_done = done
         return obs, reward, terminated, truncated, info
+
+    def _check(self, actions: Any) -> np.ndarray:
+        """The agents' actions, checked and clipped, shape ``(n, k)``."""
+        return _check_actions(actions, self.num_envs)
+
+    def _summed(self, a: np.ndarray) -> np.ndarray:
+        """The actions the wrapped env receives, shape ``(n, 1)``, advancing the PID."""
+        base = self.pid.batch(self._obs, self._integral)
+        return np.clip(base + self.scale * a, -1.0, 1.0)
