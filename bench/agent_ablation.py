@@ -47,10 +47,10 @@ def parse_set(values: list[str]) -> dict[str, Any]:
     return out
 
 
-#: The agents ``--algo`` takes: the benchmark's algorithms, their residual and scheduled forms, and
-#: RecurrentPPO (``ppo-lstm``), which the benchmark has not run.
+#: The agents ``--algo`` takes: the benchmark's algorithms, their residual and scheduled forms,
+#: and RecurrentPPO (``ppo-lstm``, also scheduled), which the benchmark has not run.
 ALGOS = ("ppo", "sac", "td3", "ppo-lstm", "ppo-residual", "sac-residual", "td3-residual",
-         "ppo-scheduled", "sac-scheduled", "td3-scheduled")  # fmt: skip
+         "ppo-scheduled", "sac-scheduled", "td3-scheduled", "ppo-lstm-scheduled")  # fmt: skip
 
 
 def _unit(args: tuple) -> dict[str, Any]:
@@ -109,11 +109,11 @@ def main(argv: list[str] | None = None) -> int:
     task = doc["tasks"].get(args.task)
     if task is None:
         ap.error(f"--task: {RECORDED.name} has no {args.task!r}; it has {sorted(doc['tasks'])}")
-    # the benchmark's row of this algorithm, or (one the benchmark has not run, such as
-    # ppo-lstm) of PPO, which it extends
+    # the benchmark's row of this agent, or (one the benchmark has not run, such as
+    # ppo-lstm or ppo-lstm-scheduled) of PPO in the same form, which it extends
     recorded_algo = args.algo
-    if args.algo == "ppo-lstm" and f"{args.algo}-history{HISTORY}" not in task.get("agents", {}):
-        recorded_algo = "ppo"
+    if algo == "ppo-lstm" and f"{args.algo}-history{HISTORY}" not in task.get("agents", {}):
+        recorded_algo = "ppo" + (f"-{form}" if form else "")
     recorded = task.get("agents", {}).get(f"{recorded_algo}-history{HISTORY}")
     setup = B.TaskSetup.of(args.task)
     residual = None

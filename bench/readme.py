@@ -1058,6 +1058,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "diagnosis-tasks": diagnosis_tasks,
     "ablations": ablations,
     "information": information,
+    "gain-oracle": gain_oracle,
     "predictive": predictive,
     "bench": bench,
     "mismatch": mismatch,

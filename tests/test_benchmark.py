@@ -250,6 +250,40 @@ def test_reuse_copies_what_was_recorded_and_runs_only_the_rest(monkeypatch, caps
     assert len(work.agents) == 3
 
 
+def test_a_scheduled_agent_runs_through_the_benchmark_and_is_reused_by_its_span(
+    monkeypatch,
+) -> None:
+    """``ppo-scheduled`` beside ``ppo-residual``: each run gets the task's PID and its form
+    (agent_run's last argument), the record carries the residual scale and the gain span,
+    a rerun with --reuse copies it, and a record with another span runs again."""
+    from agents.training.scheduled import DEFAULT_KP_SPAN
+
+    work = _FakeWork(monkeypatch)
+    forms = []
+    agent = work.agent
+
+    def spy(setup, algo, seed, steps, *args):
+        history, episodes, residual, scale, overrides, scheduled = args
+        forms.append((algo, residual is not None, scale, scheduled))
+        return agent(setup, algo, seed, steps, *args)
+
+    monkeypatch.setattr(B, "agent_run", spy)
+    names = ["SoftTubeTracking-v0"]
+    first = B.run(names, 1, 2, ["ppo-residual", "ppo-scheduled"], [0], {"": 64})
+    assert forms == [("ppo", True, B.RESIDUAL_SCALE, False), ("ppo", True, B.RESIDUAL_SCALE, True)]
+    agents = first["tasks"][names[0]]["agents"]
+    assert "kp_span" not in agents["ppo-residual-history4"]
+    assert agents["ppo-scheduled-history4"]["kp_span"] == DEFAULT_KP_SPAN
+    assert agents["ppo-scheduled-history4"]["residual_scale"] == B.RESIDUAL_SCALE
+    first.update(command="first", commit="abc1234")
+    forms.clear()
+    B.run(names, 1, 2, ["ppo-residual", "ppo-scheduled"], [0], {"": 64}, reuse=first)
+    assert forms == []  # both copied
+    first["tasks"][names[0]]["agents"]["ppo-scheduled-history4"]["kp_span"] = 2.0
+    B.run(names, 1, 2, ["ppo-residual", "ppo-scheduled"], [0], {"": 64}, reuse=first)
+    assert forms == [("ppo", True, B.RESIDUAL_SCALE, True)]  # another span: run again
+
+
 def test_a_stopped_run_resumes_from_its_run_log(monkeypatch, tmp_path) -> None:
     """Every finished piece of work is kept in the run log as it ends: a run stopped after
     two agent runs, started again with the same log, computes only the rest, and its

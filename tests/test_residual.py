@@ -168,16 +168,41 @@ def test_a_residual_run_trains_and_is_evaluated_through_the_pid(tmp_path, capsys
     assert "no config.yaml beside or above" in capsys.readouterr().err
 
 
+@pytest.mark.long
+def test_a_scheduled_run_is_evaluated_and_loaded_through_the_scheduled_pid(tmp_path) -> None:
+    """train.py with action: scheduled on a task with a preview: the run's model, loaded by
+    agents.training.saved with the run's action, acts through ScheduledPID (a 3-entry action),
+    and its held-out evaluation reproduces the run's metrics."""
+    from agents.training.scheduled import ScheduledPID
+
+    env = {"reference": "moving", "preview_steps": 4}
+    metrics = _run(tmp_path, action="scheduled", residual_scale=0.1, env=env)
+    agent = load_agent(tmp_path / "run" / "model.zip")
+    assert (agent.action, agent.residual_scale) == ("scheduled", 0.1)
+    assert "action scheduled, scale 0.1" in agent.name
+    wrapped = agent.wrapper(MaterialSafetyShield(gym.make("soft_tube_gym/SoftTube-v0", **env)))
+    assert isinstance(wrapped, ScheduledPID) and wrapped.action_space.shape == (3,)
+    m, _ = evaluate(agent.policy, True, episodes=2, env_kwargs=env, policy_wrapper=agent.wrapper)
+    assert m.reachable_rmse == pytest.approx(metrics["PPO shielded"]["reachable_rmse"], rel=1e-9)
+    assert metrics["PPO shielded"]["unsafe_physics_steps"] == 0
+
+
 @pytest.mark.parametrize(
     ("extra", "words"),
     [
         ({"action": "relative"}, ["action must be one of", "'residual'"]),
-        ({"residual_scale": 0.1}, ["residual_scale applies to action: residual only"]),
+        ({"residual_scale": 0.1}, ["residual_scale applies to action: residual or scheduled"]),
         ({"action": "residual", "residual_scale": 3.0}, ["residual_scale must be a number in"]),
         (
             {"action": "residual", "algo": "sac", "store_executed_action": True},
             ["store_executed_action", "do not combine"],
         ),
+        (
+            {"action": "scheduled", "algo": "td3", "store_executed_action": True},
+            ["store_executed_action", "action: scheduled", "do not combine"],
+        ),
+        ({"action": "scheduled", "kp_span": 0.5}, ["kp_span must be a number in (1, 100]"]),
+        ({"action": "residual", "kp_span": 2.0}, ["kp_span applies to action: scheduled only"]),
     ],
 )
 def test_bad_action_settings_are_one_line_before_anything_is_written(

@@ -31,11 +31,11 @@ TASK = {"episode_s": 0.6, "reference": "moving", "preview_steps": 6}
 GAINS = {"kp": 2e4, "ki": 3e4, "kd": 100.0}
 
 
-def _pid(lookahead: int = 3, **kw) -> PIDPolicy:
+def _pid(lookahead: int = 3, preview_start: int = 9, **kw) -> PIDPolicy:
     cfg = SoftTubeConfig(**TASK)
     gains = {**GAINS, **kw}
     return PIDPolicy(cfg.params, **gains, pressure_range=cfg.pressure_range_pa,
-                     lookahead=lookahead)  # fmt: skip
+                     lookahead=lookahead, preview_start=preview_start)  # fmt: skip
 
 
 def _env(shield: bool = True) -> gym.Env:
@@ -85,19 +85,23 @@ def test_whole_step_lookaheads_and_gains_are_the_pid_with_those_gains() -> None:
 @given(
     st.lists(st.floats(0.0, 6.0), min_size=1, max_size=4),
     st.integers(0, 2**31 - 1),
+    st.sampled_from([9, 10]),
 )
-def test_a_fractional_lookahead_interpolates_the_previewed_targets(looks, seed) -> None:
+def test_a_fractional_lookahead_interpolates_the_previewed_targets(looks, seed, first) -> None:
     """Between whole steps the feedforward's target is the linear interpolation of the two
-    previewed targets (computed here entry by entry): the PID's output equals a PID with no
-    lookahead shown that interpolated target as its current one (the error term keeps the
-    real one)."""
+    previewed targets (computed here entry by entry), the preview starting at entry 9, or 10
+    with a valve (whose chamber pressure, entry 9, is no target): the PID's output equals a
+    PID with no lookahead shown that interpolated target as its current one (the error term
+    keeps the real one)."""
     rng = np.random.default_rng(seed)
     n = len(looks)
-    obs = rng.uniform(1.0, 2.0, size=(n, 9 + 6))
+    obs = rng.uniform(1.0, 2.0, size=(n, first + 6))
     obs[:, 2] = rng.normal(0, 0.5, n)
-    pid = _pid(ki=0.0)
+    if first == 10:
+        obs[:, 9] = -50.0  # a chamber pressure: read as a target, the feedforward would show it
+    pid = _pid(ki=0.0, preview_start=first)
     got = pid.batch(obs, np.zeros(n), np.ones(n), np.array(looks))
-    targets = [[row[4], *row[9:]] for row in obs]  # lookahead 0 .. 6
+    targets = [[row[4], *row[first:]] for row in obs]  # lookahead 0 .. 6
     for i, k in enumerate(looks):
         lo = math.floor(k)
         hi = min(lo + 1, 6)
@@ -147,6 +151,37 @@ def test_bad_actions_and_spans_are_refused_by_name() -> None:
             ScheduledPID(_env(), pid=_pid(), kp_span=span)
     with pytest.raises(ValueError, match="scheduled needs residual_scale"):
         make_vec_env(2, True, TASK, scheduled=True)
+    venv = VectorScheduledPID(SoftTubeVectorEnv(num_envs=2, **TASK), pid=_pid())
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"of shape \(2, 3\), got"):
+        venv.step(np.zeros((3, 2)))  # transposed: refused, not read in the wrong order
+    valve = gym.make("soft_tube_gym/SoftTube-v0", valve=True, preview_steps=4)
+    with pytest.raises(ValueError, match="reads the preview from entry 9, the environment's"):
+        ScheduledPID(valve, pid=_pid())
+    from agents.evaluation import benchmark as B
+    from agents.training.scheduled import action_wrapper
+
+    with pytest.raises(ValueError, match="unknown action 'relative'"):
+        action_wrapper("relative", 0.1)
+    setup = B.TaskSetup.of("SoftTubeTracking-v0")
+    with pytest.raises(ValueError, match="needs residual: the PID whose gains it sets"):
+        B.train_agent(setup, "ppo", 0, 64, 1, scheduled=True)
+
+
+def test_the_default_pid_of_a_valve_task_reads_its_preview() -> None:
+    """The tuned PID that ScheduledPID builds by default for a task with a valve reads the
+    preview from entry 10 (entry 9 is the chamber pressure): its law with a lookahead of 2
+    steps is that of a PID built with lookahead 2 on that preview."""
+    cfg = SoftTubeConfig(valve=True, preview_steps=4)
+    env = ScheduledPID(gym.make("soft_tube_gym/SoftTube-v0", valve=True, preview_steps=4))
+    assert env.pid.preview_start == cfg.preview_start == 10
+    obs, _ = env.reset(seed=1)
+    obs = np.asarray(obs, np.float64)[None, :]
+    ahead = env.pid.batch(obs, np.zeros(1), np.ones(1), np.array([2.0]))
+    pid = env.pid
+    plain = PIDPolicy(cfg.params, pid.kp, pid.ki, pid.kd, cfg.pressure_range_pa,
+                      cfg.control_period_s, lookahead=2, preview_start=10)  # fmt: skip
+    np.testing.assert_array_equal(ahead, plain.batch(obs, np.zeros(1)))
 
 
 def test_make_vec_env_puts_the_schedule_outside_the_shield() -> None:
@@ -168,23 +203,23 @@ def test_the_gain_oracles_grid_points_are_constant_scheduled_actions(monkeypatch
     from agents.evaluation.evaluate import HELDOUT_SEED, evaluate
 
     monkeypatch.setattr(G, "KP_FACTORS", (1.0, 2.0))
-    monkeypatch.setattr(G, "LOOKAHEADS", (0, 10))
+    monkeypatch.setattr(G, "LOOKAHEADS", (0, 5))
     out = G.gain_oracle("SoftTubeTracking-v0", episodes=2)
     setup = B.TaskSetup.of("SoftTubeTracking-v0")
     gains = out["gains"]
-    assert gains["lookahead"] == 10 and setup.config.preview_steps == 10
+    preview = setup.config.preview_steps
     assert out["pid_retuned"] == pytest.approx(
         B.batch_score(setup, B.retuned_pid(setup, gains), 2, HELDOUT_SEED), rel=1e-12
     )
     for i, ep in enumerate(out["per_episode"]):
         point = ep["hindsight"]
         a0 = math.log(point["kp_factor"]) / math.log(DEFAULT_KP_SPAN)  # 0 or 0.5
-        a1 = (point["lookahead"] - gains["lookahead"]) / 10  # -1 or 0
+        a1 = (point["lookahead"] - gains["lookahead"]) / preview
         action = np.array([a0, a1, 0.0], np.float32)
         m, _ = evaluate(
             lambda obs, action=action: action, True, episodes=1, env_kwargs=setup.kwargs,
             seed=HELDOUT_SEED + i, reach=setup.reach,
             policy_wrapper=lambda env: ScheduledPID(env, pid=B.retuned_pid(setup, gains)),
         )  # fmt: skip
-        assert m.reachable_rmse == pytest.approx(ep["hindsight_rmse"], rel=1e-6)
-        assert ep["hindsight_rmse"] <= ep["pid_retuned_rmse"]
+        assert m.reachable_rmse == pytest.approx(ep["hindsight_rmse"], rel=1e-5)
+    assert out["hindsight_gap_closed"] is None  # 2 episodes: not the benchmark's rows

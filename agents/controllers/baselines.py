@@ -186,7 +186,7 @@ class PIDPolicy:
         :meth:`__call__` is this law on one tube with :attr:`integral` as its state.
 
         :param kp_scale: each tube's factor on :attr:`kp`, shape ``(n,)`` (a gain schedule,
-            :class:`agents.training.residual.ScheduledPID`); ``None``: the gain itself.
+            :class:`agents.training.scheduled.ScheduledPID`); ``None``: the gain itself.
         :param lookahead: each tube's feedforward lookahead in control steps, shape ``(n,)``,
             any value in ``[0, preview_steps]``: between two previewed targets, the target
             interpolated linearly; ``None``: :attr:`lookahead`.

@@ -40,6 +40,7 @@ def tuned_pid(config: SoftTubeConfig, inverse: StaticInverse | None = None) -> P
         pressure_range=config.pressure_range_pa,
         control_period_s=config.control_period_s,
         inverse=inverse,
+        preview_start=config.preview_start,
     )
 
 

@@ -24,10 +24,10 @@ under the task's shield with the factory's default hyperparameters, seeing its l
 ``--history`` observations (SB3's ``VecFrameStack``;
 :class:`~agents.evaluation.evaluate.ModelPolicy` repeats the stack, and the LSTM's state, in
 evaluation), one run per ``--seeds`` entry for ``--agent-steps`` control steps (one budget
-for all, or one per algorithm, ``sac=100000``, which its residual form shares), and
-reports every seed, the mean and sample standard deviation over seeds, the unsafe physics
-steps in training and evaluation, and the fraction of the headroom the agents' mean closes
-(:func:`gap_closed`).
+for all, or one per algorithm, ``sac=100000``, which its residual and scheduled forms
+share), and reports every seed, the mean and sample standard deviation over seeds, the
+unsafe physics steps in training and evaluation, and the fraction of the headroom the agents'
+mean closes (:func:`gap_closed`).
 ``ppo-residual`` (or ``sac-residual``, ``td3-residual``) is the same agent whose action
 corrects the task's retuned PID (the PID row's own controller) by at most
 ``--residual-scale`` of the action range's half-width (residual policy learning,
@@ -59,11 +59,11 @@ under that shield can remove is left out of the RMSE against it.
 ``--jobs N`` runs N pieces of work at a time, each in a process of its own: the tasks' rows,
 then each (task, agent, seed) run; the numbers do not change, the wall time does. ``--reuse
 JSON`` starts from an earlier result of this command: a task's rows and the agents it recorded
-with the same episodes, seeds, budget and residual scale are copied with the command and
-commit that produced them (``reused_from``, and a line under the table), and only the rest
-runs. It refuses a document run with other episodes or evaluation seeds, or a task whose
-keywords have changed since. ``--scored-only`` trains agents only on the tasks whose
-headroom meets the bar.
+with the same episodes, seeds, budget, residual scale and gain span are copied with the
+command and commit that produced them (``reused_from``, and a line under the table), and
+only the rest runs. It refuses a document run with other episodes or evaluation seeds, or a
+task whose keywords have changed since. ``--scored-only`` trains agents only on the tasks
+whose headroom meets the bar.
 
 While it runs, every finished piece of work is appended to a file beside ``--json``
 (``NAME.runs.jsonl``, :class:`RunLog`), removed once ``--json`` is written: a run that stops
@@ -420,6 +420,8 @@ def train_agent(
     from agents.training.callbacks import SafetyMonitor
     from agents.training.factory import load_hyperparams, make_model, make_vec_env
 
+    if scheduled and residual is None:
+        raise ValueError("a scheduled agent needs residual: the PID whose gains it sets")
     hp = load_hyperparams(algo)
     if overrides:
         from agents.training.factory import check_hyperparams
@@ -572,8 +574,8 @@ AGENT_STEPS = 300_000
 
 def parse_agent_steps(values: Sequence[str]) -> dict[str, int]:
     """``--agent-steps``: each value a budget for every agent (``300000``) or for one
-    algorithm and its residual form (``sac=100000``); later values win. Returns the budget
-    by algorithm, with the default under ``""``.
+    algorithm and its residual and scheduled forms (``sac=100000``); later values win.
+    Returns the budget by algorithm, with the default under ``""``.
 
     :raises ValueError: naming the value that is not a positive integer or an algorithm.
     """
@@ -1098,7 +1100,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--agent-steps", nargs="+", default=[], metavar="[ALGO=]STEPS",
         help=f"training control steps per seed: for every agent, or (sac=100000) for one "
-        f"algorithm of --agents and its residual form; later values win (default "
+        f"algorithm of --agents and its residual and scheduled forms; later values win (default "
         f"{AGENT_STEPS:_} for all; PPO trains whole rollouts, rounding a budget up)",
     )  # fmt: skip
     ap.add_argument(
@@ -1116,8 +1118,8 @@ def main(argv: list[str] | None = None) -> int:
         help="an earlier result of this command, run with the same --episodes and "
         "--tuning-episodes: its rows of each task and every agent it recorded are copied "
         "(marked with the command and commit that produced them), not run again; an agent of "
-        "--agents it recorded with another budget, other --seeds or another residual scale "
-        "runs again and replaces it. It may be the --json file itself",
+        "--agents it recorded with another budget, other --seeds, another residual scale or "
+        "gain span runs again and replaces it. It may be the --json file itself",
     )  # fmt: skip
     ap.add_argument(
         "--scored-only", action="store_true",

@@ -1,7 +1,7 @@
 """What choosing the PID's gains per plant is worth: the task's retuned PID with each held-out
 episode's best proportional gain and lookahead, chosen from a grid.
 
-``python -m agents.evaluation.gain_oracle --task SoftTubeTracking-v0 [--episodes 10]
+``python -m agents.evaluation.gain_oracle --task SoftTubeTracking-v0 [--episodes N]
 [--json FILE]``
 
 The benchmark's retuned PID (:mod:`agents.evaluation.benchmark`) has one set of gains for the
@@ -19,10 +19,15 @@ gains as tuned. These are constant actions of the scheduled agent
   half, beside the retuned PID's own second half. This one knows only the plant, through how
   each gain did on other targets of the same episode.
 
-It reports both RMSEs against the reachable target, the fraction of the benchmark's gap
-(the retuned PID to the privileged reference, read from ``docs/results/benchmark.json``) that
-the hindsight choice closes, and each episode's plant and chosen gains. The grid takes
-``len(KP_FACTORS) * len(LOOKAHEADS)`` batched runs of the held-out episodes, about a minute.
+Each run holds its gains from the episode's start: the second half's number is that of a
+run whose gains were the first half's choice throughout, not of one that switched at the
+midpoint. It reports both RMSEs against the reachable target, the fraction of the benchmark's
+gap (the retuned PID to the privileged reference, read from ``docs/results/benchmark.json``)
+that the hindsight choice closes (on the benchmark's own held-out episodes only: with another
+``--episodes``, ``null``), and each episode's plant and chosen gains. The grid is every
+factor with every lookahead up to the task's preview (5 points without a preview, 30 with a
+preview of 10), and the tuned point if it is not among them: as many batched runs of the
+held-out episodes, about a minute.
 """
 
 from __future__ import annotations
@@ -82,9 +87,10 @@ def _plant(params: Any) -> dict[str, float]:
     }
 
 
-def gain_oracle(task: str, episodes: int = 10) -> dict[str, Any]:
+def gain_oracle(task: str, episodes: int | None = None) -> dict[str, Any]:
     """The retuned PID of ``task`` against its per-episode best gains (see the module
-    docstring), as a JSON-ready mapping."""
+    docstring), as a JSON-ready mapping; ``episodes`` held-out episodes (default the
+    benchmark's)."""
     from agents.evaluation import benchmark as B
     from agents.evaluation.evaluate import HELDOUT_SEED
 
@@ -92,6 +98,8 @@ def gain_oracle(task: str, episodes: int = 10) -> dict[str, Any]:
     recorded = doc["tasks"].get(task)
     if recorded is None:
         raise ValueError(f"{B.RECORDED.name} has no task {task!r}; it has {sorted(doc['tasks'])}")
+    if episodes is None:
+        episodes = int(doc["episodes"])
     setup = B.TaskSetup.of(task)
     gains = recorded["rows"]["pid_retuned"]["gains"]
     pid = B.retuned_pid(setup, gains)
@@ -123,6 +131,7 @@ def gain_oracle(task: str, episodes: int = 10) -> dict[str, Any]:
     rows = recorded["rows"]
     ref = rows["nmpc_privileged"]["reachable_rmse"]
     gap = rows["pid_retuned"]["reachable_rmse"] - ref
+    same = episodes == doc["episodes"]  # the recorded rows' episodes: the gap is comparable
     vec = gym.make_vec(B.ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point",
                        **setup.kwargs)  # fmt: skip
     vec.reset(seed=HELDOUT_SEED)
@@ -137,7 +146,7 @@ def gain_oracle(task: str, episodes: int = 10) -> dict[str, Any]:
         "pid_retuned": pid_rmse,
         "hindsight": hindsight,
         "reference": ref,
-        "hindsight_gap_closed": (pid_rmse - hindsight) / gap if gap > 0 else math.nan,
+        "hindsight_gap_closed": (pid_rmse - hindsight) / gap if same and gap > 0 else None,
         "cross_validated": {
             "pid_retuned_second_half": rmse(second[fixed].sum(), steps - half),
             "chosen_on_first_half": rmse(second[best_first, cols].sum(), steps - half),
@@ -159,10 +168,14 @@ def gain_oracle(task: str, episodes: int = 10) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = parser("python -m agents.evaluation.gain_oracle", __doc__)
     ap.add_argument("--task", required=True, help="a task the benchmark recorded")
-    ap.add_argument("--episodes", type=int, default=10, help="held-out episodes (default 10)")
+    ap.add_argument(
+        "--episodes", type=int, default=None,
+        help="held-out episodes (default the benchmark's; with another number the gap closed "
+        "is not computed)",
+    )  # fmt: skip
     ap.add_argument("--json", type=Path, help="write the result here")
     args = ap.parse_args(argv)
-    if args.episodes < 1:
+    if args.episodes is not None and args.episodes < 1:
         ap.error(f"--episodes must be positive, got {args.episodes}")
     from soft_tube_gym.results import ResultRecord, write_json
 
@@ -172,11 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         ap.error(str(e))
     cv = out["cross_validated"]
+    closed = out["hindsight_gap_closed"]
+    gap = (
+        f"{closed:.0%} of the gap to the reference's {out['reference']:.4f}"
+        if closed is not None
+        else "the gap is the benchmark's, on its own episodes"
+    )
     print(
-        f"{args.task}, RMSE against the reachable target on {args.episodes} held-out episodes:\n"
-        f"  retuned PID {out['pid_retuned']:.4f}; gains chosen per episode in hindsight "
-        f"{out['hindsight']:.4f} ({out['hindsight_gap_closed']:.0%} of the gap to the "
-        f"reference's {out['reference']:.4f})\n"
+        f"{args.task}, RMSE against the reachable target on {out['episodes']} held-out "
+        f"episodes:\n  retuned PID {out['pid_retuned']:.4f}; gains chosen per episode in "
+        f"hindsight {out['hindsight']:.4f} ({gap})\n"
         f"  second halves: retuned PID {cv['pid_retuned_second_half']:.4f}; gains chosen on "
         f"the first half {cv['chosen_on_first_half']:.4f}; in hindsight "
         f"{cv['hindsight_second_half']:.4f}"

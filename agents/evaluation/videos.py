@@ -143,7 +143,8 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
     import soft_tube_gym  # noqa: F401
     from agents.evaluation.evaluate import HELDOUT_SEED, ModelPolicy
     from agents.training.factory import LABELS, load_model
-    from agents.training.residual import DEFAULT_SCALE, ResidualPID
+    from agents.training.residual import DEFAULT_SCALE
+    from agents.training.scheduled import DEFAULT_KP_SPAN, action_wrapper
     from shields import MaterialSafetyShield
 
     cfg, shielded_zip, unshielded_zip = _load_run(run)
@@ -158,8 +159,12 @@ def agent_frames(run: Path, episode: int) -> list[np.ndarray]:
         env = gym.make("soft_tube_gym/SoftTube-v0", render_mode="rgb_array", **env_kwargs)
         if shield:
             env = MaterialSafetyShield(env, **shield_kwargs)
-        if cfg.get("action", "absolute") == "residual":  # the agent corrects the tuned PID
-            env = ResidualPID(env, cfg.get("residual_scale", DEFAULT_SCALE))
+        wrap = action_wrapper(
+            cfg.get("action", "absolute"), cfg.get("residual_scale", DEFAULT_SCALE),
+            cfg.get("kp_span", DEFAULT_KP_SPAN),
+        )  # fmt: skip
+        if wrap is not None:  # the agent acts through the tuned PID
+            env = wrap(env)
         sides.append((load_model(algo, zip_file), env, shield))
     frames_by_side: list[list[np.ndarray]] = []
     for model, env, shield in sides:

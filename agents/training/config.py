@@ -17,7 +17,7 @@ from agents.training.keys import ConfigError, check_keys
 __all__ = ["ACTIONS", "ConfigError", "TrainConfig", "check_keys", "parse_args", "run_folder"]
 
 #: The agent's action parameterisations (TrainConfig.action).
-ACTIONS = ("absolute", "residual")
+ACTIONS = ("absolute", "residual", "scheduled")
 
 
 def env_keys() -> set[str]:
@@ -64,13 +64,17 @@ class TrainConfig:
     :param store_executed_action: SAC/TD3: store the shield's executed action in the replay
         buffer instead of the policy's raw one.
     :param intervention_penalty: reward penalty per unit of normalised mean intervention.
-    :param action: the agent's action: ``absolute`` (the env's pressure action) or ``residual``
-        (a bounded correction added to the tuned PID's action, agents/training/residual.py; the
-        task,
-        its reward and the shield are unchanged).
-    :param residual_scale: action residual only: the correction's bound as a fraction of the
-        action range's half-width (0.05: 0.25 kPa on the default [-2, 8] kPa; of 0.2, 0.1 and
-        0.05, PPO at seed 0 degraded the PID least at 0.05).
+    :param action: the agent's action: ``absolute`` (the env's pressure action), ``residual``
+        (a bounded correction added to the tuned PID's action, agents/training/residual.py)
+        or ``scheduled`` (the tuned PID's gain and lookahead set at every step, and the same
+        correction, agents/training/scheduled.py); the task, its reward and the shield are
+        unchanged.
+    :param residual_scale: action residual or scheduled only: the correction's bound as a
+        fraction of the action range's half-width (0.05: 0.25 kPa on the default [-2, 8] kPa;
+        of 0.2, 0.1 and 0.05, PPO at seed 0 degraded the PID least at 0.05).
+    :param kp_span: action scheduled only: the proportional gain ranges over the tuned gain
+        divided or multiplied by this (4: ``agents.training.scheduled.DEFAULT_KP_SPAN``, the
+        range in which the per-plant best gains of ``agents.evaluation.gain_oracle`` fall).
     :param checkpoint_freq: control steps between checkpoints.
     :param torch_threads: torch intra-op threads (1 is fastest for these small networks).
     :param progress: show a progress bar.
@@ -97,6 +101,7 @@ class TrainConfig:
     intervention_penalty: float = 0.0
     action: str = "absolute"
     residual_scale: float = 0.05
+    kp_span: float = 4.0
     checkpoint_freq: int = 50_000
     torch_threads: int = 1
     progress: bool = True
@@ -165,15 +170,26 @@ class TrainConfig:
         default_scale = next(
             f.default for f in dataclasses.fields(self) if f.name == "residual_scale"
         )
-        if self.action == "residual" and self.store_executed_action:
+        if self.action != "absolute" and self.store_executed_action:
             raise ConfigError(
                 "store_executed_action stores the pressure the shield applied, on the env's "
-                "action scale; with action: residual the agent's actions are corrections of "
-                "the PID's, so the two do not combine: drop one of them"
+                f"action scale; with action: {self.action} the agent's actions act through the "
+                "PID's, so the two do not combine: drop one of them"
             )
-        if self.action != "residual" and self.residual_scale != default_scale:
+        if self.action == "absolute" and self.residual_scale != default_scale:
             raise ConfigError(
-                f"residual_scale applies to action: residual only (action is {self.action!r})"
+                "residual_scale applies to action: residual or scheduled only (action is "
+                f"{self.action!r})"
+            )
+        from agents.training.scheduled import DEFAULT_KP_SPAN, check_kp_span
+
+        try:
+            self.kp_span = check_kp_span(self.kp_span)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+        if self.action != "scheduled" and self.kp_span != DEFAULT_KP_SPAN:
+            raise ConfigError(
+                f"kp_span applies to action: scheduled only (action is {self.action!r})"
             )
         for name in ("hyperparams", "env", "shield_kwargs"):
             if not isinstance(getattr(self, name), dict):

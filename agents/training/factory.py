@@ -23,7 +23,7 @@ from agents.training.cost_critic import PPOLagrangianCostCritic, PPOPIDLagrangia
 from agents.training.keys import check_keys
 from agents.training.lagrangian import PPOLagrangian
 from agents.training.residual import VectorResidualPID
-from agents.training.scheduled import VectorScheduledPID
+from agents.training.scheduled import DEFAULT_KP_SPAN, VectorScheduledPID
 from agents.training.vec_env import SB3VecEnvAdapter, StatefulVecMonitor
 from shields.wrapper import VectorMaterialSafetyShield
 from soft_tube_gym.envs.vector import SoftTubeVectorEnv
@@ -85,13 +85,15 @@ def make_vec_env(
     residual_scale: float | None = None,
     residual_pid: PIDPolicy | None = None,
     scheduled: bool = False,
+    kp_span: float | None = None,
 ) -> VecEnv:
     """``n_envs`` batched tubes (shielded or not) as an SB3 ``VecEnv``; with
     ``residual_scale``, the agent's action corrects a PID's
     (:class:`agents.training.residual.VectorResidualPID`, outside the shield):
     ``residual_pid``, by default the tuned PID of ``agents/controllers/pid_gains.yml``; with
     ``scheduled`` as well, it also sets that PID's gain and lookahead
-    (:class:`agents.training.scheduled.VectorScheduledPID`)."""
+    (:class:`agents.training.scheduled.VectorScheduledPID`, its gain span ``kp_span``, by
+    default :data:`agents.training.scheduled.DEFAULT_KP_SPAN`)."""
     if scheduled and residual_scale is None:
         raise ValueError("scheduled needs residual_scale (the bound of its residual entry)")
     venv = SoftTubeVectorEnv(
@@ -100,8 +102,11 @@ def make_vec_env(
     if shield:
         venv = VectorMaterialSafetyShield(venv, **(shield_kwargs or {}))
     if residual_scale is not None:
-        form = VectorScheduledPID if scheduled else VectorResidualPID
-        venv = form(venv, residual_scale, pid=residual_pid)
+        if scheduled:
+            span = DEFAULT_KP_SPAN if kp_span is None else kp_span
+            venv = VectorScheduledPID(venv, residual_scale, pid=residual_pid, kp_span=span)
+        else:
+            venv = VectorResidualPID(venv, residual_scale, pid=residual_pid)
     # VecMonitor: SB3's episode returns and lengths (rollout/ep_rew_mean, ep_len_mean)
     return StatefulVecMonitor(SB3VecEnvAdapter(venv))
 

@@ -68,10 +68,15 @@ def _action_box(k: int = 1) -> gym.spaces.Box:
 
 
 def _check_actions(actions: Any, n: int, k: int = 1, what: str = "residual") -> np.ndarray:
+    """``actions`` of ``n`` tubes with ``k`` entries each as an ``(n, k)`` array clipped to
+    ``[-1, 1]``: given as ``(n, k)``, or flat (``(n,)`` for one entry, ``(k,)`` for one
+    tube); anything else, or a non-finite entry, is a ``ValueError``."""
     a = np.asarray(actions, dtype=np.float64)
-    if a.size != n * k or not np.all(np.isfinite(a)):
+    shapes = {(n, k), (n * k,)} if n == 1 or k == 1 else {(n, k)}
+    if a.shape not in shapes or not np.all(np.isfinite(a)):
+        allowed = " or ".join(str(s) for s in sorted(shapes, key=len, reverse=True))
         raise ValueError(
-            f"{what} action must be {n * k} finite number(s) (shape ({n}, {k}) or ({k},)), got "
+            f"{what} action must be {n * k} finite number(s) of shape {allowed}, got "
             f"{np.asarray(actions)!r}"
         )
     return np.clip(a.reshape(n, k), -1.0, 1.0)

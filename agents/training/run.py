@@ -19,7 +19,6 @@ SIGTERM in any phase stops with a checkpoint and prints the command that continu
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import shutil
@@ -62,7 +61,7 @@ from agents.training.folder_rules import inspect as inspect_folder
 from agents.training.folder_rules import is_comparison, overwrite_plan, resume_problem
 from agents.training.lagrangian import RECENT_EPISODES, ConstrainedPPO
 from agents.training.progress import TrainingProgress, planned_steps
-from agents.training.residual import ResidualPID
+from agents.training.scheduled import action_wrapper
 from soft_tube_gym.cli import output_folder_problem
 from soft_tube_gym.envs.config import SoftTubeConfig
 
@@ -134,13 +133,12 @@ def _material_changed(cfg: TrainConfig, run_dir: Path) -> str | None:
 
 def residual_scale(cfg: TrainConfig) -> float | None:
     """The bound of the agent's correction of the tuned PID, or None for an absolute action."""
-    return cfg.residual_scale if cfg.action == "residual" else None
+    return None if cfg.action == "absolute" else cfg.residual_scale
 
 
 def policy_wrapper(cfg: TrainConfig) -> Any:
     """The agent's action parameterisation for a single env (None: the env's own action)."""
-    scale = residual_scale(cfg)
-    return None if scale is None else functools.partial(ResidualPID, scale=scale)
+    return action_wrapper(cfg.action, cfg.residual_scale, cfg.kp_span)
 
 
 def label_of(cfg: TrainConfig, shield: bool) -> str:
@@ -158,6 +156,8 @@ def train_one(cfg: TrainConfig, shield: bool, out: Path) -> tuple[Any, TrainingH
         cfg.env,
         {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty} if shield else None,
         residual_scale(cfg),
+        scheduled=cfg.action == "scheduled",
+        kp_span=cfg.kp_span,
     )
     env.seed(cfg.seed)
     env_cfg = SoftTubeConfig(**cfg.env)
@@ -291,7 +291,8 @@ def preflight(cfg: TrainConfig) -> None:
     tuned_pid(env_cfg, inverse)
     hp = hyperparams(cfg)
     kwargs = {**cfg.shield_kwargs, "intervention_penalty": cfg.intervention_penalty}
-    env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None, residual_scale(cfg))
+    env = make_vec_env(1, cfg.shield, cfg.env, kwargs if cfg.shield else None, residual_scale(cfg),
+                       scheduled=cfg.action == "scheduled", kp_span=cfg.kp_span)  # fmt: skip
     try:
         model = make_model(
             cfg.algo,
@@ -522,18 +523,19 @@ def run(argv: list[str] | None = None) -> int:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     plots.plot_learning(out / "learning.png", runs)
     plots.plot_violations(out / "violations.png", runs)
-    title = label + (" (action residual)" if cfg.action == "residual" else "")
+    title = label + (f" (action {cfg.action})" if cfg.action != "absolute" else "")
     plots.plot_episode(out / "eval_episode.png", trace, f"{title}: held-out episode 0")
     if any(r["steady_state_error"] is None for r in metrics.values()):
         print(
             f"[eval] steady-state error undefined ('-', null in metrics.json): no target was "
             f"held {SETTLE_S:g} s (SETTLE_S) in the evaluation episodes"
         )
-    if cfg.action == "residual":
-        print(
-            f"{label}: action residual (a correction of the tuned PID's, scale "
-            f"{cfg.residual_scale:g})"
+    if cfg.action != "absolute":
+        what = (
+            "a correction" if cfg.action == "residual" else "the gain, lookahead and a correction"
         )
+        print(f"{label}: action {cfg.action} ({what} of the tuned PID's, scale "
+              f"{cfg.residual_scale:g})")  # fmt: skip
     widths = (32, 7, 10, 7, 8, 11, 12, 7)
     print(" ".join(h.rjust(w) if i else h.ljust(w) for i, (h, w) in
                    enumerate(zip(SUMMARY_COLUMNS, widths, strict=True))))  # fmt: skip

@@ -5,13 +5,13 @@ A ``train.py`` run keeps its configuration in ``RUN/config.yaml``, beside ``RUN/
 its checkpoints (``RUN/checkpoints/step_N.zip``) and above the unshielded comparison's
 ``RUN/unshielded/model.zip``. A model trained with ``action: residual`` outputs corrections of
 the tuned PID's action, not pressures, so it must be evaluated through
-:class:`agents.training.residual.ResidualPID`: the commands that take ``--model`` read the run's
-configuration to know which.
+:class:`agents.training.residual.ResidualPID`, and one trained with ``action: scheduled``
+through :class:`agents.training.scheduled.ScheduledPID` (with the run's ``kp_span``): the
+commands that take ``--model`` read the run's configuration to know which.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import sys
 from dataclasses import dataclass
@@ -38,8 +38,8 @@ class SavedAgent:
 
     :param name: ``"PPO (--model, action residual, scale 0.05)"`` and the like.
     :param algo: one of :data:`agents.training.factory.ALGOS`.
-    :param action: ``absolute`` or ``residual``.
-    :param residual_scale: the correction's bound (residual only; NaN otherwise).
+    :param action: ``absolute``, ``residual`` or ``scheduled``.
+    :param residual_scale: the correction's bound (residual or scheduled; NaN otherwise).
     """
 
     name: str
@@ -55,24 +55,29 @@ def load_agent(model_zip: Path, label: str = "--model") -> SavedAgent:
     run configuration is taken as PPO with the absolute action, and a warning says so."""
     from agents.evaluation.evaluate import sb3_policy
     from agents.training.factory import LABELS, load_model
-    from agents.training.residual import DEFAULT_SCALE, ResidualPID
+    from agents.training.residual import DEFAULT_SCALE
+    from agents.training.scheduled import action_wrapper
 
     cfg = run_config(model_zip)
     if cfg is None:
         print(
             f"warning: no config.yaml beside or above {str(model_zip)!r}: taking it as a PPO "
-            "model with the absolute action (a model trained with action: residual needs its "
-            "run folder)",
+            "model with the absolute action (a model trained with action: residual or "
+            "scheduled needs its run folder)",
             file=sys.stderr,
         )
         cfg = {}
     algo, action = cfg.get("algo", "ppo"), cfg.get("action", "absolute")
-    scale = float(cfg.get("residual_scale", DEFAULT_SCALE)) if action == "residual" else math.nan
-    wrapper = functools.partial(ResidualPID, scale=scale) if action == "residual" else None
+    if action not in ("absolute", "residual", "scheduled"):
+        raise ValueError(f"{model_zip}: its run's config.yaml has an unknown action {action!r}")
+    scale = math.nan if action == "absolute" else float(cfg.get("residual_scale", DEFAULT_SCALE))
+    from agents.training.scheduled import DEFAULT_KP_SPAN
+
+    wrapper = action_wrapper(action, scale, float(cfg.get("kp_span", DEFAULT_KP_SPAN)))
     model = load_model(
         algo, model_zip, store_executed_action=cfg.get("store_executed_action", False)
     )
-    what = f"action {action}" + (f", scale {scale:g}" if action == "residual" else "")
+    what = f"action {action}" + (f", scale {scale:g}" if action != "absolute" else "")
     return SavedAgent(
         name=f"{LABELS.get(algo, algo.upper())} ({label}, {what})",
         algo=algo,

@@ -27,6 +27,7 @@ the same law (tested bit for bit).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium as gym
@@ -75,7 +76,14 @@ class _Schedule:
 
     def _set_schedule(self, env: gym.Env | VectorEnv, kp_span: float) -> None:
         self.kp_span = check_kp_span(kp_span)
-        self.preview_steps = int(env.unwrapped.config.preview_steps)
+        config = env.unwrapped.config
+        self.preview_steps = int(config.preview_steps)
+        if self.pid.preview_start != config.preview_start:
+            raise ValueError(
+                f"the PID reads the preview from entry {self.pid.preview_start}, the "
+                f"environment's starts at entry {config.preview_start} (with a valve, 10): "
+                "build the PID with preview_start=config.preview_start"
+            )
 
     def _gains(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return schedule(a, self.pid, self.preview_steps, self.kp_span)
@@ -136,3 +144,22 @@ class VectorScheduledPID(_Schedule, VectorResidualPID):
         kp_scale, lookahead = self._gains(a)
         base = self.pid.batch(self._obs, self._integral, kp_scale, lookahead)
         return np.clip(base + self.scale * a[:, 2:], -1.0, 1.0)
+
+
+#: The single-env wrapper of each action form besides the env's own (``absolute``).
+WRAPPERS: dict[str, type[ResidualPID]] = {"residual": ResidualPID, "scheduled": ScheduledPID}
+
+
+def action_wrapper(action: str, scale: float, kp_span: float = DEFAULT_KP_SPAN) -> Any:
+    """The single-env wrapper of the action form ``action`` (``residual`` or ``scheduled``)
+    with the residual's bound ``scale`` (and a scheduled one's gain span ``kp_span``), as a
+    callable ``env -> env``; ``None`` for the env's own action (``absolute``)."""
+    if action == "absolute":
+        return None
+    if action not in WRAPPERS:
+        raise ValueError(
+            f"unknown action {action!r}: one of 'absolute', {', '.join(map(repr, WRAPPERS))}"
+        )
+    if action == "scheduled":
+        return functools.partial(ScheduledPID, scale=scale, kp_span=kp_span)
+    return functools.partial(WRAPPERS[action], scale=scale)
