@@ -54,9 +54,9 @@ ALGOS = ("ppo", "sac", "td3", "ppo-lstm", "ppo-residual", "sac-residual", "td3-r
 
 
 def _unit(args: tuple) -> dict[str, Any]:
-    setup, algo, seed, steps, history, episodes, residual, scale, overrides, scheduled = args
+    setup, algo, seed, steps, history, episodes, residual, scale, overrides, scheduled, span = args
     return B.agent_run(
-        setup, algo, seed, steps, history, episodes, residual, scale, overrides, scheduled
+        setup, algo, seed, steps, history, episodes, residual, scale, overrides, scheduled, span
     )
 
 
@@ -81,6 +81,11 @@ def main(argv: list[str] | None = None) -> int:
         help="a -residual agent's correction bound, a fraction of the action range's "
         f"half-width (default {B.RESIDUAL_SCALE}, the benchmark's)",
     )  # fmt: skip
+    ap.add_argument(
+        "--kp-span", type=float, default=None,
+        help="a -scheduled agent's gain span: the proportional gain ranges over the tuned gain "
+        "divided or multiplied by it (default 4, the benchmark's)",
+    )  # fmt: skip
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -88,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     residual_agent = form is not None
     if args.residual_scale is not None and not residual_agent:
         ap.error(f"--residual-scale is for a -residual or -scheduled agent, not {args.algo!r}")
+    if args.kp_span is not None and form != "scheduled":
+        ap.error(f"--kp-span is for a -scheduled agent, not {args.algo!r}")
     if args.residual_scale is None:
         args.residual_scale = B.RESIDUAL_SCALE
     record = ResultRecord.start("python -m bench.agent_ablation", argv)
@@ -100,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
             from agents.training.residual import check_scale
 
             check_scale(args.residual_scale, "--residual-scale")
+        if args.kp_span is not None:
+            from agents.training.scheduled import check_kp_span
+
+            check_kp_span(args.kp_span, "--kp-span")
     except ValueError as e:
         ap.error(str(e))
     for name in ("steps", "jobs", "history"):
@@ -122,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     scale = args.residual_scale if residual_agent else None
     units = [
         (setup, algo, s, args.steps, args.history, doc["episodes"], residual,
-         args.residual_scale, overrides, form == "scheduled")
+         args.residual_scale, overrides, form == "scheduled", args.kp_span)
         for s in args.seeds
     ]  # fmt: skip
     what = f"{overrides}" + (f", history {args.history}" if args.history != HISTORY else "")
@@ -130,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         "residual_scale", B.RESIDUAL_SCALE
     ):
         what += f", residual scale {args.residual_scale}"
+    if args.kp_span is not None:
+        what += f", gain span {args.kp_span:g}"
     print(
         f"[ablation] {len(units)} runs of {args.algo} on {args.task} with {what}",
         file=sys.stderr,
@@ -137,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     with ProcessPoolExecutor(args.jobs) as pool:
         runs = list(pool.map(_unit, units))
-    result = B.summarise(algo, args.history, args.steps, runs, scale, form == "scheduled")
+    result = B.summarise(
+        algo, args.history, args.steps, runs, scale, form == "scheduled", args.kp_span
+    )
     rows = {k: task["rows"][k] for k in ("pid_retuned", "nmpc_privileged")}
     best = task["headroom"]["best_classical"]
     rows.setdefault(best, task["rows"][best])

@@ -877,9 +877,11 @@ def test_agent_ablation_trains_a_residual_agent_on_the_recorded_pid(
     seen = []
     original = B.train_agent
 
-    def spy(setup, algo, seed, steps, history, residual, scale, overrides, scheduled):
+    def spy(setup, algo, seed, steps, history, residual, scale, overrides, scheduled, span):
         seen.append((algo, residual.kp, scale, scheduled))
-        return original(setup, algo, seed, steps, history, residual, scale, overrides, scheduled)
+        return original(
+            setup, algo, seed, steps, history, residual, scale, overrides, scheduled, span
+        )
 
     monkeypatch.setattr(B, "train_agent", spy)
     monkeypatch.setattr(A, "ProcessPoolExecutor", _InProcess)
@@ -894,6 +896,49 @@ def test_agent_ablation_trains_a_residual_agent_on_the_recorded_pid(
     printed = capsys.readouterr().out
     assert "| recorded ppo-residual, 300,000 steps |" in printed
     assert "residual scale 0.3" in printed and "gap closed" in printed
+
+
+def test_agent_ablation_trains_a_scheduled_agent_with_the_span_asked(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    """bench.agent_ablation --algo ppo-scheduled --kp-span: a bad span, or a span for an agent
+    that is not scheduled, is refused before training; the span reaches training and the
+    evaluation's wrapper and is recorded."""
+    from agents.training.scheduled import ScheduledPID
+    from bench import agent_ablation as A
+
+    task = ["--task", "SoftTubeTracking-v0"]
+    with pytest.raises(SystemExit):
+        A.main([*task, "--algo", "ppo-scheduled", "--kp-span", "1"])
+    assert "--kp-span must be a number in (1, 100]" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        A.main([*task, "--algo", "ppo-residual", "--kp-span", "8"])
+    assert "--kp-span is for a -scheduled agent, not 'ppo-residual'" in capsys.readouterr().err
+    seen, wrapped = [], []
+    original, evaluate = B.train_agent, B.evaluate
+
+    def spy(*args):
+        seen.append(args[-2:])  # scheduled, kp_span
+        return original(*args)
+
+    def spy_eval(*args, policy_wrapper=None, **kwargs):
+        def wrap(env):
+            env = policy_wrapper(env)
+            wrapped.append((type(env), env.kp_span))
+            return env
+
+        return evaluate(*args, policy_wrapper=wrap, **kwargs)
+
+    monkeypatch.setattr(B, "train_agent", spy)
+    monkeypatch.setattr(B, "evaluate", spy_eval)
+    monkeypatch.setattr(A, "ProcessPoolExecutor", _InProcess)
+    out = tmp_path / "s.json"
+    argv = [*task, "--algo", "ppo-scheduled", "--kp-span", "8", "--steps", "256", "--seeds", "0"]
+    assert A.main([*argv, "--json", str(out)]) == 0
+    assert seen == [(True, 8.0)] and wrapped == [(ScheduledPID, 8.0)]
+    doc = json.loads(out.read_text())
+    assert doc["agent"]["kp_span"] == 8.0 and doc["algo"] == "ppo-scheduled"
+    assert "gain span 8" in capsys.readouterr().out
 
 
 class _InProcess:

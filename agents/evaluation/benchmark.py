@@ -405,12 +405,15 @@ def train_agent(
     residual_scale: float = RESIDUAL_SCALE,
     overrides: Mapping[str, Any] | None = None,
     scheduled: bool = False,
+    kp_span: float | None = None,
 ) -> tuple[Any, dict[str, Any]]:
     """Train ``algo`` (:mod:`agents.training.factory`'s defaults) under the task's default
     shield for ``steps`` control steps, seeing the last ``history`` observations
     (``VecFrameStack``); with ``residual``, its action corrects that PID's by at most
     ``residual_scale`` of the action range's half-width, and with ``scheduled`` also sets
-    that PID's gain and lookahead (:mod:`agents.training.scheduled`). An :data:`UNSHIELDED` one
+    that PID's gain (within a factor ``kp_span``, default
+    :data:`agents.training.scheduled.DEFAULT_KP_SPAN`) and lookahead
+    (:mod:`agents.training.scheduled`). An :data:`UNSHIELDED` one
     (``ppo-lag``) trains on the bare task instead, with the cost limit :data:`COST_LIMIT`.
     ``overrides`` replace hyperparameters of the factory's defaults (checked as train.py
     checks them). Returns the model and what training did (wall time, unsafe physics steps,
@@ -433,7 +436,7 @@ def train_agent(
     env: Any = make_vec_env(
         int(hp.get("n_envs", 1)), algo not in UNSHIELDED, setup.kwargs,
         residual_scale=None if residual is None else residual_scale, residual_pid=residual,
-        scheduled=scheduled,
+        scheduled=scheduled, kp_span=kp_span,
     )  # fmt: skip
     env.seed(seed)
     if history > 1:
@@ -464,6 +467,7 @@ def agent_run(
     residual_scale: float = RESIDUAL_SCALE,
     overrides: Mapping[str, Any] | None = None,
     scheduled: bool = False,
+    kp_span: float | None = None,
 ) -> dict[str, Any]:
     """One seed of :func:`benchmark_agents`: ``algo`` trained (:func:`train_agent`) and
     evaluated on the task's held-out episodes under its shield; its metrics and what training
@@ -471,19 +475,23 @@ def agent_run(
     import torch
 
     from agents.training.residual import ResidualPID
-    from agents.training.scheduled import ScheduledPID
+    from agents.training.scheduled import DEFAULT_KP_SPAN, ScheduledPID
 
     torch.set_num_threads(1)  # small networks train fastest on one (TrainConfig.torch_threads)
     wrapper = None
     if residual is not None:
-        form = ScheduledPID if scheduled else ResidualPID
 
         def wrapper(env: gym.Env) -> gym.Env:
-            return form(env, residual_scale, pid=copy.deepcopy(residual))
+            pid = copy.deepcopy(residual)
+            if scheduled:
+                span = DEFAULT_KP_SPAN if kp_span is None else kp_span
+                return ScheduledPID(env, residual_scale, pid=pid, kp_span=span)
+            return ResidualPID(env, residual_scale, pid=pid)
 
     model, train = train_agent(
-        setup, algo, seed, steps, history, residual, residual_scale, overrides, scheduled
-    )
+        setup, algo, seed, steps, history, residual, residual_scale, overrides, scheduled,
+        kp_span,
+    )  # fmt: skip
     policy = ModelPolicy(model, history)
     t = time.perf_counter()
     m, _ = evaluate(
@@ -507,10 +515,12 @@ def summarise(
     runs: Sequence[dict[str, Any]],
     residual_scale: float | None = None,
     scheduled: bool = False,
+    kp_span: float | None = None,
 ) -> dict[str, Any]:
     """An agent's record from its runs (one per seed, :func:`agent_run`): the runs, and the
     mean and sample standard deviation over seeds of each number (``None`` for one seed);
-    a scheduled agent's gain span (``kp_span``)."""
+    a scheduled agent's gain span (``kp_span``, default
+    :data:`agents.training.scheduled.DEFAULT_KP_SPAN`)."""
     keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
     summary = {}
     for k in keys:
@@ -526,7 +536,7 @@ def summarise(
     if scheduled:
         from agents.training.scheduled import DEFAULT_KP_SPAN
 
-        out["kp_span"] = DEFAULT_KP_SPAN
+        out["kp_span"] = DEFAULT_KP_SPAN if kp_span is None else kp_span
     return out
 
 
