@@ -102,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:  # everything checked before any training
         overrides = parse_set(args.set)
+        for key, flag in (("kp_span", "--kp-span"), ("residual_scale", "--residual-scale")):
+            if key in overrides:
+                raise ValueError(f"--set {key}: not a hyperparameter of {algo}; use {flag}")
         check_hyperparams(algo, {**load_hyperparams(algo), **overrides})
         if residual_agent:
             from agents.training.residual import check_scale
@@ -136,7 +139,9 @@ def main(argv: list[str] | None = None) -> int:
          args.residual_scale, overrides, form == "scheduled", args.kp_span)
         for s in args.seeds
     ]  # fmt: skip
-    what = f"{overrides}" + (f", history {args.history}" if args.history != HISTORY else "")
+    what = ", ".join(f"{k}={v}" for k, v in overrides.items()) or "the benchmark's settings"
+    if args.history != HISTORY:
+        what += f", history {args.history}"
     if residual_agent and args.residual_scale != (recorded or {}).get(
         "residual_scale", B.RESIDUAL_SCALE
     ):

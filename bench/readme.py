@@ -436,6 +436,9 @@ def ablations() -> str:
         scale = a.get("residual_scale")
         if scale is not None and scale != (rec or {}).get("residual_scale", scale):
             change = ", ".join(x for x in (change, f"residual scale {scale}") if x)
+        span = a.get("kp_span")
+        if span is not None and span != (rec or {}).get("kp_span", span):
+            change = ", ".join(x for x in (change, f"gain span {span:g}") if x)
         lines.append(
             f"| {task} | {agent_name} | {change or 'none'} | {a['steps']:,} | "
             f"{summary_cell(a['summary']['reachable_rmse'], '.4f')} | "

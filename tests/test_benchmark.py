@@ -422,7 +422,11 @@ def test_render_names_every_task_and_says_whether_it_meets_the_bar() -> None:
     text = B.render(doc)
     assert "closes 25.0% of that gap" in text and "-50.0% in tracking RMSE" in text
     assert "1.5 min of training per seed" in text
-    assert "**not met**, on 0 of the 1 tasks with headroom" in text  # one task, -50 %: not met
+    assert "**not met**, on 0 of the 1 tasks with headroom." in text  # one task, -50 %: not met
+    doc["tasks"]["A-v0"]["agents"]["ppo-history4"]["gap_closed"] = {
+        "reachable_rmse": 0.55, "tracking_rmse": 0.6}  # fmt: skip
+    text = B.render(doc)  # met on one task: which, and by which agent, is said
+    assert "**not met**, on 1 of the 1 tasks with headroom (`A-v0` by ppo-history4)." in text
     doc["tasks"]["A-v0"]["agents"]["ppo-history4"]["gap_closed"] = {
         "reachable_rmse": math.nan, "tracking_rmse": math.nan,
     }  # fmt: skip
@@ -849,7 +853,7 @@ def test_agent_ablation_checks_everything_first_and_trains_with_the_changes(
     assert seen == [(0.9, 8 * obs_size)]  # the changed gamma and 8 stacked observations
     printed = capsys.readouterr().out
     assert "| recorded ppo, 300,000 steps |" in printed
-    assert "| ppo with {'gamma': 0.9}, history 8" in printed
+    assert "| ppo with gamma=0.9, history 8" in printed
     doc = json.loads(out.read_text())
     assert doc["overrides"] == {"gamma": 0.9} and len(doc["agent"]["runs"]) == 1
     assert doc["history"] == 8 and doc["agent"]["history"] == 8
@@ -914,6 +918,9 @@ def test_agent_ablation_trains_a_scheduled_agent_with_the_span_asked(
     with pytest.raises(SystemExit):
         A.main([*task, "--algo", "ppo-residual", "--kp-span", "8"])
     assert "--kp-span is for a -scheduled agent, not 'ppo-residual'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        A.main([*task, "--algo", "ppo-scheduled", "--set", "kp_span=8"])
+    assert "--set kp_span: not a hyperparameter of ppo; use --kp-span" in capsys.readouterr().err
     seen, wrapped = [], []
     original, evaluate = B.train_agent, B.evaluate
 

@@ -223,3 +223,26 @@ def test_the_gain_oracles_grid_points_are_constant_scheduled_actions(monkeypatch
         )  # fmt: skip
         assert m.reachable_rmse == pytest.approx(ep["hindsight_rmse"], rel=1e-5)
     assert out["hindsight_gap_closed"] is None  # 2 episodes: not the benchmark's rows
+
+
+def test_the_recorded_pid_is_the_benchmark_rows_controller() -> None:
+    """recorded_pid(task) has the gains of the task's PID row in benchmark.json and reads the
+    task's preview (a valve task's from entry 10); an unrecorded task is refused by name."""
+    import json
+
+    from agents.evaluation import benchmark as B
+
+    doc = json.loads(B.RECORDED.read_text())
+    for task in ("SoftTubeTracking-v0", "soft_tube_gym/SoftTubePneumatic-v0"):
+        name = task.removeprefix("soft_tube_gym/")
+        gains = doc["tasks"][name]["rows"]["pid_retuned"]["gains"]
+        pid = B.recorded_pid(task)
+        assert (pid.kp, pid.ki, pid.kd, pid.lookahead) == (
+            gains["kp"],
+            gains["ki"],
+            gains["kd"],
+            gains["lookahead"],
+        )
+        assert pid.preview_start == B.TaskSetup.of(name).config.preview_start
+    with pytest.raises(ValueError, match="has no task 'SoftTubeNone-v0'; it has"):
+        B.recorded_pid("SoftTubeNone-v0")

@@ -382,6 +382,20 @@ class _PlantNMPC(PrivilegedNMPC):
         super().bind(env)
 
 
+def recorded_pid(task: str) -> PIDPolicy:
+    """The retuned PID of ``task`` with the gains of its PID row in
+    ``docs/results/benchmark.json``: the controller the benchmark's residual and scheduled
+    agents correct (``ScheduledPID(env, pid=recorded_pid("SoftTubeTracking-v0"))``).
+
+    :raises ValueError: naming the tasks the file records, if it does not record ``task``.
+    """
+    doc = _read_reuse(RECORDED)
+    name = task.removeprefix(f"{NAMESPACE}/")
+    if name not in doc["tasks"]:
+        raise ValueError(f"{RECORDED.name} has no task {task!r}; it has {sorted(doc['tasks'])}")
+    return retuned_pid(TaskSetup.of(name), doc["tasks"][name]["rows"]["pid_retuned"]["gains"])
+
+
 def retuned_pid(
     setup: TaskSetup, gains: Mapping[str, float], inverse: StaticInverse | None = None
 ) -> PIDPolicy:
@@ -1059,14 +1073,18 @@ def render(doc: dict[str, Any]) -> str:
         if a.get("shielded", True)
     ]
     if scored:
-        met = {t for t, _, g in scored if min(g["reachable_rmse"], g["tracking_rmse"]) >= 0.5}
+        meeting = [(t, k) for t, k, g in scored
+                   if min(g["reachable_rmse"], g["tracking_rmse"]) >= 0.5]  # fmt: skip
+        met = {t for t, _ in meeting}
         tasks_scored = {t for t, _, _ in scored}
         verdict = "**met**" if len(met) >= 2 else "**not met**"
+        who = "; ".join(f"`{t}` by {', '.join(k for tt, k in meeting if tt == t)}"
+                        for t in dict.fromkeys(t for t, _ in meeting))  # fmt: skip
         lines += [
             "",
             f"Goal (an agent closes half the gap on both RMSEs, on at least two tasks with "
             f"headroom): {verdict}, on {len(met)} of the {len(tasks_scored)} tasks with "
-            "headroom.",
+            f"headroom" + (f" ({who})." if who else "."),
         ]
     return "\n".join(lines) + "\n"
 

@@ -8,8 +8,9 @@ The benchmark's retuned PID (:mod:`agents.evaluation.benchmark`) has one set of 
 task's whole distribution of plants. This command runs it on the task's held-out episodes
 (seeds ``HELDOUT_SEED + i``, the plants and targets of the benchmark's rows) under the task's
 shield with every gain of a grid: the proportional gain times each of :data:`KP_FACTORS` and
-each lookahead of :data:`LOOKAHEADS` up to the task's preview, the integral and derivative
-gains as tuned. These are constant actions of the scheduled agent
+each lookahead of :data:`LOOKAHEADS` up to the task's preview (the factors 0.25, 0.5, 1, 2 and 4;
+the lookaheads 0, 2, 4, 6, 8 and 10 control steps), the integral and derivative gains as
+tuned. These are constant actions of the scheduled agent
 (:mod:`agents.training.scheduled`), without its residual. Per episode it then picks:
 
 * **in hindsight**: the grid point with the lowest RMSE against the reachable target over the
@@ -189,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     gap = (
         f"{closed:.0%} of the gap to the reference's {out['reference']:.4f}"
         if closed is not None
-        else "the gap is the benchmark's, on its own episodes"
+        else "the gap closed is not computed: the benchmark's rows are on its own episodes"
     )
     print(
         f"{args.task}, RMSE against the reachable target on {out['episodes']} held-out "
