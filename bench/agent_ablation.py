@@ -30,6 +30,7 @@ from typing import Any
 import yaml
 
 from agents.evaluation import benchmark as B
+from agents.training.scheduled import DEFAULT_KP_SPAN
 from soft_tube_gym.results import ResultRecord, write_json
 
 RECORDED = B.RECORDED
@@ -130,13 +131,14 @@ def main(argv: list[str] | None = None) -> int:
         recorded_algo = "ppo" + (f"-{form}" if form else "")
     recorded = task.get("agents", {}).get(f"{recorded_algo}-history{HISTORY}")
     setup = B.TaskSetup.of(args.task)
+    span = DEFAULT_KP_SPAN if args.kp_span is None else args.kp_span
     residual = None
     if residual_agent:  # the PID of the task's recorded row, as the benchmark corrects it
         residual = B.retuned_pid(setup, task["rows"]["pid_retuned"]["gains"])
     scale = args.residual_scale if residual_agent else None
     units = [
         (setup, algo, s, args.steps, args.history, doc["episodes"], residual,
-         args.residual_scale, overrides, form == "scheduled", args.kp_span)
+         args.residual_scale, overrides, form == "scheduled", span)
         for s in args.seeds
     ]  # fmt: skip
     what = ", ".join(f"{k}={v}" for k, v in overrides.items()) or "the benchmark's settings"
@@ -155,9 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     with ProcessPoolExecutor(args.jobs) as pool:
         runs = list(pool.map(_unit, units))
-    result = B.summarise(
-        algo, args.history, args.steps, runs, scale, form == "scheduled", args.kp_span
-    )
+    result = B.summarise(algo, args.history, args.steps, runs, scale, form == "scheduled", span)
     rows = {k: task["rows"][k] for k in ("pid_retuned", "nmpc_privileged")}
     best = task["headroom"]["best_classical"]
     rows.setdefault(best, task["rows"][best])

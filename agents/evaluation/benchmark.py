@@ -99,6 +99,7 @@ from agents.controllers.baselines import PID_GRID, PIDPolicy, StaticInverse
 from agents.controllers.nmpc import NMPCConfig, NMPCPolicy, PrivilegedNMPC
 from agents.evaluation.evaluate import HELDOUT_SEED, TUNING_SEED, ModelPolicy, evaluate
 from agents.training.residual import check_scale
+from agents.training.scheduled import DEFAULT_KP_SPAN
 from shields import MaterialSafetyShield, VectorMaterialSafetyShield
 from soft_tube_gym.cli import parser
 from soft_tube_gym.envs.config import SoftTubeConfig
@@ -211,30 +212,50 @@ def _reach(plant: TubeParams, w_safe: float, max_pressure_pa: float) -> float:
     return StaticInverse.build(plant).max_reachable_stretch(w_safe, max_pressure_pa)
 
 
-def batch_score(setup: TaskSetup, pid: PIDPolicy, episodes: int, seed: int) -> float:
-    """The PID's RMSE against the reachable target over ``episodes`` episodes of the task
-    under its default shield, run as one batch (tube ``i`` is the single environment seeded
-    ``seed + i``, step for step), for the tuning search."""
+def batch_squared_errors(
+    setup: TaskSetup,
+    pid: PIDPolicy,
+    episodes: int,
+    seed: int,
+    kp_scale: np.ndarray | None = None,
+    lookahead: np.ndarray | None = None,
+) -> tuple[np.ndarray, list[TubeParams]]:
+    """Each control step's squared error against the reachable target of ``pid`` (with, as
+    :meth:`PIDPolicy.batch` takes them, per-tube gain factors and lookaheads) on
+    ``episodes`` episodes of the task under its default shield, run as one batch (tube ``i``
+    is the single environment seeded ``seed + i``, step for step): shape ``(steps,
+    episodes)``, and the episodes' plants."""
     n = episodes
     vec = VectorMaterialSafetyShield(
         gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **setup.kwargs)
     )
     obs, _ = vec.reset(seed=seed)
-    reach = np.array([setup.reach(plant) for plant in vec.unwrapped.plants])
+    plants = list(vec.unwrapped.plants)
+    reach = np.array([setup.reach(plant) for plant in plants])
     integral = np.zeros(n)
-    sq, count = 0.0, 0
+    out = []
     for _ in range(setup.config.max_episode_steps):
         # float32, the action space's type, as PIDPolicy.__call__ gives the single env: the
         # score is then that of the controller evaluated, bit for bit
-        action = pid.batch(obs.astype(np.float64), integral).astype(np.float32)
-        obs, _, term, _, info = vec.step(action)
+        action = pid.batch(obs.astype(np.float64), integral, kp_scale, lookahead)
+        obs, _, term, _, info = vec.step(action.astype(np.float32))
         lam_t = info["target"] + info["tracking_error"]
-        sq += float(np.sum((lam_t - np.minimum(info["target"], reach)) ** 2))
-        count += n
+        out.append((lam_t - np.minimum(info["target"], reach)) ** 2)
         if term.any():  # pragma: no cover - the shield keeps the tube in range
-            raise RuntimeError(f"a shielded tube of {setup.name} terminated while tuning")
+            raise RuntimeError(f"a shielded tube of {setup.name} terminated")
     vec.close()
-    return math.sqrt(sq / count)
+    return np.array(out), plants
+
+
+def batch_score(setup: TaskSetup, pid: PIDPolicy, episodes: int, seed: int) -> float:
+    """The PID's RMSE against the reachable target over ``episodes`` episodes of the task
+    under its default shield, run as one batch (:func:`batch_squared_errors`), for the
+    tuning search."""
+    errors, _ = batch_squared_errors(setup, pid, episodes, seed)
+    sq = 0.0
+    for row in errors:  # summed step by step, as the search has always summed them
+        sq += float(np.sum(row))
+    return math.sqrt(sq / errors.size)
 
 
 def tune_pid_on_task(
@@ -419,14 +440,13 @@ def train_agent(
     residual_scale: float = RESIDUAL_SCALE,
     overrides: Mapping[str, Any] | None = None,
     scheduled: bool = False,
-    kp_span: float | None = None,
+    kp_span: float = DEFAULT_KP_SPAN,
 ) -> tuple[Any, dict[str, Any]]:
     """Train ``algo`` (:mod:`agents.training.factory`'s defaults) under the task's default
     shield for ``steps`` control steps, seeing the last ``history`` observations
     (``VecFrameStack``); with ``residual``, its action corrects that PID's by at most
     ``residual_scale`` of the action range's half-width, and with ``scheduled`` also sets
-    that PID's gain (within a factor ``kp_span``, default
-    :data:`agents.training.scheduled.DEFAULT_KP_SPAN`) and lookahead
+    that PID's gain (within a factor ``kp_span``) and lookahead
     (:mod:`agents.training.scheduled`). An :data:`UNSHIELDED` one
     (``ppo-lag``) trains on the bare task instead, with the cost limit :data:`COST_LIMIT`.
     ``overrides`` replace hyperparameters of the factory's defaults (checked as train.py
@@ -481,7 +501,7 @@ def agent_run(
     residual_scale: float = RESIDUAL_SCALE,
     overrides: Mapping[str, Any] | None = None,
     scheduled: bool = False,
-    kp_span: float | None = None,
+    kp_span: float = DEFAULT_KP_SPAN,
 ) -> dict[str, Any]:
     """One seed of :func:`benchmark_agents`: ``algo`` trained (:func:`train_agent`) and
     evaluated on the task's held-out episodes under its shield; its metrics and what training
@@ -489,7 +509,7 @@ def agent_run(
     import torch
 
     from agents.training.residual import ResidualPID
-    from agents.training.scheduled import DEFAULT_KP_SPAN, ScheduledPID
+    from agents.training.scheduled import ScheduledPID
 
     torch.set_num_threads(1)  # small networks train fastest on one (TrainConfig.torch_threads)
     wrapper = None
@@ -498,8 +518,7 @@ def agent_run(
         def wrapper(env: gym.Env) -> gym.Env:
             pid = copy.deepcopy(residual)
             if scheduled:
-                span = DEFAULT_KP_SPAN if kp_span is None else kp_span
-                return ScheduledPID(env, residual_scale, pid=pid, kp_span=span)
+                return ScheduledPID(env, residual_scale, pid=pid, kp_span=kp_span)
             return ResidualPID(env, residual_scale, pid=pid)
 
     model, train = train_agent(
@@ -529,12 +548,11 @@ def summarise(
     runs: Sequence[dict[str, Any]],
     residual_scale: float | None = None,
     scheduled: bool = False,
-    kp_span: float | None = None,
+    kp_span: float = DEFAULT_KP_SPAN,
 ) -> dict[str, Any]:
     """An agent's record from its runs (one per seed, :func:`agent_run`): the runs, and the
     mean and sample standard deviation over seeds of each number (``None`` for one seed);
-    a scheduled agent's gain span (``kp_span``, default
-    :data:`agents.training.scheduled.DEFAULT_KP_SPAN`)."""
+    a scheduled agent's gain span (``kp_span``)."""
     keys = [k for k, v in runs[0].items() if isinstance(v, int | float) and k != "seed"]
     summary = {}
     for k in keys:
@@ -548,9 +566,7 @@ def summarise(
     if residual_scale is not None:
         out["residual_scale"] = residual_scale
     if scheduled:
-        from agents.training.scheduled import DEFAULT_KP_SPAN
-
-        out["kp_span"] = DEFAULT_KP_SPAN if kp_span is None else kp_span
+        out["kp_span"] = kp_span
     return out
 
 
@@ -740,8 +756,6 @@ def _same_agent(
 ) -> bool:
     """Whether a recorded agent is the one asked for: its budget, seeds, residual scale and
     (a scheduled one) gain span."""
-    from agents.training.scheduled import DEFAULT_KP_SPAN
-
     span = DEFAULT_KP_SPAN if form == "scheduled" else None
     return (
         old["steps"] == steps

@@ -38,7 +38,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from soft_tube_gym.cli import parser
@@ -47,37 +46,6 @@ from soft_tube_gym.cli import parser
 KP_FACTORS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
 #: The grid's lookaheads (control steps), those up to the task's preview.
 LOOKAHEADS: tuple[int, ...] = (0, 2, 4, 6, 8, 10)
-
-
-def squared_errors(
-    setup: Any, pid: Any, kp_scale: float, lookahead: float, episodes: int, seed: int
-) -> np.ndarray:
-    """Each step's squared error against the reachable target of ``pid`` with its gain times
-    ``kp_scale`` and the lookahead ``lookahead``, on ``episodes`` episodes of the task run as
-    one batch under its shield (tube ``i`` is the single env seeded ``seed + i``): shape
-    ``(steps, episodes)``."""
-    from agents.evaluation.benchmark import ENV_ID
-    from shields import VectorMaterialSafetyShield
-
-    vec = VectorMaterialSafetyShield(
-        gym.make_vec(ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point",
-                     **setup.kwargs)
-    )  # fmt: skip
-    obs, _ = vec.reset(seed=seed)
-    reach = np.array([setup.reach(plant) for plant in vec.unwrapped.plants])
-    integral = np.zeros(episodes)
-    scale = np.full(episodes, kp_scale)
-    ahead = np.full(episodes, float(lookahead))
-    out = []
-    for _ in range(setup.config.max_episode_steps):
-        action = pid.batch(obs.astype(np.float64), integral, scale, ahead).astype(np.float32)
-        obs, _, term, _, info = vec.step(action)
-        lam_t = info["target"] + info["tracking_error"]
-        out.append((lam_t - np.minimum(info["target"], reach)) ** 2)
-        if term.any():  # pragma: no cover - the shield keeps the tube in range
-            raise RuntimeError(f"a shielded tube of {setup.name} terminated")
-    vec.close()
-    return np.array(out)
 
 
 def _plant(params: Any) -> dict[str, float]:
@@ -111,10 +79,13 @@ def gain_oracle(task: str, episodes: int | None = None) -> dict[str, Any]:
         grid.append(tuned)
     from tqdm import tqdm
 
-    sq = np.stack([
-        squared_errors(setup, pid, k, look, episodes, HELDOUT_SEED)
+    runs = [
+        B.batch_squared_errors(setup, pid, episodes, HELDOUT_SEED,
+                               np.full(episodes, k), np.full(episodes, float(look)))
         for k, look in tqdm(grid, desc=f"gain grid on {task}", disable=None)
-    ])  # (grid, steps, episodes)  # fmt: skip
+    ]  # fmt: skip
+    sq = np.stack([errors for errors, _ in runs])  # (grid, steps, episodes)
+    plants = [_plant(p) for p in runs[0][1]]  # the same episodes, so the same plants
     steps = sq.shape[1]
     half = steps // 2
     fixed = grid.index(tuned)
@@ -133,11 +104,6 @@ def gain_oracle(task: str, episodes: int | None = None) -> dict[str, Any]:
     ref = rows["nmpc_privileged"]["reachable_rmse"]
     gap = rows["pid_retuned"]["reachable_rmse"] - ref
     same = episodes == doc["episodes"]  # the recorded rows' episodes: the gap is comparable
-    vec = gym.make_vec(B.ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point",
-                       **setup.kwargs)  # fmt: skip
-    vec.reset(seed=HELDOUT_SEED)
-    plants = [_plant(p) for p in vec.unwrapped.plants]
-    vec.close()
     points = [{"kp_factor": k, "lookahead": look} for k, look in grid]
     return {
         "task": task,

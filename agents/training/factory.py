@@ -85,15 +85,14 @@ def make_vec_env(
     residual_scale: float | None = None,
     residual_pid: PIDPolicy | None = None,
     scheduled: bool = False,
-    kp_span: float | None = None,
+    kp_span: float = DEFAULT_KP_SPAN,
 ) -> VecEnv:
     """``n_envs`` batched tubes (shielded or not) as an SB3 ``VecEnv``; with
     ``residual_scale``, the agent's action corrects a PID's
     (:class:`agents.training.residual.VectorResidualPID`, outside the shield):
     ``residual_pid``, by default the tuned PID of ``agents/controllers/pid_gains.yml``; with
     ``scheduled`` as well, it also sets that PID's gain and lookahead
-    (:class:`agents.training.scheduled.VectorScheduledPID`, its gain span ``kp_span``, by
-    default :data:`agents.training.scheduled.DEFAULT_KP_SPAN`)."""
+    (:class:`agents.training.scheduled.VectorScheduledPID`, its gain span ``kp_span``)."""
     if scheduled and residual_scale is None:
         raise ValueError("scheduled needs residual_scale (the bound of its residual entry)")
     venv = SoftTubeVectorEnv(
@@ -103,8 +102,7 @@ def make_vec_env(
         venv = VectorMaterialSafetyShield(venv, **(shield_kwargs or {}))
     if residual_scale is not None:
         if scheduled:
-            span = DEFAULT_KP_SPAN if kp_span is None else kp_span
-            venv = VectorScheduledPID(venv, residual_scale, pid=residual_pid, kp_span=span)
+            venv = VectorScheduledPID(venv, residual_scale, pid=residual_pid, kp_span=kp_span)
         else:
             venv = VectorResidualPID(venv, residual_scale, pid=residual_pid)
     # VecMonitor: SB3's episode returns and lengths (rollout/ep_rew_mean, ep_len_mean)
