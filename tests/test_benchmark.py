@@ -181,9 +181,15 @@ class _FakeWork:
     def __init__(self, monkeypatch, meets_bar: bool = True) -> None:
         self.tasks: list[str] = []
         self.agents: list[tuple[str, str, int, int]] = []
+        self.adaptive_rows: list[str] = []
         self.meets_bar = meets_bar
         monkeypatch.setattr(B, "benchmark_task", self.task)
         monkeypatch.setattr(B, "agent_run", self.agent)
+        monkeypatch.setattr(B, "adaptive_row", self.adaptive)
+
+    def adaptive(self, setup, gains, episodes, tuning_episodes):
+        self.adaptive_rows.append(setup.name)
+        return {**self.METRICS, "reachable_rmse": 0.075, "tracking_rmse": 0.15}
 
     def task(self, setup, episodes, tuning_episodes):
         self.tasks.append(setup.name)
@@ -191,8 +197,9 @@ class _FakeWork:
                "gains": {"kp": 1e4, "ki": 0.0, "kd": 0.0, "lookahead": 0}}  # fmt: skip
         ref = {**self.METRICS, "reachable_rmse": 0.05, "tracking_rmse": 0.1}
         bar = self.meets_bar or setup.name != "SoftTube-v0"
+        adaptive = {**self.METRICS, "reachable_rmse": 0.12, "tracking_rmse": 0.25}
         return {"kwargs": json.loads(json.dumps(setup.kwargs)), "rows": {
-            "pid_retuned": row, "nmpc_privileged": ref},
+            "pid_retuned": row, "pid_adaptive": adaptive, "nmpc_privileged": ref},
             "headroom": {"best_classical": "pid_retuned", "meets_bar": bar,
                          "reachable_rmse": 0.5, "tracking_rmse": 0.5}}  # fmt: skip
 
@@ -248,6 +255,55 @@ def test_reuse_copies_what_was_recorded_and_runs_only_the_rest(monkeypatch, caps
     work.agents.clear()
     B.run(names[:1], 1, 2, ["sac"], [0, 1, 2], {"sac": 32}, reuse=again)
     assert len(work.agents) == 3
+
+
+def test_a_copied_task_without_the_adaptive_pid_gets_it_and_its_headroom_again(
+    monkeypatch,
+) -> None:
+    """``--reuse`` of a document recorded before the adaptive PID: each copied task gets its
+    ``pid_adaptive`` row (and only that is computed), after the retuned PID's; the headroom
+    is measured again from the best classical row, the copied agents' gap from it, and the
+    table says which rows were added."""
+    work = _FakeWork(monkeypatch)
+    names = ["SoftTube-v0", "SoftTubeTracking-v0"]
+    first = B.run(names, 1, 2, ["ppo"], [0], {"": 64})
+    for task in first["tasks"].values():
+        del task["rows"]["pid_adaptive"]
+    first.update(command="first", commit="abc1234")
+    work.tasks.clear(), work.agents.clear()
+    again = B.run(names, 1, 2, ["ppo"], [0], {"": 64}, reuse=first)
+    assert work.tasks == [] and work.agents == [] and work.adaptive_rows == names
+    for name in names:
+        task = again["tasks"][name]
+        assert list(task["rows"]) == ["pid_retuned", "pid_adaptive", "nmpc_privileged"]
+        h = task["headroom"]
+        assert h["best_classical"] == "pid_adaptive"
+        assert h["reachable_rmse"] == pytest.approx((0.075 - 0.05) / 0.075)
+        assert h["tracking_rmse"] == pytest.approx((0.15 - 0.1) / 0.15)
+        # the agent's 0.08 against 0.075 - 0.05: worse than the adaptive PID
+        g = task["agents"]["ppo-history4"]["gap_closed"]
+        assert g["reachable_rmse"] == pytest.approx((0.075 - 0.08) / 0.025)
+    assert "Added to the copied rows by this command: `pid_adaptive` of `SoftTube-v0`" in (
+        B.render(again)
+    )
+
+
+def test_the_headroom_is_measured_from_the_best_classical_row() -> None:
+    """headroom_of: the lowest reachable RMSE of the retuned PID, the adaptive PID and the
+    nominal NMPC (whichever are there) against the privileged reference; the bar at 10 %."""
+    rows = {
+        "pid_retuned": {"reachable_rmse": 0.04, "tracking_rmse": 0.2},
+        "pid_adaptive": {"reachable_rmse": 0.03, "tracking_rmse": 0.19},
+        "nmpc_nominal": {"reachable_rmse": 0.05, "tracking_rmse": 0.18},
+        "nmpc_privileged": {"reachable_rmse": 0.028, "tracking_rmse": 0.17},
+    }
+    h = B.headroom_of(rows)
+    assert h["best_classical"] == "pid_adaptive" and not h["meets_bar"]
+    assert h["reachable_rmse"] == pytest.approx(0.002 / 0.03)
+    assert h["tracking_rmse"] == pytest.approx(0.02 / 0.19)
+    del rows["pid_adaptive"]
+    h = B.headroom_of(rows)
+    assert h["best_classical"] == "pid_retuned" and h["meets_bar"]
 
 
 def test_a_scheduled_agent_runs_through_the_benchmark_and_is_reused_by_its_span(

@@ -13,9 +13,15 @@ task draws them, plants):
    on the task's own tuning episodes (seeds ``TUNING_SEED + i``, disjoint from the held-out
    ones, the task's plants included), scored by the RMSE against the reachable target; with a
    preview, the feedforward's lookahead is then searched with the best gains.
-2. **NMPC, nominal.** The tracking NMPC (:mod:`agents.controllers.nmpc`) with the nominal
+2. **PID, adaptive.** That PID with its proportional gain scheduled by an online estimate of
+   the plant's stiffness and damping (:mod:`agents.controllers.adaptive`: least squares on
+   the measured stretches and the pressure the tube received), the schedule's three
+   coefficients searched on the same tuning episodes
+   (:data:`~agents.controllers.adaptive.SCHEDULE_GRID`, the retuned PID among its points).
+   It is classical adaptive control, and it knows nothing the agents cannot know.
+3. **NMPC, nominal.** The tracking NMPC (:mod:`agents.controllers.nmpc`) with the nominal
    model, from the observed (measured) state, with the task's preview.
-3. **NMPC, privileged: the reference.** The same NMPC with each episode's true plant and
+4. **NMPC, privileged: the reference.** The same NMPC with each episode's true plant and
    true state and the task's preview (:class:`~agents.controllers.nmpc.PrivilegedNMPC`).
 
 With ``--agents ppo`` (or ``sac``, ``td3``, ``ppo-lstm``: sb3-contrib's ``RecurrentPPO``,
@@ -43,7 +49,7 @@ is not scored for the goal, which is the shielded agent's.
 
 Both NMPCs plan under the shield's own limit (its level of ``W`` in the nominal material's
 terms), so that their plans are ones the shield lets through. The **headroom** is the best
-non-privileged controller's RMSE against the reachable target minus the privileged
+non-privileged classical controller's (:data:`CLASSICAL`: rows 1 to 3) RMSE against the reachable target minus the privileged
 reference's, as a fraction of the former: what an agent that infers the plant and anticipates
 could still win. A task whose headroom is under 10 % (:data:`HEADROOM_BAR`) tells an agent
 too little, and the table says so. It gives both tracking RMSEs, the return, the episode
@@ -61,7 +67,9 @@ then each (task, agent, seed) run; the numbers do not change, the wall time does
 JSON`` starts from an earlier result of this command: a task's rows and the agents it recorded
 with the same episodes, seeds, budget, residual scale and gain span are copied with the
 command and commit that produced them (``reused_from``, and a line under the table), and
-only the rest runs. It refuses a document run with other episodes or evaluation seeds, or a
+only the rest runs; a copied task recorded without the adaptive PID gets that row (a line
+under the table says so), and its headroom and its agents' gaps are measured again from its
+classical rows. It refuses a document run with other episodes or evaluation seeds, or a
 task whose keywords have changed since. ``--scored-only`` trains agents only on the tasks
 whose headroom meets the bar.
 
@@ -87,7 +95,7 @@ import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +103,13 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from agents.controllers.adaptive import (
+    AdaptivePID,
+    GainSchedule,
+    PlantEstimate,
+    VectorPlantEstimate,
+    tune_schedule,
+)
 from agents.controllers.baselines import PID_GRID, PIDPolicy, StaticInverse
 from agents.controllers.nmpc import NMPCConfig, NMPCPolicy, PrivilegedNMPC
 from agents.evaluation.evaluate import HELDOUT_SEED, TUNING_SEED, ModelPolicy, evaluate
@@ -219,16 +234,23 @@ def batch_squared_errors(
     seed: int,
     kp_scale: np.ndarray | None = None,
     lookahead: np.ndarray | None = None,
+    schedule: GainSchedule | None = None,
 ) -> tuple[np.ndarray, list[TubeParams]]:
     """Each control step's squared error against the reachable target of ``pid`` (with, as
-    :meth:`PIDPolicy.batch` takes them, per-tube gain factors and lookaheads) on
-    ``episodes`` episodes of the task under its default shield, run as one batch (tube ``i``
-    is the single environment seeded ``seed + i``, step for step): shape ``(steps,
-    episodes)``, and the episodes' plants."""
+    :meth:`PIDPolicy.batch` takes them, per-tube gain factors and lookaheads; or with
+    ``schedule``, as the adaptive PID :class:`~agents.controllers.adaptive.AdaptivePID` on
+    the plant estimate) on ``episodes`` episodes of the task under its default shield, run as
+    one batch (tube ``i`` is the single environment seeded ``seed + i``, step for step):
+    shape ``(steps, episodes)``, and the episodes' plants."""
     n = episodes
-    vec = VectorMaterialSafetyShield(
+    vec: Any = VectorMaterialSafetyShield(
         gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **setup.kwargs)
     )
+    if schedule is not None:
+        if kp_scale is not None or lookahead is not None:
+            raise ValueError("give a schedule or per-tube gains and lookaheads, not both")
+        vec = VectorPlantEstimate(vec)
+        adaptive = AdaptivePID(pid, schedule)
     obs, _ = vec.reset(seed=seed)
     plants = list(vec.unwrapped.plants)
     reach = np.array([setup.reach(plant) for plant in plants])
@@ -237,7 +259,10 @@ def batch_squared_errors(
     for _ in range(setup.config.max_episode_steps):
         # float32, the action space's type, as PIDPolicy.__call__ gives the single env: the
         # score is then that of the controller evaluated, bit for bit
-        action = pid.batch(obs.astype(np.float64), integral, kp_scale, lookahead)
+        if schedule is None:
+            action = pid.batch(obs.astype(np.float64), integral, kp_scale, lookahead)
+        else:
+            action = adaptive.batch(obs.astype(np.float64), integral)
         obs, _, term, _, info = vec.step(action.astype(np.float32))
         lam_t = info["target"] + info["tracking_error"]
         out.append((lam_t - np.minimum(info["target"], reach)) ** 2)
@@ -247,11 +272,17 @@ def batch_squared_errors(
     return np.array(out), plants
 
 
-def batch_score(setup: TaskSetup, pid: PIDPolicy, episodes: int, seed: int) -> float:
-    """The PID's RMSE against the reachable target over ``episodes`` episodes of the task
-    under its default shield, run as one batch (:func:`batch_squared_errors`), for the
-    tuning search."""
-    errors, _ = batch_squared_errors(setup, pid, episodes, seed)
+def batch_score(
+    setup: TaskSetup,
+    pid: PIDPolicy,
+    episodes: int,
+    seed: int,
+    schedule: GainSchedule | None = None,
+) -> float:
+    """The PID's (with ``schedule``, the adaptive PID's) RMSE against the reachable target
+    over ``episodes`` episodes of the task under its default shield, run as one batch
+    (:func:`batch_squared_errors`), for the tuning searches."""
+    errors, _ = batch_squared_errors(setup, pid, episodes, seed, schedule=schedule)
     sq = 0.0
     for row in errors:  # summed step by step, as the search has always summed them
         sq += float(np.sum(row))
@@ -326,6 +357,7 @@ def benchmark_task(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dic
     rows["pid_retuned"] = _row(
         m, time.perf_counter() - t, gains=gains, tuning_rmse=tuning_rmse, tuning_s=tuning_s
     )
+    rows["pid_adaptive"] = adaptive_row(setup, gains, episodes, tuning_episodes)
 
     nominal_cfg = NMPCConfig(
         horizon_steps=HORIZON_STEPS,
@@ -350,10 +382,46 @@ def benchmark_task(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dic
         model_builds=privileged.builds,
     )  # fmt: skip
 
-    classical = {k: rows[k] for k in ("pid_retuned", "nmpc_nominal")}
+    return {"kwargs": setup.kwargs, "headroom": headroom_of(rows), "rows": rows}
+
+
+def adaptive_row(
+    setup: TaskSetup, gains: Mapping[str, float], episodes: int, tuning_episodes: int
+) -> dict[str, Any]:
+    """The ``pid_adaptive`` row: the retuned PID (``gains``) with its gain scheduled by the
+    plant estimate (:mod:`agents.controllers.adaptive`), the schedule searched on the
+    tuning episodes (:func:`~agents.controllers.adaptive.tune_schedule`) and evaluated on
+    the held-out ones."""
+    pid = retuned_pid(setup, gains)
+    t = time.perf_counter()
+    schedule, tuning_rmse, points = tune_schedule(
+        lambda s: batch_score(setup, pid, tuning_episodes, TUNING_SEED, schedule=s)
+    )
+    tuning_s = time.perf_counter() - t
+    policy = AdaptivePID(retuned_pid(setup, gains), schedule)
+    t = time.perf_counter()
+    m, _ = evaluate(
+        policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
+        reach=setup.reach, reset_policy=policy.reset, policy_wrapper=PlantEstimate,
+    )  # fmt: skip
+    return _row(
+        m, time.perf_counter() - t, schedule=asdict(schedule), tuning_rmse=tuning_rmse,
+        tuning_s=tuning_s, tuning_points=points,
+    )  # fmt: skip
+
+
+#: The non-privileged classical rows; the best of them on the reachable RMSE is the one the
+#: headroom and the agents' gap are measured from.
+CLASSICAL = ("pid_retuned", "pid_adaptive", "nmpc_nominal")
+
+
+def headroom_of(rows: Mapping[str, Any]) -> dict[str, Any]:
+    """A task's headroom from its rows: the best :data:`CLASSICAL` row's RMSE minus the
+    privileged reference's, as a fraction of the former, on both RMSEs."""
+    classical = {k: rows[k] for k in CLASSICAL if k in rows}
     best = min(classical, key=lambda k: classical[k]["reachable_rmse"])
     ref = rows["nmpc_privileged"]
-    headroom = {
+    headroom: dict[str, Any] = {
         "best_classical": best,
         "reference": "nmpc_privileged",
         **{
@@ -362,7 +430,7 @@ def benchmark_task(setup: TaskSetup, episodes: int, tuning_episodes: int) -> dic
         },
     }
     headroom["meets_bar"] = headroom["reachable_rmse"] >= HEADROOM_BAR
-    return {"kwargs": setup.kwargs, "headroom": headroom, "rows": rows}
+    return headroom
 
 
 class _PlantNMPC(PrivilegedNMPC):
@@ -675,6 +743,22 @@ def run(
     settings = _settings(episodes, tuning_episodes)
     kept = reusable(reuse, setups, settings) if reuse is not None else {}
     started = time.perf_counter()
+    # a copied task recorded before the adaptive PID existed gets that row, and its headroom
+    # is measured again from its classical rows
+    lacking = [s for s in setups if s.name in kept and "pid_adaptive" not in kept[s.name]["rows"]]
+    _say("adaptive PID rows", [s.name for s in lacking], [])
+    added = _map(
+        jobs, adaptive_row,
+        [(s, kept[s.name]["rows"]["pid_retuned"]["gains"], episodes, tuning_episodes)
+         for s in lacking],
+        "adaptive PID rows", log, [_key("adaptive", s.name, s.kwargs) for s in lacking],
+    )  # fmt: skip
+    for setup, row in zip(lacking, added, strict=True):
+        task = kept[setup.name]
+        rows = task["rows"]
+        task["rows"] = {"pid_retuned": rows.pop("pid_retuned"), "pid_adaptive": row, **rows}
+        task["headroom"] = headroom_of(task["rows"])
+        task["added_rows"] = ["pid_adaptive"]
     todo = [setup for setup in setups if setup.name not in kept]
     _say("task rows", [s.name for s in todo], list(kept))
     fresh = _map(
@@ -720,6 +804,9 @@ def run(
         result = summarise(algo, history, steps, runs_of, scale, scheduled)
         result["gap_closed"] = gap_closed(tasks[name], result)
         tasks[name].setdefault("agents", {})[f"{agent}-history{history}"] = result
+    for doc in tasks.values():  # a copied agent's gap, from its task's headroom as it is now
+        for agent_doc in doc.get("agents", {}).values():
+            agent_doc["gap_closed"] = gap_closed(doc, agent_doc)
     return {
         **settings,
         "jobs": jobs,
@@ -978,6 +1065,7 @@ def render(doc: dict[str, Any]) -> str:
     ]
     names = {
         "pid_retuned": "PID, retuned on the task",
+        "pid_adaptive": "PID, gain scheduled by the plant estimate",
         "nmpc_nominal": "NMPC, nominal model",
         "nmpc_privileged": "NMPC, true plant and state (reference)",
     }
@@ -1066,6 +1154,10 @@ def render(doc: dict[str, Any]) -> str:
                 origins.setdefault((o["command"], o["commit"]), []).append(f"{key} on `{task}`")
     for (command, commit), parts in origins.items():
         lines += ["", f"Copied from `{command}` at commit {commit}: {', '.join(parts)}."]
+    added = [f"`{key}` of `{task}`" for task, d in doc["tasks"].items()
+             for key in d.get("added_rows", [])]  # fmt: skip
+    if added:
+        lines += ["", f"Added to the copied rows by this command: {', '.join(added)}."]
     resumed: dict[str, list[str]] = {}
     for task, d in doc["tasks"].items():
         if "produced_at" in d:
