@@ -81,6 +81,21 @@ def test_the_estimate_aligns_late_noisy_measurements_with_their_pressures(delay:
         assert np.all(np.abs(got / true - 1) < 0.02), (seed, got, true)
 
 
+def test_with_a_valve_the_estimate_reads_the_measured_chamber_pressure() -> None:
+    """SoftTubePneumatic-v0: the pressure is the chamber's, measured three control steps late
+    (observation entry 9, as late as the stretches) with doubled stretch noise; the estimate
+    after an episode is within 5 % of the plant (samples at the control steps stand for the
+    chamber's path between them, which biases the damping a little low; measured 0.5 % and
+    1.9 % on these seeds)."""
+    from soft_tube_gym.tasks import task_kwargs
+
+    kwargs = task_kwargs("SoftTubePneumatic-v0")
+    for seed in (0, 1):
+        got, true = _estimate_after(kwargs, seed, 299)
+        assert np.all(np.abs(got / true - 1) < 0.05), (seed, got, true)
+        assert np.any(np.abs(true - 1) > 0.1)
+
+
 def test_the_estimate_starts_at_the_nominal_plant_and_stays_there_until_a_window_is_in() -> None:
     """Before the first window of measurements (10 control steps plus the delay), the
     estimate is the prior's: the nominal plant, ``ln a = ln b = 0``."""
@@ -116,19 +131,28 @@ def test_the_batched_estimate_is_the_single_one_through_autoresets(mode: Autores
 
 
 def test_an_episodes_final_observation_carries_its_own_estimate() -> None:
-    """SAME_STEP: ``info["final_obs"]`` of an ended tube ends with the estimate of the
-    episode that ended, the new episode's observation with the nominal plant's."""
-    kwargs = {**PLANTS, "episode_s": 0.3}
+    """SAME_STEP: ``info["final_obs"]`` of an ended tube is the single wrapped environment's
+    last observation, the estimate of the episode that ended included; the new episode's
+    observation ends with the nominal plant's."""
+    kwargs = {**PLANTS, "episode_s": 0.3, "obs_noise_std": 0.005, "obs_delay_steps": 1}
     venv = VectorPlantEstimate(VectorMaterialSafetyShield(
         SoftTubeVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
     ))  # fmt: skip
-    venv.reset(seed=0)
+    venv.reset(seed=[0, 1])
+    singles = [
+        PlantEstimate(MaterialSafetyShield(gym.make("soft_tube_gym/SoftTube-v0", **kwargs)))
+        for _ in range(2)
+    ]
+    for i, env in enumerate(singles):
+        env.reset(seed=i)
     for _ in range(30):
         obs, _, term, trunc, info = venv.step(np.full((2, 1), 0.6, np.float32))
+        last = [env.step(np.array([0.6], np.float32))[0] for env in singles]
     assert np.all(term | trunc)
     for i in range(2):
         assert info["final_obs"][i].shape == venv.single_observation_space.shape
-        assert np.any(info["final_obs"][i][-2:] != 0.0)
+        np.testing.assert_allclose(info["final_obs"][i], last[i], rtol=0, atol=1e-6)
+        assert np.all(np.abs(info["final_obs"][i][-2:]) > 0.01)
     assert np.all(obs[:, -2:] == 0.0)
 
 
@@ -210,3 +234,27 @@ def test_bad_settings_are_refused_by_name() -> None:
         PlantEstimate(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="autoreset_mode"):
         VectorPlantEstimate(SoftTubeVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.DISABLED))
+
+
+def test_the_recorded_adaptive_pid_reproduces_its_benchmark_row(tmp_path, monkeypatch) -> None:
+    """recorded_adaptive_pid reads the schedule of Tracking's pid_adaptive row in
+    docs/results/benchmark.json; run batched on the benchmark's held-out episodes it gives
+    the row's RMSE against the reachable target. A record without the row is refused."""
+    import json
+
+    from agents.evaluation import benchmark as B
+    from agents.evaluation.evaluate import HELDOUT_SEED
+
+    doc = json.loads(B.RECORDED.read_text())
+    row = doc["tasks"]["SoftTubeTracking-v0"]["rows"]["pid_adaptive"]
+    policy = B.recorded_adaptive_pid("SoftTubeTracking-v0")
+    assert policy.schedule == GainSchedule(**row["schedule"]) != GainSchedule()
+    setup = B.TaskSetup.of("SoftTubeTracking-v0")
+    got = B.batch_score(setup, policy.pid, doc["episodes"], HELDOUT_SEED, schedule=policy.schedule)
+    assert got == pytest.approx(row["reachable_rmse"], rel=1e-9)
+    del doc["tasks"]["SoftTubeTracking-v0"]["rows"]["pid_adaptive"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(doc))
+    monkeypatch.setattr(B, "RECORDED", old)
+    with pytest.raises(ValueError, match="no adaptive PID for 'SoftTubeTracking-v0'"):
+        B.recorded_adaptive_pid("SoftTubeTracking-v0")

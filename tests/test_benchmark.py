@@ -286,6 +286,18 @@ def test_a_copied_task_without_the_adaptive_pid_gets_it_and_its_headroom_again(
     assert "Added to the copied rows by this command: `pid_adaptive` of `SoftTube-v0`" in (
         B.render(again)
     )
+    # copied again: the added row is attributed to the command that added it, not recomputed
+    again.update(command="second", commit="def5678")
+    work.adaptive_rows.clear()
+    third = B.run(names, 1, 2, ["ppo"], [0], {"": 64}, reuse=again)
+    assert work.adaptive_rows == [] and work.agents == []
+    for name in names:
+        task = third["tasks"][name]
+        assert task["reused_from"] == {"command": "first", "commit": "abc1234"}
+        assert task["added_rows"] == {"pid_adaptive": {"command": "second", "commit": "def5678"}}
+    table = B.render(third)
+    assert "Added to the copied rows by this command" not in table
+    assert "Added to the copied rows by `second` at commit def5678: `pid_adaptive` of" in table
 
 
 def test_the_headroom_is_measured_from_the_best_classical_row() -> None:
@@ -958,6 +970,7 @@ def test_agent_ablation_trains_a_residual_agent_on_the_recorded_pid(
     assert "residual scale 0.3" in printed and "gap closed" in printed
 
 
+@pytest.mark.long
 def test_agent_ablation_trains_a_scheduled_agent_with_the_span_asked(
     tmp_path, capsys, monkeypatch
 ) -> None:

@@ -193,6 +193,7 @@ def test_make_vec_env_puts_the_schedule_outside_the_shield() -> None:
     venv.close()
 
 
+@pytest.mark.long
 def test_the_gain_oracles_grid_points_are_constant_scheduled_actions(monkeypatch) -> None:
     """agents.evaluation.gain_oracle on 2 held-out episodes of SoftTubeTracking-v0 with a
     2 x 2 grid: each episode's RMSE at its chosen grid point equals the held-out evaluation

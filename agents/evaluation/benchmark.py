@@ -18,7 +18,12 @@ task draws them, plants):
    the measured stretches and the pressure the tube received), the schedule's three
    coefficients searched on the same tuning episodes
    (:data:`~agents.controllers.adaptive.SCHEDULE_GRID`, the retuned PID among its points).
-   It is classical adaptive control, and it knows nothing the agents cannot know.
+   It is classical adaptive control. It knows neither the plant nor the true state, but it
+   reads one signal that the agents' observation lacks: without a valve, the pressure the
+   tube received after the shield (``info["pressure_mean"]``, what a pressure sensor at the
+   actuator reads; entry 7 of the observation is the policy's own command). An agent can
+   have the same estimate in its observation by wrapping its environment in
+   :class:`~agents.controllers.adaptive.PlantEstimate`.
 3. **NMPC, nominal.** The tracking NMPC (:mod:`agents.controllers.nmpc`) with the nominal
    model, from the observed (measured) state, with the task's preview.
 4. **NMPC, privileged: the reference.** The same NMPC with each episode's true plant and
@@ -49,9 +54,10 @@ is not scored for the goal, which is the shielded agent's.
 
 Both NMPCs plan under the shield's own limit (its level of ``W`` in the nominal material's
 terms), so that their plans are ones the shield lets through. The **headroom** is the best
-non-privileged classical controller's (:data:`CLASSICAL`: rows 1 to 3) RMSE against the reachable target minus the privileged
-reference's, as a fraction of the former: what an agent that infers the plant and anticipates
-could still win. A task whose headroom is under 10 % (:data:`HEADROOM_BAR`) tells an agent
+non-privileged classical controller's (:data:`CLASSICAL`: rows 1 to 3) RMSE against the
+reachable target minus the privileged reference's, as a fraction of the former: what an
+agent that infers the plant and anticipates could still win; the table also gives it over
+the retuned PID alone. A task whose headroom is under 10 % (:data:`HEADROOM_BAR`) tells an agent
 too little, and the table says so. It gives both tracking RMSEs, the return, the episode
 cost (control steps with a physics step over ``W_safe``), the intervention rate (the fraction
 of physics steps at which the shield changed the pressure) and the wall time per control
@@ -485,6 +491,21 @@ def recorded_pid(task: str) -> PIDPolicy:
     return retuned_pid(TaskSetup.of(name), doc["tasks"][name]["rows"]["pid_retuned"]["gains"])
 
 
+def recorded_adaptive_pid(task: str) -> AdaptivePID:
+    """The adaptive PID of ``task``'s ``pid_adaptive`` row in ``docs/results/benchmark.json``:
+    :func:`recorded_pid` with the recorded gain schedule, for an environment wrapped in
+    :class:`~agents.controllers.adaptive.PlantEstimate`.
+
+    :raises ValueError: naming the task, if the file does not record its adaptive PID.
+    """
+    pid = recorded_pid(task)
+    name = task.removeprefix(f"{NAMESPACE}/")
+    row = _read_reuse(RECORDED)["tasks"][name]["rows"].get("pid_adaptive")
+    if row is None:
+        raise ValueError(f"{RECORDED.name} records no adaptive PID for {task!r}")
+    return AdaptivePID(pid, GainSchedule(**row["schedule"]))
+
+
 def retuned_pid(
     setup: TaskSetup, gains: Mapping[str, float], inverse: StaticInverse | None = None
 ) -> PIDPolicy:
@@ -743,22 +764,6 @@ def run(
     settings = _settings(episodes, tuning_episodes)
     kept = reusable(reuse, setups, settings) if reuse is not None else {}
     started = time.perf_counter()
-    # a copied task recorded before the adaptive PID existed gets that row, and its headroom
-    # is measured again from its classical rows
-    lacking = [s for s in setups if s.name in kept and "pid_adaptive" not in kept[s.name]["rows"]]
-    _say("adaptive PID rows", [s.name for s in lacking], [])
-    added = _map(
-        jobs, adaptive_row,
-        [(s, kept[s.name]["rows"]["pid_retuned"]["gains"], episodes, tuning_episodes)
-         for s in lacking],
-        "adaptive PID rows", log, [_key("adaptive", s.name, s.kwargs) for s in lacking],
-    )  # fmt: skip
-    for setup, row in zip(lacking, added, strict=True):
-        task = kept[setup.name]
-        rows = task["rows"]
-        task["rows"] = {"pid_retuned": rows.pop("pid_retuned"), "pid_adaptive": row, **rows}
-        task["headroom"] = headroom_of(task["rows"])
-        task["added_rows"] = ["pid_adaptive"]
     todo = [setup for setup in setups if setup.name not in kept]
     _say("task rows", [s.name for s in todo], list(kept))
     fresh = _map(
@@ -767,6 +772,7 @@ def run(
     )  # fmt: skip
     tasks = {**kept, **{setup.name: doc for setup, doc in zip(todo, fresh, strict=True)}}
     tasks = {setup.name: tasks[setup.name] for setup in setups}  # in the order asked
+    _add_adaptive_rows(tasks, setups, episodes, tuning_episodes, jobs, log)
 
     units, wanted, copied = [], [], []
     for setup in setups:
@@ -813,6 +819,34 @@ def run(
         "wall_s": time.perf_counter() - started,
         "tasks": tasks,
     }
+
+
+def _add_adaptive_rows(
+    tasks: dict[str, Any],
+    setups: Sequence[TaskSetup],
+    episodes: int,
+    tuning_episodes: int,
+    jobs: int,
+    log: RunLog | None,
+) -> None:
+    """Give each task recorded before the adaptive PID existed (copied with ``--reuse``, or
+    read back from a :class:`RunLog` of an earlier commit) its ``pid_adaptive`` row, after the
+    retuned PID's, and measure its headroom again from its classical rows. The task's
+    ``added_rows`` names the row, with ``None`` for this command (:func:`reusable` replaces
+    it with the command and commit of the document it copies)."""
+    lacking = [s for s in setups if "pid_adaptive" not in tasks[s.name]["rows"]]
+    _say("adaptive PID rows", [s.name for s in lacking], [])
+    pairs = [(s, tasks[s.name]["rows"]["pid_retuned"]["gains"]) for s in lacking]
+    added = _map(
+        jobs, adaptive_row, [(s, g, episodes, tuning_episodes) for s, g in pairs],
+        "adaptive PID rows", log, [_key("adaptive", s.name, s.kwargs, g) for s, g in pairs],
+    )  # fmt: skip
+    for setup, row in zip(lacking, added, strict=True):
+        task = tasks[setup.name]
+        rows = task["rows"]
+        task["rows"] = {"pid_retuned": rows.pop("pid_retuned"), "pid_adaptive": row, **rows}
+        task["headroom"] = headroom_of(task["rows"])
+        task.setdefault("added_rows", {})["pid_adaptive"] = None
 
 
 def _say(what: str, run: Sequence[str], copied: Sequence[str]) -> None:
@@ -882,6 +916,8 @@ def reusable(
             )
         task = copy.deepcopy(dict(task))
         task.setdefault("reused_from", origin)
+        for row, added_by in task.get("added_rows", {}).items():  # added by the doc's command
+            task["added_rows"][row] = added_by or origin
         for agent in task.get("agents", {}).values():
             agent.setdefault("reused_from", origin)  # run by the document's own command
         kept[setup.name] = task
@@ -1119,6 +1155,12 @@ def render(doc: dict[str, Any]) -> str:
             f"({pct(h['tracking_rmse'])} in tracking RMSE) over the best classical controller "
             f"({names[h['best_classical']]}); {verdict} the {doc['headroom_bar']:.0%} bar."
         )
+        if h["best_classical"] != "pid_retuned":
+            over_pid = headroom_of({k: d["rows"][k] for k in ("pid_retuned", "nmpc_privileged")})
+            lines[-1] += (
+                f" Over the retuned PID alone: {pct(over_pid['reachable_rmse'])} "
+                f"({pct(over_pid['tracking_rmse'])} in tracking RMSE)."
+            )
         for key, a in d.get("agents", {}).items():
             g = a["gap_closed"]
             train = sum(r["train_unsafe_physics_steps"] for r in a["runs"])
@@ -1154,10 +1196,14 @@ def render(doc: dict[str, Any]) -> str:
                 origins.setdefault((o["command"], o["commit"]), []).append(f"{key} on `{task}`")
     for (command, commit), parts in origins.items():
         lines += ["", f"Copied from `{command}` at commit {commit}: {', '.join(parts)}."]
-    added = [f"`{key}` of `{task}`" for task, d in doc["tasks"].items()
-             for key in d.get("added_rows", [])]  # fmt: skip
-    if added:
-        lines += ["", f"Added to the copied rows by this command: {', '.join(added)}."]
+    added: dict[tuple[str, str] | None, list[str]] = {}
+    for task, d in doc["tasks"].items():
+        for key, o in d.get("added_rows", {}).items():
+            where = None if o is None else (o["command"], o["commit"])
+            added.setdefault(where, []).append(f"`{key}` of `{task}`")
+    for where, parts in added.items():
+        by = "this command" if where is None else f"`{where[0]}` at commit {where[1]}"
+        lines += ["", f"Added to the copied rows by {by}: {', '.join(parts)}."]
     resumed: dict[str, list[str]] = {}
     for task, d in doc["tasks"].items():
         if "produced_at" in d:
