@@ -1145,7 +1145,8 @@ def render(doc: dict[str, Any]) -> str:
     lines.append("")
 
     def pct(x: float) -> str:
-        return f"{round(x, 4) + 0.0:.1%}"  # no "-0.0%" for a headroom of -1e-7
+        text = f"{x:.1%}"
+        return "0.0%" if text == "-0.0%" else text  # no "-0.0%" for a headroom of -1e-7
 
     for task, d in doc["tasks"].items():
         h = d["headroom"]
