@@ -234,8 +234,35 @@ def test_bad_settings_are_refused_by_name() -> None:
         PlantEstimate(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="autoreset_mode"):
         VectorPlantEstimate(SoftTubeVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.DISABLED))
+    wrapped = PlantEstimate(gym.make("soft_tube_gym/SoftTube-v0"))
+    with pytest.raises(ValueError, match="already wrapped in PlantEstimate"):
+        PlantEstimate(MaterialSafetyShield(wrapped))
+    vec = VectorPlantEstimate(SoftTubeVectorEnv(num_envs=2))
+    with pytest.raises(ValueError, match="already wrapped in VectorPlantEstimate"):
+        VectorPlantEstimate(vec)
+    with pytest.raises(ValueError, match="observation_size"):
+        AdaptivePID(_pid(cfg), GainSchedule(), observation_size=3)
 
 
+def test_the_adaptive_pid_refuses_an_observation_without_the_estimate() -> None:
+    """Given the size it expects (as the benchmark's and recorded_adaptive_pid's are), the
+    adaptive PID refuses an environment's observation without the estimate, naming the
+    wrapper, and a batch given to its single-observation call."""
+    cfg = SoftTubeConfig()
+    policy = AdaptivePID(_pid(cfg), GainSchedule(), observation_size=11)
+    env = gym.make("soft_tube_gym/SoftTube-v0")
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match="wrap the environment in PlantEstimate"):
+        policy(obs)
+    obs, _ = PlantEstimate(env).reset(seed=0)
+    assert policy(obs).shape == (1,)
+    with pytest.raises(ValueError, match="for a batch call batch"):
+        policy(np.stack([obs, obs]))
+    with pytest.raises(ValueError, match="a batch, shape"):
+        policy.batch(obs, np.zeros(1))
+
+
+@pytest.mark.long
 def test_the_recorded_adaptive_pid_reproduces_its_benchmark_row(tmp_path, monkeypatch) -> None:
     """recorded_adaptive_pid reads the schedule of Tracking's pid_adaptive row in
     docs/results/benchmark.json; run batched on the benchmark's held-out episodes it gives

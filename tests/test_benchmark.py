@@ -882,6 +882,7 @@ def test_a_residual_agent_run_reports_its_scale_and_stays_safe(scheduled: bool) 
     assert run["train_unsafe_physics_steps"] == 0 and run["unsafe_physics_steps"] == 0
 
 
+@pytest.mark.long
 def test_agent_ablation_checks_everything_first_and_trains_with_the_changes(
     tmp_path, capsys, monkeypatch
 ) -> None:

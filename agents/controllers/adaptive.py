@@ -194,6 +194,17 @@ def _pressures(base: Any, obs: np.ndarray, info_pressure: Any) -> np.ndarray:
     return lo + (np.asarray(obs[..., 9], dtype=np.float64) + 1.0) * 0.5 * (hi - lo)
 
 
+def _refuse_twice(env: Any, cls: type) -> None:
+    inner = env
+    while inner is not None:
+        if isinstance(inner, cls):
+            raise ValueError(
+                f"the environment is already wrapped in {cls.__name__}: its observation ends "
+                "with the plant estimate once"
+            )
+        inner = getattr(inner, "env", None)
+
+
 def _log_factors(x: np.ndarray) -> np.ndarray:
     return np.log(x).astype(np.float32)
 
@@ -201,7 +212,9 @@ def _log_factors(x: np.ndarray) -> np.ndarray:
 class PlantEstimate(gym.Wrapper):
     """One environment whose observation ends with its plant estimate ``[ln a, ln b]``
     (see the module docstring): the stiffness and damping factors on the nominal tube, from
-    the measured stretches and the pressure the tube received. Put it outside the shield.
+    the measured stretches and the pressure the tube received. Inside or outside the
+    shield, it reads the same numbers (the pressure is the environment's report of what the
+    tube received); an environment already wrapped in it is refused.
 
     :param env: a ``SoftTube-v0`` environment (wrapped or not).
     :param window: control steps per equation (:data:`WINDOW`).
@@ -213,6 +226,7 @@ class PlantEstimate(gym.Wrapper):
         base = env.unwrapped
         if not hasattr(base, "nominal_params"):
             raise TypeError(f"PlantEstimate wraps a SoftTube-v0 environment, got {base!r}")
+        _refuse_twice(env, PlantEstimate)
         self.estimator = _estimator_for(base, 1, window, prior)
         self.observation_space = _extended(env.observation_space)
 
@@ -245,6 +259,7 @@ class VectorPlantEstimate(gym.vector.VectorWrapper):
         base = env.unwrapped
         if not hasattr(base, "nominal_params"):
             raise TypeError(f"VectorPlantEstimate wraps a SoftTubeVectorEnv, got {base!r}")
+        _refuse_twice(env, VectorPlantEstimate)
         mode = getattr(env, "autoreset_mode", None) or env.metadata.get("autoreset_mode")
         if mode not in (AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP):
             raise ValueError(
@@ -339,31 +354,64 @@ class AdaptivePID:
 
     :param pid: the PID (the task's retuned one); its state is this policy's.
     :param schedule: the gain law (:class:`GainSchedule`).
+    :param observation_size: the size of the observations it expects, the environment's own
+        and the estimate's two entries (``config.preview_start + config.preview_steps + 2``);
+        when given, another size is refused at every call (an environment not wrapped in
+        :class:`PlantEstimate` would otherwise have its last two entries read as the
+        estimate). ``None``: not checked.
     """
 
-    def __init__(self, pid: PIDPolicy, schedule: GainSchedule) -> None:
+    def __init__(
+        self, pid: PIDPolicy, schedule: GainSchedule, observation_size: int | None = None
+    ) -> None:
         if not isinstance(pid, PIDPolicy):
             raise TypeError(f"pid must be a PIDPolicy, got {pid!r}")
         if not isinstance(schedule, GainSchedule):
             raise TypeError(f"schedule must be a GainSchedule, got {schedule!r}")
+        if observation_size is not None and (
+            isinstance(observation_size, bool)
+            or not isinstance(observation_size, int)
+            or observation_size < 11
+        ):
+            raise ValueError(
+                f"observation_size must be an integer >= 11 (9 entries and the estimate's 2), "
+                f"got {observation_size!r}"
+            )
         self.pid, self.schedule = pid, schedule
+        self.observation_size = observation_size
 
     def reset(self) -> None:
         self.pid.reset()
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def _check(self, obs: np.ndarray, ndim: int) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
+        if obs.ndim != ndim:
+            what = "one observation, shape (k,)" if ndim == 1 else "a batch, shape (n, k)"
+            hint = "; for a batch call batch(obs, integral)" if ndim == 1 else ""
+            raise ValueError(f"AdaptivePID takes {what}, got shape {obs.shape}{hint}")
+        size = self.observation_size
+        if size is not None and obs.shape[-1] != size:
+            raise ValueError(
+                f"AdaptivePID expects observations of {size} entries, the last two the plant "
+                f"estimate, got {obs.shape[-1]}: wrap the environment in PlantEstimate (once)"
+            )
+        return obs
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = self._check(obs, 1)
         scale = self.schedule.kp_scale(obs[None, -2:])
         return self.pid.step64(obs[:-2], kp_scale=scale).astype(np.float32)
 
     def batch(self, obs: np.ndarray, integral: np.ndarray) -> np.ndarray:
         """:meth:`__call__` on a batch (``obs`` of shape ``(n, ...)``, ``integral`` each
         tube's PID integral, updated in place), as :meth:`PIDPolicy.batch`."""
+        obs = self._check(obs, 2)
         return self.pid.batch(obs[:, :-2], integral, self.schedule.kp_scale(obs[:, -2:]))
 
 
-#: :func:`tune_schedule`'s search: ``c0`` and ``c1`` on a grid with ``c2 = 0``, then ``c2``
-#: at the best of them. ``(0, 0, 0)``, the retuned PID, is among the points.
+#: :func:`tune_schedule`'s search: ``c0`` and ``c1`` on a grid with ``c2 = 0``, then the
+#: ``c2`` values here (the alternatives to 0) at the best pair. ``(0, 0, 0)``, the retuned
+#: PID, is among the points.
 SCHEDULE_GRID = {
     "c0": (0.0, 0.5, 1.0, 1.5),
     "c1": (0.0, 0.75, 1.5, 2.25),
@@ -376,7 +424,8 @@ def tune_schedule(
 ) -> tuple[GainSchedule, float, int]:
     """The :class:`GainSchedule` with the lowest ``score(schedule)`` (an RMSE, on the task's
     tuning episodes) over ``grid`` (:data:`SCHEDULE_GRID`): ``c0`` x ``c1`` with ``c2 = 0``,
-    then each ``c2`` at the best pair. Returns it, its score and the points scored."""
+    then each of ``grid["c2"]`` (the alternatives to 0) at the best pair. Returns it, its
+    score and the points scored."""
     g = grid or SCHEDULE_GRID
     pairs = itertools.product(g["c0"], g["c1"])
     table = [(score(GainSchedule(c0, c1)), (c0, c1)) for c0, c1 in pairs]

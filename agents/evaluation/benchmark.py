@@ -404,7 +404,9 @@ def adaptive_row(
         lambda s: batch_score(setup, pid, tuning_episodes, TUNING_SEED, schedule=s)
     )
     tuning_s = time.perf_counter() - t
-    policy = AdaptivePID(retuned_pid(setup, gains), schedule)
+    cfg = setup.config
+    size = cfg.preview_start + cfg.preview_steps + 2
+    policy = AdaptivePID(retuned_pid(setup, gains), schedule, observation_size=size)
     t = time.perf_counter()
     m, _ = evaluate(
         policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
@@ -503,7 +505,9 @@ def recorded_adaptive_pid(task: str) -> AdaptivePID:
     row = _read_reuse(RECORDED)["tasks"][name]["rows"].get("pid_adaptive")
     if row is None:
         raise ValueError(f"{RECORDED.name} records no adaptive PID for {task!r}")
-    return AdaptivePID(pid, GainSchedule(**row["schedule"]))
+    cfg = TaskSetup.of(name).config
+    size = cfg.preview_start + cfg.preview_steps + 2
+    return AdaptivePID(pid, GainSchedule(**row["schedule"]), observation_size=size)
 
 
 def retuned_pid(
