@@ -162,6 +162,7 @@ def test_agent_budgets_are_per_algorithm_with_a_default(monkeypatch) -> None:
 
     rows = {"pid_retuned": {"reachable_rmse": 1.0, "tracking_rmse": 1.0,
                             "gains": {"kp": 1e4, "ki": 0.0, "kd": 0.0, "lookahead": 0}},
+            "pid_adaptive": {"reachable_rmse": 1.0, "tracking_rmse": 1.0},
             "nmpc_privileged": {"reachable_rmse": 0.5, "tracking_rmse": 0.5}}  # fmt: skip
     task = {"rows": rows, "headroom": {"best_classical": "pid_retuned"}}
     monkeypatch.setattr(B, "agent_run", fake)
@@ -627,7 +628,7 @@ def test_the_benchmark_command_writes_its_table(tmp_path) -> None:
     assert B.main([*argv, str(out)]) == 0
     doc = json.loads(out.read_text())
     task = doc["tasks"]["SoftTube-v0"]
-    assert set(task["rows"]) == {"pid_retuned", "nmpc_nominal", "nmpc_privileged"}
+    assert set(task["rows"]) == {"pid_retuned", "pid_adaptive", "nmpc_nominal", "nmpc_privileged"}
     for row in task["rows"].values():
         assert row["unsafe_physics_steps"] == 0 and math.isfinite(row["reachable_rmse"])
     assert "agents.evaluation.benchmark" in doc["command"]
@@ -928,6 +929,7 @@ def test_agent_ablation_checks_everything_first_and_trains_with_the_changes(
     assert doc["history"] == 8 and doc["agent"]["history"] == 8
 
 
+@pytest.mark.long
 def test_agent_ablation_trains_a_residual_agent_on_the_recorded_pid(
     tmp_path, capsys, monkeypatch
 ) -> None:

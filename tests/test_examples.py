@@ -18,6 +18,7 @@ def _run(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.long
 def test_the_cleanrl_style_ppo_trains_under_the_shield() -> None:
     """Three iterations of 4 tubes x 128 steps: a line per iteration, episodes finishing with
     cost 0 and the shield acting, and 0 unsafe physics steps at the end."""

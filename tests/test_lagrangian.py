@@ -105,6 +105,7 @@ def test_learning_raises_the_multiplier_and_logs_the_true_return(tmp_path) -> No
     assert isinstance(again.get_env(), CostPenalty)
 
 
+@pytest.mark.long
 def test_train_py_ppo_lag_runs_unshielded_with_its_cost_limit(tmp_path, capsys) -> None:
     cfg = parse_args(["--algo", "ppo-lag"])
     assert cfg.shield is False and cfg.cost_limit == 0.0
