@@ -404,9 +404,7 @@ def adaptive_row(
         lambda s: batch_score(setup, pid, tuning_episodes, TUNING_SEED, schedule=s)
     )
     tuning_s = time.perf_counter() - t
-    cfg = setup.config
-    size = cfg.preview_start + cfg.preview_steps + 2
-    policy = AdaptivePID(retuned_pid(setup, gains), schedule, observation_size=size)
+    policy = _adaptive_pid(setup, pid, schedule)  # the search's batches left pid's state alone
     t = time.perf_counter()
     m, _ = evaluate(
         policy, True, episodes=episodes, env_kwargs=setup.kwargs, seed=HELDOUT_SEED,
@@ -486,11 +484,20 @@ def recorded_pid(task: str) -> PIDPolicy:
 
     :raises ValueError: naming the tasks the file records, if it does not record ``task``.
     """
+    gains = _recorded_rows(task)["pid_retuned"]["gains"]
+    return retuned_pid(TaskSetup.of(task.removeprefix(f"{NAMESPACE}/")), gains)
+
+
+def _recorded_rows(task: str) -> dict[str, Any]:
+    """``task``'s rows in ``docs/results/benchmark.json``.
+
+    :raises ValueError: naming the tasks the file records, if it does not record ``task``.
+    """
     doc = _read_reuse(RECORDED)
     name = task.removeprefix(f"{NAMESPACE}/")
     if name not in doc["tasks"]:
         raise ValueError(f"{RECORDED.name} has no task {task!r}; it has {sorted(doc['tasks'])}")
-    return retuned_pid(TaskSetup.of(name), doc["tasks"][name]["rows"]["pid_retuned"]["gains"])
+    return doc["tasks"][name]["rows"]
 
 
 def recorded_adaptive_pid(task: str) -> AdaptivePID:
@@ -500,14 +507,19 @@ def recorded_adaptive_pid(task: str) -> AdaptivePID:
 
     :raises ValueError: naming the task, if the file does not record its adaptive PID.
     """
-    pid = recorded_pid(task)
-    name = task.removeprefix(f"{NAMESPACE}/")
-    row = _read_reuse(RECORDED)["tasks"][name]["rows"].get("pid_adaptive")
-    if row is None:
+    rows = _recorded_rows(task)
+    if "pid_adaptive" not in rows:
         raise ValueError(f"{RECORDED.name} records no adaptive PID for {task!r}")
-    cfg = TaskSetup.of(name).config
-    size = cfg.preview_start + cfg.preview_steps + 2
-    return AdaptivePID(pid, GainSchedule(**row["schedule"]), observation_size=size)
+    setup = TaskSetup.of(task.removeprefix(f"{NAMESPACE}/"))
+    pid = retuned_pid(setup, rows["pid_retuned"]["gains"])
+    return _adaptive_pid(setup, pid, GainSchedule(**rows["pid_adaptive"]["schedule"]))
+
+
+def _adaptive_pid(setup: TaskSetup, pid: PIDPolicy, schedule: GainSchedule) -> AdaptivePID:
+    """``pid`` scheduled by ``schedule``, checking that its observations are the task's with
+    the plant estimate's two entries after them."""
+    size = setup.config.observation_size + 2
+    return AdaptivePID(pid, schedule, observation_size=size)
 
 
 def retuned_pid(
